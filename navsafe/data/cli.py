@@ -1,0 +1,75 @@
+"""``navsafe scenes``: list the scenes of a NAVSIM data root and render them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from navsafe.clikit import DataRootOption, FilterOption, MapsRootOption, SplitOption, console, domain_errors, make_loader
+
+app = typer.Typer(help="List NAVSIM-format scenes and render them.", no_args_is_help=True)
+
+
+@app.command("ls")
+@domain_errors
+def ls_command(
+    data_root: Path = DataRootOption,
+    split: str = SplitOption,
+    scene_filter: Path = FilterOption,
+    maps_root: Path = MapsRootOption,
+    tokens: bool = typer.Option(False, "--tokens", help="Also list every selected token."),
+) -> None:
+    """Logs, per-split counts and (with --tokens) the selected tokens."""
+    from navsafe.data.loader import available_splits, resolve_data_root
+    from navsafe.world.labels import synthetic_label
+
+    root = resolve_data_root(data_root)
+    label = synthetic_label(root)
+    if label:
+        console.print(f"[bold yellow]{label}[/]")
+    splits = Table(title=f"splits under {root / 'navsim_logs'}")
+    for col in ("split", "logs"):
+        splits.add_column(col)
+    for name in available_splits(root):
+        splits.add_row(name, str(len(list((root / "navsim_logs" / name).glob("*.pkl")))))
+    console.print(splits)
+    loader = make_loader(root, split, scene_filter, maps_root)
+    table = Table(title=f"split '{split}': {len(loader)} selected scenes")
+    for col in ("log", "map", "frames", "selected tokens"):
+        table.add_column(col, overflow="fold")
+    for info in loader.logs():
+        table.add_row(info.name, info.map_location, str(info.num_frames), str(info.num_tokens))
+    console.print(table)
+    if tokens:
+        for log, toks in loader.tokens_per_log().items():
+            console.print(f"[bold]{log}[/]: " + " ".join(toks))
+
+
+@app.command("show")
+@domain_errors
+def show_command(
+    token: str = typer.Argument(..., help="Scene token (the current frame's token)."),
+    out: Path = typer.Option(..., "--out", help="PNG file to write."),
+    data_root: Path = DataRootOption,
+    split: str = SplitOption,
+    scene_filter: Path = FilterOption,
+    maps_root: Path = MapsRootOption,
+    radius_m: float = typer.Option(45.0, "--radius-m", help="Half-size of the BEV window around the ego."),
+) -> None:
+    """Render a bird's-eye view of TOKEN (map, boxes, lights, ego history, human future, route)
+    with the front camera beside it when present."""
+    from navsafe.data.scene import SensorConfig
+    from navsafe.render.bev import render_scene
+
+    loader = make_loader(data_root, split, scene_filter, maps_root)
+    scene = loader.load(token, sensor_config=SensorConfig(cam_f0=True), with_map=loader.maps_root is not None)
+    path = render_scene(scene, out, radius_m=radius_m, synthetic_note=_note(loader.data_root))
+    console.print(f"wrote {path}")
+
+
+def _note(root: Path) -> str | None:
+    from navsafe.world.labels import synthetic_label
+
+    return synthetic_label(root)

@@ -1,0 +1,301 @@
+"""Scene loading over a NAVSIM data root: the one path that real navtest and the embedded world share.
+
+Layout (see ``docs/data.md``)::
+
+    $OPENSCENE_DATA_ROOT/navsim_logs/<split>/<log_name>.pkl
+    $OPENSCENE_DATA_ROOT/sensor_blobs/<split>/<log_name>/CAM_F0/<token>.jpg
+    $OPENSCENE_DATA_ROOT/sensor_blobs/<split>/<log_name>/MergedPointCloud/<token>.pcd
+    $NUPLAN_MAPS_ROOT/nuplan-maps-v1.0.json, <location>/<version>/map.gpkg
+
+Paths come from arguments, else from the variables NAVSIM users already set
+(``OPENSCENE_DATA_ROOT``, ``NUPLAN_MAPS_ROOT``), else ``<data_root>/maps``.
+
+Every log pickle is read once, when the loader is built (as NAVSIM's ``SceneLoader`` does); maps
+are opened once per location and shared; sensors are read only when an agent's
+:class:`~navsafe.data.scene.SensorConfig` asks for them.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from navsafe.data.logs import LogFormatError, read_log
+from navsafe.data.scene import (
+    CAMERA_NAMES, AgentInput, Annotations, Camera, Cameras, EgoStatus, Frame, Lidar, Scene, SceneMetadata,
+    SensorConfig, Trajectory,
+)
+from navsafe.data.scene_filter import SceneFilter, SceneWindow, extract_windows
+from navsafe.data.sensors import read_image, read_pcd
+from navsafe.geometry import global_to_ego, quaternion_to_yaw
+
+MAP_LOCATIONS: tuple[str, ...] = ("sg-one-north", "us-ma-boston", "us-nv-las-vegas-strip", "us-pa-pittsburgh-hazelwood")
+_MAP_ALIASES = {"las_vegas": "us-nv-las-vegas-strip"}  # as NavSimScenario maps it
+
+ProgressCallback = Callable[[int, int, str], None]
+"""``progress(done, total, what)``: library functions report progress through this and never print."""
+
+
+class DataRootError(ValueError):
+    """A data root / split / token that cannot be used; the message says what to set."""
+
+
+class SceneSource(Protocol):
+    """What every scene source offers (NAVSIM-format roots, the embedded world written as one)."""
+
+    def tokens(self) -> list[str]: ...
+
+    def load(self, token: str) -> Scene: ...
+
+
+def resolve_data_root(data_root: str | Path | None) -> Path:
+    root = data_root if data_root is not None else os.environ.get("OPENSCENE_DATA_ROOT")
+    if root is None:
+        raise DataRootError("no data root: pass --data-root or set OPENSCENE_DATA_ROOT")
+    return Path(root)
+
+
+def resolve_maps_root(maps_root: str | Path | None, data_root: Path | None) -> Path | None:
+    if maps_root is not None:
+        return Path(maps_root)
+    if os.environ.get("NUPLAN_MAPS_ROOT"):
+        return Path(os.environ["NUPLAN_MAPS_ROOT"])
+    if data_root is not None and (data_root / "maps").is_dir():
+        return data_root / "maps"
+    return None
+
+
+def normalize_map_name(name: str) -> str:
+    return _MAP_ALIASES.get(name, name)
+
+
+def ego_status_from_frame(frame: Mapping[str, Any]) -> EgoStatus:
+    """Global-frame ego status of a log frame: translation x, y and the quaternion's yaw."""
+    t = np.asarray(frame["ego2global_translation"], dtype=np.float64)
+    yaw = float(quaternion_to_yaw(np.asarray(frame["ego2global_rotation"], dtype=np.float64)))
+    dyn = np.asarray(frame["ego_dynamic_state"], dtype=np.float64)
+    return EgoStatus(np.array([t[0], t[1], yaw]), dyn[:2], dyn[2:4], np.asarray(frame["driving_command"]),
+                     in_global_frame=True)
+
+
+def annotations_from_frame(frame: Mapping[str, Any]) -> Annotations | None:
+    anns = frame.get("anns")
+    if anns is None:
+        return None
+    return Annotations(
+        boxes=np.asarray(anns["gt_boxes"], dtype=np.float64),
+        names=tuple(str(n) for n in anns["gt_names"]),
+        velocity_3d=np.asarray(anns["gt_velocity_3d"], dtype=np.float64),
+        instance_tokens=tuple(anns["instance_tokens"]),
+        track_tokens=tuple(anns["track_tokens"]),
+    )
+
+
+@dataclass(frozen=True)
+class LogInfo:
+    name: str
+    split: str
+    path: Path
+    num_frames: int
+    map_location: str
+    num_tokens: int
+
+
+class SceneLoader:
+    """Scenes of one split of a NAVSIM data root, selected by a :class:`SceneFilter`.
+
+    Args:
+        data_root: the OpenScene root (holds ``navsim_logs/`` and ``sensor_blobs/``);
+            default ``$OPENSCENE_DATA_ROOT``.
+        split: the log folder, e.g. ``test`` for navtest, ``trainval`` for navtrain.
+        scene_filter: NAVSIM scene filter; default: 4 history + 10 future frames, interval 1.
+        maps_root: nuPlan maps root; default ``$NUPLAN_MAPS_ROOT``, else ``<data_root>/maps``.
+        sensor_config: which sensors :meth:`agent_input` and :meth:`load` read.
+        progress: optional ``progress(done, total, log_name)`` while logs are indexed.
+    """
+
+    def __init__(
+        self,
+        data_root: str | Path | None = None,
+        split: str = "test",
+        scene_filter: SceneFilter | None = None,
+        maps_root: str | Path | None = None,
+        sensor_config: SensorConfig | None = None,
+        progress: ProgressCallback | None = None,
+    ) -> None:
+        self.data_root = resolve_data_root(data_root)
+        self.split = split
+        self.scene_filter = scene_filter or SceneFilter(frame_interval=1)
+        self.maps_root = resolve_maps_root(maps_root, self.data_root)
+        self.sensor_config = sensor_config or SensorConfig.none()
+        self.logs_dir = self.data_root / "navsim_logs" / split
+        self.sensor_blobs_dir = self.data_root / "sensor_blobs" / split
+        if not self.logs_dir.is_dir():
+            available = sorted(p.name for p in (self.data_root / "navsim_logs").glob("*") if p.is_dir())
+            raise DataRootError(
+                f"{self.logs_dir}: no such log folder (splits under {self.data_root / 'navsim_logs'}: "
+                f"{', '.join(available) or 'none'})"
+            )
+        self._log_frames: dict[str, list[dict[str, Any]]] = {}
+        self._windows: dict[str, SceneWindow] = {}
+        self._logs: dict[str, LogInfo] = {}
+        self._index(progress)
+
+    # ----------------------------------------------------------------------------------- index
+    def _index(self, progress: ProgressCallback | None) -> None:
+        sf = self.scene_filter
+        paths = sorted(self.logs_dir.glob("*.pkl"))
+        if sf.log_names is not None:
+            wanted = set(sf.log_names)
+            paths = [p for p in paths if p.stem in wanted]
+        for i, path in enumerate(paths):
+            if sf.max_scenes is not None and len(self._windows) >= sf.max_scenes:
+                break
+            frames = read_log(path)
+            log_name = path.stem
+            n_before = len(self._windows)
+            for window in extract_windows(log_name, frames, sf):
+                self._windows[window.token] = window
+                if sf.max_scenes is not None and len(self._windows) >= sf.max_scenes:
+                    break
+            self._log_frames[log_name] = frames
+            location = normalize_map_name(str(frames[0]["map_location"])) if frames else ""
+            self._logs[log_name] = LogInfo(log_name, self.split, path, len(frames), location,
+                                           len(self._windows) - n_before)
+            if progress is not None:
+                progress(i + 1, len(paths), log_name)
+
+    # --------------------------------------------------------------------------------- queries
+    def tokens(self) -> list[str]:
+        """Selected scene tokens (current-frame tokens), in log then time order."""
+        return list(self._windows)
+
+    def __len__(self) -> int:
+        return len(self._windows)
+
+    def __contains__(self, token: object) -> bool:
+        return token in self._windows
+
+    def logs(self) -> list[LogInfo]:
+        return list(self._logs.values())
+
+    def log_of(self, token: str) -> str:
+        return self._window(token).log_name
+
+    def tokens_per_log(self) -> dict[str, list[str]]:
+        out: dict[str, list[str]] = {}
+        for token, w in self._windows.items():
+            out.setdefault(w.log_name, []).append(token)
+        return out
+
+    def frame_dicts(self, token: str) -> list[dict[str, Any]]:
+        """The raw log frame dicts of a scene's window (history + future)."""
+        w = self._window(token)
+        return self._log_frames[w.log_name][w.start : w.start + w.num_frames]
+
+    def _window(self, token: str) -> SceneWindow:
+        try:
+            return self._windows[token]
+        except KeyError:
+            raise DataRootError(
+                f"token {token!r} is not among the {len(self._windows)} selected scenes of split "
+                f"'{self.split}' under {self.logs_dir}"
+            ) from None
+
+    # ----------------------------------------------------------------------------------- loads
+    def load(self, token: str, sensor_config: SensorConfig | None = None, with_map: bool = True) -> Scene:
+        """The full (privileged) scene of ``token``: all window frames, annotations, map."""
+        frames = self.frame_dicts(token)
+        h = self.scene_filter.num_history_frames
+        sensors = sensor_config or self.sensor_config
+        log_name = self.log_of(token)
+        current = frames[h - 1]
+        metadata = SceneMetadata(
+            log_name=str(current["log_name"]), scene_token=str(current["scene_token"]),
+            map_name=normalize_map_name(str(current["map_location"])), initial_token=str(current["token"]),
+            num_history_frames=h, num_future_frames=self.scene_filter.num_future_frames,
+        )
+        built = []
+        for i, f in enumerate(frames):
+            try:
+                built.append(
+                    Frame(
+                        token=str(f["token"]), timestamp_us=int(f["timestamp"]),
+                        roadblock_ids=tuple(f["roadblock_ids"]), traffic_lights=tuple(f["traffic_lights"]),
+                        annotations=annotations_from_frame(f), ego_status=ego_status_from_frame(f),
+                        lidar=self._lidar(f, sensors, i), cameras=self._cameras(f, sensors, i),
+                    )
+                )
+            except ValueError as exc:
+                raise LogFormatError(f"{self._logs[log_name].path}: frame token {f.get('token')}: {exc}") from None
+        map_api = self.map_api(metadata.map_name) if with_map else None
+        return Scene(metadata=metadata, frames=tuple(built), map_api=map_api)
+
+    def agent_input(self, token: str, sensor_config: SensorConfig | None = None) -> AgentInput:
+        """What an agent may see for ``token``: history ego statuses (current frame relative) and
+        the sensors its config asks for; no map, boxes or route."""
+        frames = self.frame_dicts(token)
+        h = self.scene_filter.num_history_frames
+        sensors = sensor_config or self.sensor_config
+        statuses_global = [ego_status_from_frame(f) for f in frames[:h]]
+        origin = statuses_global[-1].ego_pose
+        statuses = tuple(
+            EgoStatus(global_to_ego(s.ego_pose, origin), s.ego_velocity_mps, s.ego_acceleration_mps2,
+                      s.driving_command, in_global_frame=False)
+            for s in statuses_global
+        )
+        return AgentInput(
+            statuses,
+            tuple(self._cameras(f, sensors, i) for i, f in enumerate(frames[:h])),
+            tuple(self._lidar(f, sensors, i) for i, f in enumerate(frames[:h])),
+        )
+
+    def human_trajectory(self, token: str, num_poses: int = 8) -> Trajectory:
+        """The logged future (human) trajectory of ``token``, 0.5 s poses, current ego frame."""
+        return self.load(token, sensor_config=SensorConfig.none(), with_map=False).get_future_trajectory(num_poses)
+
+    def map_api(self, location: str) -> Any:
+        """The (cached) nuPlan map of ``location``; raises when no maps root is known."""
+        if self.maps_root is None:
+            raise DataRootError("no maps root: pass --maps-root or set NUPLAN_MAPS_ROOT")
+        from navsafe.data.map_api import load_map
+
+        return load_map(self.maps_root, normalize_map_name(location))
+
+    # --------------------------------------------------------------------------------- sensors
+    def _cameras(self, frame: Mapping[str, Any], sensors: SensorConfig, history_index: int) -> Cameras:
+        cams: dict[str, Camera] = {}
+        for name in CAMERA_NAMES:
+            if not sensors.wants(name, history_index):
+                continue
+            info = frame["cams"].get(name) if isinstance(frame.get("cams"), Mapping) else None
+            if info is None:
+                raise LogFormatError(f"frame token {frame['token']}: field cams lacks {name}")
+            cams[name] = Camera(
+                image=read_image(self.sensor_blobs_dir / info["data_path"]),
+                sensor2lidar_rotation=info.get("sensor2lidar_rotation"),
+                sensor2lidar_translation=info.get("sensor2lidar_translation"),
+                intrinsics=info.get("cam_intrinsic"),
+                distortion=info.get("distortion"),
+            )
+        return Cameras(cams)
+
+    def _lidar(self, frame: Mapping[str, Any], sensors: SensorConfig, history_index: int) -> Lidar:
+        if not sensors.wants("lidar_pc", history_index):
+            return Lidar()
+        return Lidar(read_pcd(self.sensor_blobs_dir / frame["lidar_path"]))
+
+    def split_counts(self) -> dict[str, int]:
+        """Number of log files and selected tokens of this split."""
+        return {"logs": len(self._logs), "tokens": len(self._windows),
+                "frames": sum(info.num_frames for info in self._logs.values())}
+
+
+def available_splits(data_root: str | Path) -> list[str]:
+    root = Path(data_root) / "navsim_logs"
+    return sorted(p.name for p in root.iterdir() if p.is_dir()) if root.is_dir() else []

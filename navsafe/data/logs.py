@@ -1,0 +1,144 @@
+"""OpenScene / NAVSIM log pickles: ``navsim_logs/<split>/<log_name>.pkl``.
+
+A log is a pickled ``list`` of frame dicts, one per 2 Hz key frame, in time order (spec §1.1;
+keys and units in ``docs/data.md``). These are the only pickles navsafe touches:
+
+* **reading** uses :class:`RestrictedUnpickler`, which admits the builtin containers and the few
+  numpy reconstructors these files contain and nothing else, so a file that tries to import
+  anything else fails before any of its code runs;
+* **writing** (for the embedded world and fixtures, which must load in NAVSIM itself) emits the
+  ``numpy.core.multiarray`` names numpy 1.x understands, even under numpy 2.
+"""
+
+from __future__ import annotations
+
+import io
+import pickle
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+class LogFormatError(ValueError):
+    """A log pickle that cannot be read or lacks what NAVSIM needs; the message names the file."""
+
+
+#: (module, name) pairs a NAVSIM log pickle may reference. numpy 1.x writes ``numpy.core``,
+#: numpy 2 writes ``numpy._core``; both resolve to the same reconstructors.
+_ALLOWED_GLOBALS: frozenset[tuple[str, str]] = frozenset(
+    {
+        ("numpy.core.multiarray", "_reconstruct"),
+        ("numpy._core.multiarray", "_reconstruct"),
+        ("numpy.core.multiarray", "scalar"),
+        ("numpy._core.multiarray", "scalar"),
+        ("numpy", "ndarray"),
+        ("numpy", "dtype"),
+        ("collections", "OrderedDict"),
+        ("builtins", "set"),
+        ("builtins", "frozenset"),
+        ("builtins", "complex"),
+    }
+)
+
+#: Keys NAVSIM v1.1 reads from every frame (spec §1.1, marked ★). ``anns`` is optional (test splits).
+REQUIRED_FRAME_KEYS: tuple[str, ...] = (
+    "token", "timestamp", "log_name", "scene_token", "map_location", "roadblock_ids",
+    "ego2global_translation", "ego2global_rotation", "ego_dynamic_state", "driving_command",
+    "traffic_lights", "cams", "lidar_path",
+)
+ANNOTATION_KEYS: tuple[str, ...] = ("gt_boxes", "gt_names", "gt_velocity_3d", "instance_tokens", "track_tokens")
+
+
+class RestrictedUnpickler(pickle.Unpickler):
+    """Unpickler that resolves only :data:`_ALLOWED_GLOBALS`; anything else raises."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        if (module, name) not in _ALLOWED_GLOBALS:
+            raise pickle.UnpicklingError(f"refusing to load global {module}.{name}")
+        if module == "numpy.core.multiarray":  # numpy 2 keeps numpy.core only as a deprecated alias
+            module = "numpy._core.multiarray" if hasattr(np, "_core") else module
+        return super().find_class(module, name)
+
+
+def read_log(path: str | Path) -> list[dict[str, Any]]:
+    """Read one log pickle into its list of frame dicts, validating the keys NAVSIM reads.
+
+    Raises:
+        LogFormatError: one line naming the file (and frame / key) for a truncated, corrupt or
+            unsafe file, or one missing required keys.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise LogFormatError(f"{path}: cannot read log ({exc.strerror or exc})") from None
+    try:
+        frames = RestrictedUnpickler(io.BytesIO(data)).load()
+    except pickle.UnpicklingError as exc:
+        raise LogFormatError(f"{path}: not a NAVSIM log pickle ({exc})") from None
+    except (EOFError, ValueError, TypeError, AttributeError, IndexError, KeyError, ImportError,
+            MemoryError, OverflowError) as exc:
+        raise LogFormatError(f"{path}: truncated or corrupt log pickle ({type(exc).__name__}: {exc})") from None
+    validate_log(frames, path)
+    return frames
+
+
+def validate_log(frames: Any, path: str | Path = "<memory>") -> None:
+    """Check the structure NAVSIM relies on; raise :class:`LogFormatError` naming file, frame, key."""
+    if not isinstance(frames, list):
+        raise LogFormatError(f"{path}: expected a list of frame dicts, got {type(frames).__name__}")
+    for i, frame in enumerate(frames):
+        if not isinstance(frame, Mapping):
+            raise LogFormatError(f"{path}: frame {i} is a {type(frame).__name__}, expected a dict")
+        missing = [k for k in REQUIRED_FRAME_KEYS if k not in frame]
+        if missing:
+            token = frame.get("token", "?")
+            raise LogFormatError(f"{path}: frame {i} (token {token}) lacks key(s) {', '.join(missing)}")
+        if "anns" in frame and frame["anns"] is not None:
+            missing = [k for k in ANNOTATION_KEYS if k not in frame["anns"]]
+            if missing:
+                raise LogFormatError(
+                    f"{path}: frame {i} (token {frame['token']}) field anns lacks {', '.join(missing)}"
+                )
+        for key, size in (("ego2global_translation", 3), ("ego2global_rotation", 4), ("ego_dynamic_state", 4),
+                          ("driving_command", 4)):
+            if np.size(frame[key]) != size:
+                raise LogFormatError(
+                    f"{path}: frame {i} (token {frame['token']}) field {key} has {np.size(frame[key])} values, "
+                    f"expected {size}"
+                )
+
+
+class _Numpy1CompatPickler(pickle._Pickler):  # type: ignore[name-defined]
+    """Pure-Python pickler that spells numpy globals as numpy 1.x does (``numpy.core``)."""
+
+    def save_global(self, obj: Any, name: str | None = None) -> None:  # noqa: D102
+        module = getattr(obj, "__module__", None) or ""
+        if module.startswith("numpy._core") and self.proto >= 4:
+            qualname = name or obj.__qualname__
+            self.save(module.replace("numpy._core", "numpy.core", 1))
+            self.save(qualname)
+            self.write(pickle.STACK_GLOBAL)
+            self.memoize(obj)
+            return
+        super().save_global(obj, name)
+
+
+
+def write_log(path: str | Path, frames: Iterable[Mapping[str, Any]]) -> Path:
+    """Write frame dicts as a NAVSIM log pickle (protocol 4, loadable by numpy 1.x and 2.x).
+
+    The file is written to ``<path>.tmp`` and renamed, so a crash never leaves a half log.
+    """
+    frames = [dict(f) for f in frames]
+    validate_log(frames, path)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    buffer = io.BytesIO()
+    _Numpy1CompatPickler(buffer, protocol=4).dump(frames)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(buffer.getvalue())
+    tmp.replace(path)
+    return path
