@@ -1,0 +1,1 @@
+"""Data sources of navsafe: NAVSIM / OpenScene logs, scenes, sensors and nuPlan maps."""

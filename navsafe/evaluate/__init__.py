@@ -1,0 +1,1 @@
+"""Evaluation runs: agents over a split, metric caches, PDMS per token, per-category tables."""

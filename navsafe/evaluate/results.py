@@ -1,0 +1,144 @@
+"""Per-token results of a run: a crash-safe journal, the Parquet table and the JSON manifest.
+
+Layout of a run folder (``--out runs/NAME``)::
+
+    journal.jsonl      one JSON object per finished token, appended and flushed at once
+    results.parquet    the per-token table (schema :data:`RESULT_SCHEMA`), written at the end
+    manifest.json      package version, git hash, config hash, filter, counts, data label
+
+A killed run keeps every journal line it flushed; restarted with the same configuration it skips
+those tokens and ends with the same table. A truncated last journal line (killed mid-write) is
+ignored and that token is simply run again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import subprocess
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+SUBSCORES: tuple[str, ...] = (
+    "no_at_fault_collisions", "drivable_area_compliance", "ego_progress", "time_to_collision_within_bound",
+    "comfort", "driving_direction_compliance",
+)
+"""NAVSIM v1.1 ``PDMResults`` columns, in NAVSIM's order (the score is our ``pdms`` column)."""
+SHORT_NAMES: dict[str, str] = {
+    "no_at_fault_collisions": "NC", "drivable_area_compliance": "DAC", "ego_progress": "EP",
+    "time_to_collision_within_bound": "TTC", "comfort": "C", "driving_direction_compliance": "DDC", "pdms": "PDMS",
+}
+
+RESULT_SCHEMA = pa.schema(
+    [pa.field("token", pa.string(), nullable=False), pa.field("log_name", pa.string())]
+    + [pa.field(name, pa.float64()) for name in (*SUBSCORES, "pdms", "progress_raw_m")]
+    + [pa.field("valid", pa.bool_(), nullable=False), pa.field("error", pa.string())]
+)
+
+JOURNAL = "journal.jsonl"
+RESULTS = "results.parquet"
+MANIFEST = "manifest.json"
+
+
+class RunFolderError(ValueError):
+    """A run folder that cannot be resumed (another configuration, unreadable files)."""
+
+
+def invalid_row(token: str, log_name: str | None, reason: str) -> dict[str, Any]:
+    """The row of a token whose agent output (or scoring) failed: NaN scores, ``valid = False``."""
+    row: dict[str, Any] = {"token": token, "log_name": log_name, "valid": False, "error": reason}
+    for name in (*SUBSCORES, "pdms", "progress_raw_m"):
+        row[name] = math.nan
+    return row
+
+
+@dataclass
+class Journal:
+    """Append-only JSON-lines journal of finished tokens, tagged with the run's config hash."""
+
+    path: Path
+    config_hash: str
+
+    def load(self) -> dict[str, dict[str, Any]]:
+        """Rows already finished under this config; raises if the journal belongs to another."""
+        rows: dict[str, dict[str, Any]] = {}
+        if not self.path.exists():
+            return rows
+        with self.path.open("r", encoding="utf-8") as fh:
+            for line in fh:
+                try:
+                    rec = json.loads(line)
+                except json.JSONDecodeError:
+                    continue  # a line cut by a crash: that token runs again
+                if rec.get("config_hash") != self.config_hash:
+                    raise RunFolderError(
+                        f"{self.path}: holds results of another configuration (config hash "
+                        f"{rec.get('config_hash')} != {self.config_hash}); use a new --out or --overwrite"
+                    )
+                rows[rec["row"]["token"]] = rec["row"]
+        return rows
+
+    def append(self, row: Mapping[str, Any]) -> None:
+        clean = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()}
+        line = json.dumps({"config_hash": self.config_hash, "row": clean}, sort_keys=True)
+        with self.path.open("a", encoding="utf-8") as fh:
+            fh.write(line + "\n")
+            fh.flush()
+
+
+def rows_to_table(rows: Iterable[Mapping[str, Any]]) -> pa.Table:
+    cols: dict[str, list[Any]] = {f.name: [] for f in RESULT_SCHEMA}
+    for row in rows:
+        for name in cols:
+            v = row.get(name)
+            if v is None and RESULT_SCHEMA.field(name).type == pa.float64():
+                v = math.nan
+            cols[name].append(v)
+    return pa.table(cols, schema=RESULT_SCHEMA)
+
+
+def write_table(path: Path, table: pa.Table) -> Path:
+    tmp = path.with_name(path.name + ".tmp")
+    pq.write_table(table, tmp)
+    tmp.replace(path)
+    return path
+
+
+def read_results(run_dir: str | Path):
+    """The per-token table of a finished run as a pandas DataFrame."""
+    path = Path(run_dir) / RESULTS
+    if not path.exists():
+        raise RunFolderError(f"{path}: no results table (run not finished?)")
+    return pq.read_table(path).to_pandas()
+
+
+def write_json(path: Path, data: Mapping[str, Any]) -> Path:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=str) + "\n")
+    tmp.replace(path)
+    return path
+
+
+def stable_hash(data: Any) -> str:
+    """sha256 (first 16 hex) of the canonical JSON of ``data``."""
+    return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def git_hash() -> str | None:
+    """The commit of the navsafe checkout, if it is one (None for an installed wheel)."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if out.returncode != 0:
+        return None
+    dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                           capture_output=True, text=True, timeout=5).stdout.strip()
+    return out.stdout.strip() + ("-dirty" if dirty else "")

@@ -1,0 +1,94 @@
+"""Pieces of evaluation runs: output validation, the journal, per-category tables, backends."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from navsafe.data.scene import Trajectory, TrajectorySampling
+from navsafe.evaluate.backends import map_tokens
+from navsafe.evaluate.categories import OVERALL, category_table, read_category_map, to_markdown
+from navsafe.evaluate.results import Journal, RunFolderError, invalid_row, rows_to_table
+from navsafe.evaluate.validate import InvalidAgentOutput, trajectory_poses
+
+
+@pytest.mark.parametrize(
+    ("output", "reason"),
+    [
+        (None, "None"),
+        (np.full((8, 3), np.nan), "NaN or inf"),
+        (np.array([[np.inf, 0, 0]] * 8), "NaN or inf"),
+        (np.zeros((7, 3)), "shape"),
+        (np.zeros((8, 2)), "shape"),
+        (np.array([["a", "b", "c"]] * 8), "dtype"),
+        (Trajectory(np.zeros((4, 3)), TrajectorySampling(num_poses=4, interval_s=0.5)), "sampling"),
+    ],
+)
+def test_bad_agent_outputs(output, reason):
+    with pytest.raises(InvalidAgentOutput, match=reason):
+        trajectory_poses(output)
+
+
+def test_good_agent_outputs():
+    assert trajectory_poses(np.ones((8, 3), dtype=np.float32)).dtype == np.float64
+    assert trajectory_poses(Trajectory(np.ones((8, 3)))).shape == (8, 3)
+
+
+def _row(token, pdms, valid=True):
+    row = invalid_row(token, "log", "boom") if not valid else {
+        "token": token, "log_name": "log", "no_at_fault_collisions": 1.0, "drivable_area_compliance": 1.0,
+        "ego_progress": pdms, "time_to_collision_within_bound": 1.0, "comfort": 1.0,
+        "driving_direction_compliance": 1.0, "pdms": pdms, "progress_raw_m": 10.0, "valid": True, "error": None}
+    return row
+
+
+def test_journal_resume_and_truncated_line(tmp_path: Path):
+    j = Journal(tmp_path / "journal.jsonl", "abc")
+    j.append(_row("t1", 0.5))
+    j.append(_row("t2", 0.0, valid=False))
+    with (tmp_path / "journal.jsonl").open("a") as fh:
+        fh.write('{"config_hash": "abc", "row": {"tok')  # killed mid-write
+    rows = j.load()
+    assert set(rows) == {"t1", "t2"} and rows["t2"]["valid"] is False
+    table = rows_to_table(rows.values())
+    assert table.num_rows == 2 and math.isnan(table.column("pdms")[1].as_py())
+    with pytest.raises(RunFolderError, match="another configuration"):
+        Journal(tmp_path / "journal.jsonl", "other").load()
+
+
+def test_category_table_counts_invalid_as_zero():
+    df = pd.DataFrame([_row("a", 1.0), _row("b", 0.5), _row("c", 0.0, valid=False), _row("d", 0.8)])
+    cats = {"a": "Roundabout", "b": "Roundabout", "c": "Yielding"}
+    t = category_table(df, cats)
+    assert t.loc["Roundabout", "pdms"] == pytest.approx(0.75)
+    assert t.loc["Yielding", "pdms"] == 0.0 and t.loc["Yielding", "n_invalid"] == 1
+    assert t.loc[OVERALL, "pdms"] == pytest.approx((1.0 + 0.5 + 0.0 + 0.8) / 4)
+    assert t.loc["(uncategorised)", "n_tokens"] == 1
+    dropped = category_table(df, cats, invalid_as_zero=False)
+    assert dropped.loc[OVERALL, "pdms"] == pytest.approx((1.0 + 0.5 + 0.8) / 3)
+    md = to_markdown(t, title="x")
+    assert "| Roundabout | 100.0 | 100.0 | 75.0 | 100.0 | 100.0 | 75.0 | 2 | 0 |" in md
+
+
+def test_read_category_map_formats(tmp_path: Path):
+    (tmp_path / "c.csv").write_text("token,category\nabc,Roundabout\n")
+    assert read_category_map(tmp_path / "c.csv") == {"abc": "Roundabout"}
+    (tmp_path / "bad.csv").write_text("tok,cat\nabc,Roundabout\n")
+    with pytest.raises(ValueError, match="bad.csv.*token, category"):
+        read_category_map(tmp_path / "bad.csv")
+
+
+def _square(x):
+    return x * x
+
+
+@pytest.mark.parametrize("backend", ["sequential", "process"])
+def test_backends_give_all_results(backend):
+    assert sorted(map_tokens(_square, list(range(7)), backend=backend, workers=2)) == [i * i for i in range(7)]
+
+
+def test_ray_backend_local_mode():
+    pytest.importorskip("ray")
+    assert sorted(map_tokens(_square, list(range(5)), backend="ray", workers=1)) == [i * i for i in range(5)]
