@@ -124,7 +124,13 @@ VECTOR_LAYER_NAMES: dict[MapLayer, str] = {
 # Columns our reader needs per layer (a subset of map_gpkg.NUPLAN_READ_COLUMNS: ``lane_fid`` of
 # lanes_polygons only duplicates the fid). baseline_paths needs lane_fid or lane_connector_fid.
 REQUIRED_COLUMNS: dict[str, tuple[str, ...]] = {
-    gp.LAYER_LANES: ("lane_group_fid", "lane_index", "left_boundary_fid", "right_boundary_fid", "speed_limit_mps"),
+    gp.LAYER_LANES: (
+        "lane_group_fid",
+        "lane_index",
+        "left_boundary_fid",
+        "right_boundary_fid",
+        "speed_limit_mps",
+    ),
     gp.LAYER_LANE_CONNECTORS: gp.NUPLAN_READ_COLUMNS[gp.LAYER_LANE_CONNECTORS],
     gp.LAYER_LANE_CONNECTOR_POLYGONS: gp.NUPLAN_READ_COLUMNS[gp.LAYER_LANE_CONNECTOR_POLYGONS],
     gp.LAYER_LANE_GROUP_CONNECTORS: gp.NUPLAN_READ_COLUMNS[gp.LAYER_LANE_GROUP_CONNECTORS],
@@ -141,7 +147,11 @@ def discrete_path(line: BaseGeometry | np.ndarray) -> np.ndarray:
     Args:
         line: a LineString or an ``(M, 2+)`` array of vertices, ``M >= 2``.
     """
-    xy = shapely.get_coordinates(line) if isinstance(line, BaseGeometry) else np.asarray(line, dtype=np.float64)
+    xy = (
+        shapely.get_coordinates(line)
+        if isinstance(line, BaseGeometry)
+        else np.asarray(line, dtype=np.float64)
+    )
     xy = xy[:, :2]
     if xy.shape[0] < 2:
         raise ValueError(f"a polyline needs at least 2 vertices, got {xy.shape[0]}")
@@ -356,7 +366,9 @@ class NuPlanMap:
         return self.__class__, (self._path, self._location, self._location_version, self._map_version)
 
     def __repr__(self) -> str:
-        return f"NuPlanMap(location={self._location!r}, path={str(self._path)!r}, crs={self._projected_crs!r})"
+        return (
+            f"NuPlanMap(location={self._location!r}, path={str(self._path)!r}, crs={self._projected_crs!r})"
+        )
 
     # --- metadata -----------------------------------------------------------------------------
 
@@ -387,7 +399,11 @@ class NuPlanMap:
 
     def validate(self) -> None:
         """Read every layer the API uses; raises :class:`MapFormatError` on the first problem."""
-        for name in (*VECTOR_LAYER_NAMES.values(), gp.LAYER_LANE_CONNECTOR_POLYGONS, *gp.DRIVABLE_AREA_LAYERS):
+        for name in (
+            *VECTOR_LAYER_NAMES.values(),
+            gp.LAYER_LANE_CONNECTOR_POLYGONS,
+            *gp.DRIVABLE_AREA_LAYERS,
+        ):
             self._layer(name)
         self._baseline_rows  # noqa: B018 - checks lane_fid / lane_connector_fid
 
@@ -418,7 +434,9 @@ class NuPlanMap:
             else:
                 raw = self._layer(VECTOR_LAYER_NAMES[layer])
                 ids, geometry = raw.fids, raw.geometry
-            self._vector_sets[layer] = _GeometrySet(np.asarray(ids, dtype=object), np.asarray(geometry, dtype=object))
+            self._vector_sets[layer] = _GeometrySet(
+                np.asarray(ids, dtype=object), np.asarray(geometry, dtype=object)
+            )
         return self._vector_sets[layer]
 
     def _area(self, layer: MapLayer) -> _GeometrySet:
@@ -457,7 +475,9 @@ class NuPlanMap:
         try:
             return geometry_set.position[str(object_id)]
         except KeyError:
-            raise KeyError(f"{MapLayer(layer).name} has no object with id '{object_id}' in {self._path}") from None
+            raise KeyError(
+                f"{MapLayer(layer).name} has no object with id '{object_id}' in {self._path}"
+            ) from None
 
     # --- spatial queries ----------------------------------------------------------------------
 
@@ -496,7 +516,9 @@ class NuPlanMap:
         For LANE_CONNECTOR the connector polygons are used (nuplan tests its centre LineStrings,
         which practically never contain a point).
         """
-        return bool(self.is_in_layer_xy(np.asarray(point_xy, dtype=np.float64).reshape(1, -1)[:, :2], layer)[0])
+        return bool(
+            self.is_in_layer_xy(np.asarray(point_xy, dtype=np.float64).reshape(1, -1)[:, :2], layer)[0]
+        )
 
     def is_in_layer_xy(self, points_xy: np.ndarray, layer: MapLayer) -> np.ndarray:
         """Vectorised :meth:`is_in_layer`: ``points_xy (N, 2)`` -> ``(N,)`` bool."""
@@ -507,7 +529,9 @@ class NuPlanMap:
             inside[np.unique(hits[0])] = True
         return inside
 
-    def nearest(self, point_xy: Sequence[float] | np.ndarray, layer: MapLayer) -> tuple[str | None, float | None]:
+    def nearest(
+        self, point_xy: Sequence[float] | np.ndarray, layer: MapLayer
+    ) -> tuple[str | None, float | None]:
         """``(id, distance_m)`` of the nearest object (nuplan ``get_distance_to_nearest_map_object``).
 
         Distance is 0 inside a polygon; ``(None, None)`` if the layer is empty.
@@ -528,7 +552,9 @@ class NuPlanMap:
         distances = np.full(points.shape[0], np.nan)
         if points.size == 0 or geometry_set.ids.size == 0:
             return ids, distances
-        (source, target), dist = geometry_set.tree.query_nearest(points, return_distance=True, all_matches=True)
+        (source, target), dist = geometry_set.tree.query_nearest(
+            points, return_distance=True, all_matches=True
+        )
         order = np.lexsort((target, source))
         first_source, first = np.unique(source[order], return_index=True)
         ids[first_source] = geometry_set.ids[target[order][first]]
@@ -585,7 +611,9 @@ class NuPlanMap:
             "by_exit": _groups(exit_lane),
             "by_entry": _groups(entry_lane),
             "by_parent": _groups(parent),
-            "polygon_position": {k: i for i, k in reversed(list(enumerate(polygon_ids.tolist()))) if k is not None},
+            "polygon_position": {
+                k: i for i, k in reversed(list(enumerate(polygon_ids.tolist()))) if k is not None
+            },
             "polygon_left": polygons.ids("left_boundary_fid"),
             "polygon_right": polygons.ids("right_boundary_fid"),
         }
@@ -611,7 +639,8 @@ class NuPlanMap:
         present = [c for c in ("lane_fid", "lane_connector_fid") if c in raw.columns.columns]
         if not present:
             raise MapFormatError(
-                f"{self._path}: layer '{gp.LAYER_BASELINE_PATHS}' has neither column 'lane_fid' nor 'lane_connector_fid'"
+                f"{self._path}: layer '{gp.LAYER_BASELINE_PATHS}' has neither column 'lane_fid' "
+                "nor 'lane_connector_fid'"
             )
         rows: dict[str, dict[str, int]] = {"lane_fid": {}, "lane_connector_fid": {}}
         for column in present:
@@ -628,7 +657,8 @@ class NuPlanMap:
         row = self._baseline_rows[owner_column].get(owner_id)
         if row is None:
             raise MapFormatError(
-                f"{self._path}: layer '{gp.LAYER_BASELINE_PATHS}' has no row with column '{owner_column}' = {owner_id}"
+                f"{self._path}: layer '{gp.LAYER_BASELINE_PATHS}' has no row with column "
+                f"'{owner_column}' = {owner_id}"
             )
         raw = self._layer(gp.LAYER_BASELINE_PATHS)
         return raw.fids[row], self._discrete(raw, row)
@@ -645,7 +675,9 @@ class NuPlanMap:
         line = raw.geometry[row]
         coords = shapely.get_coordinates(line) if line is not None else np.empty((0, 2))
         if coords.shape[0] < 2:
-            raise MapFormatError(f"{self._path}: layer '{raw.name}' fid {raw.fids[row]} has fewer than 2 vertices")
+            raise MapFormatError(
+                f"{self._path}: layer '{raw.name}' fid {raw.fids[row]} has fewer than 2 vertices"
+            )
         return _frozen(discrete_path(coords))
 
     @staticmethod
@@ -726,7 +758,7 @@ class NuPlanMap:
         return cache[connector_id]
 
     def _connector_stop_lines(self, listed: tuple[str, ...], baseline: np.ndarray) -> tuple[str, ...]:
-        """lane_connector.py ``stop_lines``: listed polygons hit by the baseline, else the nearest to its start."""
+        """nuplan ``stop_lines``: listed polygons the baseline hits, else the one nearest its start."""
         if not listed:
             return ()
         stops = self._vector(MapLayer.STOP_LINE)
@@ -798,7 +830,9 @@ class NuPlanMap:
             row = self._position(geometry_set, MapLayer.STOP_LINE, stop_line_id)
             kind = self._layer(gp.LAYER_STOP_POLYGONS).floats("stop_polygon_type_fid")[row]
             cache[stop_line_id] = StopLine(
-                id=stop_line_id, polygon=geometry_set.geometry[row], stop_type=int(kind) if np.isfinite(kind) else None
+                id=stop_line_id,
+                polygon=geometry_set.geometry[row],
+                stop_type=int(kind) if np.isfinite(kind) else None,
             )
         return cache[stop_line_id]
 
@@ -816,7 +850,9 @@ class NuPlanMap:
             return getters[layer](object_id)
         cache = self._objects[layer]
         if object_id not in cache:
-            cache[object_id] = PolygonObject(id=str(object_id), layer=layer, polygon=self.polygon(layer, object_id))
+            cache[object_id] = PolygonObject(
+                id=str(object_id), layer=layer, polygon=self.polygon(layer, object_id)
+            )
         return cache[object_id]
 
     # --- routes ---------------------------------------------------------------------------------
@@ -834,7 +870,10 @@ class NuPlanMap:
             elif roadblock_id in self._roadblock_connectors["position"]:
                 lane_ids.extend(self.roadblock_connector(roadblock_id).interior_ids)
             else:
-                raise KeyError(f"route id '{roadblock_id}' is neither a ROADBLOCK nor a ROADBLOCK_CONNECTOR in {self._path}")
+                raise KeyError(
+                    f"route id '{roadblock_id}' is neither a ROADBLOCK nor a ROADBLOCK_CONNECTOR "
+                    f"in {self._path}"
+                )
         return lane_ids
 
     def centerline(self, lane_ids: Iterable[str]) -> np.ndarray:

@@ -23,10 +23,14 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 import shapely
+
+if TYPE_CHECKING:
+    from pyproj import Transformer
 
 NUPLAN_MAP_VERSION = "nuplan-maps-v1.0"
 """The map version NAVSIM and nuPlan use; the index file is ``<maps_root>/<map_version>.json``."""
@@ -137,36 +141,82 @@ NUPLAN_READ_COLUMNS: dict[str, tuple[str, ...]] = {
 # stores ``lane_fid`` / ``lane_connector_fid`` as REAL because one of the two is NULL in every row.
 NUPLAN_LAYER_SCHEMA: dict[str, tuple[tuple[str, str], ...]] = {
     LAYER_LANES: (
-        ("lane_fid", "int"), ("lane_group_fid", "int"), ("lane_index", "int"), ("creator_id", "str"),
-        ("name", "str"), ("road_type_fid", "int"), ("lane_type_fid", "int"), ("width", "float"),
-        ("left_offset", "float"), ("right_offset", "float"), ("min_speed", "float"), ("max_speed", "float"),
-        ("stops", "int"), ("left_boundary_fid", "int"), ("right_boundary_fid", "int"),
-        ("speed_limit_mps", "float"), ("left_has_reflectors", "int"), ("right_has_reflectors", "int"),
-        ("from_edge_fid", "str"), ("to_edge_fid", "str"),
+        ("lane_fid", "int"),
+        ("lane_group_fid", "int"),
+        ("lane_index", "int"),
+        ("creator_id", "str"),
+        ("name", "str"),
+        ("road_type_fid", "int"),
+        ("lane_type_fid", "int"),
+        ("width", "float"),
+        ("left_offset", "float"),
+        ("right_offset", "float"),
+        ("min_speed", "float"),
+        ("max_speed", "float"),
+        ("stops", "int"),
+        ("left_boundary_fid", "int"),
+        ("right_boundary_fid", "int"),
+        ("speed_limit_mps", "float"),
+        ("left_has_reflectors", "int"),
+        ("right_has_reflectors", "int"),
+        ("from_edge_fid", "str"),
+        ("to_edge_fid", "str"),
     ),
-    LAYER_LANE_GROUPS: (("creator_id", "str"), ("name", "str"), ("from_edge_fid", "str"), ("to_edge_fid", "str")),
+    LAYER_LANE_GROUPS: (
+        ("creator_id", "str"),
+        ("name", "str"),
+        ("from_edge_fid", "str"),
+        ("to_edge_fid", "str"),
+    ),
     LAYER_LANE_CONNECTORS: (
-        ("exit_lane_group_fid", "int"), ("exit_lane_fid", "int"), ("entry_lane_group_fid", "int"),
-        ("entry_lane_fid", "int"), ("lane_group_connector_fid", "int"), ("intersection_fid", "int"),
-        ("turn_type_fid", "int"), ("bulb_fids", "str"), ("traffic_light_stop_line_fids", "str"),
-        ("overlap", "int"), ("creator_id", "str"), ("reflector_side_fid", "str"),
-        ("left_has_reflectors", "int"), ("right_has_reflectors", "int"), ("speed_limit_mps", "float"),
+        ("exit_lane_group_fid", "int"),
+        ("exit_lane_fid", "int"),
+        ("entry_lane_group_fid", "int"),
+        ("entry_lane_fid", "int"),
+        ("lane_group_connector_fid", "int"),
+        ("intersection_fid", "int"),
+        ("turn_type_fid", "int"),
+        ("bulb_fids", "str"),
+        ("traffic_light_stop_line_fids", "str"),
+        ("overlap", "int"),
+        ("creator_id", "str"),
+        ("reflector_side_fid", "str"),
+        ("left_has_reflectors", "int"),
+        ("right_has_reflectors", "int"),
+        ("speed_limit_mps", "float"),
     ),
     LAYER_LANE_CONNECTOR_POLYGONS: (
-        ("lane_connector_fid", "int"), ("left_boundary_fid", "int"), ("right_boundary_fid", "int"),
+        ("lane_connector_fid", "int"),
+        ("left_boundary_fid", "int"),
+        ("right_boundary_fid", "int"),
     ),
     LAYER_LANE_GROUP_CONNECTORS: (
-        ("from_lane_group_fid", "int"), ("to_lane_group_fid", "int"), ("intersection_fid", "int"),
-        ("creator_id", "str"), ("from_edge_fid", "str"), ("to_edge_fid", "str"),
-        ("left_boundary_fid", "str"), ("right_boundary_fid", "str"),
+        ("from_lane_group_fid", "int"),
+        ("to_lane_group_fid", "int"),
+        ("intersection_fid", "int"),
+        ("creator_id", "str"),
+        ("from_edge_fid", "str"),
+        ("to_edge_fid", "str"),
+        ("left_boundary_fid", "str"),
+        ("right_boundary_fid", "str"),
     ),
     LAYER_BASELINE_PATHS: (
-        ("path_type_fid", "int"), ("creator_id", "str"), ("lane_fid", "float"), ("lane_connector_fid", "float"),
+        ("path_type_fid", "int"),
+        ("creator_id", "str"),
+        ("lane_fid", "float"),
+        ("lane_connector_fid", "float"),
     ),
     LAYER_BOUNDARIES: (("boundary_type_fid", "int"), ("creator_id", "str")),
-    LAYER_INTERSECTIONS: (("intersection_type_fid", "int"), ("is_traffic_light", "int"), ("creator_id", "str")),
+    LAYER_INTERSECTIONS: (
+        ("intersection_type_fid", "int"),
+        ("is_traffic_light", "int"),
+        ("creator_id", "str"),
+    ),
     LAYER_CROSSWALKS: (
-        ("intersection_fids", "str"), ("lane_fids", "str"), ("is_marked", "int"), ("creator_id", "str"),
+        ("intersection_fids", "str"),
+        ("lane_fids", "str"),
+        ("is_marked", "int"),
+        ("creator_id", "str"),
     ),
     LAYER_CARPARK_AREAS: (("heading", "float"), ("creator_id", "str")),
     LAYER_WALKWAYS: (("creator_id", "str"),),
@@ -232,7 +282,9 @@ class GpkgLayer:
     def floats(self, column: str) -> np.ndarray:
         """``(N,)`` float64: the column as numbers, NaN where NULL or not numeric."""
         self.require(column)
-        return pd.to_numeric(self.columns[column], errors="coerce").to_numpy(dtype=np.float64, na_value=np.nan)
+        return pd.to_numeric(self.columns[column], errors="coerce").to_numpy(
+            dtype=np.float64, na_value=np.nan
+        )
 
     def texts(self, column: str) -> np.ndarray:
         """``(N,)`` object array of str: the column as text, ``""`` where NULL."""
@@ -273,7 +325,7 @@ def normalize_ids(values: pd.Series | np.ndarray | Sequence[object]) -> np.ndarr
 
 
 @lru_cache(maxsize=16)
-def _transformer(source_crs: str, target_crs: str):  # -> pyproj.Transformer
+def _transformer(source_crs: str, target_crs: str) -> Transformer:
     from pyproj import Transformer
 
     return Transformer.from_crs(source_crs, target_crs, always_xy=True)
@@ -325,7 +377,8 @@ def projected_crs(path: str | os.PathLike[str]) -> str:
     meta = read_meta(path)
     if META_PROJECTED_CRS not in meta or not meta[META_PROJECTED_CRS]:
         raise MapFormatError(
-            f"{path}: layer '{LAYER_META}' has no row with column '{META_KEY_COLUMN}' = '{META_PROJECTED_CRS}'"
+            f"{path}: layer '{LAYER_META}' has no row with column '{META_KEY_COLUMN}' "
+            f"= '{META_PROJECTED_CRS}'"
         )
     return meta[META_PROJECTED_CRS]
 
@@ -348,7 +401,9 @@ def _read_raw(path: Path, layer: str) -> GpkgLayer:
         geometry = np.empty(0, dtype=object)
     else:
         geometry = np.asarray(shapely.from_wkb(np.asarray(wkb, dtype=object)), dtype=object)
-    return GpkgLayer(path=path, name=layer, fids=fid_text, geometry=geometry, columns=columns, crs=meta["crs"])
+    return GpkgLayer(
+        path=path, name=layer, fids=fid_text, geometry=geometry, columns=columns, crs=meta["crs"]
+    )
 
 
 def read_layer(
@@ -365,12 +420,19 @@ def read_layer(
         layer: layer name, e.g. :data:`LAYER_LANES`.
         target_crs: CRS of the returned geometry; ``None`` = the ``meta`` table's
             ``projectedCoordSystem`` (UTM metres), as nuplan-devkit.
-        required_columns: columns that must exist, else :class:`MapFormatError` naming them.
+        required_columns: columns that must exist, else :class:`MapFormatError` naming them
+            (an empty layer gets them as empty columns).
     Returns:
         The layer with ``geometry`` in ``target_crs``; extra columns are kept untouched.
     """
     path = Path(path)
     raw = _read_raw(path, layer)
+    if len(raw) == 0:
+        # Nothing is read from an empty layer, so absent columns are no error (the empty
+        # ``lane_connectors`` of the real maps' placeholder locations has no columns at all).
+        for name in required_columns:
+            if name not in raw.columns.columns:
+                raw.columns[name] = np.empty(0, dtype=object)
     raw.require(*required_columns)
     if raw.geometry.size == 0 and raw.crs is None:
         return raw
@@ -407,7 +469,9 @@ def _field_arrays(
             if array.dtype == object and n:
                 array, mask = _infer_object_column(array)
         if array.shape != (n,):
-            raise ValueError(f"{path}: layer '{layer}' column '{name}' has shape {array.shape}, expected ({n},)")
+            raise ValueError(
+                f"{path}: layer '{layer}' column '{name}' has shape {array.shape}, expected ({n},)"
+            )
         names.append(name)
         data.append(array)
         masks.append(mask if mask is not None and mask.any() else None)
@@ -531,7 +595,9 @@ def write_empty_map(
     version = location_version or NUPLAN_LOCATION_VERSIONS.get(location)
     projected = projected or NUPLAN_LOCATION_CRS.get(location)
     if version is None or projected is None:
-        raise ValueError(f"location '{location}' is not a nuPlan location: give location_version and projected")
+        raise ValueError(
+            f"location '{location}' is not a nuPlan location: give location_version and projected"
+        )
     path = map_gpkg_path(maps_root, location, version)
     if path.exists():
         path.unlink()

@@ -1,0 +1,96 @@
+"""NC: no at-fault collisions (NAVSIM ``PDMScorer._calculate_no_at_fault_collision``).
+
+NAVSIM walks t = 0..40, intersects the ego polygon with the occupancy map at t and classifies each
+hit; a not-at-fault hit puts the track into the proposal's ignore set for all later steps, an at-fault
+hit does not. Per (proposal, track) only the *first* hit can matter: if it is not at fault the track
+is ignored afterwards; if it is at fault the proposal already takes that track's penalty (constant
+per track) and later hits cannot lower NC further (and cannot raise it). So: compute every hit at
+once, keep the first per (proposal, track), classify those; NC = min over at-fault first hits of the
+penalty (0 for vehicles, pedestrians, bicycles; 0.5 for static objects), else 1.
+
+Classification (``pdm_scorer_utils.get_collision_type``), in order: ego speed <= 0.05 m/s -> stopped
+ego (not at fault); track stopped (static type, or first-sighting speed <= 0.05 m/s) -> at fault;
+track centroid behind (relative angle from the rear axle > 150 deg) -> rear (not at fault);
+front-bumper segment FL-FR intersects the track -> front (at fault); else lateral, at fault only
+when the ego is in multiple lanes or off the drivable area at that step.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+import numpy as np
+import shapely
+
+from navsafe.pdms.box_hits import box_track_hits, first_per_pair, relative_angle
+from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
+from navsafe.pdms.observation import Observation
+from navsafe.pdms.states import BoxPoint, EgoArea, State
+
+
+class CollisionType(IntEnum):
+    """nuplan ``CollisionType`` values."""
+
+    STOPPED_EGO_COLLISION = 0
+    STOPPED_TRACK_COLLISION = 1
+    ACTIVE_FRONT_COLLISION = 2
+    ACTIVE_LATERAL_COLLISION = 3
+    ACTIVE_REAR_COLLISION = 4
+
+
+def classify_collisions(states: np.ndarray, coords: np.ndarray, observation: Observation,
+                        n: np.ndarray, t: np.ndarray, j: np.ndarray,
+                        config: PDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
+    """``(H,)`` :class:`CollisionType` of the hits ``(n, t, j)``."""
+    s = states[n, t]
+    speed = np.hypot(s[:, State.VELOCITY_X], s[:, State.VELOCITY_Y])
+    ego_stopped = speed <= config.collision_ego_stopped_speed_threshold_mps
+    track_stopped = observation.is_stopped(config)[j]
+    angle = relative_angle(s[:, State.X], s[:, State.Y], s[:, State.HEADING], observation.centroids[t, j])
+    behind = angle > np.deg2rad(config.behind_angle_tolerance_deg)
+    bumper = shapely.linestrings(coords[n, t][:, [BoxPoint.FRONT_LEFT, BoxPoint.FRONT_RIGHT]])
+    front = shapely.intersects(bumper, observation.polygons[t, j])
+    kind = np.full(len(n), CollisionType.ACTIVE_LATERAL_COLLISION, dtype=np.int64)
+    kind[front] = CollisionType.ACTIVE_FRONT_COLLISION
+    kind[behind] = CollisionType.ACTIVE_REAR_COLLISION
+    kind[track_stopped] = CollisionType.STOPPED_TRACK_COLLISION
+    kind[ego_stopped] = CollisionType.STOPPED_EGO_COLLISION
+    return kind
+
+
+def no_at_fault_collisions(
+    states: np.ndarray,
+    coords: np.ndarray,
+    rings: np.ndarray,
+    areas: np.ndarray,
+    observation: Observation,
+    config: PDMSConfig = DEFAULT_CONFIG,
+) -> tuple[np.ndarray, np.ndarray]:
+    """NC per proposal.
+
+    Args:
+        states: ``(N, T, len(State))`` simulated states; coords ``(N, T, 5, 2)`` footprint points;
+            rings ``(N, T, 5, 2)`` closed footprint rings; areas ``(N, T, len(EgoArea))``.
+    Returns:
+        ``nc (N,)`` in {0, 0.5, 1} and ``collision_time_idx (N,)`` (first at-fault step, inf if none).
+    """
+    n_prop, n_steps = states.shape[:2]
+    nc = np.ones(n_prop, dtype=np.float64)
+    first_time = np.full(n_prop, np.inf)
+    n, t, j = box_track_hits(rings, np.arange(n_steps), observation)
+    first = first_per_pair(n, j)
+    if len(first) == 0:
+        return nc, first_time
+    n, t, j = n[first], t[first], j[first]
+    kind = classify_collisions(states, coords, observation, n, t, j, config)
+    off_lane = areas[n, t, EgoArea.MULTIPLE_LANES] | areas[n, t, EgoArea.NON_DRIVABLE_AREA]
+    at_fault = (
+        (kind == CollisionType.STOPPED_TRACK_COLLISION)
+        | (kind == CollisionType.ACTIVE_FRONT_COLLISION)
+        | ((kind == CollisionType.ACTIVE_LATERAL_COLLISION) & off_lane)
+    )
+    penalty = np.where(observation.is_agent(config)[j], config.at_fault_agent_penalty,
+                       config.at_fault_static_penalty)
+    np.minimum.at(nc, n[at_fault], penalty[at_fault])
+    np.minimum.at(first_time, n[at_fault], t[at_fault].astype(np.float64))
+    return nc, first_time

@@ -1,0 +1,79 @@
+"""C: comfort (NAVSIM ``scoring/pdm_comfort_metrics.py``), six checks on the 41 simulated states.
+
+All filters are ``scipy.signal.savgol_filter`` (mode 'interp') with NAVSIM's arguments, values rounded
+to 8 decimals, bounds strict, every step:
+
+1. longitudinal acceleration ``ax``: window 41, poly 2, in (-4.05, 2.40);
+2. lateral acceleration ``ay``: window 41, poly 2, ``|.| < 4.89``;
+3. jerk magnitude: ``hypot(ax, ay)`` pre-smoothed with window **8** (even: SciPy evaluates at the
+   half-sample position), rounded, then derivative window 41, poly 2, ``|.| < 8.37``;
+4. longitudinal jerk: ``ax`` the same way, ``|.| < 4.13``;
+5. yaw acceleration: phase-unwrapped heading, window **5** (NAVSIM does not pass its window down),
+   poly 3, second derivative, ``|.| < 1.93``;
+6. yaw rate: unwrapped heading, window 5, poly 2, first derivative, ``|.| < 0.95``.
+
+The derivative step is ``mean(diff(t))`` of ``t = arange(T) * 0.1``, as NAVSIM computes it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
+from navsafe.pdms.states import State
+
+
+def _phase_unwrap(headings: np.ndarray) -> np.ndarray:
+    two_pi = 2.0 * np.pi
+    adjustments = np.zeros_like(headings)
+    adjustments[..., 1:] = np.cumsum(np.round(np.diff(headings, axis=-1) / two_pi), axis=-1)
+    return headings - two_pi * adjustments
+
+
+def _within(values: np.ndarray, low: float, high: float) -> np.ndarray:
+    return np.all((values > low) & (values < high), axis=-1)
+
+
+def comfort_checks(states: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
+    """``(N, 6) bool``: lon accel, lat accel, jerk magnitude, lon jerk, yaw accel, yaw rate within bounds."""
+    n_time = states.shape[1]
+    dec = config.comfort_decimals
+    poly = config.comfort_poly_order
+    time_s = np.arange(0, n_time).astype(np.float64) * config.interval_s
+    dx = np.diff(time_s).mean()
+    ax = states[..., State.ACCELERATION_X]
+    ay = states[..., State.ACCELERATION_Y]
+
+    def accel(signal: np.ndarray, window: int) -> np.ndarray:
+        return np.round(savgol_filter(signal, polyorder=poly, window_length=min(window, n_time), axis=-1), dec)
+
+    def derivative(signal: np.ndarray, window: int, poly_order: int, deriv: int) -> np.ndarray:
+        window = min(window, n_time)
+        return savgol_filter(signal, polyorder=poly_order, window_length=window, deriv=deriv, delta=dx, axis=-1)
+
+    pre = config.comfort_accel_presmooth_window
+    lon_accel = accel(ax, n_time)
+    lat_accel = accel(ay, n_time)
+    jerk_mag = np.round(derivative(accel(np.hypot(ax, ay), pre), n_time, poly, 1), dec)
+    lon_jerk = np.round(derivative(accel(ax, pre), n_time, poly, 1), dec)
+    headings = _phase_unwrap(states[..., State.HEADING])
+    yaw_accel = np.round(derivative(headings, config.comfort_yaw_window, config.comfort_yaw_accel_poly_order, 2), dec)
+    yaw_rate = np.round(derivative(headings, config.comfort_yaw_window, poly, 1), dec)
+
+    return np.stack(
+        [
+            _within(lon_accel, config.min_lon_accel_mps2, config.max_lon_accel_mps2),
+            _within(lat_accel, -config.max_abs_lat_accel_mps2, config.max_abs_lat_accel_mps2),
+            _within(jerk_mag, -config.max_abs_mag_jerk_mps3, config.max_abs_mag_jerk_mps3),
+            _within(lon_jerk, -config.max_abs_lon_jerk_mps3, config.max_abs_lon_jerk_mps3),
+            _within(yaw_accel, -config.max_abs_yaw_accel_radps2, config.max_abs_yaw_accel_radps2),
+            _within(yaw_rate, -config.max_abs_yaw_rate_radps, config.max_abs_yaw_rate_radps),
+        ],
+        axis=-1,
+    )
+
+
+def comfort(states: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
+    """``(N,)`` 1.0 if all six comfort checks hold at all steps, else 0.0."""
+    return comfort_checks(states, config).all(axis=-1).astype(np.float64)

@@ -1,0 +1,122 @@
+"""Agent poses (ego frame, 2 Hz) -> the 41 global reference states the tracker follows.
+
+Reproduces ``navsim/evaluate/pdm_score.py`` (``transform_trajectory`` + ``get_trajectory_as_array``)
+and nuplan's ``InterpolatedTrajectory`` to the bit where cheap:
+
+* knot times ``arange(0, horizon, interval) + interval + t0`` truncated to int microseconds;
+* poses composed with the initial rear-axle pose as 3x3 SE(2) matrices, heading = ``atan2`` of the
+  product (nuplan ``relative_to_absolute_poses``);
+* the *true* initial ego state (with its velocity, acceleration and steering angle) is the t = 0 knot,
+  the agent knots carry zero velocity / acceleration / steering;
+* sample times ``arange(0, 4.0 + 0.1, 0.1) + t0`` truncated to int microseconds and clipped to the
+  trajectory's ``[start, end]``;
+* linear interpolation with scipy ``interp1d``'s formula (``slope * (t - t_lo) + y_lo``, left
+  bracket), heading ``np.unwrap``-ed over the knots and wrapped back with nuplan's ``principal_value``;
+* the output carries steering rate, yaw rate and yaw acceleration 0 (``EgoState.from_split_state``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from navsafe.geometry import wrap_angle
+from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
+from navsafe.pdms.states import State
+
+
+def knot_times_us(num_poses: int, interval_s: float, timestamp_us: int = 0) -> np.ndarray:
+    """``(K,)`` int64 knot times of the agent poses (nuplan ``_get_fixed_timesteps`` + ``int(t * 1e6)``)."""
+    horizon_s = num_poses * interval_s
+    times_s = np.arange(0.0, horizon_s, interval_s) + interval_s
+    times_s = times_s + timestamp_us * 1e-6
+    return np.array([int(t * 1e6) for t in times_s.tolist()], dtype=np.int64)
+
+
+def sample_times_us(start_us: int, end_us: int, config: PDMSConfig = DEFAULT_CONFIG,
+                    timestamp_us: int = 0) -> np.ndarray:
+    """``(num_poses + 1,)`` int64 sample times, truncated to int us and clipped to ``[start, end]``."""
+    times_s = np.arange(0.0, config.horizon_s + config.interval_s, config.interval_s)
+    times_s = times_s + timestamp_us * 1e-6
+    times_us = np.array([int(t * 1e6) for t in times_s.tolist()], dtype=np.int64)
+    return np.clip(times_us, start_us, end_us)
+
+
+def relative_to_absolute(poses_ego: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """``(..., 3)`` ego-frame poses -> global, as nuplan's matrix product (heading via ``atan2``)."""
+    p = np.asarray(poses_ego, dtype=np.float64)
+    c0, s0 = np.cos(origin[2]), np.sin(origin[2])
+    c, s = np.cos(p[..., 2]), np.sin(p[..., 2])
+    x = c0 * p[..., 0] + (-s0) * p[..., 1] + origin[0]
+    y = s0 * p[..., 0] + c0 * p[..., 1] + origin[1]
+    heading = np.arctan2(s0 * c + c0 * s, c0 * c + (-s0) * s)
+    return np.stack([x, y, heading], axis=-1)
+
+
+def _interp1d_linear(x_knots: np.ndarray, y_knots: np.ndarray, x_new: np.ndarray) -> np.ndarray:
+    """scipy ``interp1d(kind='linear')`` along axis 1 of ``y_knots (N, K, D)`` at ``x_new (S,)``."""
+    idx = np.searchsorted(x_knots, x_new).clip(1, len(x_knots) - 1)
+    lo, hi = idx - 1, idx
+    x_lo, x_hi = x_knots[lo], x_knots[hi]
+    y_lo, y_hi = y_knots[:, lo], y_knots[:, hi]
+    slope = (y_hi - y_lo) / (x_hi - x_lo)[None, :, None]
+    return slope * (x_new - x_lo)[None, :, None] + y_lo
+
+
+def interpolate_trajectories(
+    poses_ego: np.ndarray,
+    initial_state: np.ndarray,
+    interval_s: float = 0.5,
+    timestamp_us: int = 0,
+    config: PDMSConfig = DEFAULT_CONFIG,
+) -> np.ndarray:
+    """Reference states the tracker follows.
+
+    Args:
+        poses_ego: ``(N, K, 3)`` (or ``(K, 3)``) rear-axle poses (x, y, heading) in the ego frame at
+            ``t = interval_s, 2 interval_s, ..., K interval_s``.
+        initial_state: ``(len(State),)`` initial ego state, global frame, rear axle.
+        interval_s: spacing of the poses (NAVSIM: 0.5 s).
+        timestamp_us: time of the initial state (enters the int-us truncation).
+    Returns:
+        ``(N, num_poses + 1, len(State)) float64``, global frame, rear axle.
+    """
+    poses = np.asarray(poses_ego, dtype=np.float64)
+    if poses.ndim == 2:
+        poses = poses[None]
+    if poses.ndim != 3 or poses.shape[-1] != 3 or poses.shape[1] < 1:
+        raise ValueError(f"poses_ego must have shape (N, K, 3), got {np.shape(poses_ego)}")
+    init = np.asarray(initial_state, dtype=np.float64)
+    if init.shape != (len(State),):
+        raise ValueError(f"initial_state must have shape ({len(State)},), got {init.shape}")
+    n, k, _ = poses.shape
+
+    knots_us = knot_times_us(k, interval_s, timestamp_us)
+    k_used = min(k, len(knots_us))  # NAVSIM zips poses with time steps
+    poses, knots_us = poses[:, :k_used], knots_us[:k_used]
+    t_knots = np.concatenate([[timestamp_us], knots_us]).astype(np.float64)
+
+    absolute = relative_to_absolute(poses, init[:3])
+    # linear split state: x, y, vx, vy, ax, ay, steering (time is interpolated by nuplan too, unused)
+    linear = np.zeros((n, k_used + 1, 7), dtype=np.float64)
+    linear[:, 0] = init[[State.X, State.Y, State.VELOCITY_X, State.VELOCITY_Y, State.ACCELERATION_X,
+                         State.ACCELERATION_Y, State.STEERING_ANGLE]]
+    linear[:, 1:, 0:2] = absolute[..., :2]
+    angular = np.empty((n, k_used + 1, 1), dtype=np.float64)
+    angular[:, 0, 0] = init[State.HEADING]
+    angular[:, 1:, 0] = absolute[..., 2]
+    angular = np.unwrap(angular, axis=1)
+
+    t_new = sample_times_us(int(t_knots[0]), int(t_knots[-1]), config, timestamp_us).astype(np.float64)
+    lin = _interp1d_linear(t_knots, linear, t_new)
+    ang = _interp1d_linear(t_knots, angular, t_new)
+
+    out = np.zeros((n, len(t_new), len(State)), dtype=np.float64)
+    out[..., State.X] = lin[..., 0]
+    out[..., State.Y] = lin[..., 1]
+    out[..., State.HEADING] = wrap_angle(ang[..., 0])
+    out[..., State.VELOCITY_X] = lin[..., 2]
+    out[..., State.VELOCITY_Y] = lin[..., 3]
+    out[..., State.ACCELERATION_X] = lin[..., 4]
+    out[..., State.ACCELERATION_Y] = lin[..., 5]
+    out[..., State.STEERING_ANGLE] = lin[..., 6]
+    return out

@@ -1,0 +1,181 @@
+"""The map side of the scoring inputs: NAVSIM's ``PDMDrivableMap``, route lane ids and centerline.
+
+Polygons are stored in NAVSIM's order (``PDMDrivableMap.from_simulation``): ROADBLOCK polygons, then
+the interior lanes of every roadblock (LANE) and the interior lane connectors of every roadblock
+connector (LANE_CONNECTOR; the connector polygon itself is not stored), then INTERSECTION and
+CARPARK_AREA polygons. Only objects whose polygon intersects the axis-aligned square of half-size
+``map_radius_m`` around the ego centre at t = 0 are kept (nuplan ``get_proximal_map_objects``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import shapely
+
+from navsafe.pdms.states import MapLayer
+
+#: Layers whose polygons are drivable area for NON_DRIVABLE_AREA (pdm_scorer._calculate_ego_area).
+DRIVABLE_LAYERS = (MapLayer.ROADBLOCK, MapLayer.INTERSECTION, MapLayer.DRIVABLE_AREA, MapLayer.CARPARK_AREA)
+#: Layers of lane polygons for MULTIPLE_LANES and ONCOMING_TRAFFIC.
+LANE_LAYERS = (MapLayer.LANE, MapLayer.LANE_CONNECTOR)
+
+
+def _object_array(items: Sequence[object]) -> np.ndarray:
+    out = np.empty(len(items), dtype=object)
+    out[:] = list(items)
+    return out
+
+
+def _as_polygon(ring_or_polygon, what: str) -> shapely.Polygon:
+    if isinstance(ring_or_polygon, shapely.Polygon):
+        return ring_or_polygon
+    ring = np.asarray(ring_or_polygon, dtype=np.float64)
+    if ring.ndim != 2 or ring.shape[1] != 2 or len(ring) < 3:
+        raise ValueError(f"{what}: a polygon needs an (V >= 3, 2) coordinate array, got shape {ring.shape}")
+    return shapely.Polygon(ring)
+
+
+@dataclass(frozen=True, eq=False)
+class MapContext:
+    """Drivable-map polygons with ids and types, on-route lane ids and the route centerline.
+
+    Attributes:
+        polygon_ids: ``(P,)`` map-object ids, NAVSIM order.
+        polygon_types: ``(P,)`` :class:`MapLayer` of each polygon.
+        polygons: ``(P,)`` object array of shapely polygons, global frame.
+        route_lane_ids: ids of on-route lanes and lane connectors.
+        centerline: ``(M, 3)`` route centerline (x, y, heading), global frame; progress is measured
+            along its (x, y) polyline.
+    """
+
+    polygon_ids: tuple[str, ...]
+    polygon_types: tuple[MapLayer, ...]
+    polygons: np.ndarray
+    route_lane_ids: frozenset[str]
+    centerline: np.ndarray
+
+    def __post_init__(self) -> None:
+        polys = self.polygons if isinstance(self.polygons, np.ndarray) else _object_array(list(self.polygons))
+        object.__setattr__(self, "polygons", polys)
+        object.__setattr__(self, "polygon_ids", tuple(str(i) for i in self.polygon_ids))
+        object.__setattr__(self, "polygon_types", tuple(MapLayer(t) for t in self.polygon_types))
+        object.__setattr__(self, "route_lane_ids", frozenset(str(i) for i in self.route_lane_ids))
+        if not (len(self.polygon_ids) == len(self.polygon_types) == len(polys)):
+            raise ValueError(
+                f"polygon_ids / polygon_types / polygons have unequal lengths "
+                f"({len(self.polygon_ids)}/{len(self.polygon_types)}/{len(polys)})"
+            )
+        if polys.ndim != 1 or not all(isinstance(p, shapely.Polygon) for p in polys):
+            raise ValueError("polygons: expected a 1-D sequence of shapely Polygons")
+        line = np.asarray(self.centerline, dtype=np.float64)
+        if line.ndim != 2 or line.shape[1] not in (2, 3) or len(line) < 2:
+            raise ValueError(f"centerline: expected an (M >= 2, 3) array, got shape {line.shape}")
+        object.__setattr__(self, "centerline", line)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_layers(
+        cls,
+        roadblocks: Sequence[tuple[str, object, Sequence[tuple[str, object]]]] = (),
+        roadblock_connectors: Sequence[tuple[str, object, Sequence[tuple[str, object]]]] = (),
+        intersections: Sequence[tuple[str, object]] = (),
+        carparks: Sequence[tuple[str, object]] = (),
+        route_lane_ids: Iterable[str] = (),
+        centerline: np.ndarray | None = None,
+        patch_center_xy: Sequence[float] | None = None,
+        map_radius_m: float = 100.0,
+    ) -> MapContext:
+        """Assemble the drivable map in NAVSIM's order.
+
+        ``roadblocks`` / ``roadblock_connectors``: ``(id, polygon, [(lane_id, lane_polygon), ...])``;
+        ``intersections`` / ``carparks``: ``(id, polygon)``. Polygons are shapely polygons or ``(V, 2)``
+        rings. With ``patch_center_xy`` (the ego centre at t = 0), objects whose polygon does not
+        intersect the square of half-size ``map_radius_m`` around it are dropped, as NAVSIM does.
+        """
+        patch = None
+        if patch_center_xy is not None:
+            cx, cy = float(patch_center_xy[0]), float(patch_center_xy[1])
+            patch = shapely.box(cx - map_radius_m, cy - map_radius_m, cx + map_radius_m, cy + map_radius_m)
+
+        def keep(poly: shapely.Polygon) -> bool:
+            return patch is None or bool(poly.intersects(patch))
+
+        ids: list[str] = []
+        types: list[MapLayer] = []
+        polys: list[shapely.Polygon] = []
+        kept_blocks = []
+        for rid, rpoly, lanes in roadblocks:
+            rp = _as_polygon(rpoly, f"roadblock {rid}")
+            if keep(rp):
+                kept_blocks.append((MapLayer.LANE, lanes))
+                ids.append(str(rid))
+                types.append(MapLayer.ROADBLOCK)
+                polys.append(rp)
+        for cid, cpoly, connectors in roadblock_connectors:
+            if keep(_as_polygon(cpoly, f"roadblock connector {cid}")):
+                kept_blocks.append((MapLayer.LANE_CONNECTOR, connectors))
+        for layer, lanes in kept_blocks:
+            for lid, lpoly in lanes:
+                ids.append(str(lid))
+                types.append(layer)
+                polys.append(_as_polygon(lpoly, f"lane {lid}"))
+        for layer, objects in ((MapLayer.INTERSECTION, intersections), (MapLayer.CARPARK_AREA, carparks)):
+            for oid, opoly in objects:
+                op = _as_polygon(opoly, f"{layer.name.lower()} {oid}")
+                if keep(op):
+                    ids.append(str(oid))
+                    types.append(layer)
+                    polys.append(op)
+        if centerline is None:
+            raise ValueError("centerline: required")
+        return cls(tuple(ids), tuple(types), _object_array(polys),
+                   frozenset(route_lane_ids), np.asarray(centerline, dtype=np.float64))
+
+    # ------------------------------------------------------------------ derived, cached
+    def indices_of(self, layers: Iterable[MapLayer]) -> np.ndarray:
+        """Indices of the polygons of the given layers (``get_indices_of_map_type``)."""
+        wanted = set(layers)
+        return np.array([i for i, t in enumerate(self.polygon_types) if t in wanted], dtype=np.intp)
+
+    @cached_property
+    def drivable_indices(self) -> np.ndarray:
+        return self.indices_of(DRIVABLE_LAYERS)
+
+    @cached_property
+    def lane_indices(self) -> np.ndarray:
+        return self.indices_of(LANE_LAYERS)
+
+    @cached_property
+    def on_route_lane_indices(self) -> np.ndarray:
+        return np.array([i for i in self.lane_indices if self.polygon_ids[i] in self.route_lane_ids], dtype=np.intp)
+
+    @cached_property
+    def intersection_indices(self) -> np.ndarray:
+        return self.indices_of([MapLayer.INTERSECTION])
+
+    @cached_property
+    def prepared_polygons(self) -> np.ndarray:
+        """The polygons, GEOS-prepared (point-in-polygon runs on these)."""
+        polys = _object_array([shapely.Polygon(p) for p in self.polygons])
+        shapely.prepare(polys)
+        return polys
+
+    @cached_property
+    def centerline_linestring(self) -> shapely.LineString:
+        """NAVSIM's ``PDMPath.linestring`` (x, y of the discrete path)."""
+        return shapely.linestrings(self.centerline[:, :2])
+
+    def contains_xy(self, polygon_index: int, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """``shapely.vectorized.contains`` semantics: strict interior, boundary points are outside."""
+        return shapely.contains_xy(self.prepared_polygons[polygon_index], x, y)
+
+    def in_layer(self, x: np.ndarray, y: np.ndarray, layers: Iterable[MapLayer]) -> np.ndarray:
+        """Point strictly inside any polygon of the layers (``PDMDrivableMap.is_in_layer``, 'within')."""
+        out = np.zeros(np.shape(x), dtype=bool)
+        for i in self.indices_of(layers):
+            out |= self.contains_xy(int(i), x, y)
+        return out

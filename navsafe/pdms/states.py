@@ -1,0 +1,69 @@
+"""Index enums for PDMS arrays (NAVSIM's ``utils/pdm_enums.py``, same values)."""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+
+class State(IntEnum):
+    """Last axis of a state array ``(N, T, len(State))``: rear axle, global frame, body-frame rates."""
+
+    X = 0
+    Y = 1
+    HEADING = 2
+    VELOCITY_X = 3
+    VELOCITY_Y = 4
+    ACCELERATION_X = 5
+    ACCELERATION_Y = 6
+    STEERING_ANGLE = 7
+    STEERING_RATE = 8
+    ANGULAR_VELOCITY = 9
+    ANGULAR_ACCELERATION = 10
+
+
+STATE_COLUMNS: tuple[str, ...] = (
+    "x", "y", "heading", "vx", "vy", "ax", "ay", "steering_angle", "steering_rate", "yaw_rate", "yaw_accel",
+)
+
+
+class BoxPoint(IntEnum):
+    """Ego footprint points ``(N, T, len(BoxPoint), 2)``: NAVSIM's BBCoordsIndex."""
+
+    FRONT_LEFT = 0
+    REAR_LEFT = 1
+    REAR_RIGHT = 2
+    FRONT_RIGHT = 3
+    CENTER = 4
+
+
+class EgoArea(IntEnum):
+    """Last axis of the ego-area flags ``(N, T, len(EgoArea))``: NAVSIM's EgoAreaIndex."""
+
+    MULTIPLE_LANES = 0
+    NON_DRIVABLE_AREA = 1
+    ONCOMING_TRAFFIC = 2
+
+
+class MapLayer(IntEnum):
+    """Drivable-map polygon types (nuplan ``SemanticMapLayer`` values)."""
+
+    LANE = 0
+    INTERSECTION = 1
+    DRIVABLE_AREA = 5
+    LANE_CONNECTOR = 11
+    CARPARK_AREA = 15
+    ROADBLOCK = 17
+    ROADBLOCK_CONNECTOR = 18
+
+
+#: Result columns in NAVSIM v1.1's PDMResults order, then our raw progress.
+RESULT_COLUMNS: tuple[str, ...] = (
+    "no_at_fault_collisions",
+    "drivable_area_compliance",
+    "ego_progress",
+    "time_to_collision_within_bound",
+    "comfort",
+    "driving_direction_compliance",
+    "score",
+    "progress_raw_m",
+)

@@ -1,0 +1,79 @@
+"""TTC: time to collision within bound (NAVSIM ``PDMScorer._calculate_ttc``).
+
+For t = 0..40 and look-aheads k in {0, 3, 6, 9} steps, the ego polygon at t is shifted by
+``speed_t (cos, sin)(heading_t) k 0.1 s`` (not rotated) and intersected with the occupancy map at
+t + k. Hits while the ego is slower than 0.005 m/s are skipped. A hit is a violation when the track
+centroid (at t + k) is ahead of the rear axle (relative angle < 30 deg), or when the ego is in
+multiple lanes, off the drivable area or with its rear axle inside an intersection polygon and the
+track is not behind (angle <= 150 deg). A non-violating hit puts the track into the proposal's TTC
+ignore set (separate from NC's) for every later (t, k).
+
+As for NC, only the first valid hit per (proposal, track) in (t, k) order matters: if it violates,
+TTC = 0; if not, the track is ignored from then on. TTC = 0 iff some track's first hit violates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from navsafe.pdms.box_hits import box_track_hits, first_per_pair, relative_angle
+from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
+from navsafe.pdms.map_context import MapContext
+from navsafe.pdms.observation import Observation
+from navsafe.pdms.states import EgoArea, MapLayer, State
+
+
+def projected_rings(rings: np.ndarray, states: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
+    """``(N, T, K, 5, 2)`` rings shifted along the heading by ``speed * k * dt`` for each look-ahead k."""
+    speeds = np.hypot(states[..., State.VELOCITY_X], states[..., State.VELOCITY_Y])
+    heading = states[..., State.HEADING]
+    dxy = np.stack([np.cos(heading) * speeds, np.sin(heading) * speeds], axis=-1)  # (N, T, 2)
+    delta_t = np.array([float(k) * config.interval_s for k in config.ttc_future_steps])
+    return rings[:, :, None] + dxy[:, :, None, None, :] * delta_t[None, None, :, None, None]
+
+
+def time_to_collision(
+    states: np.ndarray,
+    rings: np.ndarray,
+    areas: np.ndarray,
+    observation: Observation,
+    map_context: MapContext,
+    config: PDMSConfig = DEFAULT_CONFIG,
+) -> tuple[np.ndarray, np.ndarray]:
+    """TTC per proposal.
+
+    Args:
+        states: ``(N, T, len(State))`` simulated states; rings ``(N, T, 5, 2)`` closed footprint rings;
+            areas ``(N, T, len(EgoArea))``.
+    Returns:
+        ``ttc (N,)`` in {0, 1} and ``ttc_time_idx (N,)`` (first violating step, inf if none).
+    """
+    n_prop, n_steps = states.shape[:2]
+    offsets = np.asarray(config.ttc_future_steps, dtype=np.intp)
+    k_len = len(offsets)
+    ttc = np.ones(n_prop, dtype=np.float64)
+    first_time = np.full(n_prop, np.inf)
+    if observation.num_tracks == 0:
+        return ttc, first_time
+    shifted = projected_rings(rings, states, config).reshape(n_prop, n_steps * k_len, 5, 2)
+    row_t = np.repeat(np.arange(n_steps), k_len)
+    row_k = np.tile(offsets, n_steps)
+    speeds = np.hypot(states[..., State.VELOCITY_X], states[..., State.VELOCITY_Y])
+    moving = np.repeat(speeds >= config.ttc_stopped_speed_threshold_mps, k_len, axis=1)  # skip if slower
+    n, r, j = box_track_hits(shifted, row_t + row_k, observation, valid=moving)
+    first = first_per_pair(n, j)
+    if len(first) == 0:
+        return ttc, first_time
+    n, r, j = n[first], r[first], j[first]
+    t = row_t[r]
+    s = states[n, t]
+    angle = relative_angle(s[:, State.X], s[:, State.Y], s[:, State.HEADING],
+                           observation.centroids[t + row_k[r], j])
+    ahead = angle < np.deg2rad(config.ahead_angle_tolerance_deg)
+    behind = angle > np.deg2rad(config.behind_angle_tolerance_deg)
+    in_intersection = map_context.in_layer(s[:, State.X], s[:, State.Y], [MapLayer.INTERSECTION])
+    risky_area = areas[n, t, EgoArea.MULTIPLE_LANES] | areas[n, t, EgoArea.NON_DRIVABLE_AREA] | in_intersection
+    violation = ahead | (risky_area & ~behind)
+    ttc[n[violation]] = 0.0
+    np.minimum.at(first_time, n[violation], t[violation].astype(np.float64))
+    return ttc, first_time
