@@ -449,6 +449,15 @@ class MapBuilder:
         )
         return str(value)
 
+    def parent_of(self, edge_id: int | str) -> str:
+        """The roadblock of a lane, or the roadblock connector of a lane connector."""
+        key = int(edge_id)
+        if key in self._lanes:
+            return str(self._lanes[key].parent)
+        if key in self._connectors:
+            return str(self._connectors[key].parent)
+        raise KeyError(f"no lane or lane connector with id {edge_id}")
+
     def _find_or_add_roadblock_connector(
         self, source: int, target: int, intersection_id: int | str | None
     ) -> int:

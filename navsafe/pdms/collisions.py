@@ -22,7 +22,7 @@ from enum import IntEnum
 import numpy as np
 import shapely
 
-from navsafe.pdms.box_hits import box_track_hits, first_per_pair, relative_angle
+from navsafe.pdms.box_hits import first_box_track_hits, relative_angle
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.observation import Observation
 from navsafe.pdms.states import BoxPoint, EgoArea, State
@@ -77,11 +77,9 @@ def no_at_fault_collisions(
     n_prop, n_steps = states.shape[:2]
     nc = np.ones(n_prop, dtype=np.float64)
     first_time = np.full(n_prop, np.inf)
-    n, t, j = box_track_hits(rings, np.arange(n_steps), observation)
-    first = first_per_pair(n, j)
-    if len(first) == 0:
+    n, t, j = first_box_track_hits(rings, np.arange(n_steps), observation)
+    if len(n) == 0:
         return nc, first_time
-    n, t, j = n[first], t[first], j[first]
     kind = classify_collisions(states, coords, observation, n, t, j, config)
     off_lane = areas[n, t, EgoArea.MULTIPLE_LANES] | areas[n, t, EgoArea.NON_DRIVABLE_AREA]
     at_fault = (

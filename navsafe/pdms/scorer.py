@@ -21,6 +21,7 @@ from navsafe.pdms.map_context import MapContext
 from navsafe.pdms.observation import Observation
 from navsafe.pdms.progress import pairwise_ego_progress, raw_progress
 from navsafe.pdms.states import EgoArea, State
+from navsafe.pdms.ttc import time_to_collision
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,8 +47,6 @@ class MetricArrays:
 def score_states(states: np.ndarray, observation: Observation, map_context: MapContext,
                  config: PDMSConfig = DEFAULT_CONFIG) -> MetricArrays:
     """All metrics of ``(N, T, len(State))`` simulated rollouts (global frame, rear axle)."""
-    from navsafe.pdms.ttc import time_to_collision  # local: keeps import order simple
-
     if states.ndim != 3 or states.shape[-1] != len(State):
         raise ValueError(f"states must have shape (N, T, {len(State)}), got {states.shape}")
     coords = ego_coords(states, config)

@@ -67,3 +67,17 @@ RESULT_COLUMNS: tuple[str, ...] = (
     "score",
     "progress_raw_m",
 )
+
+
+def make_state(x: float, y: float, heading: float, vx: float = 0.0, vy: float = 0.0, ax: float = 0.0,
+               ay: float = 0.0, steering_angle: float = 0.0, yaw_rate: float = 0.0,
+               yaw_accel: float = 0.0, steering_rate: float = 0.0):
+    """A ``(len(State),)`` state array: rear-axle pose (global), body-frame velocity and acceleration."""
+    import numpy as np
+
+    out = np.zeros(len(State), dtype=np.float64)
+    out[[State.X, State.Y, State.HEADING, State.VELOCITY_X, State.VELOCITY_Y, State.ACCELERATION_X,
+         State.ACCELERATION_Y, State.STEERING_ANGLE, State.STEERING_RATE, State.ANGULAR_VELOCITY,
+         State.ANGULAR_ACCELERATION]] = [x, y, heading, vx, vy, ax, ay, steering_angle, steering_rate,
+                                         yaw_rate, yaw_accel]
+    return out

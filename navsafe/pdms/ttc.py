@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from navsafe.pdms.box_hits import box_track_hits, first_per_pair, relative_angle
+from navsafe.pdms.box_hits import first_box_track_hits, relative_angle
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.map_context import MapContext
 from navsafe.pdms.observation import Observation
@@ -60,11 +60,9 @@ def time_to_collision(
     row_k = np.tile(offsets, n_steps)
     speeds = np.hypot(states[..., State.VELOCITY_X], states[..., State.VELOCITY_Y])
     moving = np.repeat(speeds >= config.ttc_stopped_speed_threshold_mps, k_len, axis=1)  # skip if slower
-    n, r, j = box_track_hits(shifted, row_t + row_k, observation, valid=moving)
-    first = first_per_pair(n, j)
-    if len(first) == 0:
+    n, r, j = first_box_track_hits(shifted, row_t + row_k, observation, valid=moving)
+    if len(n) == 0:
         return ttc, first_time
-    n, r, j = n[first], r[first], j[first]
     t = row_t[r]
     s = states[n, t]
     angle = relative_angle(s[:, State.X], s[:, State.Y], s[:, State.HEADING],

@@ -1,0 +1,106 @@
+"""The one public scoring function: N agent trajectories against one scene's scoring context."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
+from navsafe.pdms.interpolation import interpolate_trajectories
+from navsafe.pdms.map_context import MapContext
+from navsafe.pdms.observation import Observation
+from navsafe.pdms.scorer import aggregate, score_states
+from navsafe.pdms.simulation import simulate
+from navsafe.pdms.states import RESULT_COLUMNS, State
+
+
+@dataclass(frozen=True, eq=False)
+class ScoringContext:
+    """Everything NAVSIM's metric cache holds for one token.
+
+    Attributes:
+        initial_state: ``(len(State),)`` logged initial ego state, global frame, rear axle
+            (x, y, heading, vx, vy, ax, ay, steering angle, steering rate, yaw rate, yaw accel).
+        reference_states: ``(num_poses + 1, len(State))`` PDM-Closed reference, already interpolated
+            to 10 Hz (NAVSIM's ``get_trajectory_as_array`` of the cached trajectory); only poses matter.
+        observation: the tracks (51 steps).
+        map_context: drivable-map polygons, route lane ids, centerline.
+        timestamp_us: time of the initial state (enters NAVSIM's int-microsecond truncation).
+        config: the PDMS constants.
+    """
+
+    initial_state: np.ndarray
+    reference_states: np.ndarray
+    observation: Observation
+    map_context: MapContext
+    timestamp_us: int = 0
+    config: PDMSConfig = DEFAULT_CONFIG
+
+    def __post_init__(self) -> None:
+        init = np.asarray(self.initial_state, dtype=np.float64)
+        if init.shape != (len(State),) or not np.isfinite(init).all():
+            raise ValueError(f"initial_state: expected {len(State)} finite values, got shape {init.shape}")
+        ref = np.asarray(self.reference_states, dtype=np.float64)
+        expected = (self.config.num_poses + 1, len(State))
+        if ref.shape != expected or not np.isfinite(ref[:, :3]).all():
+            raise ValueError(f"reference_states: expected shape {expected} with finite poses, got {ref.shape}")
+        if self.observation.num_steps < self.config.num_observation_steps:
+            raise ValueError(
+                f"observation: needs {self.config.num_observation_steps} steps, has {self.observation.num_steps}"
+            )
+        if int(self.timestamp_us) < 0:
+            raise ValueError("timestamp_us: must be >= 0")
+        for name, arr in (("initial_state", init), ("reference_states", ref)):
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    @classmethod
+    def from_reference_poses(cls, initial_state: np.ndarray, reference_poses: np.ndarray,
+                             observation: Observation, map_context: MapContext, interval_s: float = 0.5,
+                             timestamp_us: int = 0, config: PDMSConfig = DEFAULT_CONFIG) -> ScoringContext:
+        """Build the reference states from ``(K, 3)`` ego-frame poses, interpolated as an agent's are."""
+        ref = interpolate_trajectories(np.asarray(reference_poses)[None], initial_state, interval_s,
+                                       timestamp_us, config)[0]
+        return cls(np.asarray(initial_state, dtype=np.float64), ref, observation, map_context,
+                   timestamp_us, config)
+
+
+def score_trajectories(trajectories: np.ndarray, context: ScoringContext, interval_s: float = 0.5,
+                       batch_size: int = 2048) -> pd.DataFrame:
+    """NAVSIM v1.1 PDM Score of N agent trajectories in one scene.
+
+    Each trajectory is interpolated, tracked by the LQR controller on the kinematic bicycle and scored
+    exactly as NAVSIM scores the pair (PDM-Closed reference, that trajectory); the reference is
+    simulated once per batch alongside the proposals.
+
+    Args:
+        trajectories: ``(N, K, 3)`` (or ``(K, 3)``) rear-axle poses (x, y, heading) in the ego frame at
+            ``interval_s, 2 interval_s, ...`` (NAVSIM: K = 8, 0.5 s).
+        context: the scene.
+        interval_s: pose spacing of ``trajectories``.
+        batch_size: proposals per simulation/scoring batch (bounds memory; results do not depend on it).
+    Returns:
+        DataFrame with N rows and columns ``no_at_fault_collisions, drivable_area_compliance,
+        ego_progress, time_to_collision_within_bound, comfort, driving_direction_compliance, score,
+        progress_raw_m``.
+    """
+    traj = np.asarray(trajectories, dtype=np.float64)
+    if traj.ndim == 2:
+        traj = traj[None]
+    if traj.ndim != 3 or traj.shape[-1] != 3 or traj.shape[1] < 1:
+        raise ValueError(f"trajectories: expected shape (N, K, 3), got {np.shape(trajectories)}")
+    if not np.isfinite(traj).all():
+        raise ValueError("trajectories: contain non-finite values")
+    if batch_size < 1:
+        raise ValueError("batch_size: must be >= 1")
+    cfg = context.config
+    parts: list[dict[str, np.ndarray]] = []
+    for start in range(0, len(traj), batch_size):
+        chunk = traj[start : start + batch_size]
+        refs = interpolate_trajectories(chunk, context.initial_state, interval_s, context.timestamp_us, cfg)
+        states = simulate(np.concatenate([context.reference_states[None], refs]), context.initial_state, cfg)
+        parts.append(aggregate(score_states(states, context.observation, context.map_context, cfg), cfg))
+    columns = {c: np.concatenate([p[c] for p in parts]) if parts else np.zeros(0) for c in RESULT_COLUMNS}
+    return pd.DataFrame(columns, columns=list(RESULT_COLUMNS))

@@ -1,0 +1,105 @@
+"""``navsafe pdms``: PDM Score tools (parity against NAVSIM's own scores, the constants in use)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from navsafe.clikit import console, domain_errors, err_console, progress_bar
+
+app = typer.Typer(help="PDM Score tools: parity against NAVSIM's own scores.", no_args_is_help=True,
+                  add_completion=False)
+
+_ROWS = ("NC", "DAC", "DDC", "TTC", "EP", "C", "PDMS", "progress_raw_m")
+
+
+def _case_table(result) -> Table:
+    from navsafe.pdms.parity import EXACT_KEYS, Tolerances
+
+    tol = Tolerances()
+    table = Table(title=f"{result.case_id}  [{'green]PASS' if result.passed else 'red]FAIL'}[/]",
+                  title_justify="left")
+    for col in ("metric", "ours", "NAVSIM", "|diff|", "tolerance"):
+        table.add_column(col, justify="left" if col == "metric" else "right")
+    for key in _ROWS:
+        if key not in result.navsim:
+            continue
+        ours, theirs = result.ours[key], result.navsim[key]
+        limit = "exact" if key in EXACT_KEYS else {"EP": f"{tol.ep:g}", "PDMS": f"{tol.pdms:g}"}.get(key, "info")
+        table.add_row(key, f"{ours:.6g}", f"{theirs:.6g}", f"{abs(ours - theirs):.2e}", limit)
+    limits = {"interpolated_max": tol.interpolated, "position_m": tol.position_m, "heading_rad": tol.heading_rad,
+              "velocity_mps": tol.velocity_mps}
+    for key, value in result.state_diffs.items():
+        limit = next((f"{v:g}" for suffix, v in limits.items() if key.endswith(suffix)), "info")
+        table.add_row(key, "", "", f"{value:.2e}", limit)
+    for failure in result.failures:
+        table.add_row(f"[red]{failure}[/]", "", "", "", "")
+    return table
+
+
+@app.command()
+@domain_errors
+def parity(
+    directory: Path = typer.Argument(..., help="Folder of parity case JSON files (or one file)."),
+    json_output: bool = typer.Option(False, "--json", help="Print machine-readable JSON instead of tables."),
+) -> None:
+    """Score every parity case and compare with NAVSIM's expected values (exit 1 if any is off)."""
+    from navsafe.pdms.parity import ParityFileError, run_parity
+
+    if directory.is_file():
+        paths = [directory]
+    elif directory.is_dir():
+        paths = sorted(directory.glob("*.json"))
+        if not paths:
+            raise ValueError(f"{directory}: no *.json parity cases found")
+    else:
+        raise ValueError(f"{directory}: no such file or directory")
+    with progress_bar("parity") as progress:
+        results = run_parity(paths, progress=progress)
+    ok = [r for r in results if not isinstance(r, ParityFileError)]
+    errors = [r for r in results if isinstance(r, ParityFileError)]
+    n_pass = sum(r.passed for r in ok)
+    summary = {
+        "cases": len(results),
+        "passed": n_pass,
+        "file_errors": len(errors),
+        "worst_abs_diff": {
+            key: max((abs(r.ours[key] - r.navsim[key]) for r in ok if key in r.navsim), default=0.0)
+            for key in _ROWS
+        },
+    }
+    if json_output:
+        payload = {"summary": summary, "results": [r.to_dict() for r in ok],
+                   "errors": [str(e) for e in errors]}
+        typer.echo(json.dumps(payload, indent=2))
+    else:
+        for r in ok:
+            console.print(_case_table(r))
+        worst = ", ".join(f"{k} {v:.1e}" for k, v in summary["worst_abs_diff"].items())
+        console.print(f"[bold]{n_pass}/{len(results)} cases within tolerance[/]; worst |diff|: {worst}")
+    for e in errors:
+        err_console.print(f"[bold red]error:[/] {e}", highlight=False, soft_wrap=True)
+    if errors or n_pass != len(ok):
+        raise typer.Exit(1)
+
+
+@app.command()
+def config(json_output: bool = typer.Option(False, "--json", help="Print JSON.")) -> None:
+    """Show the PDMS constants in use and their hash."""
+    from navsafe.pdms.config import DEFAULT_CONFIG
+
+    values = asdict(DEFAULT_CONFIG)
+    if json_output:
+        typer.echo(json.dumps({"config_hash": DEFAULT_CONFIG.config_hash(), "config": values}, indent=2,
+                              default=repr))
+        return
+    table = Table(title=f"PDMSConfig  hash {DEFAULT_CONFIG.config_hash()}", title_justify="left")
+    table.add_column("constant")
+    table.add_column("value", justify="right")
+    for key, value in values.items():
+        table.add_row(key, repr(value))
+    console.print(table)

@@ -1,0 +1,84 @@
+"""``navsafe world``: generate the embedded synthetic world and summarise it."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from navsafe.clikit import console, domain_errors, progress_bar
+
+app = typer.Typer(help="Generate the embedded synthetic world (NAVSIM formats, labelled synthetic).",
+                  no_args_is_help=True)
+
+
+@app.command("generate")
+@domain_errors
+def generate_command(
+    out: Path = typer.Option(..., "--out", help="Folder to write (the NAVSIM data root of the world)."),
+    preset: str = typer.Option("mini", "--preset", help="tiny | mini | navtest | navtrain."),
+    seed: int = typer.Option(0, "--seed", help="Same seed, byte-identical files."),
+    workers: int = typer.Option(1, "--workers", help="Processes generating logs in parallel."),
+) -> None:
+    """Write maps, logs, sensors, scene filters and the scenario manifest of a synthetic world."""
+    import time
+
+    from navsafe.world.generate import PRESETS, generate_world
+
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    t0 = time.perf_counter()
+    with progress_bar(f"generating '{preset}' world") as progress:
+        manifest = generate_world(out, preset, seed=seed, workers=workers, progress=progress)
+    n_tokens = sum(len(r["tokens"]) for r in manifest["logs"])
+    console.print(f"[bold yellow]SYNTHETIC DATA[/] world '{preset}' (seed {seed}) written to {out}: "
+                  f"{len(manifest['logs'])} logs, {n_tokens} key frames in {time.perf_counter() - t0:.1f} s")
+
+
+@app.command("stats")
+@domain_errors
+def stats_command(root: Path = typer.Argument(..., help="A folder written by 'navsafe world generate'.")) -> None:
+    """Tokens per split and category, clip lengths and weather of a generated world."""
+    from navsafe.data.loader import SceneLoader
+    from navsafe.data.scene_filter import read_scene_filter
+
+    path = root / "navsafe_world" / "scenarios.json"
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: not a world written by 'navsafe world generate'")
+    manifest = json.loads(path.read_text())
+    console.print(f"[bold yellow]SYNTHETIC DATA[/] ({manifest['generator']}, seed {manifest['seed']}, "
+                  f"preset {manifest['preset']['name']})")
+    rows = []
+    for split, filt in (("test", "navtest"), ("trainval", "navtrain")):
+        logs = [r for r in manifest["logs"] if r["split"] == split]
+        if not logs:
+            continue
+        loader = SceneLoader(root, split, read_scene_filter(root / "scene_filters" / f"{filt}.yaml"))
+        token_cat = {}
+        for r in logs:
+            t0, t1 = r["event_window_s"]
+            for tok, t in zip(r["tokens"], r["token_times_s"]):
+                token_cat[tok] = r["category"] if (r["category"] != "ordinary" and t0 <= t <= t1) else "ordinary"
+        counts = Counter(token_cat[t] for t in loader.tokens())
+        log_counts = Counter(r["category"] for r in logs)
+        for cat in sorted(set(counts) | set(log_counts)):
+            rows.append((split, cat, str(log_counts.get(cat, 0)), str(counts.get(cat, 0))))
+        lengths = [len(r["tokens"]) * 0.5 for r in logs]
+        rows.append((split, "[bold]all[/]", str(len(logs)), f"[bold]{len(loader)}[/]"))
+        console.print(f"{split}: clip length {min(lengths):.1f}-{max(lengths):.1f} s (mean {sum(lengths) / len(lengths):.1f} s); "
+                      "weather " + ", ".join(f"{k}: {v}" for k, v in Counter(_weather(r) for r in logs).items()))
+    table = Table(title="scene tokens (4 history + 10 future frames, interval 1) per split and category")
+    for col in ("split", "category", "logs", "tokens"):
+        table.add_column(col)
+    for row in rows:
+        table.add_row(*row)
+    console.print(table)
+
+
+def _weather(rec: dict) -> str:
+    w = rec.get("weather") or {}
+    active = [k for k, v in sorted(w.items()) if v]
+    return "+".join(active) if active else "clear"

@@ -1,0 +1,334 @@
+"""Generating the embedded world: maps, logs (2 Hz key frames of a 10 Hz simulation), sensors,
+scene filters and the sidecar scenario manifest, all in NAVSIM's layout.
+
+Output (``--out DIR``)::
+
+    DIR/maps/...                                    nuPlan maps (all four locations)
+    DIR/navsim_logs/{trainval,test}/<log>.pkl       OpenScene logs
+    DIR/sensor_blobs/{trainval,test}/<log>/CAM_F0/<token>.jpg, MergedPointCloud/<token>.pcd
+    DIR/scene_filters/{navtrain,navtest}.yaml       NAVSIM scene filters of the synthetic splits
+    DIR/navsafe_world/scenarios.json                category and event window of every log / token
+    DIR/navsafe_world/token_categories.csv          token -> category (for per-category tables)
+    DIR/SYNTHETIC.json                              the marker every command reports
+
+Determinism: every log draws from its own ``numpy.random.Generator`` seeded by
+``(seed, split, index)``, tokens are hashes of the same, and the GPKG writer gets a fixed date,
+so the same seed gives byte-identical files whatever the number of workers.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from navsafe import __version__
+from navsafe.data.frame_builder import build_frame
+from navsafe.data.logs import write_log
+from navsafe.data.scene_filter import SceneFilter, write_scene_filter
+from navsafe.data.sensors import write_image, write_pcd
+from navsafe.world.labels import write_marker
+from navsafe.world.network import RoadNetwork
+from navsafe.world.traffic import DT_S, REAR_AXLE_TO_CENTER_M, SignalPlan, TrafficSim
+
+GENERATOR = f"navsafe-world/{__version__}"
+KEYFRAME_EVERY = 5  # 10 Hz simulation, 2 Hz key frames
+ANNOTATION_RADIUS_M = 70.0
+FIXED_GPKG_DATE = "2021-01-01T00:00:00.000Z"
+
+
+@dataclass(frozen=True)
+class Preset:
+    """Sizes of a world: logs per split and per category, clip lengths, sensor resolution."""
+
+    name: str
+    test_logs_per_category: int
+    test_ordinary_logs: int
+    train_logs_per_category: int
+    train_ordinary_logs: int
+    camera_px: tuple[int, int] = (384, 216)
+    max_clip_s: float = 24.0
+
+
+PRESETS: dict[str, Preset] = {
+    "tiny": Preset("tiny", 0, 4, 0, 2, camera_px=(256, 144), max_clip_s=16.0),
+    "mini": Preset("mini", 2, 8, 4, 24),
+    "navtest": Preset("navtest", 2, 116, 8, 400, max_clip_s=60.0),
+    "navtrain": Preset("navtrain", 2, 116, 60, 1100, max_clip_s=60.0),
+}
+
+#: Map locations of the world and their road parameters (lane widths, speeds, signal timing).
+LOCATIONS: dict[str, dict[str, Any]] = {
+    "us-pa-pittsburgh-hazelwood": {"origin": (589000.0, 4473000.0), "lane_width_m": 3.5, "speed_mps": 11.2,
+                                   "signal": {"green_s": 12.0, "yellow_s": 3.5, "all_red_s": 1.0}},
+    "us-nv-las-vegas-strip": {"origin": (664000.0, 3997000.0), "lane_width_m": 3.7, "speed_mps": 13.4,
+                              "signal": {"green_s": 15.0, "yellow_s": 4.0, "all_red_s": 1.0}},
+    "us-ma-boston": {"origin": (330000.0, 4690000.0), "lane_width_m": 3.2, "speed_mps": 10.0,
+                     "signal": {"green_s": 10.0, "yellow_s": 3.0, "all_red_s": 1.5}},
+    "sg-one-north": {"origin": (365000.0, 143000.0), "lane_width_m": 3.4, "speed_mps": 12.0,
+                     "signal": {"green_s": 14.0, "yellow_s": 3.0, "all_red_s": 1.0}},
+}
+
+
+def token_hex(*parts: Any) -> str:
+    return hashlib.sha1("/".join(map(str, parts)).encode()).hexdigest()[:16]
+
+
+@dataclass
+class World:
+    """The road networks of all locations (built deterministically from the seed)."""
+
+    seed: int
+    networks: dict[str, RoadNetwork] = field(default_factory=dict)
+
+
+def build_world(seed: int) -> World:
+    """Every location's network with its sites. The layout depends only on ``seed``."""
+    from navsafe.world.sites import add_sites
+
+    world = World(seed)
+    for i, (location, params) in enumerate(LOCATIONS.items()):
+        net = RoadNetwork(location, params["origin"], params)
+        add_sites(net, np.random.default_rng([seed, 7919, i]))
+        world.networks[location] = net
+    return world
+
+
+@dataclass
+class LogRecord:
+    log_name: str
+    split: str
+    location: str
+    category: str
+    site: str
+    event_window_s: tuple[float, float]
+    weather: dict
+    tokens: list[str]
+    token_times_s: list[float]
+    notes: dict = field(default_factory=dict)
+
+
+def _simulate_and_write(world: World, out: Path, split: str, index: int, scenario: str, preset: Preset,
+                        seed: int) -> LogRecord:
+    from navsafe.world.scenarios import SCENARIOS
+
+    rng = np.random.default_rng([seed, 1 if split == "test" else 2, index])
+    spec = SCENARIOS[scenario]
+    location = spec.pick_location(rng)
+    net = world.networks[location]
+    setup = spec.setup(net, rng)
+    sim: TrafficSim = setup.sim
+    ego = setup.ego
+    log_name = f"2026.01.{1 + index % 28:02d}.{10 + index % 12:02d}.00.00_navsafe-{split}_{index:05d}"
+    log_token = token_hex(seed, split, index, "log")
+    scene_token = token_hex(seed, split, index, "scene")
+    n_steps = int(min(preset.max_clip_s, setup.max_duration_s) / DT_S)
+    # record the 10 Hz ego track to get accelerations and yaw rates, key frames every 0.5 s
+    samples = []
+    for step in range(n_steps + 1):
+        if step % KEYFRAME_EVERY == 0:
+            samples.append(_snapshot(sim))
+        if not ego.active or ego.s_m >= ego.path.length_m - 1.0:
+            break
+        if setup.on_step is not None:
+            setup.on_step(sim, step)
+        sim.step()
+    ego_track = np.array([s["ego"] for s in samples])  # (K, 4): x, y, heading (centre), speed
+    frames = []
+    tokens = [token_hex(seed, split, index, k) for k in range(len(samples))]
+    weather = setup.weather
+    from navsafe.world.sensors_render import GroundScene, render_front_camera, render_lidar
+
+    ground = _ground_cache(net)
+    route_roadblocks = setup.route_roadblock_ids
+    headings = np.unwrap(ego_track[:, 2])
+    for k, snap in enumerate(samples):
+        cx, cy, _, v = ego_track[k]
+        h = headings[k]
+        rear = np.array([cx - REAR_AXLE_TO_CENTER_M * math.cos(h), cy - REAR_AXLE_TO_CENTER_M * math.sin(h), h])
+        k0, k1 = max(0, k - 1), min(len(samples) - 1, k + 1)
+        dt = (k1 - k0) * 0.5 if k1 > k0 else 0.5
+        accel = (ego_track[k1, 3] - ego_track[k0, 3]) / dt
+        yaw_rate = (headings[k1] - headings[k0]) / dt
+        boxes, names, vels, tracks = [], [], [], []
+        for a in snap["actors"]:
+            if np.hypot(a["box"][0] - cx, a["box"][1] - cy) > ANNOTATION_RADIUS_M:
+                continue
+            boxes.append(a["box"])
+            names.append(a["kind"])
+            vels.append(a["vel"])
+            tracks.append(a["track"])
+        cmd = spec.driving_command(ego.path, snap["ego_s"], rear)
+        frame = build_frame(
+            token=tokens[k], timestamp_us=1_767_225_600_000_000 + index * 10_000_000_000 + k * 500_000,
+            log_name=log_name, log_token=log_token, scene_token=scene_token, scene_name=f"navsafe-{index:05d}",
+            map_location=location, frame_idx=k, ego_pose_global=_to_global(net, rear),
+            ego_velocity_mps=(v, 0.0), ego_acceleration_mps2=(accel, v * yaw_rate), driving_command=cmd,
+            roadblock_ids=route_roadblocks, traffic_lights=snap["lights"],
+            boxes_global=_boxes_to_global(net, np.array(boxes).reshape(-1, 7)), box_names=names,
+            box_velocities_global=np.array(vels).reshape(-1, 2), track_tokens=tracks,
+            sample_prev=tokens[k - 1] if k > 0 else None, sample_next=tokens[k + 1] if k + 1 < len(samples) else None,
+            camera_sizes={"CAM_F0": preset.camera_px},
+        )
+        frames.append(frame)
+        blob = out / "sensor_blobs" / split
+        ego_local = np.array([cx, cy, h])
+        boxes_cls = [(n, b) for n, b in zip(names, boxes)]
+        img = render_front_camera(ground, ego_local, boxes_cls, snap["light_heads"], preset.camera_px, weather)
+        write_image(blob / frame["cams"]["CAM_F0"]["data_path"], img)
+        lidar_rng = np.random.default_rng([seed, index, k, 99])
+        ego_rear_local = rear.copy()
+        write_pcd(blob / frame["lidar_path"], render_lidar(ego_rear_local, boxes_cls, lidar_rng, weather))
+    write_log(out / "navsim_logs" / split / f"{log_name}.pkl", frames)
+    t0, t1 = setup.event_window_s
+    return LogRecord(log_name, split, location, spec.category, setup.site, (t0, t1), weather, tokens,
+                     [0.5 * k for k in range(len(tokens))], setup.notes)
+
+
+_GROUND: dict[int, Any] = {}
+
+
+def _ground_cache(net: RoadNetwork):
+    from navsafe.world.sensors_render import GroundScene
+
+    key = id(net)
+    if key not in _GROUND:
+        _GROUND[key] = GroundScene(net)
+    return _GROUND[key]
+
+
+def _to_global(net: RoadNetwork, pose: np.ndarray) -> np.ndarray:
+    ox, oy = net.builder.origin_xy_m
+    return np.array([pose[0] + ox, pose[1] + oy, (pose[2] + math.pi) % (2 * math.pi) - math.pi])
+
+
+def _boxes_to_global(net: RoadNetwork, boxes: np.ndarray) -> np.ndarray:
+    out = boxes.copy()
+    if len(out):
+        out[:, 0] += net.builder.origin_xy_m[0]
+        out[:, 1] += net.builder.origin_xy_m[1]
+    return out
+
+
+def _snapshot(sim: TrafficSim) -> dict:
+    ego = next(a for a in sim.actors if a.is_ego)
+    ep = ego.pose()
+    actors = []
+    for a in sim.actors:
+        if a.is_ego or not a.active:
+            continue
+        p = a.pose()
+        length, width, height = a.size_m
+        actors.append({"box": np.array([p[0], p[1], height / 2, length, width, height, p[2]]),
+                       "kind": a.kind, "vel": a.velocity_xy() if a.fixed_pose is None else np.zeros(2),
+                       "track": a.track_token})
+    lights = sim.signals.traffic_lights(sim.t_s)
+    heads = []
+    for group, conns in sim.net.light_groups.items():
+        state = sim.signals.state(group, sim.t_s)
+        for c in conns:
+            e = sim.net.edges[c]
+            if e.turn == "straight":
+                right = np.array([math.sin(e.heading[0]), -math.cos(e.heading[0])])
+                heads.append((e.xy[0] + right * 0.5 * sim.net.params["lane_width_m"], state))
+    return {"ego": np.array([ep[0], ep[1], ep[2], ego.speed_mps]), "ego_s": ego.s_m, "actors": actors,
+            "lights": lights, "light_heads": heads, "t_s": sim.t_s}
+
+
+# ----------------------------------------------------------------------------------- driver
+_WORKER_WORLD: dict[str, Any] = {}
+
+
+def _init_worker(seed: int, out: str) -> None:
+    _configure_gdal()
+    _WORKER_WORLD["world"] = build_world(seed)
+    _WORKER_WORLD["out"] = Path(out)
+
+
+def _run_job(job: tuple[str, int, str, str, int]) -> dict:
+    split, index, scenario, preset_name, seed = job
+    rec = _simulate_and_write(_WORKER_WORLD["world"], _WORKER_WORLD["out"], split, index, scenario,
+                              PRESETS[preset_name], seed)
+    return asdict(rec)
+
+
+def _configure_gdal() -> None:
+    import pyogrio
+
+    pyogrio.set_gdal_config_options({"OGR_CURRENT_DATE": FIXED_GPKG_DATE})
+
+
+def plan_jobs(preset: Preset, seed: int) -> list[tuple[str, int, str, str, int]]:
+    from navsafe.world.scenarios import CATEGORY_SCENARIOS, ORDINARY_SCENARIOS
+
+    jobs = []
+    for split, per_cat, ordinary in (("test", preset.test_logs_per_category, preset.test_ordinary_logs),
+                                     ("trainval", preset.train_logs_per_category, preset.train_ordinary_logs)):
+        names = [c for c in CATEGORY_SCENARIOS for _ in range(per_cat)]
+        names += [ORDINARY_SCENARIOS[i % len(ORDINARY_SCENARIOS)] for i in range(ordinary)]
+        jobs += [(split, i, name, preset.name, seed) for i, name in enumerate(names)]
+    return jobs
+
+
+def generate_world(out: str | Path, preset: str | Preset = "mini", seed: int = 0, workers: int = 1,
+                   progress: Callable[[int, int, str], None] | None = None) -> dict:
+    """Write a whole synthetic world to ``out``; returns the scenario manifest."""
+    from navsafe.evaluate.backends import map_tokens
+
+    preset = PRESETS[preset] if isinstance(preset, str) else preset
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    _configure_gdal()
+    world = build_world(seed)
+    for net in world.networks.values():
+        net.write(out / "maps")
+    jobs = plan_jobs(preset, seed)
+    records = []
+    backend = "sequential" if workers <= 1 else "process"
+    for i, rec in enumerate(map_tokens(_run_job, jobs, backend=backend, workers=workers,
+                                       initializer=_init_worker, initargs=(seed, str(out)))):
+        records.append(rec)
+        if progress is not None:
+            progress(i + 1, len(jobs), rec["log_name"])
+    records.sort(key=lambda r: (r["split"], r["log_name"]))
+    manifest = _write_sidecars(out, records, preset, seed)
+    return manifest
+
+
+def _write_sidecars(out: Path, records: list[dict], preset: Preset, seed: int) -> dict:
+    side = out / "navsafe_world"
+    side.mkdir(exist_ok=True)
+    token_rows = []
+    for rec in records:
+        t0, t1 = rec["event_window_s"]
+        for tok, t in zip(rec["tokens"], rec["token_times_s"]):
+            in_event = rec["category"] != "ordinary" and t0 <= t <= t1
+            token_rows.append((tok, rec["split"], rec["log_name"], rec["category"] if in_event else "ordinary",
+                               rec["category"], in_event))
+    manifest = {"generator": GENERATOR, "seed": seed, "preset": asdict(preset), "logs": records}
+    (side / "scenarios.json").write_text(json.dumps(manifest, indent=1, sort_keys=True, default=_json) + "\n")
+    with (side / "token_categories.csv").open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["token", "split", "log_name", "category", "log_category", "in_event_window"])
+        w.writerows(token_rows)
+    for name, split in (("navtest", "test"), ("navtrain", "trainval")):
+        logs = sorted(r["log_name"] for r in records if r["split"] == split)
+        write_scene_filter(out / "scene_filters" / f"{name}.yaml",
+                           SceneFilter(frame_interval=1, log_names=tuple(logs) or None))
+    write_marker(out, {"generator": GENERATOR, "seed": seed, "preset": preset.name})
+    return manifest
+
+
+def _json(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    raise TypeError(type(obj))

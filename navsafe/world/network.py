@@ -1,0 +1,259 @@
+"""Procedural road networks: nuPlan map layers (through ``MapBuilder``) and the lane graph the
+traffic simulation drives on, built from the same geometry so the two always agree.
+
+Frames: local map metres (x east, y north) of one map location; the written GPKG adds the
+location's UTM origin. Right-hand traffic. Lane ``index`` 0 is the left-most lane.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+
+from navsafe.data.map_builder import MapBuilder
+
+
+def resample_polyline(xy: np.ndarray, spacing_m: float = 1.0) -> np.ndarray:
+    """``(M, 2)`` polyline resampled at about ``spacing_m`` (end points kept)."""
+    xy = np.asarray(xy, dtype=np.float64)
+    seg = np.hypot(*np.diff(xy, axis=0).T)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    n = max(2, int(math.ceil(s[-1] / spacing_m)) + 1)
+    t = np.linspace(0.0, s[-1], n)
+    return np.column_stack([np.interp(t, s, xy[:, 0]), np.interp(t, s, xy[:, 1])])
+
+
+def bezier(p0, h0: float, p3, h3: float, spacing_m: float = 1.0) -> np.ndarray:
+    """Cubic Bezier from point ``p0`` with heading ``h0`` to ``p3`` with heading ``h3``."""
+    p0, p3 = np.asarray(p0, float), np.asarray(p3, float)
+    chord = float(np.hypot(*(p3 - p0)))
+    p1 = p0 + chord / 3.0 * np.array([math.cos(h0), math.sin(h0)])
+    p2 = p3 - chord / 3.0 * np.array([math.cos(h3), math.sin(h3)])
+    t = np.linspace(0.0, 1.0, 200)[:, None]
+    dense = (1 - t) ** 3 * p0 + 3 * (1 - t) ** 2 * t * p1 + 3 * (1 - t) * t**2 * p2 + t**3 * p3
+    return resample_polyline(dense, spacing_m)
+
+
+def arc(center, radius_m: float, start_rad: float, end_rad: float, spacing_m: float = 1.0) -> np.ndarray:
+    """Circular arc from angle ``start_rad`` to ``end_rad`` (counter-clockwise if end > start)."""
+    n = max(3, int(abs(end_rad - start_rad) * radius_m / spacing_m) + 1)
+    a = np.linspace(start_rad, end_rad, n)
+    return np.column_stack([center[0] + radius_m * np.cos(a), center[1] + radius_m * np.sin(a)])
+
+
+@dataclass
+class SimEdge:
+    """A lane or lane connector of the simulation graph (local frame)."""
+
+    id: str
+    kind: str  # "lane" | "connector"
+    xy: np.ndarray  # (M, 2)
+    speed_limit_mps: float
+    roadblock_id: str
+    successors: list[str] = field(default_factory=list)
+    predecessors: list[str] = field(default_factory=list)
+    light_group: str | None = None  # connectors of signalised junctions
+    stop_at_end: bool = False  # lanes ending at a stop line / yield line
+    left_id: str | None = None
+    right_id: str | None = None
+    turn: str = "straight"
+
+    def __post_init__(self) -> None:
+        seg = np.hypot(*np.diff(self.xy, axis=0).T)
+        self.s = np.concatenate([[0.0], np.cumsum(seg)])
+        d = np.diff(self.xy, axis=0)
+        h = np.arctan2(d[:, 1], d[:, 0])
+        self.heading = np.concatenate([h, h[-1:]])
+
+    @property
+    def length_m(self) -> float:
+        return float(self.s[-1])
+
+
+@dataclass
+class Site:
+    """A place on a map where scenarios happen: its kind, centre and the edges that start routes."""
+
+    kind: str
+    name: str
+    center: tuple[float, float]
+    entry_lanes: list[str]
+    info: dict = field(default_factory=dict)
+
+
+class RoadNetwork:
+    """Accumulates sites on one map location: map layers and the simulation lane graph."""
+
+    def __init__(self, location: str, origin_xy_m: tuple[float, float], params: dict) -> None:
+        self.location = location
+        self.params = params
+        self.builder = MapBuilder(location, origin_xy_m=origin_xy_m)
+        self.edges: dict[str, SimEdge] = {}
+        self.sites: list[Site] = []
+        self.light_groups: dict[str, list[str]] = {}  # group -> connector ids
+        self.signals: dict[str, dict] = {}  # intersection name -> {"groups": [...], "cycle": ...}
+        self.crosswalks: list[np.ndarray] = []  # (4, 2) polygons, for pedestrians
+        self.walk_paths: list[np.ndarray] = []
+        self.static_polygons: list[tuple[str, np.ndarray]] = []  # (kind, xy) ground marks for rendering
+
+    # ------------------------------------------------------------------------------ primitives
+    def add_roadblock(self) -> str:
+        return self.builder.add_roadblock()
+
+    def add_lane(self, roadblock: str, xy: np.ndarray, width_m: float, speed_mps: float, index: int,
+                 stop_at_end: bool = False) -> str:
+        xy = resample_polyline(xy, 1.0)
+        lane_id = self.builder.add_lane(roadblock, xy, width_m=width_m, index=index, speed_limit_mps=speed_mps)
+        self.edges[lane_id] = SimEdge(lane_id, "lane", xy, speed_mps, roadblock, stop_at_end=stop_at_end)
+        return lane_id
+
+    def add_connector(self, from_lane: str, to_lane: str, width_m: float, intersection: str | None,
+                      light_group: str | None = None, stop_lines: tuple[str, ...] = (),
+                      xy: np.ndarray | None = None, turn: str = "straight") -> str:
+        a, b = self.edges[from_lane], self.edges[to_lane]
+        if xy is None:
+            xy = bezier(a.xy[-1], a.heading[-1], b.xy[0], b.heading[0])
+        cid = self.builder.add_lane_connector(
+            from_lane, to_lane, baseline=xy, intersection_id=intersection, width_m=width_m,
+            speed_limit_mps=min(a.speed_limit_mps, b.speed_limit_mps), traffic_light_stop_line_ids=stop_lines,
+        )
+        edge = SimEdge(cid, "connector", np.asarray(xy, float), min(a.speed_limit_mps, b.speed_limit_mps),
+                       roadblock_id="", light_group=light_group, turn=turn)
+        edge.successors.append(to_lane)
+        edge.predecessors.append(from_lane)
+        a.successors.append(cid)
+        b.predecessors.append(cid)
+        self.edges[cid] = edge
+        if light_group is not None:
+            self.light_groups.setdefault(light_group, []).append(cid)
+        return cid
+
+    def link_lanes(self, left: str, right: str) -> None:
+        self.edges[left].right_id = right
+        self.edges[right].left_id = left
+
+    def add_walkway_strip(self, a, b, width_m: float) -> None:
+        line = shapely.LineString([a, b])
+        self.builder.add_walkway(line.buffer(width_m / 2, cap_style="flat"))
+        self.walk_paths.append(np.array([a, b], dtype=float))
+
+    # --------------------------------------------------------------------------- composite sites
+    def add_road(self, start, heading_rad: float, length_m: float, lanes_each_way: tuple[int, int],
+                 name: str, two_way: bool = True, curvature_1pm: float = 0.0) -> dict:
+        """A straight (or gently curved) road; returns lane ids per direction, left-most first.
+
+        Forward direction: lanes from ``start`` along ``heading_rad``; backward: the opposite
+        carriageway (if ``two_way``).
+        """
+        w = self.params["lane_width_m"]
+        v = self.params["speed_mps"]
+        n_fwd, n_bwd = lanes_each_way
+        s = np.linspace(0.0, length_m, max(2, int(length_m) + 1))
+        if abs(curvature_1pm) < 1e-9:
+            cx = start[0] + s * math.cos(heading_rad)
+            cy = start[1] + s * math.sin(heading_rad)
+            hd = np.full_like(s, heading_rad)
+        else:
+            hd = heading_rad + curvature_1pm * s
+            cx = start[0] + (np.sin(hd) - math.sin(heading_rad)) / curvature_1pm
+            cy = start[1] - (np.cos(hd) - math.cos(heading_rad)) / curvature_1pm
+        centre = np.column_stack([cx, cy])
+        normal = np.column_stack([-np.sin(hd), np.cos(hd)])  # left
+        out: dict[str, list[str]] = {"fwd": [], "bwd": []}
+        rb = self.add_roadblock()
+        for k in range(n_fwd):  # forward lanes are right of the centre line; k = 0 left-most
+            off = -(k + 0.5) * w if two_way else ((n_fwd - 1) / 2 - k) * w
+            out["fwd"].append(self.add_lane(rb, centre + normal * off, w, v, k))
+        for a, b in zip(out["fwd"], out["fwd"][1:]):
+            self.link_lanes(a, b)
+        if two_way and n_bwd:
+            rb2 = self.add_roadblock()
+            for k in range(n_bwd):
+                off = (k + 0.5) * w
+                out["bwd"].append(self.add_lane(rb2, (centre + normal * off)[::-1], w, v, k))
+            for a, b in zip(out["bwd"], out["bwd"][1:]):
+                self.link_lanes(a, b)
+        half = (n_fwd if two_way else n_fwd / 2) * w
+        left_edge = centre + normal * ((n_bwd * w) if two_way else half)
+        right_edge = centre - normal * half
+        walk = 3.0
+        self.builder.add_walkway(shapely.LineString(left_edge).buffer(walk, single_sided=True))
+        self.builder.add_walkway(shapely.LineString(right_edge[::-1]).buffer(walk, single_sided=True))
+        self.walk_paths.append(left_edge + normal * walk / 2)
+        self.walk_paths.append(right_edge - normal * walk / 2)
+        return out
+
+    def add_four_way(self, center, name: str, arm_length_m: float, lanes: int = 2, signalized: bool = True,
+                     rotation_rad: float = 0.0) -> Site:
+        """A four-way junction with ``lanes`` lanes each way on 4 arms, lane connectors for
+        straight / left / right, crosswalks, stop lines and (if ``signalized``) traffic lights in
+        two phases (arms 0/2 and 1/3)."""
+        w = self.params["lane_width_m"]
+        v = self.params["speed_mps"]
+        cx, cy = center
+        r0 = lanes * w + 2.0  # half-size of the junction box
+        inbound: dict[int, list[str]] = {}
+        outbound: dict[int, list[str]] = {}
+        box = shapely.Polygon(_rot_square(center, r0, rotation_rad))
+        inter = self.builder.add_intersection(box, is_traffic_light=signalized)
+        stop_lines: dict[int, str] = {}
+        for arm in range(4):
+            theta = rotation_rad + arm * math.pi / 2
+            u = np.array([math.cos(theta), math.sin(theta)])
+            n = np.array([-u[1], u[0]])
+            c = np.array([cx, cy])
+            rb_in, rb_out = self.add_roadblock(), self.add_roadblock()
+            inbound[arm], outbound[arm] = [], []
+            for k in range(lanes):
+                off = (k + 0.5) * w
+                p_far, p_near = c + u * (r0 + arm_length_m) + n * off, c + u * r0 + n * off
+                inbound[arm].append(self.add_lane(rb_in, np.array([p_far, p_near]), w, v, k, stop_at_end=True))
+                q_near, q_far = c + u * r0 - n * off, c + u * (r0 + arm_length_m) - n * off
+                outbound[arm].append(self.add_lane(rb_out, np.array([q_near, q_far]), w, v, k))
+            for seq in (inbound[arm], outbound[arm]):
+                for a, b in zip(seq, seq[1:]):
+                    self.link_lanes(a, b)
+            # crosswalk across the arm just outside the box, stop line before it on inbound lanes
+            cw = shapely.Polygon([c + u * (r0 + 0.5) + n * lanes * w, c + u * (r0 + 3.5) + n * lanes * w,
+                                  c + u * (r0 + 3.5) - n * lanes * w, c + u * (r0 + 0.5) - n * lanes * w])
+            self.builder.add_crosswalk(cw)
+            self.crosswalks.append(np.asarray(cw.exterior.coords)[:4])
+            sl = shapely.Polygon([c + u * (r0 + 4.0) + n * lanes * w, c + u * (r0 + 4.5) + n * lanes * w,
+                                  c + u * (r0 + 4.5), c + u * (r0 + 4.0)])
+            stop_lines[arm] = self.builder.add_stop_line(sl)
+            # sidewalks along the arm
+            for side in (1, -1):
+                a = c + u * (r0 + 0.5) + side * n * (lanes * w + 1.5)
+                b = c + u * (r0 + arm_length_m) + side * n * (lanes * w + 1.5)
+                self.add_walkway_strip(a, b, 3.0)
+        groups: list[str] = []
+        for arm in range(4):
+            group = f"{name}/phase{arm % 2}" if signalized else None
+            if group and group not in groups:
+                groups.append(group)
+            stops = (stop_lines[arm],) if signalized else ()
+            straight, left, right = (arm + 2) % 4, (arm + 3) % 4, (arm + 1) % 4
+            for k in range(lanes):
+                self.add_connector(inbound[arm][k], outbound[straight][k], w, inter, group, stops, turn="straight")
+            self.add_connector(inbound[arm][0], outbound[left][0], w, inter, group, stops, turn="left")
+            self.add_connector(inbound[arm][-1], outbound[right][-1], w, inter, group, stops, turn="right")
+        if signalized:
+            self.signals[name] = {"groups": groups, **self.params["signal"]}
+        site = Site("four_way", name, (cx, cy), [lid for arm in range(4) for lid in inbound[arm]],
+                    {"inbound": inbound, "outbound": outbound, "signalized": signalized, "r0": r0,
+                     "arm_length_m": arm_length_m})
+        self.sites.append(site)
+        return site
+
+    # ------------------------------------------------------------------------------------ write
+    def write(self, maps_root) -> None:
+        self.builder.write(maps_root)
+
+
+def _rot_square(center, half: float, rot: float) -> np.ndarray:
+    c, s = math.cos(rot), math.sin(rot)
+    pts = np.array([[half, half], [-half, half], [-half, -half], [half, -half]])
+    return np.column_stack([center[0] + c * pts[:, 0] - s * pts[:, 1], center[1] + s * pts[:, 0] + c * pts[:, 1]])

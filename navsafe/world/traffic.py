@@ -1,0 +1,314 @@
+"""The traffic simulation of the embedded world (10 Hz): vehicles and cyclists following lane
+paths with IDM, traffic lights with yellow phases, pedestrians on sidewalks and crosswalks,
+static objects, and the privileged rule-based ego driver whose log is the human trajectory.
+
+All positions are box centres in the local map frame (m); headings in rad; speeds along the
+path (m/s). The ego's logged pose is its rear axle, 1.461 m behind the centre (nuPlan Pacifica).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from navsafe.world.network import RoadNetwork
+
+DT_S = 0.1
+REAR_AXLE_TO_CENTER_M = 1.461
+EGO_SIZE_M = (5.176, 2.297, 1.777)
+
+
+@dataclass
+class Path:
+    """A polyline through consecutive edges; ``s`` is arc length (m)."""
+
+    xy: np.ndarray
+    edge_ids: list[str]
+    edge_start_s: np.ndarray
+
+    def __post_init__(self) -> None:
+        seg = np.hypot(*np.diff(self.xy, axis=0).T)
+        self.s = np.concatenate([[0.0], np.cumsum(seg)])
+        # tangent from central differences: smooth headings for interpolation
+        d = np.gradient(self.xy, axis=0)
+        self.heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+        dh = np.gradient(self.heading) / np.maximum(np.gradient(self.s), 1e-6)
+        self.curvature = np.abs(dh)
+
+    @property
+    def length_m(self) -> float:
+        return float(self.s[-1])
+
+    def pose(self, s: float | np.ndarray, lateral_m: float | np.ndarray = 0.0) -> np.ndarray:
+        """``(..., 3)`` x, y, heading at arc length ``s`` offset ``lateral_m`` to the left."""
+        s = np.clip(s, 0.0, self.length_m)
+        x = np.interp(s, self.s, self.xy[:, 0])
+        y = np.interp(s, self.s, self.xy[:, 1])
+        h = np.interp(s, self.s, self.heading)
+        return np.stack([x - np.sin(h) * lateral_m, y + np.cos(h) * lateral_m, h], axis=-1)
+
+    def edge_at(self, s: float) -> int:
+        return int(np.searchsorted(self.edge_start_s, s, side="right") - 1)
+
+
+def build_path(net: RoadNetwork, edge_ids: list[str]) -> Path:
+    pieces, starts, total = [], [], 0.0
+    for i, eid in enumerate(edge_ids):
+        xy = net.edges[eid].xy
+        if i > 0:
+            xy = xy[1:] if np.hypot(*(xy[0] - pieces[-1][-1])) < 0.3 else xy
+        starts.append(total)
+        seg = np.hypot(*np.diff(np.vstack([pieces[-1][-1:], xy]) if pieces else xy, axis=0).T)
+        total += float(seg.sum())
+        pieces.append(xy)
+    return Path(np.vstack(pieces), list(edge_ids), np.array(starts))
+
+
+@dataclass
+class DriverParams:
+    """IDM parameters with human-like variation."""
+
+    desired_speed_mps: float
+    headway_s: float = 1.5
+    accel_mps2: float = 1.4
+    comfort_decel_mps2: float = 2.2
+    min_gap_m: float = 2.5
+    lateral_accel_mps2: float = 2.0
+    lateral_offset_m: float = 0.0
+    yellow_go_margin_s: float = 0.0
+
+
+@dataclass
+class Actor:
+    track_token: str
+    kind: str  # vehicle | pedestrian | bicycle | traffic_cone | barrier | czone_sign | generic_object
+    size_m: tuple[float, float, float]
+    path: Path | None
+    s_m: float
+    speed_mps: float
+    params: DriverParams | None = None
+    active: bool = True
+    is_ego: bool = False
+    fixed_pose: np.ndarray | None = None  # static objects
+    walk: np.ndarray | None = None  # pedestrians: (K, 2) polyline
+    walk_s: np.ndarray | None = None
+    wait_until_s: float = 0.0
+    ignores_lights: bool = False
+    stopped_forever: bool = False
+    history: list = field(default_factory=list)
+
+    def pose(self) -> np.ndarray:
+        if self.fixed_pose is not None:
+            return self.fixed_pose
+        if self.walk is not None:
+            return _walk_pose(self.walk, self.walk_s, self.s_m)
+        lat = self.params.lateral_offset_m if self.params else 0.0
+        return self.path.pose(self.s_m, lat)
+
+    def velocity_xy(self) -> np.ndarray:
+        h = self.pose()[2]
+        return self.speed_mps * np.array([math.cos(h), math.sin(h)])
+
+
+def _walk_pose(xy, s_arr, s):
+    s = min(max(s, 0.0), float(s_arr[-1]))
+    i = min(int(np.searchsorted(s_arr, s, side="right") - 1), len(xy) - 2)
+    t = (s - s_arr[i]) / max(s_arr[i + 1] - s_arr[i], 1e-9)
+    p = xy[i] + t * (xy[i + 1] - xy[i])
+    d = xy[i + 1] - xy[i]
+    return np.array([p[0], p[1], math.atan2(d[1], d[0])])
+
+
+def walk_polyline(points) -> tuple[np.ndarray, np.ndarray]:
+    xy = np.asarray(points, dtype=float)
+    return xy, np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+
+
+class SignalPlan:
+    """Fixed-time signal plans: each group cycles green -> yellow -> red with all-red gaps."""
+
+    def __init__(self, net: RoadNetwork, offset_s: float = 0.0) -> None:
+        self.net = net
+        self.offset_s = offset_s
+        self.overrides: dict[str, list[tuple[float, str]]] = {}  # group -> [(time_s, state)] sorted
+
+    def state(self, group: str, t_s: float) -> str:
+        if group in self.overrides:
+            state = "green"
+            for t0, st in self.overrides[group]:
+                if t_s >= t0:
+                    state = st
+            return state
+        site = group.split("/")[0]
+        sig = self.net.signals[site]
+        groups = sig["groups"]
+        g, y, r = sig["green_s"], sig["yellow_s"], sig["all_red_s"]
+        cycle = len(groups) * (g + y + r)
+        k = groups.index(group)
+        tc = (t_s + self.offset_s + sig.get("phase_offset_s", 0.0)) % cycle - k * (g + y + r)
+        if 0 <= tc < g:
+            return "green"
+        if g <= tc < g + y:
+            return "yellow"
+        return "red"
+
+    def traffic_lights(self, t_s: float) -> list[tuple[int, bool]]:
+        """NAVSIM's (lane_connector_id, is_red) list; yellow is not red (nuPlan's status)."""
+        out = []
+        for group, conns in self.net.light_groups.items():
+            red = self.state(group, t_s) == "red"
+            out.extend((int(c), red) for c in conns)
+        return sorted(out)
+
+    def time_to_change(self, group: str, t_s: float, horizon_s: float = 30.0) -> float:
+        now = self.state(group, t_s)
+        for k in range(1, int(horizon_s / DT_S)):
+            if self.state(group, t_s + k * DT_S) != now:
+                return k * DT_S
+        return horizon_s
+
+
+class TrafficSim:
+    """Steps all actors at 10 Hz. Vehicles: IDM toward the nearest obstacle in their corridor
+    (actors, red or yellow-stop lines, curves ahead); pedestrians walk their polyline and wait
+    at crosswalks while vehicles are close."""
+
+    def __init__(self, net: RoadNetwork, signals: SignalPlan, rng: np.random.Generator) -> None:
+        self.net = net
+        self.signals = signals
+        self.rng = rng
+        self.actors: list[Actor] = []
+        self.t_s = 0.0
+        self.stop_zones: list[tuple[np.ndarray, float, float]] = []  # (xy, radius, until_s): temporary stops
+
+    def add(self, actor: Actor) -> Actor:
+        self.actors.append(actor)
+        return actor
+
+    def step(self) -> None:
+        poses = np.array([a.pose() for a in self.actors]) if self.actors else np.zeros((0, 3))
+        active = np.array([a.active for a in self.actors], dtype=bool)
+        accel = np.zeros(len(self.actors))
+        for i, a in enumerate(self.actors):
+            if not a.active or a.fixed_pose is not None:
+                continue
+            if a.walk is not None:
+                continue
+            if a.stopped_forever:
+                accel[i] = -min(4.0, a.speed_mps / DT_S)
+                continue
+            accel[i] = self._idm(i, a, poses, active)
+        for i, a in enumerate(self.actors):
+            if not a.active or a.fixed_pose is not None:
+                continue
+            if a.walk is not None:
+                self._walk(a, poses, active)
+                continue
+            v_new = max(0.0, a.speed_mps + accel[i] * DT_S)
+            a.s_m += 0.5 * (a.speed_mps + v_new) * DT_S
+            a.last_accel_mps2 = (v_new - a.speed_mps) / DT_S
+            a.speed_mps = v_new
+            if a.path is not None and a.s_m >= a.path.length_m - 0.5 and not a.is_ego:
+                a.active = False
+        self.t_s += DT_S
+
+    # ------------------------------------------------------------------------------------ IDM
+    def _idm(self, i: int, a: Actor, poses: np.ndarray, active: np.ndarray) -> float:
+        p = a.params
+        path = a.path
+        v = a.speed_mps
+        look = max(40.0, v * 5.0)
+        gap, v_lead = self._leader(i, a, poses, active, look)
+        stop_gap = self._stop_line_gap(a)
+        if stop_gap is not None and stop_gap < gap:
+            gap, v_lead = stop_gap, 0.0
+        # curve speed: the slowest admissible speed ahead, reachable by comfortable braking
+        s_ahead = np.linspace(a.s_m, min(a.s_m + look, path.length_m), 25)
+        kappa = np.interp(s_ahead, path.s, path.curvature)
+        v_curve = np.sqrt(p.lateral_accel_mps2 / np.maximum(kappa, 1e-4))
+        v_allow = np.sqrt(v_curve**2 + 2 * p.comfort_decel_mps2 * (s_ahead - a.s_m))
+        v0 = max(0.5, min(p.desired_speed_mps, float(v_allow.min())))
+        s_star = p.min_gap_m + max(0.0, v * p.headway_s + v * (v - v_lead) / (2 * math.sqrt(p.accel_mps2 * p.comfort_decel_mps2)))
+        free = 1.0 - (v / v0) ** 4
+        inter = (s_star / max(gap, 0.1)) ** 2 if gap < 200 else 0.0
+        acc = p.accel_mps2 * (free - inter)
+        if a.is_ego and path.length_m - a.s_m < 15.0:
+            acc = min(acc, 0.0)
+        return float(np.clip(acc, -6.0, p.accel_mps2))
+
+    def _leader(self, i: int, a: Actor, poses: np.ndarray, active: np.ndarray, look: float) -> tuple[float, float]:
+        path = a.path
+        mask = active.copy()
+        mask[i] = False
+        if not mask.any():
+            return 1e9, 0.0
+        pts_s = np.arange(a.s_m, min(a.s_m + look, path.length_m) + 1e-9, 1.0)
+        if len(pts_s) < 2:
+            return 1e9, 0.0
+        lat = a.params.lateral_offset_m if a.params else 0.0
+        pts = path.pose(pts_s, lat)
+        idx = np.flatnonzero(mask)
+        others = poses[idx, :2]
+        d = np.hypot(others[:, None, 0] - pts[None, :, 0], others[:, None, 1] - pts[None, :, 1])
+        j = d.argmin(axis=1)
+        dmin = d[np.arange(len(idx)), j]
+        best_gap, best_v = 1e9, 0.0
+        for k, actor_index in enumerate(idx):
+            other = self.actors[actor_index]
+            half_w = 0.5 * (a.size_m[1] + other.size_m[1]) + (0.6 if other.kind == "pedestrian" else 0.2)
+            if dmin[k] > half_w or j[k] == 0 and pts_s[0] == a.s_m and dmin[k] > 0.5 * a.size_m[0]:
+                continue
+            ahead = pts_s[j[k]] - a.s_m
+            if ahead <= 0.0:
+                continue
+            # heading agreement: crossing pedestrians and oncoming traffic count as standing
+            h_rel = abs((poses[actor_index, 2] - pts[j[k], 2] + math.pi) % (2 * math.pi) - math.pi)
+            v_along = other.speed_mps * math.cos(h_rel) if h_rel < math.pi / 3 else 0.0
+            gap = ahead - 0.5 * (a.size_m[0] + other.size_m[0])
+            if gap < best_gap:
+                best_gap, best_v = gap, v_along
+        return best_gap, best_v
+
+    def _stop_line_gap(self, a: Actor) -> float | None:
+        """Gap to the end of the current or next lane when its connector's light says stop."""
+        if a.ignores_lights:
+            return None
+        path = a.path
+        e = path.edge_at(a.s_m)
+        for k in (e, e + 1):
+            if k + 1 >= len(path.edge_ids):
+                return None
+            edge = self.net.edges[path.edge_ids[k]]
+            nxt = self.net.edges[path.edge_ids[k + 1]]
+            if edge.kind != "lane" or nxt.light_group is None:
+                continue
+            end_s = path.edge_start_s[k + 1] - 5.0  # stop line 4.5 m before the junction box
+            dist = end_s - (a.s_m + 0.5 * a.size_m[0])
+            if dist < -1.0:
+                return None  # already past the stop line: go on
+            state = self.signals.state(nxt.light_group, self.t_s)
+            if state == "green":
+                return None
+            if state == "yellow":
+                # dilemma zone: stop if comfortably possible, else go
+                t_left = self.signals.time_to_change(nxt.light_group, self.t_s)
+                can_stop = a.speed_mps**2 / (2 * 3.0) < dist
+                will_clear = (dist + 10.0) / max(a.speed_mps, 0.1) < t_left + a.params.yellow_go_margin_s
+                if will_clear or not can_stop:
+                    return None
+            return max(dist, 0.0)
+        return None
+
+    # ------------------------------------------------------------------------------ pedestrians
+    def _walk(self, a: Actor, poses: np.ndarray, active: np.ndarray) -> None:
+        if self.t_s < a.wait_until_s:
+            a.speed_mps = 0.0
+            return
+        speed = a.params.desired_speed_mps if a.params else 1.3
+        a.speed_mps = speed
+        a.s_m += speed * DT_S
+        if a.s_m >= a.walk_s[-1]:
+            a.s_m = float(a.walk_s[-1])
+            a.speed_mps = 0.0
