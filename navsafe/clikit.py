@@ -39,16 +39,26 @@ def domain_errors(func: F) -> F:
 
 
 @contextlib.contextmanager
-def progress_bar(description: str) -> Iterator[Callable[[int, int, str], None]]:
-    """A rich progress bar exposed as a ``progress(done, total, what)`` callback."""
+def progress_bars(*descriptions: str) -> Iterator[list[Callable[[int, int, str], None]]]:
+    """Rich progress bars (one live display) exposed as ``progress(done, total, what)`` callbacks."""
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                   TextColumn("{task.fields[what]}"), TimeElapsedColumn(), console=err_console,
                   transient=True) as bar:
-        task = bar.add_task(description, total=None, what="")
+        callbacks = []
+        for description in descriptions:
+            task = bar.add_task(description, total=None, what="")
 
-        def update(done: int, total: int, what: str) -> None:
-            bar.update(task, completed=done, total=total, what=what)
+            def update(done: int, total: int, what: str, _task=task) -> None:
+                bar.update(_task, completed=done, total=total, what=what)
 
+            callbacks.append(update)
+        yield callbacks
+
+
+@contextlib.contextmanager
+def progress_bar(description: str) -> Iterator[Callable[[int, int, str], None]]:
+    """A single rich progress bar as a ``progress(done, total, what)`` callback."""
+    with progress_bars(description) as (update,):
         yield update
 
 

@@ -18,6 +18,8 @@ The first hits found are the ones NAVSIM's per-step queries would find.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import shapely
 
@@ -73,13 +75,17 @@ def quads_intersect(quads_a: np.ndarray, quads_b: np.ndarray) -> np.ndarray:
     return out
 
 
-def _candidates(rings: np.ndarray, obs_steps: np.ndarray, observation: Observation,
-                valid: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def quad_bounds(quads: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Envelopes ``lo, hi (..., 2)`` of quads ``(..., 4, 2)`` (column-wise min/max, exact)."""
+    q = [quads[..., i, :] for i in range(4)]
+    lo = np.minimum(np.minimum(q[0], q[1]), np.minimum(q[2], q[3]))
+    hi = np.maximum(np.maximum(q[0], q[1]), np.maximum(q[2], q[3]))
+    return lo, hi
+
+
+def _candidates(ego_lo: np.ndarray, ego_hi: np.ndarray, obs_steps: np.ndarray,
+                observation: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Envelope candidates: pair arrays ``(pn, pj)`` and flat ``(cand_pair, cand_row)`` sorted by pair, row."""
-    ego_lo, ego_hi = rings.min(axis=-2), rings.max(axis=-2)  # (N, R, 2)
-    if valid is not None:
-        ego_lo = np.where(valid[..., None], ego_lo, np.nan)
-        ego_hi = np.where(valid[..., None], ego_hi, np.nan)
     track_box = observation.aabbs[obs_steps]  # (R, M, 4), NaN where absent
     track_lo, track_hi = track_box[..., :2], track_box[..., 2:]
     all_lo, all_hi = np.fmin.reduce(ego_lo, axis=1), np.fmax.reduce(ego_hi, axis=1)  # (N, 2)
@@ -89,7 +95,7 @@ def _candidates(rings: np.ndarray, obs_steps: np.ndarray, observation: Observati
         & (all_lo[:, None, 1] <= trk_hi[None, :, 1]) & (trk_lo[None, :, 1] <= all_hi[:, None, 1])
     )
     pn, pj = np.nonzero(pair)
-    n_rows = rings.shape[1]
+    n_rows = ego_lo.shape[1]
     cand_p, cand_r = [], []
     step = max(1, _CHUNK_ELEMENTS // n_rows)
     for start in range(0, len(pn), step):
@@ -109,29 +115,31 @@ def _candidates(rings: np.ndarray, obs_steps: np.ndarray, observation: Observati
 
 
 def first_box_track_hits(
-    rings: np.ndarray,
+    ego_lo: np.ndarray,
+    ego_hi: np.ndarray,
+    ego_quads: Callable[[np.ndarray, np.ndarray], np.ndarray],
     obs_steps: np.ndarray,
     observation: Observation,
-    valid: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The first intersecting row of every (proposal, track) pair that intersects at all.
 
     Args:
-        rings: ``(N, R, 5, 2)`` closed ego polygon rings (FL, RL, RR, FR, FL), global frame.
+        ego_lo, ego_hi: ``(N, R, 2)`` envelopes of the ego polygons (NaN rows are skipped).
+        ego_quads: ``(n, r) -> (P, 4, 2)`` corners FL, RL, RR, FR of the ego polygons of those rows,
+            global frame (the polygon NAVSIM builds is this ring closed by FL).
         obs_steps: ``(R,)`` observation step each row is checked against.
         observation: the tracks.
-        valid: optional ``(N, R) bool``; rows that are False are skipped.
     Returns:
         ``(n, r, j)`` int arrays, one entry per intersecting pair, sorted by (n, j).
     """
     empty = (np.zeros(0, np.intp),) * 3
-    if observation.num_tracks == 0 or rings.shape[0] == 0 or rings.shape[1] == 0:
+    if observation.num_tracks == 0 or ego_lo.shape[0] == 0 or ego_lo.shape[1] == 0:
         return empty
     obs_steps = np.asarray(obs_steps, dtype=np.intp)
-    pn, pj, cand_p, cand_r = _candidates(rings, obs_steps, observation, valid)
+    pn, pj, cand_p, cand_r = _candidates(ego_lo, ego_hi, obs_steps, observation)
     if len(cand_p) == 0:
         return empty
-    # groups of candidates per pair (cand_p is sorted)
+    # groups of candidates per pair (cand_p is sorted); try each group's rows in doubling blocks
     groups, starts, counts = np.unique(cand_p, return_index=True, return_counts=True)
     found = np.full(len(groups), -1, dtype=np.intp)  # candidate index of the first hit
     offset = np.zeros(len(groups), dtype=np.intp)
@@ -144,7 +152,7 @@ def first_box_track_hits(
         flat = idx[ok]
         rows = cand_r[flat]
         n_flat, j_flat = pn[cand_p[flat]], pj[cand_p[flat]]
-        hit_flat = quads_intersect(rings[n_flat, rows, :4], observation.corners[obs_steps[rows], j_flat])
+        hit_flat = quads_intersect(ego_quads(n_flat, rows), observation.corners[obs_steps[rows], j_flat])
         hit = np.zeros(idx.shape, dtype=bool)
         hit[ok] = hit_flat
         any_hit = hit.any(axis=1)

@@ -22,7 +22,7 @@ from enum import IntEnum
 import numpy as np
 import shapely
 
-from navsafe.pdms.box_hits import first_box_track_hits, relative_angle
+from navsafe.pdms.box_hits import first_box_track_hits, quad_bounds, relative_angle
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.observation import Observation
 from navsafe.pdms.states import BoxPoint, EgoArea, State
@@ -61,7 +61,6 @@ def classify_collisions(states: np.ndarray, coords: np.ndarray, observation: Obs
 def no_at_fault_collisions(
     states: np.ndarray,
     coords: np.ndarray,
-    rings: np.ndarray,
     areas: np.ndarray,
     observation: Observation,
     config: PDMSConfig = DEFAULT_CONFIG,
@@ -70,14 +69,16 @@ def no_at_fault_collisions(
 
     Args:
         states: ``(N, T, len(State))`` simulated states; coords ``(N, T, 5, 2)`` footprint points;
-            rings ``(N, T, 5, 2)`` closed footprint rings; areas ``(N, T, len(EgoArea))``.
+            areas ``(N, T, len(EgoArea))``.
     Returns:
         ``nc (N,)`` in {0, 0.5, 1} and ``collision_time_idx (N,)`` (first at-fault step, inf if none).
     """
     n_prop, n_steps = states.shape[:2]
     nc = np.ones(n_prop, dtype=np.float64)
     first_time = np.full(n_prop, np.inf)
-    n, t, j = first_box_track_hits(rings, np.arange(n_steps), observation)
+    quads = coords[:, :, : BoxPoint.CENTER]
+    lo, hi = quad_bounds(quads)
+    n, t, j = first_box_track_hits(lo, hi, lambda nn, rr: quads[nn, rr], np.arange(n_steps), observation)
     if len(n) == 0:
         return nc, first_time
     kind = classify_collisions(states, coords, observation, n, t, j, config)

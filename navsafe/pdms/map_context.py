@@ -16,7 +16,11 @@ from functools import cached_property
 import numpy as np
 import shapely
 
+from navsafe.pdms.point_in_polygon import PolygonGrid
 from navsafe.pdms.states import MapLayer
+
+#: Point count from which point-in-polygon queries build and use a cell grid.
+GRID_MIN_POINTS = 20_000
 
 #: Layers whose polygons are drivable area for NON_DRIVABLE_AREA (pdm_scorer._calculate_ego_area).
 DRIVABLE_LAYERS = (MapLayer.ROADBLOCK, MapLayer.INTERSECTION, MapLayer.DRIVABLE_AREA, MapLayer.CARPARK_AREA)
@@ -170,8 +174,21 @@ class MapContext:
         return shapely.linestrings(self.centerline[:, :2])
 
     def contains_xy(self, polygon_index: int, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """``shapely.vectorized.contains`` semantics: strict interior, boundary points are outside."""
+        """``shapely.vectorized.contains`` semantics: strict interior, boundary points are outside.
+
+        Large queries go through a cached :class:`~navsafe.pdms.point_in_polygon.PolygonGrid`, which
+        returns the same answers as GEOS for every point.
+        """
+        if np.size(x) >= GRID_MIN_POINTS:
+            grids = self._grids
+            if polygon_index not in grids:
+                grids[polygon_index] = PolygonGrid(self.polygons[polygon_index])
+            return grids[polygon_index].contains_xy(x, y)
         return shapely.contains_xy(self.prepared_polygons[polygon_index], x, y)
+
+    @cached_property
+    def _grids(self) -> dict[int, PolygonGrid]:
+        return {}
 
     def in_layer(self, x: np.ndarray, y: np.ndarray, layers: Iterable[MapLayer]) -> np.ndarray:
         """Point strictly inside any polygon of the layers (``PDMDrivableMap.is_in_layer``, 'within')."""

@@ -16,7 +16,7 @@ from navsafe.pdms.collisions import no_at_fault_collisions
 from navsafe.pdms.comfort import comfort
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.ddc import driving_direction_compliance
-from navsafe.pdms.footprint import ego_coords, polygon_rings
+from navsafe.pdms.footprint import ego_coords
 from navsafe.pdms.map_context import MapContext
 from navsafe.pdms.observation import Observation
 from navsafe.pdms.progress import pairwise_ego_progress, raw_progress
@@ -50,12 +50,11 @@ def score_states(states: np.ndarray, observation: Observation, map_context: MapC
     if states.ndim != 3 or states.shape[-1] != len(State):
         raise ValueError(f"states must have shape (N, T, {len(State)}), got {states.shape}")
     coords = ego_coords(states, config)
-    rings = polygon_rings(coords)
     areas = ego_areas(coords, map_context)
-    nc, collision_time = no_at_fault_collisions(states, coords, rings, areas, observation, config)
+    nc, collision_time = no_at_fault_collisions(states, coords, areas, observation, config)
     dac = np.where(areas[:, :, EgoArea.NON_DRIVABLE_AREA].any(axis=1), 0.0, 1.0)
     ddc = driving_direction_compliance(coords, areas, config)
-    ttc, ttc_time = time_to_collision(states, rings, areas, observation, map_context, config)
+    ttc, ttc_time = time_to_collision(states, coords, areas, observation, map_context, config)
     return MetricArrays(
         no_at_fault_collisions=nc,
         drivable_area_compliance=dac,

@@ -16,25 +16,25 @@ from __future__ import annotations
 
 import numpy as np
 
-from navsafe.pdms.box_hits import first_box_track_hits, relative_angle
+from navsafe.pdms.box_hits import first_box_track_hits, quad_bounds, relative_angle
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.map_context import MapContext
 from navsafe.pdms.observation import Observation
-from navsafe.pdms.states import EgoArea, MapLayer, State
+from navsafe.pdms.states import BoxPoint, EgoArea, MapLayer, State
 
 
-def projected_rings(rings: np.ndarray, states: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
-    """``(N, T, K, 5, 2)`` rings shifted along the heading by ``speed * k * dt`` for each look-ahead k."""
+def look_ahead_shifts(states: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
+    """``(N, T, K, 2)`` translation of the ego polygon at t for each look-ahead k (NAVSIM's arithmetic)."""
     speeds = np.hypot(states[..., State.VELOCITY_X], states[..., State.VELOCITY_Y])
     heading = states[..., State.HEADING]
     dxy = np.stack([np.cos(heading) * speeds, np.sin(heading) * speeds], axis=-1)  # (N, T, 2)
     delta_t = np.array([float(k) * config.interval_s for k in config.ttc_future_steps])
-    return rings[:, :, None] + dxy[:, :, None, None, :] * delta_t[None, None, :, None, None]
+    return dxy[:, :, None, :] * delta_t[None, None, :, None]
 
 
 def time_to_collision(
     states: np.ndarray,
-    rings: np.ndarray,
+    coords: np.ndarray,
     areas: np.ndarray,
     observation: Observation,
     map_context: MapContext,
@@ -43,7 +43,7 @@ def time_to_collision(
     """TTC per proposal.
 
     Args:
-        states: ``(N, T, len(State))`` simulated states; rings ``(N, T, 5, 2)`` closed footprint rings;
+        states: ``(N, T, len(State))`` simulated states; coords ``(N, T, 5, 2)`` footprint points;
             areas ``(N, T, len(EgoArea))``.
     Returns:
         ``ttc (N,)`` in {0, 1} and ``ttc_time_idx (N,)`` (first violating step, inf if none).
@@ -55,18 +55,27 @@ def time_to_collision(
     first_time = np.full(n_prop, np.inf)
     if observation.num_tracks == 0:
         return ttc, first_time
-    shifted = projected_rings(rings, states, config).reshape(n_prop, n_steps * k_len, 5, 2)
-    row_t = np.repeat(np.arange(n_steps), k_len)
-    row_k = np.tile(offsets, n_steps)
+    quads = coords[:, :, : BoxPoint.CENTER]  # (N, T, 4, 2)
+    shifts = look_ahead_shifts(states, config)  # (N, T, K, 2)
+    lo, hi = quad_bounds(quads)  # shifting a point set shifts its envelope exactly
     speeds = np.hypot(states[..., State.VELOCITY_X], states[..., State.VELOCITY_Y])
-    moving = np.repeat(speeds >= config.ttc_stopped_speed_threshold_mps, k_len, axis=1)  # skip if slower
-    n, r, j = first_box_track_hits(shifted, row_t + row_k, observation, valid=moving)
+    moving = speeds >= config.ttc_stopped_speed_threshold_mps  # slower: hits are skipped
+    lo = np.where(moving[..., None], lo, np.nan)[:, :, None] + shifts
+    hi = np.where(moving[..., None], hi, np.nan)[:, :, None] + shifts
+    row_t = np.repeat(np.arange(n_steps), k_len)
+    row_k = np.tile(np.arange(k_len), n_steps)
+
+    def shifted_quads(nn: np.ndarray, rr: np.ndarray) -> np.ndarray:
+        return quads[nn, row_t[rr]] + shifts[nn, row_t[rr], row_k[rr]][:, None, :]
+
+    n, r, j = first_box_track_hits(lo.reshape(n_prop, -1, 2), hi.reshape(n_prop, -1, 2), shifted_quads,
+                                   row_t + offsets[row_k], observation)
     if len(n) == 0:
         return ttc, first_time
     t = row_t[r]
     s = states[n, t]
     angle = relative_angle(s[:, State.X], s[:, State.Y], s[:, State.HEADING],
-                           observation.centroids[t + row_k[r], j])
+                           observation.centroids[t + offsets[row_k[r]], j])
     ahead = angle < np.deg2rad(config.ahead_angle_tolerance_deg)
     behind = angle > np.deg2rad(config.behind_angle_tolerance_deg)
     in_intersection = map_context.in_layer(s[:, State.X], s[:, State.Y], [MapLayer.INTERSECTION])
