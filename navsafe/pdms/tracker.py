@@ -12,8 +12,8 @@ Two least-squares fits run once per proposal on the 41 reference poses:
   matrix is symmetric positive definite, where NAVSIM's ``pinv`` gives the same minimiser).
 
 Each control step then runs the stopping P-controller or the one-step longitudinal and lateral LQRs;
-the lateral system's 10-step composition ``A_k ... A_0`` is written as cumulative sums (the matrices are
-unit upper triangular), which is the same algebra without a Python loop over the horizon.
+the lateral system's 10-step composition is written in closed form (see :class:`BatchLQRTracker`),
+the same algebra without a loop over the horizon.
 """
 
 from __future__ import annotations
@@ -52,6 +52,71 @@ def _velocity_fit_operator(num_displacements: int, dt_s: float, jerk_penalty: fl
     return out
 
 
+#: Batch size from which the curvature fit uses the O(M) structured solve instead of dense LU.
+_STRUCTURED_SOLVE_MIN_BATCH = 64
+
+
+def _solve_curvature_dense(w: np.ndarray, u: np.ndarray, y: np.ndarray, config: PDMSConfig) -> np.ndarray:
+    """Normal equations of the curvature fit, built from suffix sums and solved by batched LU."""
+    n, m = w.shape
+    suffix_wu = np.cumsum((w * u)[:, ::-1], axis=1)[:, ::-1]
+    suffix_uu = np.cumsum((u * u)[:, ::-1], axis=1)[:, ::-1]
+    suffix_uy = np.cumsum((u * y)[:, ::-1], axis=1)[:, ::-1]
+    jj = np.arange(1, m)
+    gram = np.empty((n, m, m), dtype=np.float64)
+    gram[:, 0, 0] = np.sum(w * w, axis=1) + config.initial_curvature_penalty
+    gram[:, 0, 1:] = suffix_wu[:, 1:]
+    gram[:, 1:, 0] = suffix_wu[:, 1:]
+    gram[:, 1:, 1:] = suffix_uu[:, np.maximum(jj[:, None], jj[None, :])]
+    gram[:, jj, jj] += config.curvature_rate_penalty
+    rhs = np.empty((n, m), dtype=np.float64)
+    rhs[:, 0] = np.sum(w * y, axis=1)
+    rhs[:, 1:] = suffix_uy[:, 1:]
+    return np.linalg.solve(gram, rhs[..., None])[..., 0]
+
+
+def _solve_curvature_structured(w: np.ndarray, u: np.ndarray, y: np.ndarray, config: PDMSConfig) -> np.ndarray:
+    """The same minimiser in O(M) per proposal.
+
+    With ``z_i = sum_{j<=i} kappadot_j`` the cost is ``sum_i (y_i - w_i kappa0 - u_i z_i)^2
+    + p0 kappa0^2 + p sum_i (z_i - z_{i-1})^2`` (``z_0 = 0``): the ``z`` block of the normal equations
+    is tridiagonal, coupled to ``kappa0`` by one row; a Schur complement and two Thomas sweeps solve it.
+    """
+    n, m = w.shape
+    lam = config.curvature_rate_penalty
+    # tridiagonal T over z_1..z_{m-1}: diag u_i^2 + lam * (2, ..., 2, 1), off-diagonal -lam
+    diag = u[:, 1:] ** 2 + 2.0 * lam
+    diag[:, -1] -= lam
+    b = w[:, 1:] * u[:, 1:]
+    d = u[:, 1:] * y[:, 1:]
+    size = m - 1
+    # Thomas forward sweep for two right-hand sides (d and b)
+    c_prime = np.empty((n, size))
+    rhs_d = np.empty((n, size))
+    rhs_b = np.empty((n, size))
+    denom = diag[:, 0]
+    c_prime[:, 0] = -lam / denom
+    rhs_d[:, 0] = d[:, 0] / denom
+    rhs_b[:, 0] = b[:, 0] / denom
+    for i in range(1, size):
+        denom = diag[:, i] + lam * c_prime[:, i - 1]
+        c_prime[:, i] = -lam / denom
+        rhs_d[:, i] = (d[:, i] + lam * rhs_d[:, i - 1]) / denom
+        rhs_b[:, i] = (b[:, i] + lam * rhs_b[:, i - 1]) / denom
+    for i in range(size - 2, -1, -1):
+        rhs_d[:, i] -= c_prime[:, i] * rhs_d[:, i + 1]
+        rhs_b[:, i] -= c_prime[:, i] * rhs_b[:, i + 1]
+    a = np.sum(w * w, axis=1) + config.initial_curvature_penalty
+    c = np.sum(w * y, axis=1)
+    kappa0 = (c - np.sum(b * rhs_d, axis=1)) / (a - np.sum(b * rhs_b, axis=1))
+    z = rhs_d - kappa0[:, None] * rhs_b
+    sol = np.empty((n, m))
+    sol[:, 0] = kappa0
+    sol[:, 1] = z[:, 0]
+    sol[:, 2:] = z[:, 1:] - z[:, :-1]
+    return sol
+
+
 def fit_profiles(poses: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> tuple[np.ndarray, np.ndarray]:
     """Velocity and curvature profiles from reference poses.
 
@@ -79,44 +144,77 @@ def fit_profiles(poses: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> tupl
     velocity[:, 0] = x[:, 0]
     velocity[:, 1:] = x[:, :1] + np.cumsum(x[:, 1:] * dt, axis=1)
 
-    # --- curvature: columns w = v dt (kappa0) and v_i dt^2 [j <= i] (kappadot_{j-1})
+    # --- curvature: columns w = v dt (kappa0) and u_i = v_i dt^2 [j <= i] (kappadot_{j-1})
     w = velocity * dt
     u = velocity * dt**2
     u[:, 0] = 0.0  # row 0 has no curvature-rate terms
-    suffix_wu = np.cumsum((w * u)[:, ::-1], axis=1)[:, ::-1]
-    suffix_uu = np.cumsum((u * u)[:, ::-1], axis=1)[:, ::-1]
-    suffix_uy = np.cumsum((u * dheading)[:, ::-1], axis=1)[:, ::-1]
-    jj = np.arange(1, m)
-    gram = np.empty((n, m, m), dtype=np.float64)
-    gram[:, 0, 0] = np.sum(w * w, axis=1) + config.initial_curvature_penalty
-    gram[:, 0, 1:] = suffix_wu[:, 1:]
-    gram[:, 1:, 0] = suffix_wu[:, 1:]
-    gram[:, 1:, 1:] = suffix_uu[:, np.maximum(jj[:, None], jj[None, :])]
-    gram[:, jj, jj] += config.curvature_rate_penalty
-    rhs = np.empty((n, m), dtype=np.float64)
-    rhs[:, 0] = np.sum(w * dheading, axis=1)
-    rhs[:, 1:] = suffix_uy[:, 1:]
-    sol = np.linalg.solve(gram, rhs[..., None])[..., 0]
+    if n >= _STRUCTURED_SOLVE_MIN_BATCH:
+        sol = _solve_curvature_structured(w, u, dheading, config)
+    else:
+        sol = _solve_curvature_dense(w, u, dheading, config)
     curvature = np.empty((n, m), dtype=np.float64)
     curvature[:, 0] = sol[:, 0]
     curvature[:, 1:] = sol[:, :1] + np.cumsum(sol[:, 1:] * dt, axis=1)
     return velocity, curvature
 
 
+def _horizon_sums(h: int) -> dict[str, float]:
+    """Constant sums over the look-ahead k = 0..h-1 used by the closed-form lateral LQR."""
+    k = np.arange(h, dtype=np.float64)
+    jj, kk = np.triu_indices(h, 1)  # all j < k
+    return {
+        "s1": float(k.sum()), "s2": float((k * k).sum()),
+        "c0": float(len(jj)), "c1": float((jj + kk).sum()), "c2": float((jj * kk).sum()),
+        "d0": float(jj.sum()), "d1": float((jj * (jj + kk)).sum()), "d2": float((jj * jj * kk).sum()),
+    }
+
+
+def _window_weights(h: int) -> np.ndarray:
+    """``(4, h)`` weights of the curvature window: sum, k-weighted, and the three g0 weights."""
+    j = np.arange(h, dtype=np.float64)
+    n_after = h - 1 - j  # number of k > j
+    s_after = np.array([np.arange(i + 1, h).sum() for i in range(h)], dtype=np.float64)  # sum of k > j
+    return np.stack([np.ones(h), j, n_after, s_after + j * n_after, j * s_after])
+
+
 class BatchLQRTracker:
-    """Acceleration and steering-rate commands for N proposals, one control step at a time."""
+    """Acceleration and steering-rate commands for N proposals, one control step at a time.
+
+    The lateral problem composes ``x_{k+1} = A_k x_k + b u + g_k`` over the 10-step look-ahead with
+    ``A_k = [[1, v_k dt, 0], [0, 1, v_k dt / L], [0, 0, 1]]``, ``g_k = [0, -v_k kappa_k dt, 0]`` and
+    ``v_k = v + a dt k``. Because the ``A_k`` are unit upper triangular, the composed ``A``, ``B`` and
+    ``g`` are polynomials in ``(v, a dt)`` whose coefficients are fixed sums over k (and, for ``g``,
+    weighted sums of the curvature window, computed once for all steps). The one-step LQR then is
+    ``u = -(B^T Q x_free) / (B^T Q B + R)`` with ``Q = diag(1, 10, 0)``, as in NAVSIM.
+    """
 
     def __init__(self, reference_states: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG):
         """``reference_states``: ``(N, T, len(State))`` interpolated reference, global frame, rear axle."""
         self.config = config
-        self.poses = np.ascontiguousarray(reference_states[..., :3], dtype=np.float64)
-        self.velocity_profile, self.curvature_profile = fit_profiles(self.poses, config)
-        h = config.tracking_horizon
-        self._steps = np.arange(h)
+        poses = np.asarray(reference_states[..., :3], dtype=np.float64)
+        self.poses = poses
+        self.velocity_profile, self.curvature_profile = fit_profiles(poses, config)
         q = config.q_lateral
-        self._q_e, self._q_psi = q[0], q[1]
         if q[2] != 0.0:
             raise ValueError("q_lateral[2] (steering angle weight) must be 0 for the closed-form lateral LQR")
+        h = config.tracking_horizon
+        n, num = self.velocity_profile.shape
+        steps = np.arange(num)
+        ref_idx = np.minimum(steps + h, num - 1)
+        # curvature windows kappa[i : ref_idx] padded with kappa[ref_idx], (N, num, h)
+        window_idx = np.minimum(steps[:, None] + np.arange(h)[None, :], ref_idx[:, None])
+        window = self.curvature_profile[:, window_idx]
+        weights = _window_weights(h)
+        # per step, (N,) arrays: v_ref, sin/cos of the reference heading, curvature window sums
+        self._v_ref = self.velocity_profile[:, ref_idx].T.copy()
+        self._ref_x = poses[:, :num, 0].T.copy()
+        self._ref_y = poses[:, :num, 1].T.copy()
+        self._ref_h = poses[:, :num, 2].T.copy()
+        self._sin_r = np.sin(self._ref_h)
+        self._cos_r = np.cos(self._ref_h)
+        sums = np.einsum("nsk,wk->wsn", window, weights)
+        self._k0, self._k1, self._kn, self._km, self._ks = (sums[i].copy() for i in range(5))
+        self._sums = _horizon_sums(h)
 
     def commands(self, step: int, x: np.ndarray, y: np.ndarray, heading: np.ndarray, vx: np.ndarray,
                  steering: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -124,52 +222,32 @@ class BatchLQRTracker:
         cfg = self.config
         dt = cfg.interval_s
         h = cfg.tracking_horizon
-        ref = self.poses[:, step]
-        sin_r, cos_r = np.sin(ref[:, 2]), np.cos(ref[:, 2])
-        lateral_error = -(x - ref[:, 0]) * sin_r + (y - ref[:, 1]) * cos_r
-        heading_error = normalize_angle(heading - ref[:, 2])
-
-        num = self.velocity_profile.shape[1]
-        ref_idx = min(step + h, num - 1)
-        v_ref = self.velocity_profile[:, ref_idx]
-        length = ref_idx - step
-        if length == h:
-            curv = self.curvature_profile[:, step:ref_idx]
-        else:
-            curv = np.empty((len(x), h), dtype=np.float64)
-            curv[:, :length] = self.curvature_profile[:, step:ref_idx]
-            curv[:, length:] = self.curvature_profile[:, ref_idx, None]
+        wheel_base = cfg.vehicle_wheel_base_m
+        q_e, q_psi = cfg.q_lateral[0], cfg.q_lateral[1]
+        c = self._sums
+        lateral_error = -(x - self._ref_x[step]) * self._sin_r[step] + (y - self._ref_y[step]) * self._cos_r[step]
+        heading_error = normalize_angle(heading - self._ref_h[step])
+        v_ref = self._v_ref[step]
 
         stop = (v_ref <= cfg.stopping_velocity_mps) & (vx <= cfg.stopping_velocity_mps)
         # longitudinal one-step LQR, B = horizon * dt (batch_lqr._solve_one_step_longitudinal_lqr)
         b_lon = h * dt
         inverse = -1.0 / (b_lon * cfg.q_longitudinal * b_lon + cfg.r_longitudinal)
-        accel = inverse * b_lon * cfg.q_longitudinal * (vx - v_ref)
-        accel = np.where(stop, -cfg.stopping_proportional_gain * (vx - v_ref), accel)
+        accel = np.where(stop, -cfg.stopping_proportional_gain * (vx - v_ref),
+                         inverse * b_lon * cfg.q_longitudinal * (vx - v_ref))
 
-        # lateral LQR over the horizon with velocities v_k = vx + a dt k
-        v_k = vx[:, None] + np.concatenate(
-            [np.zeros((len(x), 1)), np.cumsum(np.repeat(accel[:, None] * dt, h - 1, axis=1), axis=1)], axis=1
-        )
-        a_k = v_k * dt  # d(lateral error)/d(heading error)
-        b_k = v_k * dt / cfg.vehicle_wheel_base_m  # d(heading error)/d(steering)
-        c_k = -v_k * curv * dt  # affine heading-error term
-        sum_b_before = np.cumsum(b_k, axis=1) - b_k
-        sum_c_before = np.cumsum(c_k, axis=1) - c_k
-        a01 = a_k.sum(axis=1)
-        a12 = b_k.sum(axis=1)
-        a02 = (a_k * sum_b_before).sum(axis=1)
-        g0 = (a_k * sum_c_before).sum(axis=1)
-        g1 = c_k.sum(axis=1)
+        # lateral LQR, closed form in v = vx and alpha = accel * dt
+        alpha = accel * dt
+        vv, va, aa = vx * vx, vx * alpha, alpha * alpha
+        a01 = dt * (h * vx + c["s1"] * alpha)
+        a12 = a01 / wheel_base
+        a02 = dt * dt / wheel_base * (c["c0"] * vv + c["c1"] * va + c["c2"] * aa)
+        g1 = -dt * (vx * self._k0[step] + alpha * self._k1[step])
+        g0 = -dt * dt * (vv * self._kn[step] + va * self._km[step] + aa * self._ks[step])
+        b1 = dt * dt / wheel_base * (c["s1"] * vx + c["s2"] * alpha)
+        b0 = dt**3 / wheel_base * (c["d0"] * vv + c["d1"] * va + c["d2"] * aa)
         free_e = lateral_error + a01 * heading_error + a02 * steering + g0
         free_psi = normalize_angle(heading_error + a12 * steering + g1)
-        # input response: B2 = (k+1) dt after step k; B1 += b_k * (k dt); B0 += a_k * B1_before
-        b2_before = self._steps * dt
-        b1_after = np.cumsum(b_k * b2_before, axis=1)
-        b1_before = b1_after - b_k * b2_before
-        big_b0 = (a_k * b1_before).sum(axis=1)
-        big_b1 = b1_after[:, -1]
-        inv = -1.0 / (self._q_e * big_b0 * big_b0 + self._q_psi * big_b1 * big_b1 + cfg.r_lateral)
-        steering_rate = inv * (self._q_e * big_b0 * free_e + self._q_psi * big_b1 * free_psi)
-        steering_rate = np.where(stop, 0.0, steering_rate)
+        inv = -1.0 / (q_e * b0 * b0 + q_psi * b1 * b1 + cfg.r_lateral)
+        steering_rate = np.where(stop, 0.0, inv * (q_e * b0 * free_e + q_psi * b1 * free_psi))
         return accel, steering_rate

@@ -31,14 +31,17 @@ def _page(xy_ego: np.ndarray) -> np.ndarray:
     return np.stack([-xy_ego[..., 1], xy_ego[..., 0]], axis=-1)
 
 
-def _geometry_rings(geom, origin: np.ndarray) -> list[np.ndarray]:
-    """Exterior rings (page coords) of a (multi)polygon in the global frame."""
+def _geometry_rings(geom, origin: np.ndarray, holes: bool = False) -> list[np.ndarray]:
+    """Exterior rings (or, with ``holes``, interior rings) in page coords of a (multi)polygon
+    given in the global frame."""
     out = []
     for poly in getattr(geom, "geoms", [geom]):
         if poly.is_empty or poly.geom_type != "Polygon":
             continue
-        xy = np.asarray(poly.exterior.coords)[:, :2]
-        out.append(_page(global_to_ego(np.column_stack([xy, np.zeros(len(xy))]), origin)[:, :2]))
+        rings = poly.interiors if holes else [poly.exterior]
+        for ring in rings:
+            xy = np.asarray(ring.coords)[:, :2]
+            out.append(_page(global_to_ego(np.column_stack([xy, np.zeros(len(xy))]), origin)[:, :2]))
     return out
 
 
@@ -121,6 +124,10 @@ def _draw_map(ax, scene: Scene, origin: np.ndarray, radius_m: float, MplPolygon)
                 label = labels.get(layer) if first else None
                 ax.add_patch(MplPolygon(ring, closed=True, label=label, **style))
                 first = False
+            if style.get("facecolor", "none") != "none":
+                for hole in _geometry_rings(geom, origin, holes=True):
+                    ax.add_patch(MplPolygon(hole, closed=True, facecolor=ax.get_facecolor(), edgecolor="none",
+                                            zorder=style.get("zorder", 1) + 0.1))
     for lane_id in ids.get(MapLayer.LANE, []):
         path = m.lane(lane_id).baseline_path
         xy = _page(global_to_ego(path, origin)[:, :2])

@@ -257,3 +257,155 @@ def _rot_square(center, half: float, rot: float) -> np.ndarray:
     c, s = math.cos(rot), math.sin(rot)
     pts = np.array([[half, half], [-half, half], [-half, -half], [half, -half]])
     return np.column_stack([center[0] + c * pts[:, 0] - s * pts[:, 1], center[1] + s * pts[:, 0] + c * pts[:, 1]])
+
+
+def _ring_point(center, radius_m: float, angle_rad: float) -> np.ndarray:
+    return np.array([center[0] + radius_m * math.cos(angle_rad), center[1] + radius_m * math.sin(angle_rad)])
+
+
+def add_roundabout(net: RoadNetwork, center, name: str, radius_m: float = 16.0, arm_length_m: float = 90.0,
+                   n_arms: int = 4, rotation_rad: float = 0.0) -> Site:
+    """A single-lane roundabout (counter-clockwise, right-hand traffic) with ``n_arms`` two-way arms.
+
+    Ring lanes run between the arms; passing an arm, entering and leaving are lane connectors
+    inside the roundabout's intersection polygon (the ring annulus)."""
+    w = net.params["lane_width_m"]
+    v = min(net.params["speed_mps"], 11.0)
+    v_ring = 7.0
+    c = np.asarray(center, float)
+    delta = math.asin(min(0.9, (0.5 * w + 3.0) / radius_m))
+    ring_outer, ring_inner = radius_m + w / 2 + 0.5, radius_m - w / 2 - 0.5
+    annulus = shapely.Point(c).buffer(ring_outer, 64).difference(shapely.Point(c).buffer(ring_inner, 64))
+    inter = net.builder.add_intersection(annulus, is_traffic_light=False)
+    net.builder.add_walkway(shapely.Point(c).buffer(ring_inner - 1.0, 32))  # central island (not drivable)
+    thetas = [rotation_rad + 2 * math.pi * k / n_arms for k in range(n_arms)]
+    ring: list[str] = []
+    for k, th in enumerate(thetas):
+        nxt = thetas[(k + 1) % n_arms] + (2 * math.pi if k == n_arms - 1 else 0.0)
+        rb = net.add_roadblock()
+        ring.append(net.add_lane(rb, arc(c, radius_m, th + delta, nxt - delta), w, v_ring, 0))
+    inbound, outbound = {}, {}
+    for k, th in enumerate(thetas):
+        u = np.array([math.cos(th), math.sin(th)])
+        n = np.array([-u[1], u[0]])
+        r0 = ring_outer + 4.0
+        rb_in, rb_out = net.add_roadblock(), net.add_roadblock()
+        inbound[k] = [net.add_lane(rb_in, np.array([c + u * (r0 + arm_length_m) + n * w / 2, c + u * r0 + n * w / 2]),
+                                   w, v, 0, stop_at_end=True)]
+        outbound[k] = [net.add_lane(rb_out, np.array([c + u * r0 - n * w / 2, c + u * (r0 + arm_length_m) - n * w / 2]),
+                                    w, v, 0)]
+        for side in (1, -1):
+            net.add_walkway_strip(c + u * (r0 + 2) + side * n * (w + 1.5), c + u * (r0 + arm_length_m) + side * n * (w + 1.5), 3.0)
+        cw = shapely.Polygon([c + u * (r0 + 1) + n * w * 1.05, c + u * (r0 + 4) + n * w * 1.05,
+                              c + u * (r0 + 4) - n * w * 1.05, c + u * (r0 + 1) - n * w * 1.05])
+        net.builder.add_crosswalk(cw)
+        net.crosswalks.append(np.asarray(cw.exterior.coords)[:4])
+    for k, th in enumerate(thetas):
+        prev_ring = ring[(k - 1) % n_arms]
+        net.add_connector(prev_ring, ring[k], w, inter, xy=arc(c, radius_m, th - delta, th + delta), turn="ring")
+        a, b = net.edges[inbound[k][0]], net.edges[ring[k]]
+        net.add_connector(inbound[k][0], ring[k], w, inter, xy=bezier(a.xy[-1], a.heading[-1], b.xy[0], b.heading[0]),
+                          turn="enter")
+        a, b = net.edges[prev_ring], net.edges[outbound[k][0]]
+        net.add_connector(prev_ring, outbound[k][0], w, inter, xy=bezier(a.xy[-1], a.heading[-1], b.xy[0], b.heading[0]),
+                          turn="exit")
+    site = Site("roundabout", name, tuple(c), [inbound[k][0] for k in inbound],
+                {"inbound": inbound, "outbound": outbound, "ring": ring, "radius_m": radius_m, "thetas": thetas})
+    net.sites.append(site)
+    return site
+
+
+def add_highway(net: RoadNetwork, start, heading_rad: float, name: str, length_m: float = 460.0,
+                lanes: int = 3, entry_at_m: float = 130.0, exit_at_m: float = 300.0) -> Site:
+    """A one-way highway carriageway with an entry ramp (from the right, merging into the
+    right-most lane at ``entry_at_m``) and, downstream, an exit ramp (diverging to the right at
+    ``exit_at_m``); each ramp joins through a lane connector. Highway speed is 1.9x the
+    location's urban speed."""
+    w = net.params["lane_width_m"] * 1.05
+    v = net.params["speed_mps"] * 1.9
+    v_ramp = net.params["speed_mps"] * 1.2
+    u = np.array([math.cos(heading_rad), math.sin(heading_rad)])
+    n = np.array([-u[1], u[0]])
+    p0 = np.asarray(start, float)
+    bounds = [0.0, entry_at_m, entry_at_m + 80.0, exit_at_m, exit_at_m + 40.0, length_m]
+    segs = []
+    for a, b in zip(bounds, bounds[1:]):
+        rb = net.add_roadblock()
+        ids = []
+        for k in range(lanes):
+            off = ((lanes - 1) / 2 - k) * w
+            ids.append(net.add_lane(rb, np.array([p0 + u * (a + 0.5) + n * off, p0 + u * (b - 0.5) + n * off]), w, v, k))
+        for x, y in zip(ids, ids[1:]):
+            net.link_lanes(x, y)
+        segs.append(ids)
+    for s1, s2 in zip(segs, segs[1:]):
+        for k in range(lanes):
+            net.add_connector(s1[k], s2[k], w, None, turn="straight")
+    right_off = -((lanes - 1) / 2) * w
+    # entry ramp: approaches from behind on the right, then a connector merges it into the
+    # right-most lane at the start of segment 1
+    rb = net.add_roadblock()
+    ramp_end = p0 + u * (entry_at_m - 35.0) + n * (right_off - w - 1.5)
+    back = arc_line(ramp_end, heading_rad + math.pi, 110.0, 0.003)[::-1]
+    ramp_in = net.add_lane(rb, back, w, v_ramp, 0)
+    a, tgt = net.edges[ramp_in], net.edges[segs[1][-1]]
+    entry_conn = net.add_connector(ramp_in, segs[1][-1], w, None,
+                                   xy=bezier(a.xy[-1], a.heading[-1], tgt.xy[0], tgt.heading[0]), turn="merge")
+    # exit ramp: leaves the right-most lane at the end of segment 2 and curves away to the right
+    rb = net.add_roadblock()
+    ramp_start = p0 + u * (exit_at_m + 35.0) + n * (right_off - w - 1.5)
+    ramp_out = net.add_lane(rb, arc_line(ramp_start, heading_rad, 120.0, -0.003), w, v_ramp, 0)
+    e0, r = net.edges[segs[2][-1]], net.edges[ramp_out]
+    exit_conn = net.add_connector(segs[2][-1], ramp_out, w, None,
+                                  xy=bezier(e0.xy[-1], e0.heading[-1], r.xy[0], r.heading[0]), turn="exit")
+    net.builder.add_generic_drivable_area(
+        shapely.LineString(net.edges[exit_conn].xy).buffer(w * 0.75).union(
+            shapely.LineString(net.edges[entry_conn].xy).buffer(w * 0.75)))
+    site = Site("highway", name, tuple(p0 + u * length_m / 2), [segs[0][k] for k in range(lanes)] + [ramp_in],
+                {"segments": segs, "ramp_out": ramp_out, "ramp_in": ramp_in, "exit_conn": exit_conn,
+                 "entry_conn": entry_conn, "lanes": lanes, "u": u, "n": n, "p0": p0})
+    net.sites.append(site)
+    return site
+
+
+def arc_line(start, heading_rad: float, length_m: float, curvature_1pm: float) -> np.ndarray:
+    s = np.linspace(0.0, length_m, max(2, int(length_m) + 1))
+    if abs(curvature_1pm) < 1e-9:
+        return np.column_stack([start[0] + s * math.cos(heading_rad), start[1] + s * math.sin(heading_rad)])
+    h = heading_rad + curvature_1pm * s
+    return np.column_stack([start[0] + (np.sin(h) - math.sin(heading_rad)) / curvature_1pm,
+                            start[1] - (np.cos(h) - math.cos(heading_rad)) / curvature_1pm])
+
+
+def add_arterial(net: RoadNetwork, start, heading_rad: float, name: str, length_m: float = 380.0,
+                 lanes: int = 2, curvature_1pm: float = 0.0) -> Site:
+    """A two-way multi-lane arterial (``lanes`` each way), straight or gently curved."""
+    out = net.add_road(start, heading_rad, length_m, (lanes, lanes), name, two_way=True, curvature_1pm=curvature_1pm)
+    site = Site("arterial", name, tuple(net.edges[out["fwd"][0]].xy[len(net.edges[out["fwd"][0]].xy) // 2]),
+                list(out["fwd"]) + list(out["bwd"]), {"fwd": out["fwd"], "bwd": out["bwd"], "lanes": lanes})
+    net.sites.append(site)
+    return site
+
+
+def add_parking_lot(net: RoadNetwork, origin, heading_rad: float, name: str, length_m: float = 140.0,
+                    depth_m: float = 34.0) -> Site:
+    """A car park without lanes beside a slow one-way service road (its route). The lot's aisle
+    runs parallel to the road; driveways (generic drivable areas) join the two."""
+    w = net.params["lane_width_m"]
+    u = np.array([math.cos(heading_rad), math.sin(heading_rad)])
+    n = np.array([-u[1], u[0]])
+    p0 = np.asarray(origin, float)
+    rb = net.add_roadblock()
+    road = net.add_lane(rb, np.array([p0, p0 + u * length_m]), w, 5.0, 0)
+    lot0 = p0 + n * (w / 2 + 3.0)
+    lot = shapely.Polygon([lot0, lot0 + u * length_m, lot0 + u * length_m + n * depth_m, lot0 + n * depth_m])
+    net.builder.add_carpark_area(lot, heading=math.degrees(heading_rad))
+    gap = shapely.Polygon([p0 + n * (w / 2 - 0.2), p0 + u * length_m + n * (w / 2 - 0.2),
+                           p0 + u * length_m + n * (w / 2 + 3.2), p0 + n * (w / 2 + 3.2)])
+    net.builder.add_generic_drivable_area(gap)
+    aisle = lot0 + n * (depth_m / 2)
+    site = Site("parking_lot", name, tuple(p0 + u * length_m / 2 + n * depth_m / 2), [road],
+                {"road": road, "aisle_start": aisle, "u": u, "n": n, "length_m": length_m, "depth_m": depth_m,
+                 "lot": np.asarray(lot.exterior.coords)[:4]})
+    net.sites.append(site)
+    return site

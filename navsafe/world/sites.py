@@ -1,7 +1,7 @@
 """The sites placed on every map location of the embedded world.
 
-Each location holds the same kinds of site at fixed places, with that location's lane widths,
-speeds and signal timings; ``rng`` varies arm lengths and rotations.
+Every location holds one site of each kind, far apart, with that location's lane widths, speeds
+and signal timings; the seed varies arm lengths, radii and rotations.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from navsafe.world.network import RoadNetwork
+from navsafe.world.network import RoadNetwork, add_arterial, add_highway, add_parking_lot, add_roundabout
 
 
 def add_sites(net: RoadNetwork, rng: np.random.Generator) -> None:
@@ -19,3 +19,9 @@ def add_sites(net: RoadNetwork, rng: np.random.Generator) -> None:
                      rotation_rad=float(rng.uniform(-0.3, 0.3)))
     net.add_four_way((800.0, 0.0), "stop_junction", arm, lanes=1, signalized=False,
                      rotation_rad=float(rng.uniform(-0.3, 0.3)) + math.pi / 7)
+    add_roundabout(net, (0.0, 800.0), "roundabout", radius_m=float(rng.uniform(14.0, 19.0)),
+                   rotation_rad=float(rng.uniform(0, math.pi / 2)))
+    add_highway(net, (-1400.0, -1200.0), float(rng.uniform(-0.2, 0.2)), "highway")
+    add_arterial(net, (1400.0, 700.0), float(rng.uniform(-0.5, 0.5)), "arterial",
+                 curvature_1pm=float(rng.choice([0.0, 0.0015, -0.0015])))
+    add_parking_lot(net, (-1200.0, 900.0), float(rng.uniform(-0.4, 0.4)), "parking_lot")

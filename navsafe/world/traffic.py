@@ -9,6 +9,7 @@ path (m/s). The ego's logged pose is its rear axle, 1.461 m behind the centre (n
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -97,6 +98,7 @@ class Actor:
     wait_until_s: float = 0.0
     ignores_lights: bool = False
     stopped_forever: bool = False
+    holds: list = field(default_factory=list)  # [Hold]: conditional stop points along the path
     history: list = field(default_factory=list)
 
     def pose(self) -> np.ndarray:
@@ -124,6 +126,19 @@ def _walk_pose(xy, s_arr, s):
 def walk_polyline(points) -> tuple[np.ndarray, np.ndarray]:
     xy = np.asarray(points, dtype=float)
     return xy, np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+
+
+@dataclass
+class Hold:
+    """A conditional stop point: while ``blocked(sim, actor)`` is true (and the actor's front has
+    not passed ``s_stop_m`` by more than a metre), the point acts as a standing obstacle.
+    ``min_wait_s`` forces a full stop first (stop signs)."""
+
+    s_stop_m: float
+    blocked: Callable
+    min_wait_s: float = 0.0
+    waited_s: float = 0.0
+    released: bool = False
 
 
 class SignalPlan:
@@ -183,6 +198,30 @@ class TrafficSim:
         self.t_s = 0.0
         self.stop_zones: list[tuple[np.ndarray, float, float]] = []  # (xy, radius, until_s): temporary stops
 
+    def actors_near(self, xy, radius_m: float, kinds: tuple[str, ...] = ("vehicle", "bicycle"),
+                    exclude: Actor | None = None) -> list[Actor]:
+        out = []
+        for a in self.actors:
+            if a is exclude or not a.active or a.kind not in kinds:
+                continue
+            p = a.pose()
+            if math.hypot(p[0] - xy[0], p[1] - xy[1]) < radius_m:
+                out.append(a)
+        return out
+
+    def time_to_point(self, actor: Actor, xy) -> float:
+        """Seconds until ``actor`` reaches the point nearest ``xy`` on its path (inf if behind / none)."""
+        if actor.path is None:
+            return math.inf
+        d = np.hypot(actor.path.xy[:, 0] - xy[0], actor.path.xy[:, 1] - xy[1])
+        j = int(d.argmin())
+        if d[j] > 3.0:
+            return math.inf
+        ahead = actor.path.s[j] - actor.s_m
+        if ahead < -0.5 * actor.size_m[0] - 2.0:
+            return math.inf
+        return max(ahead, 0.0) / max(actor.speed_mps, 0.5)
+
     def add(self, actor: Actor) -> Actor:
         self.actors.append(actor)
         return actor
@@ -224,6 +263,9 @@ class TrafficSim:
         stop_gap = self._stop_line_gap(a)
         if stop_gap is not None and stop_gap < gap:
             gap, v_lead = stop_gap, 0.0
+        hold_gap = self._hold_gap(a)
+        if hold_gap is not None and hold_gap < gap:
+            gap, v_lead = hold_gap, 0.0
         # curve speed: the slowest admissible speed ahead, reachable by comfortable braking
         s_ahead = np.linspace(a.s_m, min(a.s_m + look, path.length_m), 25)
         kappa = np.interp(s_ahead, path.s, path.curvature)
@@ -270,6 +312,26 @@ class TrafficSim:
             if gap < best_gap:
                 best_gap, best_v = gap, v_along
         return best_gap, best_v
+
+    def _hold_gap(self, a: Actor) -> float | None:
+        best = None
+        front = a.s_m + 0.5 * a.size_m[0]
+        for h in a.holds:
+            if h.released:
+                continue
+            dist = h.s_stop_m - front
+            if dist < -1.0:
+                h.released = True
+                continue
+            if dist < 1.5 and a.speed_mps < 0.3:
+                h.waited_s += DT_S
+            blocked = h.waited_s < h.min_wait_s or bool(h.blocked(self, a))
+            if not blocked and h.waited_s >= h.min_wait_s and dist < 1.5:
+                h.released = True
+                continue
+            if blocked:
+                best = max(dist, 0.0) if best is None else min(best, max(dist, 0.0))
+        return best
 
     def _stop_line_gap(self, a: Actor) -> float | None:
         """Gap to the end of the current or next lane when its connector's light says stop."""

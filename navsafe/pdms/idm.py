@@ -1,0 +1,225 @@
+"""PDM-Closed's longitudinal policies: batch IDM along fixed paths with a leading-agent search.
+
+Reimplements NAVSIM v1.1 ``proposal/batch_idm_policy.py`` and ``proposal/pdm_generator.py`` (spec §3.1
+step 6). Every proposal is a (path, target speed) pair; its IDM state is ``(progress_m, speed_mps)``
+along the path and its pose is ``path.interpolate(progress)``.
+
+Leading agent (``_update_leading_agents``), recomputed at every 2nd step and held in between; at
+step 1 it is the zero-initialised row (progress 0, speed 0, rear length 0), NAVSIM's quirk, which
+makes the first IDM step brake with the full ``decel_max``:
+
+* the corridor of a path is its "fast" substring from the initial progress to
+  ``initial + max_target_speed * 50 * 0.1 s``, buffered by half the ego width with square caps
+  (cached per path, as NAVSIM does);
+* objects of the forecast occupancy map at the step that intersect the corridor, minus collided
+  tokens, are projected (polygon centroid) onto the path; those beyond the proposal's current
+  progress are candidates;
+* the leader is the candidate nearest (polygon distance) to the ego footprint at the previous step,
+  at progress ``ego_progress + distance``; its speed is ``|v| cos(heading_track - heading_ego)`` of the
+  t = 0 object for agents, 0 for static objects and red lights; its rear length is 0;
+* with no candidate, the "leader" is the path end (progress = path length, speed 0) with rear length
+  half the ego length.
+
+IDM: ``s* = s0 + v T + v (v - v_lead) / (2 sqrt(a b))``, ``s = max(x_lead - x - l_rear, s0)``,
+``dv = a (1 - (v / v0)^10 - (s* / s)^2)`` clipped to ``[-b, a]``, explicit Euler with dt = 0.1 s.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import shapely
+
+from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
+from navsafe.pdms.footprint import box_corners
+from navsafe.pdms.route import PDMPath, normalize_angle
+
+RED_LIGHT_TOKEN = "red_light"
+
+
+@dataclass(frozen=True)
+class IDMConfig:
+    """PDM-Closed's IDM policies as ``MetricCacheProcessor`` configures them (NAVSIM v1.1)."""
+
+    speed_limit_fractions: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8, 1.0)
+    fallback_target_speed_mps: float = 15.0
+    min_gap_m: float = 1.0
+    headway_s: float = 1.5
+    accel_max_mps2: float = 1.5
+    decel_max_mps2: float = 3.0
+    # batch_idm_policy.propagate: acceleration_exponent = 10 (hard-coded, "TODO: add as parameter")
+    acceleration_exponent: float = 10.0
+    # PDMGenerator(leading_agent_update_rate=2)
+    leading_agent_update_rate: int = 2
+
+    def __post_init__(self) -> None:
+        if not self.speed_limit_fractions:
+            raise ValueError("IDMConfig.speed_limit_fractions: at least one fraction needed")
+        if self.leading_agent_update_rate < 1:
+            raise ValueError("IDMConfig.leading_agent_update_rate: must be >= 1")
+
+    def target_speeds_mps(self, speed_limit_mps: float | None) -> np.ndarray:
+        """``BatchIDMPolicy.update``: fractions x speed limit (fallback 15 m/s when the lane has none)."""
+        base = self.fallback_target_speed_mps if speed_limit_mps is None else float(speed_limit_mps)
+        return np.asarray(self.speed_limit_fractions, dtype=np.float64) * base
+
+
+DEFAULT_IDM = IDMConfig()
+
+
+def idm_step(progress_m: np.ndarray, speed_mps: np.ndarray, lead_progress_m: np.ndarray,
+             lead_speed_mps: np.ndarray, lead_rear_m: np.ndarray, target_speed_mps: np.ndarray,
+             dt_s: float, idm: IDMConfig = DEFAULT_IDM) -> tuple[np.ndarray, np.ndarray]:
+    """One explicit-Euler IDM step for a batch (``BatchIDMPolicy.propagate``); all arrays ``(P,)``."""
+    a, b = idm.accel_max_mps2, idm.decel_max_mps2
+    s_star = idm.min_gap_m + speed_mps * idm.headway_s + (speed_mps * (speed_mps - lead_speed_mps)) / (
+        2 * np.sqrt(a * b))
+    s_alpha = np.maximum(lead_progress_m - progress_m - lead_rear_m, idm.min_gap_m)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        accel = a * (1 - (speed_mps / target_speed_mps) ** idm.acceleration_exponent - (s_star / s_alpha) ** 2)
+    accel = np.clip(accel, -b, a)
+    return progress_m + dt_s * speed_mps, speed_mps + dt_s * accel
+
+
+class ForecastOccupancy(Protocol):
+    """What the generator needs from PDM-Closed's observation (see ``pdm_closed.ForecastObservation``)."""
+
+    collided_tokens: frozenset[str]
+
+    def tokens_at(self, time_idx: int) -> Sequence[str]: ...
+
+    def polygons_at(self, time_idx: int) -> np.ndarray: ...
+
+    def intersecting(self, time_idx: int, geometry: shapely.Geometry) -> np.ndarray: ...
+
+    def lead_speed_mps(self, token: str, ego_heading_rad: float) -> float: ...
+
+
+def ego_footprint(pose: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> shapely.Polygon:
+    """nuplan ``CarFootprint.build_from_rear_axle(pose).geometry`` for a ``(3,)`` rear-axle pose."""
+    d = config.rear_axle_to_center_m
+    center = np.array([pose[0] + d * np.cos(pose[2]), pose[1] + d * np.sin(pose[2])])
+    corners = box_corners(center, np.asarray(pose[2]), np.asarray(config.vehicle_length_m),
+                          np.asarray(config.vehicle_width_m))
+    return shapely.Polygon(corners)
+
+
+class ProposalGenerator:
+    """NAVSIM's ``PDMGenerator``: unrolls ``len(paths) * len(target speeds)`` proposals.
+
+    Proposal ``i`` follows path ``i // n_speeds`` with target speed ``i % n_speeds`` (lateral-major, as
+    ``PDMProposalManager``). Arrays (``P`` proposals, ``num_poses + 1`` steps, global frame, rear axle):
+    ``poses (P, T, 3)``, ``idm_states (P, T, 2)`` (progress, speed), ``leading (P, T, 3)`` (progress,
+    speed, rear length).
+    """
+
+    def __init__(self, paths: Sequence[PDMPath], target_speeds_mps: np.ndarray, observation: ForecastOccupancy,
+                 idm: IDMConfig = DEFAULT_IDM, config: PDMSConfig = DEFAULT_CONFIG,
+                 trajectory_num_poses: int = 50, interval_s: float = 0.1) -> None:
+        self.paths = list(paths)
+        self.target_speeds_mps = np.asarray(target_speeds_mps, dtype=np.float64)
+        self.n_speeds = len(self.target_speeds_mps)
+        self.n_proposals = len(self.paths) * self.n_speeds
+        self.observation = observation
+        self.idm = idm
+        self.config = config
+        self.trajectory_num_poses = trajectory_num_poses
+        self.interval_s = interval_s
+        t = trajectory_num_poses + 1
+        self.poses = np.zeros((self.n_proposals, t, 3), dtype=np.float64)
+        self.idm_states = np.zeros((self.n_proposals, t, 2), dtype=np.float64)
+        self.leading = np.zeros((self.n_proposals, t, 3), dtype=np.float64)
+        self._corridors: dict[int, shapely.Geometry] = {}
+        self.num_generated = 0
+
+    # ------------------------------------------------------------------ public
+    def generate(self, rear_axle: np.ndarray, speed_mps: float, num_poses: int = 40) -> np.ndarray:
+        """Unroll every proposal for ``num_poses`` steps from the ego state; returns ``poses``.
+
+        Args:
+            rear_axle: ``(3,)`` global rear-axle pose; ``speed_mps``: rear-axle vx.
+        """
+        point = shapely.Point(float(rear_axle[0]), float(rear_axle[1]))
+        for lateral, path in enumerate(self.paths):
+            idcs = self._batch(lateral)
+            progress = float(shapely.line_locate_point(path.linestring, point))
+            self.idm_states[idcs, 0, 0] = progress
+            self.idm_states[idcs, 0, 1] = speed_mps
+            self.poses[idcs, 0] = path.interpolate([progress])[0]
+            for time_idx in range(1, num_poses + 1):
+                self._step(lateral, idcs, time_idx)
+        self.num_generated = num_poses
+        return self.poses
+
+    def extend(self, proposal_idx: int) -> np.ndarray:
+        """``generate_trajectory``: continue proposal ``proposal_idx`` to ``trajectory_num_poses``;
+        returns its ``(trajectory_num_poses + 1, 3)`` poses."""
+        lateral = proposal_idx // self.n_speeds
+        for time_idx in range(self.num_generated + 1, self.trajectory_num_poses + 1):
+            self._step(lateral, np.array([proposal_idx]), time_idx)
+        return self.poses[proposal_idx].copy()
+
+    # ------------------------------------------------------------------ internals
+    def _batch(self, lateral: int) -> np.ndarray:
+        return np.arange(lateral * self.n_speeds, (lateral + 1) * self.n_speeds)
+
+    def _step(self, lateral: int, idcs: np.ndarray, time_idx: int) -> None:
+        self._update_leading(lateral, idcs, time_idx)
+        prev = self.idm_states[idcs, time_idx - 1]
+        lead = self.leading[idcs, time_idx]
+        progress, speed = idm_step(prev[:, 0], prev[:, 1], lead[:, 0], lead[:, 1], lead[:, 2],
+                                   self.target_speeds_mps[idcs % self.n_speeds], self.interval_s, self.idm)
+        self.idm_states[idcs, time_idx, 0] = progress
+        self.idm_states[idcs, time_idx, 1] = speed
+        self.poses[idcs, time_idx] = self.paths[lateral].interpolate(progress)
+
+    def corridor(self, lateral: int) -> shapely.Geometry:
+        """``_get_driving_corridor`` of path ``lateral`` (needs its initial progress set)."""
+        if lateral not in self._corridors:
+            path = self.paths[lateral]
+            start = self.idm_states[lateral * self.n_speeds, 0, 0]
+            end = start + abs(float(np.max(self.target_speeds_mps))) * self.trajectory_num_poses * self.interval_s
+            line = path.substring(start, end)
+            self._corridors[lateral] = shapely.buffer(line, self.config.vehicle_width_m / 2, cap_style="square")
+        return self._corridors[lateral]
+
+    def _update_leading(self, lateral: int, idcs: np.ndarray, time_idx: int) -> None:
+        if time_idx % self.idm.leading_agent_update_rate != 0:
+            self.leading[idcs, time_idx] = self.leading[idcs, time_idx - 1]
+            return
+        obs = self.observation
+        path = self.paths[lateral]
+        hits = obs.intersecting(time_idx, self.corridor(lateral))
+        tokens = obs.tokens_at(time_idx)
+        polygons = obs.polygons_at(time_idx)
+        keep = [int(j) for j in hits if tokens[int(j)] not in obs.collided_tokens]
+        if keep:
+            centroids = shapely.centroid(polygons[keep])
+            object_progress = shapely.line_locate_point(path.linestring, centroids)
+        else:
+            object_progress = np.zeros(0)
+        for p in idcs:
+            row = np.zeros(3, dtype=np.float64)
+            ego_progress = self.idm_states[p, time_idx - 1, 0]
+            ahead = [k for k in range(len(keep)) if object_progress[k] > ego_progress]
+            if ahead:
+                pose = self.poses[p, time_idx - 1]
+                footprint = ego_footprint(pose, self.config)
+                distances = shapely.distance(footprint, polygons[[keep[k] for k in ahead]])
+                arg = int(np.argmin(distances))
+                nearest = tokens[keep[ahead[arg]]]
+                row[0] = ego_progress + distances[arg]
+                if RED_LIGHT_TOKEN not in nearest:
+                    row[1] = obs.lead_speed_mps(nearest, float(pose[2]))
+            else:
+                row[0] = float(shapely.length(path.linestring))
+                row[2] = self.config.vehicle_length_m / 2
+            self.leading[p, time_idx] = row
+
+
+def projected_lead_speed_mps(speed_mps: float, track_heading_rad: float, ego_heading_rad: float) -> float:
+    """``_get_leading_agent_velocity`` for an agent: its speed projected on the ego heading."""
+    return float(speed_mps * np.cos(normalize_angle(track_heading_rad - ego_heading_rad)))
