@@ -124,12 +124,16 @@ def context(road: dict, tracks: list[dict], speed_mps: float, reference_poses: n
     return ScoringContext.from_reference_poses(init, ref, observation(tracks, rotation_rad, shift_xy), mp)
 
 
-def random_scene(seed: int, n_proposals: int = 12, n_tracks: int = 8) -> tuple[ScoringContext, np.ndarray]:
-    """A busy straight road (maybe with an intersection) and varied proposals, rigidly placed at random."""
+def random_scene(seed: int, n_proposals: int = 12, n_tracks: int = 8, rotation_rad: float | None = None,
+                 shift_xy=None, ego_speed_mps: float | None = None) -> tuple[ScoringContext, np.ndarray]:
+    """A busy straight road (maybe with an intersection) and varied proposals, rigidly placed at random
+    (or at the given rotation / shift)."""
     rng = np.random.default_rng(seed)
     inter = (20.0, 35.0) if rng.random() < 0.5 else None
     road = straight_road(intersection=inter)
     speed = float(rng.uniform(0.0, 14.0))
+    if ego_speed_mps is not None:
+        speed = ego_speed_mps
     kinds = ["vehicle", "vehicle", "vehicle", "pedestrian", "bicycle", "traffic_cone", "barrier", "generic_object"]
     tracks = []
     for j in range(n_tracks):
@@ -149,6 +153,8 @@ def random_scene(seed: int, n_proposals: int = 12, n_tracks: int = 8) -> tuple[S
         tracks.append(tr)
     rotation = float(rng.uniform(-np.pi, np.pi))
     shift = rng.uniform(-500.0, 500.0, size=2)
+    rotation = rotation if rotation_rad is None else rotation_rad
+    shift = shift if shift_xy is None else np.asarray(shift_xy, dtype=np.float64)
     ctx = context(road, tracks, speed, rotation_rad=rotation, shift_xy=shift, y0=float(rng.normal(0, 0.3)))
     props = []
     for _ in range(n_proposals):

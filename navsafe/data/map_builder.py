@@ -449,6 +449,14 @@ class MapBuilder:
         )
         return str(value)
 
+    def set_roadblock_polygon(self, roadblock_id: int | str, polygon: BaseGeometry) -> None:
+        """Replace a roadblock's polygon (e.g. the union of its lanes plus a shoulder)."""
+        key = self._known(self._roadblocks, roadblock_id, "roadblock")
+        self._roadblocks[key].polygon = _as_polygon(polygon, "roadblock polygon")
+
+    def has_roadblock_polygon(self, roadblock_id: int | str) -> bool:
+        return self._roadblocks[self._known(self._roadblocks, roadblock_id, "roadblock")].polygon is not None
+
     def parent_of(self, edge_id: int | str) -> str:
         """The roadblock of a lane, or the roadblock connector of a lane connector."""
         key = int(edge_id)

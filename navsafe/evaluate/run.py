@@ -79,7 +79,7 @@ def _evaluate_token(token: str) -> dict[str, Any]:
     loader, agent, store = _STATE["loader"], _STATE["agent"], _STATE["store"]
     log_name = loader.log_of(token)
     if not store.has(token):
-        return invalid_row(token, log_name, f"no metric cache ({store.failure(token) or 'not built'})")
+        return invalid_row(token, log_name, f"no metric cache ({store.failures().get(token) or 'not built'})")
     try:
         agent_input = loader.agent_input(token)
         if getattr(agent, "requires_scene", False):

@@ -70,16 +70,28 @@ class IDMConfig:
 DEFAULT_IDM = IDMConfig()
 
 
-def idm_step(progress_m: np.ndarray, speed_mps: np.ndarray, lead_progress_m: np.ndarray,
-             lead_speed_mps: np.ndarray, lead_rear_m: np.ndarray, target_speed_mps: np.ndarray,
-             dt_s: float, idm: IDMConfig = DEFAULT_IDM) -> tuple[np.ndarray, np.ndarray]:
+def idm_step(
+    progress_m: np.ndarray,
+    speed_mps: np.ndarray,
+    lead_progress_m: np.ndarray,
+    lead_speed_mps: np.ndarray,
+    lead_rear_m: np.ndarray,
+    target_speed_mps: np.ndarray,
+    dt_s: float,
+    idm: IDMConfig = DEFAULT_IDM,
+) -> tuple[np.ndarray, np.ndarray]:
     """One explicit-Euler IDM step for a batch (``BatchIDMPolicy.propagate``); all arrays ``(P,)``."""
     a, b = idm.accel_max_mps2, idm.decel_max_mps2
-    s_star = idm.min_gap_m + speed_mps * idm.headway_s + (speed_mps * (speed_mps - lead_speed_mps)) / (
-        2 * np.sqrt(a * b))
+    s_star = (
+        idm.min_gap_m
+        + speed_mps * idm.headway_s
+        + (speed_mps * (speed_mps - lead_speed_mps)) / (2 * np.sqrt(a * b))
+    )
     s_alpha = np.maximum(lead_progress_m - progress_m - lead_rear_m, idm.min_gap_m)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        accel = a * (1 - (speed_mps / target_speed_mps) ** idm.acceleration_exponent - (s_star / s_alpha) ** 2)
+        accel = a * (
+            1 - (speed_mps / target_speed_mps) ** idm.acceleration_exponent - (s_star / s_alpha) ** 2
+        )
     accel = np.clip(accel, -b, a)
     return progress_m + dt_s * speed_mps, speed_mps + dt_s * accel
 
@@ -102,8 +114,9 @@ def ego_footprint(pose: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> shap
     """nuplan ``CarFootprint.build_from_rear_axle(pose).geometry`` for a ``(3,)`` rear-axle pose."""
     d = config.rear_axle_to_center_m
     center = np.array([pose[0] + d * np.cos(pose[2]), pose[1] + d * np.sin(pose[2])])
-    corners = box_corners(center, np.asarray(pose[2]), np.asarray(config.vehicle_length_m),
-                          np.asarray(config.vehicle_width_m))
+    corners = box_corners(
+        center, np.asarray(pose[2]), np.asarray(config.vehicle_length_m), np.asarray(config.vehicle_width_m)
+    )
     return shapely.Polygon(corners)
 
 
@@ -116,9 +129,16 @@ class ProposalGenerator:
     speed, rear length).
     """
 
-    def __init__(self, paths: Sequence[PDMPath], target_speeds_mps: np.ndarray, observation: ForecastOccupancy,
-                 idm: IDMConfig = DEFAULT_IDM, config: PDMSConfig = DEFAULT_CONFIG,
-                 trajectory_num_poses: int = 50, interval_s: float = 0.1) -> None:
+    def __init__(
+        self,
+        paths: Sequence[PDMPath],
+        target_speeds_mps: np.ndarray,
+        observation: ForecastOccupancy,
+        idm: IDMConfig = DEFAULT_IDM,
+        config: PDMSConfig = DEFAULT_CONFIG,
+        trajectory_num_poses: int = 50,
+        interval_s: float = 0.1,
+    ) -> None:
         self.paths = list(paths)
         self.target_speeds_mps = np.asarray(target_speeds_mps, dtype=np.float64)
         self.n_speeds = len(self.target_speeds_mps)
@@ -170,8 +190,16 @@ class ProposalGenerator:
         self._update_leading(lateral, idcs, time_idx)
         prev = self.idm_states[idcs, time_idx - 1]
         lead = self.leading[idcs, time_idx]
-        progress, speed = idm_step(prev[:, 0], prev[:, 1], lead[:, 0], lead[:, 1], lead[:, 2],
-                                   self.target_speeds_mps[idcs % self.n_speeds], self.interval_s, self.idm)
+        progress, speed = idm_step(
+            prev[:, 0],
+            prev[:, 1],
+            lead[:, 0],
+            lead[:, 1],
+            lead[:, 2],
+            self.target_speeds_mps[idcs % self.n_speeds],
+            self.interval_s,
+            self.idm,
+        )
         self.idm_states[idcs, time_idx, 0] = progress
         self.idm_states[idcs, time_idx, 1] = speed
         self.poses[idcs, time_idx] = self.paths[lateral].interpolate(progress)
@@ -181,9 +209,14 @@ class ProposalGenerator:
         if lateral not in self._corridors:
             path = self.paths[lateral]
             start = self.idm_states[lateral * self.n_speeds, 0, 0]
-            end = start + abs(float(np.max(self.target_speeds_mps))) * self.trajectory_num_poses * self.interval_s
+            end = (
+                start
+                + abs(float(np.max(self.target_speeds_mps))) * self.trajectory_num_poses * self.interval_s
+            )
             line = path.substring(start, end)
-            self._corridors[lateral] = shapely.buffer(line, self.config.vehicle_width_m / 2, cap_style="square")
+            self._corridors[lateral] = shapely.buffer(
+                line, self.config.vehicle_width_m / 2, cap_style="square"
+            )
         return self._corridors[lateral]
 
     def _update_leading(self, lateral: int, idcs: np.ndarray, time_idx: int) -> None:

@@ -26,10 +26,11 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import json
 import os
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,7 +47,12 @@ from navsafe.pdms.interpolation import sample_times_us
 from navsafe.pdms.map_context import MapContext
 from navsafe.pdms.observation import Observation
 from navsafe.pdms.pdm_closed import (
-    DEFAULT_PDM_CLOSED, PDMClosedConfig, PDMClosedResult, frame_tracks, initial_ego_state, run_pdm_closed,
+    DEFAULT_PDM_CLOSED,
+    PDMClosedConfig,
+    PDMClosedResult,
+    frame_tracks,
+    initial_ego_state,
+    run_pdm_closed,
 )
 from navsafe.pdms.route import normalize_angle
 from navsafe.pdms.states import MapLayer, State
@@ -69,8 +75,9 @@ class MetricCacheError(ValueError):
 
 def cache_config_hash(config: PDMSConfig = DEFAULT_CONFIG, pdm: PDMClosedConfig = DEFAULT_PDM_CLOSED) -> str:
     """Hash of everything a cache entry depends on (PDMS constants, PDM-Closed set-up, format)."""
-    payload = json.dumps({"pdms": config.config_hash(), "pdm_closed": repr(pdm), "format": FORMAT_VERSION},
-                         sort_keys=True)
+    payload = json.dumps(
+        {"pdms": config.config_hash(), "pdm_closed": repr(pdm), "format": FORMAT_VERSION}, sort_keys=True
+    )
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
@@ -138,16 +145,28 @@ class MetricCache:
         }
         for name, (dtype, shape) in checks.items():
             arr = np.asarray(getattr(self, name), dtype=dtype)
-            if arr.ndim != len(shape) or any(e is not None and e != a for e, a in zip(shape, arr.shape)):
-                raise ValueError(f"MetricCache.{name} (token {self.token}): expected shape "
-                                 f"{tuple('n' if e is None else e for e in shape)}, got {arr.shape}")
+            if arr.ndim != len(shape) or any(
+                e is not None and e != a for e, a in zip(shape, arr.shape, strict=False)
+            ):
+                raise ValueError(
+                    f"MetricCache.{name} (token {self.token}): expected shape "
+                    f"{tuple('n' if e is None else e for e in shape)}, got {arr.shape}"
+                )
             arr = arr.copy() if arr.flags.writeable else arr
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
         if len(self.trajectory_times_us) != len(self.trajectory_poses):
-            raise ValueError(f"MetricCache.trajectory_times_us (token {self.token}): one time per pose expected")
-        for name in ("track_ids", "track_types", "map_polygon_ids", "map_polygon_types", "route_lane_ids",
-                     "route_roadblock_ids"):
+            raise ValueError(
+                f"MetricCache.trajectory_times_us (token {self.token}): one time per pose expected"
+            )
+        for name in (
+            "track_ids",
+            "track_types",
+            "map_polygon_ids",
+            "map_polygon_types",
+            "route_lane_ids",
+            "route_roadblock_ids",
+        ):
             object.__setattr__(self, name, tuple(str(v) for v in getattr(self, name)))
         if len(self.track_types) != m:
             raise ValueError(f"MetricCache.track_types (token {self.token}): expected {m} entries")
@@ -158,7 +177,9 @@ class MetricCache:
             raise ValueError(f"MetricCache.map_polygon_* (token {self.token}): unequal lengths")
         unknown = set(self.map_polygon_types) - set(MapLayer.__members__)
         if unknown:
-            raise ValueError(f"MetricCache.map_polygon_types (token {self.token}): unknown layers {sorted(unknown)}")
+            raise ValueError(
+                f"MetricCache.map_polygon_types (token {self.token}): unknown layers {sorted(unknown)}"
+            )
 
     # ------------------------------------------------------------------ scorer views
     @property
@@ -167,25 +188,46 @@ class MetricCache:
 
     def observation(self, config: PDMSConfig = DEFAULT_CONFIG) -> Observation:
         """The scoring observation (``PDMObservation`` with 51 occupancy maps)."""
-        return Observation.from_boxes(self.track_ids, self.track_types, self.track_centers_xy,
-                                      self.track_headings_rad, self.track_lengths_m, self.track_widths_m,
-                                      self.track_velocities_mps, self.track_present, config)
+        return Observation.from_boxes(
+            self.track_ids,
+            self.track_types,
+            self.track_centers_xy,
+            self.track_headings_rad,
+            self.track_lengths_m,
+            self.track_widths_m,
+            self.track_velocities_mps,
+            self.track_present,
+            config,
+        )
 
     def map_context(self) -> MapContext:
         """Drivable map, on-route lanes and centerline for the scorer."""
-        return MapContext(self.map_polygon_ids, tuple(MapLayer[t] for t in self.map_polygon_types),
-                          self.map_polygons, frozenset(self.route_lane_ids), self.centerline)
+        return MapContext(
+            self.map_polygon_ids,
+            tuple(MapLayer[t] for t in self.map_polygon_types),
+            self.map_polygons,
+            frozenset(self.route_lane_ids),
+            self.centerline,
+        )
 
     def reference_states(self, config: PDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
         """``(num_poses + 1, len(State))`` the PDM-Closed trajectory sampled as NAVSIM's
         ``get_trajectory_as_array`` (0.1 s from the initial time, int-us truncation, clipped to the
         trajectory; x, y linear over us, heading unwrapped / interpolated / wrapped); other columns 0."""
-        return sample_pose_trajectory(self.trajectory_poses, self.trajectory_times_us, self.timestamp_us, config)
+        return sample_pose_trajectory(
+            self.trajectory_poses, self.trajectory_times_us, self.timestamp_us, config
+        )
 
     def scoring_context(self, config: PDMSConfig = DEFAULT_CONFIG) -> ScoringContext:
         """The :class:`~navsafe.pdms.api.ScoringContext` for ``navsafe.pdms.api.score_trajectories``."""
-        return ScoringContext(self.initial_state, self.reference_states(config), self.observation(config),
-                              self.map_context(), int(self.timestamp_us), config)
+        return ScoringContext(
+            self.initial_state,
+            self.reference_states(config),
+            self.observation(config),
+            self.map_context(),
+            int(self.timestamp_us),
+            config,
+        )
 
     # ------------------------------------------------------------------ storage
     def to_arrays(self) -> dict[str, np.ndarray]:
@@ -193,11 +235,19 @@ class MetricCache:
         wkb = [bytes(b) for b in shapely.to_wkb(self.map_polygons)] if len(self.map_polygons) else []
         offsets = np.cumsum([0] + [len(b) for b in wkb]).astype(np.int64)
         meta = {
-            "format": FORMAT_NAME, "format_version": FORMAT_VERSION, "token": self.token, "log_name": self.log_name,
-            "map_name": self.map_name, "timestamp_us": int(self.timestamp_us), "track_ids": list(self.track_ids),
-            "track_types": list(self.track_types), "map_polygon_ids": list(self.map_polygon_ids),
-            "map_polygon_types": list(self.map_polygon_types), "route_lane_ids": list(self.route_lane_ids),
-            "route_roadblock_ids": list(self.route_roadblock_ids), "info": self.info,
+            "format": FORMAT_NAME,
+            "format_version": FORMAT_VERSION,
+            "token": self.token,
+            "log_name": self.log_name,
+            "map_name": self.map_name,
+            "timestamp_us": int(self.timestamp_us),
+            "track_ids": list(self.track_ids),
+            "track_types": list(self.track_types),
+            "map_polygon_ids": list(self.map_polygon_ids),
+            "map_polygon_types": list(self.map_polygon_types),
+            "route_lane_ids": list(self.route_lane_ids),
+            "route_roadblock_ids": list(self.route_roadblock_ids),
+            "info": self.info,
         }
         return {
             "metadata_json": np.frombuffer(json.dumps(meta, sort_keys=True).encode("utf-8"), dtype=np.uint8),
@@ -246,19 +296,31 @@ class MetricCache:
         except (KeyError, ValueError) as exc:
             raise MetricCacheError(f"{path}: missing or invalid metadata_json ({exc})") from None
         if meta.get("format") != FORMAT_NAME or meta.get("format_version") != FORMAT_VERSION:
-            raise MetricCacheError(f"{path}: format {meta.get('format')} v{meta.get('format_version')}, "
-                                   f"expected {FORMAT_NAME} v{FORMAT_VERSION}")
+            raise MetricCacheError(
+                f"{path}: format {meta.get('format')} v{meta.get('format_version')}, "
+                f"expected {FORMAT_NAME} v{FORMAT_VERSION}"
+            )
         blob = arrays.pop("map_polygons_wkb").tobytes()
         offsets = arrays.pop("map_polygons_offsets")
-        polygons = shapely.from_wkb([blob[a:b] for a, b in zip(offsets[:-1], offsets[1:])]) if len(offsets) > 1 \
+        polygons = (
+            shapely.from_wkb([blob[a:b] for a, b in itertools.pairwise(offsets)])
+            if len(offsets) > 1
             else np.empty(0, dtype=object)
+        )
         return cls(
-            token=meta["token"], log_name=meta["log_name"], map_name=meta["map_name"],
-            timestamp_us=int(meta["timestamp_us"]), track_ids=tuple(meta["track_ids"]),
-            track_types=tuple(meta["track_types"]), map_polygon_ids=tuple(meta["map_polygon_ids"]),
-            map_polygon_types=tuple(meta["map_polygon_types"]), map_polygons=polygons,
-            route_lane_ids=tuple(meta["route_lane_ids"]), route_roadblock_ids=tuple(meta["route_roadblock_ids"]),
-            info=meta.get("info", {}), **arrays,
+            token=meta["token"],
+            log_name=meta["log_name"],
+            map_name=meta["map_name"],
+            timestamp_us=int(meta["timestamp_us"]),
+            track_ids=tuple(meta["track_ids"]),
+            track_types=tuple(meta["track_types"]),
+            map_polygon_ids=tuple(meta["map_polygon_ids"]),
+            map_polygon_types=tuple(meta["map_polygon_types"]),
+            map_polygons=polygons,
+            route_lane_ids=tuple(meta["route_lane_ids"]),
+            route_roadblock_ids=tuple(meta["route_roadblock_ids"]),
+            info=meta.get("info", {}),
+            **arrays,
         )
 
 
@@ -279,8 +341,9 @@ def _interp_rows(x: np.ndarray, y: np.ndarray, x_new: np.ndarray) -> np.ndarray:
     return slope * (x_new - x[lo])[:, None] + y[lo]
 
 
-def sample_pose_trajectory(poses: np.ndarray, times_us: np.ndarray, timestamp_us: int,
-                           config: PDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
+def sample_pose_trajectory(
+    poses: np.ndarray, times_us: np.ndarray, timestamp_us: int, config: PDMSConfig = DEFAULT_CONFIG
+) -> np.ndarray:
     """NAVSIM's ``get_trajectory_as_array`` of an ``InterpolatedTrajectory`` of pose-only states.
 
     Args:
@@ -325,19 +388,25 @@ def interpolate_gt_tracks(scene: Scene) -> InterpolatedTracks:
     h = scene.metadata.num_history_frames
     n_iter = int(GT_HORIZON_S / GT_RESOLUTION_S) + 1
     if len(scene.frames) < h - 1 + n_iter:
-        raise MetricCacheError(f"scene {scene.token}: the observation needs {n_iter - 1} future frames "
-                               f"(0..{GT_HORIZON_S} s), the scene has {len(scene.frames) - h}")
+        raise MetricCacheError(
+            f"scene {scene.token}: the observation needs {n_iter - 1} future frames "
+            f"(0..{GT_HORIZON_S} s), the scene has {len(scene.frames) - h}"
+        )
     rel_time_s = np.arange(0, GT_HORIZON_S / GT_RESOLUTION_S + 1, 1, dtype=float) * GT_RESOLUTION_S
     samples: dict[str, list[np.ndarray]] = {}
     first: dict[str, tuple[str, float, float, float]] = {}
     for k, time_s in enumerate(rel_time_s):
         frame = scene.frames[h - 1 + k]
         if frame.annotations is None:
-            raise MetricCacheError(f"scene {scene.token}: frame {frame.token} has no annotations (test split "
-                                   "written without anns?)")
+            raise MetricCacheError(
+                f"scene {scene.token}: frame {frame.token} has no annotations (test split "
+                "written without anns?)"
+            )
         tracks = frame_tracks(frame)
         for i, token in enumerate(tracks.tokens):
-            state = np.array([time_s, *tracks.centers_xy[i], tracks.headings_rad[i], *tracks.velocities_mps[i]])
+            state = np.array(
+                [time_s, *tracks.centers_xy[i], tracks.headings_rad[i], *tracks.velocities_mps[i]]
+            )
             if token not in samples:
                 samples[token] = [state]
                 first[token] = (tracks.types[i], tracks.lengths_m[i], tracks.widths_m[i], tracks.heights_m[i])
@@ -367,16 +436,25 @@ def interpolate_gt_tracks(scene: Scene) -> InterpolatedTracks:
         headings[inside, j] = normalize_angle(out[:, 2])
         velocities[inside, j] = out[:, 3:5]
     return InterpolatedTracks(
-        tuple(ids), tuple(first[t][0] for t in ids), present, centers, headings, velocities,
-        np.array([first[t][1] for t in ids], dtype=np.float64), np.array([first[t][2] for t in ids], dtype=np.float64),
+        tuple(ids),
+        tuple(first[t][0] for t in ids),
+        present,
+        centers,
+        headings,
+        velocities,
+        np.array([first[t][1] for t in ids], dtype=np.float64),
+        np.array([first[t][2] for t in ids], dtype=np.float64),
         np.array([first[t][3] for t in ids], dtype=np.float64),
     )
 
 
 # ----------------------------------------------------------------------------------------- building
-def build_metric_cache(scene: Scene, config: PDMSConfig = DEFAULT_CONFIG,
-                       pdm: PDMClosedConfig = DEFAULT_PDM_CLOSED,
-                       pdm_result: PDMClosedResult | None = None) -> MetricCache:
+def build_metric_cache(
+    scene: Scene,
+    config: PDMSConfig = DEFAULT_CONFIG,
+    pdm: PDMClosedConfig = DEFAULT_PDM_CLOSED,
+    pdm_result: PDMClosedResult | None = None,
+) -> MetricCache:
     """The metric cache of ``scene``'s current frame (needs ``scene.map_api`` and 10 future frames).
 
     Raises:
@@ -392,25 +470,42 @@ def build_metric_cache(scene: Scene, config: PDMSConfig = DEFAULT_CONFIG,
     tracks = interpolate_gt_tracks(scene)
     frame = scene.current_frame
     info = {
-        "navsafe_version": __version__, "config_hash": cache_config_hash(config, pdm),
+        "navsafe_version": __version__,
+        "config_hash": cache_config_hash(config, pdm),
         "pdm_closed": {
-            "starting_lane_id": result.starting_lane_id, "speed_limit_mps": result.speed_limit_mps,
-            "centerline_lane_ids": list(result.centerline_lane_ids), "best_proposal": result.best,
-            "proposal_scores": [float(v) for v in result.scores], "collided_tokens": list(result.collided_tokens),
+            "starting_lane_id": result.starting_lane_id,
+            "speed_limit_mps": result.speed_limit_mps,
+            "centerline_lane_ids": list(result.centerline_lane_ids),
+            "best_proposal": result.best,
+            "proposal_scores": [float(v) for v in result.scores],
+            "collided_tokens": list(result.collided_tokens),
             "logged_route_roadblock_ids": list(frame.roadblock_ids),
         },
     }
     return MetricCache(
-        token=scene.token, log_name=scene.metadata.log_name, map_name=scene.metadata.map_name,
-        timestamp_us=int(frame.timestamp_us), initial_state=initial_ego_state(frame),
-        trajectory_poses=result.poses, trajectory_times_us=result.times_us,
-        track_ids=tracks.track_ids, track_types=tracks.track_types, track_present=tracks.present,
-        track_centers_xy=tracks.centers_xy, track_headings_rad=tracks.headings_rad,
-        track_velocities_mps=tracks.velocities_mps, track_lengths_m=tracks.lengths_m,
-        track_widths_m=tracks.widths_m, track_heights_m=tracks.heights_m,
-        map_polygon_ids=result.drivable.ids, map_polygon_types=tuple(t.name for t in result.drivable.types),
-        map_polygons=result.drivable.polygons, route_lane_ids=result.route_lane_ids,
-        route_roadblock_ids=result.route_roadblock_ids, centerline=result.centerline, info=info,
+        token=scene.token,
+        log_name=scene.metadata.log_name,
+        map_name=scene.metadata.map_name,
+        timestamp_us=int(frame.timestamp_us),
+        initial_state=initial_ego_state(frame),
+        trajectory_poses=result.poses,
+        trajectory_times_us=result.times_us,
+        track_ids=tracks.track_ids,
+        track_types=tracks.track_types,
+        track_present=tracks.present,
+        track_centers_xy=tracks.centers_xy,
+        track_headings_rad=tracks.headings_rad,
+        track_velocities_mps=tracks.velocities_mps,
+        track_lengths_m=tracks.lengths_m,
+        track_widths_m=tracks.widths_m,
+        track_heights_m=tracks.heights_m,
+        map_polygon_ids=result.drivable.ids,
+        map_polygon_types=tuple(t.name for t in result.drivable.types),
+        map_polygons=result.drivable.polygons,
+        route_lane_ids=result.route_lane_ids,
+        route_roadblock_ids=result.route_roadblock_ids,
+        centerline=result.centerline,
+        info=info,
     )
 
 
@@ -465,8 +560,12 @@ class MetricCacheStore:
     entry whose file is gone is dropped. Entries built with another config hash count as absent.
     """
 
-    def __init__(self, cache_dir: str | os.PathLike[str], config: PDMSConfig = DEFAULT_CONFIG,
-                 pdm: PDMClosedConfig = DEFAULT_PDM_CLOSED) -> None:
+    def __init__(
+        self,
+        cache_dir: str | os.PathLike[str],
+        config: PDMSConfig = DEFAULT_CONFIG,
+        pdm: PDMClosedConfig = DEFAULT_PDM_CLOSED,
+    ) -> None:
         self.cache_dir = Path(cache_dir)
         self.config = config
         self.pdm = pdm
@@ -498,16 +597,24 @@ class MetricCacheStore:
                 meta = read_metadata(path)
             except Exception:  # noqa: BLE001 - unreadable files are rebuilt
                 continue
-            entries[token] = {"log_name": meta.get("log_name"), "path": rel,
-                              "navsafe_version": meta.get("info", {}).get("navsafe_version"),
-                              "config_hash": meta.get("info", {}).get("config_hash")}
+            entries[token] = {
+                "log_name": meta.get("log_name"),
+                "path": rel,
+                "navsafe_version": meta.get("info", {}).get("navsafe_version"),
+                "config_hash": meta.get("info", {}).get("config_hash"),
+            }
         self._entries = {t: e for t, e in entries.items() if (self.cache_dir / e.get("path", "")).is_file()}
 
     def _write_manifest(self) -> None:
         self.cache_dir.mkdir(parents=True, exist_ok=True)
-        data = {"format": FORMAT_NAME, "format_version": FORMAT_VERSION, "navsafe_version": __version__,
-                "config_hash": self.config_hash, "entries": dict(sorted(self._entries.items())),
-                "failed": dict(sorted(self._failed.items()))}
+        data = {
+            "format": FORMAT_NAME,
+            "format_version": FORMAT_VERSION,
+            "navsafe_version": __version__,
+            "config_hash": self.config_hash,
+            "entries": dict(sorted(self._entries.items())),
+            "failed": dict(sorted(self._failed.items())),
+        }
         tmp = self.cache_dir / f".{MANIFEST}.{os.getpid()}.tmp"
         tmp.write_text(json.dumps(data, indent=1, sort_keys=True))
         os.replace(tmp, self.manifest_path)
@@ -535,14 +642,22 @@ class MetricCacheStore:
         if not self.has(token):
             reason = self._failed.get(token)
             hint = f" (last build failed: {reason})" if reason else ""
-            raise MetricCacheError(f"token {token!r} has no metric cache with config {self.config_hash} in "
-                                   f"{self.cache_dir}{hint}")
+            raise MetricCacheError(
+                f"token {token!r} has no metric cache with config {self.config_hash} in "
+                f"{self.cache_dir}{hint}"
+            )
         return MetricCache.load(self.path(token))
 
     # ------------------------------------------------------------------ building
-    def build(self, loader: Any, tokens: Iterable[str] | None = None, workers: int | None = None,
-              backend: str = "process", progress: ProgressCallback | None = None,
-              force: bool = False) -> BuildReport:
+    def build(
+        self,
+        loader: Any,
+        tokens: Iterable[str] | None = None,
+        workers: int | None = None,
+        backend: str = "process",
+        progress: ProgressCallback | None = None,
+        force: bool = False,
+    ) -> BuildReport:
         """Build the missing caches of ``tokens`` (default: all of the loader's).
 
         Finished tokens are skipped (unless ``force``); every file is written atomically, so a killed
@@ -571,18 +686,33 @@ class MetricCacheStore:
             spec: Any = loader
         else:
             logs = sorted({loader.log_of(t) for t in todo if t in loader})
-            sf = dataclasses.replace(loader.scene_filter, log_names=tuple(logs), tokens=tuple(todo), max_scenes=None)
-            spec = {"data_root": str(loader.data_root), "split": loader.split, "scene_filter": sf,
-                    "maps_root": None if loader.maps_root is None else str(loader.maps_root)}
+            sf = dataclasses.replace(
+                loader.scene_filter, log_names=tuple(logs), tokens=tuple(todo), max_scenes=None
+            )
+            spec = {
+                "data_root": str(loader.data_root),
+                "split": loader.split,
+                "scene_filter": sf,
+                "maps_root": None if loader.maps_root is None else str(loader.maps_root),
+            }
         done = 0
         last_write = time.monotonic()
-        for token, log_name, rel, error in map_tokens(_build_one, todo, backend=backend, workers=workers,
-                                                       initializer=_init_worker,
-                                                       initargs=(spec, str(self.cache_dir), self.config, self.pdm)):
+        for token, log_name, rel, error in map_tokens(
+            _build_one,
+            todo,
+            backend=backend,
+            workers=workers,
+            initializer=_init_worker,
+            initargs=(spec, str(self.cache_dir), self.config, self.pdm),
+        ):
             done += 1
             if error is None:
-                self._entries[token] = {"log_name": log_name, "path": rel, "navsafe_version": __version__,
-                                        "config_hash": self.config_hash}
+                self._entries[token] = {
+                    "log_name": log_name,
+                    "path": rel,
+                    "navsafe_version": __version__,
+                    "config_hash": self.config_hash,
+                }
                 self._failed.pop(token, None)
                 report.built.append(token)
             else:
@@ -595,24 +725,3 @@ class MetricCacheStore:
                 progress(done, len(todo), token)
         self._write_manifest()
         return report
-
-
-def build_caches(scenes: Sequence[Scene], cache_dir: str | os.PathLike[str],
-                 config: PDMSConfig = DEFAULT_CONFIG) -> BuildReport:
-    """Build and store caches of already-loaded scenes in-process (tests, notebooks)."""
-    store = MetricCacheStore(cache_dir, config)
-    report = BuildReport()
-    for scene in scenes:
-        try:
-            cache = build_metric_cache(scene, config)
-        except MetricCacheError as exc:
-            report.failed[scene.token] = str(exc)
-            store._failed[scene.token] = str(exc)
-            continue
-        rel = Path(cache.log_name) / f"{scene.token}.npz"
-        cache.save(store.cache_dir / rel)
-        store._entries[scene.token] = {"log_name": cache.log_name, "path": rel.as_posix(),
-                                       "navsafe_version": __version__, "config_hash": store.config_hash}
-        report.built.append(scene.token)
-    store._write_manifest()
-    return report

@@ -26,7 +26,7 @@ starts with an empty list (deterministic, worker-independent). See ``docs/metric
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -38,12 +38,19 @@ from navsafe.data.scene import DEFAULT_SAMPLING, AgentInput, Frame, Scene, Senso
 from navsafe.geometry import global_to_ego
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.footprint import box_corners
-from navsafe.pdms.idm import DEFAULT_IDM, RED_LIGHT_TOKEN, IDMConfig, ProposalGenerator, ego_footprint
+from navsafe.pdms.idm import RED_LIGHT_TOKEN, IDMConfig, ProposalGenerator, ego_footprint
 from navsafe.pdms.map_context import MapContext
 from navsafe.pdms.observation import Observation
 from navsafe.pdms.route import (
-    PDMPath, RouteDicts, RouteError, correct_route, discrete_centerline, load_route, normalize_angle,
-    parallel_path, starting_lane,
+    PDMPath,
+    RouteError,
+    correct_route,
+    discrete_centerline,
+    interior_edge,
+    load_route,
+    normalize_angle,
+    parallel_path,
+    starting_lane,
 )
 from navsafe.pdms.scorer import MetricArrays, score_states
 from navsafe.pdms.simulation import simulate
@@ -73,7 +80,7 @@ class PDMClosedConfig:
     def observation_samples(self) -> int:
         """``PDMObservation._observation_samples``: max(proposal + 1 s, trajectory) steps."""
         extra = self.proposal_num_poses + int(1 / self.interval_s)
-        return extra if extra > self.trajectory_num_poses else self.trajectory_num_poses
+        return max(extra, self.trajectory_num_poses)
 
 
 DEFAULT_PDM_CLOSED = PDMClosedConfig()
@@ -87,7 +94,9 @@ def initial_ego_state(frame: Frame) -> np.ndarray:
     out = np.zeros(len(State), dtype=np.float64)
     out[State.X : State.HEADING + 1] = np.asarray(st.ego_pose, dtype=np.float64)
     out[State.VELOCITY_X : State.VELOCITY_Y + 1] = np.asarray(st.ego_velocity_mps, dtype=np.float64)
-    out[State.ACCELERATION_X : State.ACCELERATION_Y + 1] = np.asarray(st.ego_acceleration_mps2, dtype=np.float64)
+    out[State.ACCELERATION_X : State.ACCELERATION_Y + 1] = np.asarray(
+        st.ego_acceleration_mps2, dtype=np.float64
+    )
     return out
 
 
@@ -140,14 +149,24 @@ def frame_tracks(frame: Frame) -> TrackBoxes:
     vx, vy = anns.velocity_3d[:, 0], anns.velocity_3d[:, 1]
     vel = np.stack([vx * cos - vy * sin, vx * sin + vy * cos], axis=-1)
     vel[~agent] = 0.0
-    return TrackBoxes(tuple(anns.track_tokens), types, np.stack([x_rot + ego[0], y_rot + ego[1]], axis=-1),
-                      heading, boxes[:, 3].copy(), boxes[:, 4].copy(), boxes[:, 5].copy(), vel)
+    return TrackBoxes(
+        tuple(anns.track_tokens),
+        types,
+        np.stack([x_rot + ego[0], y_rot + ego[1]], axis=-1),
+        heading,
+        boxes[:, 3].copy(),
+        boxes[:, 4].copy(),
+        boxes[:, 5].copy(),
+        vel,
+    )
 
 
 # ------------------------------------------------------------------------------------------ drivable map
 _NUPLAN_TO_STATE_LAYER = {
-    NuPlanLayer.ROADBLOCK: MapLayer.ROADBLOCK, NuPlanLayer.LANE: MapLayer.LANE,
-    NuPlanLayer.LANE_CONNECTOR: MapLayer.LANE_CONNECTOR, NuPlanLayer.INTERSECTION: MapLayer.INTERSECTION,
+    NuPlanLayer.ROADBLOCK: MapLayer.ROADBLOCK,
+    NuPlanLayer.LANE: MapLayer.LANE,
+    NuPlanLayer.LANE_CONNECTOR: MapLayer.LANE_CONNECTOR,
+    NuPlanLayer.INTERSECTION: MapLayer.INTERSECTION,
     NuPlanLayer.CARPARK_AREA: MapLayer.CARPARK_AREA,
 }
 
@@ -168,8 +187,12 @@ class DrivableMap:
 
 def drivable_map(map_api: NuPlanMap, center_xy: np.ndarray, radius_m: float = 100.0) -> DrivableMap:
     """``PDMDrivableMap.from_simulation`` around the ego centre (see the module docstring for the order)."""
-    layers = (NuPlanLayer.ROADBLOCK, NuPlanLayer.ROADBLOCK_CONNECTOR, NuPlanLayer.INTERSECTION,
-              NuPlanLayer.CARPARK_AREA)
+    layers = (
+        NuPlanLayer.ROADBLOCK,
+        NuPlanLayer.ROADBLOCK_CONNECTOR,
+        NuPlanLayer.INTERSECTION,
+        NuPlanLayer.CARPARK_AREA,
+    )
     found = map_api.proximal_ids(np.asarray(center_xy, dtype=np.float64), radius_m, layers)
     ids: list[str] = []
     types: list[MapLayer] = []
@@ -180,12 +203,14 @@ def drivable_map(map_api: NuPlanMap, center_xy: np.ndarray, radius_m: float = 10
         polys.append(map_api.roadblock(rid).polygon)
     for layer in (NuPlanLayer.ROADBLOCK, NuPlanLayer.ROADBLOCK_CONNECTOR):
         for bid in found[layer]:
-            block = map_api.roadblock(bid) if layer == NuPlanLayer.ROADBLOCK else map_api.roadblock_connector(bid)
+            block = (
+                map_api.roadblock(bid) if layer == NuPlanLayer.ROADBLOCK else map_api.roadblock_connector(bid)
+            )
             lane_layer = MapLayer.LANE if layer == NuPlanLayer.ROADBLOCK else MapLayer.LANE_CONNECTOR
             for lane_id in block.interior_ids:
                 ids.append(lane_id)
                 types.append(lane_layer)
-                polys.append(map_api.lane_edge(lane_id).polygon)
+                polys.append(interior_edge(map_api, block, lane_id).polygon)
     for layer in (NuPlanLayer.INTERSECTION, NuPlanLayer.CARPARK_AREA):
         for oid in found[layer]:
             ids.append(oid)
@@ -205,13 +230,24 @@ class ForecastObservation:
     ``t // 2``.
     """
 
-    def __init__(self, tracks: TrackBoxes, rear_axle: np.ndarray, traffic_lights: Sequence[tuple[int, bool]],
-                 route_lane_ids: Sequence[str], map_api: NuPlanMap, pdm: PDMClosedConfig = DEFAULT_PDM_CLOSED,
-                 config: PDMSConfig = DEFAULT_CONFIG, previously_collided: frozenset[str] = frozenset()) -> None:
+    def __init__(
+        self,
+        tracks: TrackBoxes,
+        rear_axle: np.ndarray,
+        traffic_lights: Sequence[tuple[int, bool]],
+        route_lane_polygons: Mapping[str, shapely.Geometry],
+        pdm: PDMClosedConfig = DEFAULT_PDM_CLOSED,
+        config: PDMSConfig = DEFAULT_CONFIG,
+        previously_collided: frozenset[str] = frozenset(),
+    ) -> None:
         center = ego_center_xy(rear_axle, config)
-        keep = [i for i, t in enumerate(tracks.types)
-                if t != "ego" and not float(np.hypot(*(center - tracks.centers_xy[i]))) > pdm.map_radius_m
-                and tracks.tokens[i] not in previously_collided]
+        keep = [
+            i
+            for i, t in enumerate(tracks.types)
+            if t != "ego"
+            and not float(np.hypot(*(center - tracks.centers_xy[i]))) > pdm.map_radius_m
+            and tracks.tokens[i] not in previously_collided
+        ]
 
         def nearest(idx: list[int], cap: int) -> list[int]:
             if not idx:
@@ -241,21 +277,24 @@ class ForecastObservation:
             heading = self.headings_rad[n_static:]
             forward = np.abs(normalize_angle(heading - np.arctan2(vel[:, 1], vel[:, 0]))) < np.pi / 2
             track_heading = np.where(forward, heading, normalize_angle(heading + np.pi))
-            dxy[n_static:] = np.stack([np.cos(track_heading), np.sin(track_heading)], axis=-1) * self.speeds_mps[
-                n_static:, None]
+            dxy[n_static:] = (
+                np.stack([np.cos(track_heading), np.sin(track_heading)], axis=-1)
+                * self.speeds_mps[n_static:, None]
+            )
         self.dxy_mps = dxy
-        # red lights on the route (lane connector polygons)
-        route = set(route_lane_ids)
+        # red lights on the route: the polygon of the on-route lane (connector) with that id
         red_tokens, red_polys = [], []
         for connector_id, is_red in traffic_lights:
             cid = str(connector_id)
-            if is_red and cid in route:
+            if is_red and cid in route_lane_polygons:
                 red_tokens.append(f"{RED_LIGHT_TOKEN}_{cid}")
-                red_polys.append(map_api.lane_edge(cid).polygon)
+                red_polys.append(route_lane_polygons[cid])
         self.red_light_tokens = tuple(red_tokens)
         self._tokens = self.object_tokens + self.red_light_tokens
         corners0 = box_corners(self.centers_xy, self.headings_rad, self.lengths_m, self.widths_m)  # (n, 4, 2)
-        samples = np.arange(0, pdm.observation_samples + pdm.observation_sample_res, pdm.observation_sample_res)
+        samples = np.arange(
+            0, pdm.observation_samples + pdm.observation_sample_res, pdm.observation_sample_res
+        )
         self.map_times_s = np.array([float(s) * pdm.interval_s for s in samples])
         red_arr = np.empty(len(red_polys), dtype=object)
         red_arr[:] = red_polys
@@ -263,8 +302,11 @@ class ForecastObservation:
         self._trees: list[shapely.STRtree] = []
         for dt in self.map_times_s:
             corners = corners0 + dt * dxy[:, None, :]
-            polys = shapely.polygons(np.concatenate([corners, corners[:, :1]], axis=1)) if len(order) else \
-                np.empty(0, dtype=object)
+            polys = (
+                shapely.polygons(np.concatenate([corners, corners[:, :1]], axis=1))
+                if len(order)
+                else np.empty(0, dtype=object)
+            )
             all_polys = np.concatenate([np.asarray(polys, dtype=object).reshape(-1), red_arr])
             self._maps.append(all_polys)
             self._trees.append(shapely.STRtree(all_polys, node_capacity=10))
@@ -312,9 +354,15 @@ class ForecastObservation:
         centers = self.centers_xy[keep][None] + dt[:, None, None] * self.dxy_mps[keep][None]
         m = len(keep)
         return Observation.from_boxes(
-            [self.object_tokens[i] for i in keep], [self.object_types[i] for i in keep], centers,
-            np.broadcast_to(self.headings_rad[keep], (num_steps, m)), self.lengths_m[keep], self.widths_m[keep],
-            np.broadcast_to(self.velocities_mps[keep], (num_steps, m, 2)), None, config,
+            [self.object_tokens[i] for i in keep],
+            [self.object_types[i] for i in keep],
+            centers,
+            np.broadcast_to(self.headings_rad[keep], (num_steps, m)),
+            self.lengths_m[keep],
+            self.widths_m[keep],
+            np.broadcast_to(self.velocities_mps[keep], (num_steps, m, 2)),
+            None,
+            config,
         )
 
 
@@ -352,8 +400,13 @@ class PDMClosedResult:
     metrics: MetricArrays | None = None
 
     def map_context(self) -> MapContext:
-        return MapContext(self.drivable.ids, self.drivable.types, self.drivable.polygons,
-                          frozenset(self.route_lane_ids), self.centerline)
+        return MapContext(
+            self.drivable.ids,
+            self.drivable.types,
+            self.drivable.polygons,
+            frozenset(self.route_lane_ids),
+            self.centerline,
+        )
 
 
 def score_proposal_set(metrics: MetricArrays, config: PDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
@@ -367,14 +420,16 @@ def score_proposal_set(metrics: MetricArrays, config: PDMSConfig = DEFAULT_CONFI
         ep = np.ones(len(masked))
         ep[mult == 0.0] = 0.0
     weights = np.array(config.weights, dtype=np.float64)
-    weighted = np.stack([ep, metrics.time_to_collision_within_bound, metrics.comfort,
-                         metrics.driving_direction_compliance])
+    weighted = np.stack(
+        [ep, metrics.time_to_collision_within_bound, metrics.comfort, metrics.driving_direction_compliance]
+    )
     weighted_score = (weighted * weights[:, None]).sum(axis=0) / weights.sum()
     return mult * weighted_score
 
 
-def run_pdm_closed(scene: Scene, pdm: PDMClosedConfig = DEFAULT_PDM_CLOSED,
-                   config: PDMSConfig = DEFAULT_CONFIG) -> PDMClosedResult:
+def run_pdm_closed(
+    scene: Scene, pdm: PDMClosedConfig = DEFAULT_PDM_CLOSED, config: PDMSConfig = DEFAULT_CONFIG
+) -> PDMClosedResult:
     """Plan once at the current frame of ``scene`` (needs ``scene.map_api``).
 
     Raises:
@@ -396,36 +451,61 @@ def run_pdm_closed(scene: Scene, pdm: PDMClosedConfig = DEFAULT_PDM_CLOSED,
     # 2. drivable map around the ego centre
     drivable = drivable_map(map_api, center, pdm.map_radius_m)
     # 3. forecast observation
-    forecast = ForecastObservation(frame_tracks(frame), rear_axle, frame.traffic_lights, route.lane_ids, map_api,
-                                   pdm, config)
+    route_polygons = {lane.id: lane.polygon for lane in route.lanes}
+    forecast = ForecastObservation(
+        frame_tracks(frame), rear_axle, frame.traffic_lights, route_polygons, pdm, config
+    )
     # 4. starting lane, centerline, paths
     footprint = ego_footprint(rear_axle, config)
-    lane = starting_lane(map_api, route, rear_axle, footprint, center, drivable.ids_intersecting_point(rear_axle))
+    lane = starting_lane(
+        map_api, route, rear_axle, footprint, center, drivable.ids_intersecting_point(rear_axle)
+    )
     centerline, centerline_lanes = discrete_centerline(map_api, route, lane)
     paths = [PDMPath(centerline)] + [PDMPath(parallel_path(centerline, o)) for o in pdm.lateral_offsets_m]
     # 5. IDM proposals
-    generator = ProposalGenerator(paths, pdm.idm.target_speeds_mps(lane.speed_limit_mps), forecast, pdm.idm, config,
-                                  pdm.trajectory_num_poses, pdm.interval_s)
+    generator = ProposalGenerator(
+        paths,
+        pdm.idm.target_speeds_mps(lane.speed_limit_mps),
+        forecast,
+        pdm.idm,
+        config,
+        pdm.trajectory_num_poses,
+        pdm.interval_s,
+    )
     generator.generate(rear_axle, float(init[State.VELOCITY_X]), pdm.proposal_num_poses)
     proposals = generator.poses[:, : pdm.proposal_num_poses + 1].copy()
     # 6. simulate and score the proposals against the forecast
     refs = np.zeros(proposals.shape[:2] + (len(State),))
     refs[..., : State.HEADING + 1] = proposals
-    drivable_context = MapContext(drivable.ids, drivable.types, drivable.polygons, frozenset(route.lane_ids),
-                                  centerline)
+    drivable_context = MapContext(
+        drivable.ids, drivable.types, drivable.polygons, frozenset(route.lane_ids), centerline
+    )
     states = simulate(refs, init, config)
-    metrics = score_states(states, forecast.scoring_observation(config.num_observation_steps, config),
-                           drivable_context, config)
+    metrics = score_states(
+        states, forecast.scoring_observation(config.num_observation_steps, config), drivable_context, config
+    )
     scores = score_proposal_set(metrics, config)
     best = int(np.argmax(scores))
     # 7. extend the best proposal to 5 s
     poses = generator.extend(best)
-    times = frame.timestamp_us + np.arange(pdm.trajectory_num_poses + 1, dtype=np.int64) * int(pdm.interval_s * 1e6)
+    times = frame.timestamp_us + np.arange(pdm.trajectory_num_poses + 1, dtype=np.int64) * int(
+        pdm.interval_s * 1e6
+    )
     return PDMClosedResult(
-        poses=poses, times_us=times, route_roadblock_ids=route.roadblock_ids, route_lane_ids=route.lane_ids,
-        centerline=centerline, centerline_lane_ids=tuple(centerline_lanes), starting_lane_id=lane.id,
-        speed_limit_mps=lane.speed_limit_mps, drivable=drivable, proposals=proposals, scores=scores, best=best,
-        collided_tokens=forecast.collided_order, metrics=metrics,
+        poses=poses,
+        times_us=times,
+        route_roadblock_ids=route.roadblock_ids,
+        route_lane_ids=route.lane_ids,
+        centerline=centerline,
+        centerline_lane_ids=tuple(centerline_lanes),
+        starting_lane_id=lane.id,
+        speed_limit_mps=lane.speed_limit_mps,
+        drivable=drivable,
+        proposals=proposals,
+        scores=scores,
+        best=best,
+        collided_tokens=forecast.collided_order,
+        metrics=metrics,
     )
 
 
@@ -438,7 +518,9 @@ class PDMClosedAgent:
 
     requires_scene = True
 
-    def __init__(self, pdm: PDMClosedConfig = DEFAULT_PDM_CLOSED, config: PDMSConfig = DEFAULT_CONFIG) -> None:
+    def __init__(
+        self, pdm: PDMClosedConfig = DEFAULT_PDM_CLOSED, config: PDMSConfig = DEFAULT_CONFIG
+    ) -> None:
         self.pdm = pdm
         self.config = config
         self.sampling = DEFAULT_SAMPLING
@@ -456,9 +538,11 @@ class PDMClosedAgent:
         if scene is None:
             raise ValueError("PDMClosedAgent.compute_trajectory: needs the scene (requires_scene = True)")
         result = run_pdm_closed(scene, self.pdm, self.config)
-        step = int(round(self.sampling.interval_s / self.pdm.interval_s))
+        step = round(self.sampling.interval_s / self.pdm.interval_s)
         idx = step * np.arange(1, self.sampling.num_poses + 1)
         if idx[-1] >= len(result.poses):
-            raise ValueError(f"PDMClosedAgent: plan of {len(result.poses)} poses is shorter than the output horizon")
+            raise ValueError(
+                f"PDMClosedAgent: plan of {len(result.poses)} poses is shorter than the output horizon"
+            )
         local = global_to_ego(result.poses[idx], scene.current_frame.ego_status.ego_pose)
         return Trajectory(local, self.sampling)

@@ -41,6 +41,17 @@ LOOP_OVERLAP_AREA_M2 = 1.0
 LaneEdge = Lane | LaneConnector
 
 
+def interior_edge(map_api: NuPlanMap, block: Roadblock, edge_id: str) -> LaneEdge:
+    """An interior edge of ``block``: a lane of a ROADBLOCK or a lane connector of a ROADBLOCK_CONNECTOR
+    (looked up by layer, as nuplan's ``interior_edges``: fids may repeat across GeoPackage tables)."""
+    return map_api.lane(edge_id) if block.layer == MapLayer.ROADBLOCK else map_api.lane_connector(edge_id)
+
+
+def next_edge(map_api: NuPlanMap, edge: LaneEdge, edge_id: str) -> LaneEdge:
+    """A successor of ``edge``: lanes continue into lane connectors and connectors into lanes."""
+    return map_api.lane_connector(edge_id) if edge.layer == MapLayer.LANE else map_api.lane(edge_id)
+
+
 class RouteError(ValueError):
     """A route that PDM-Closed cannot use (empty, or ids missing from the map); the message says which."""
 
@@ -61,12 +72,25 @@ def resolve_block(map_api: NuPlanMap, block_id: str) -> Roadblock | None:
     return None
 
 
+def _neighbours(map_api: NuPlanMap, block: Roadblock, ids: Sequence[str]) -> list[Roadblock]:
+    """Graph neighbours of a block: a roadblock's are roadblock connectors and a connector's are
+    roadblocks (nuplan builds them by layer, so an id shared by both layers resolves correctly)."""
+    getter = map_api.roadblock_connector if block.layer == MapLayer.ROADBLOCK else map_api.roadblock
+    out = []
+    for i in ids:
+        try:
+            out.append(getter(i))
+        except KeyError:
+            continue
+    return out
+
+
 def _incoming(map_api: NuPlanMap, block: Roadblock) -> list[Roadblock]:
-    return [b for b in (resolve_block(map_api, i) for i in block.incoming_ids) if b is not None]
+    return _neighbours(map_api, block, block.incoming_ids)
 
 
 def _outgoing(map_api: NuPlanMap, block: Roadblock) -> list[Roadblock]:
-    return [b for b in (resolve_block(map_api, i) for i in block.outgoing_ids) if b is not None]
+    return _neighbours(map_api, block, block.outgoing_ids)
 
 
 @dataclass(frozen=True)
@@ -77,11 +101,17 @@ class RouteDicts:
         roadblock_ids: deduplicated route roadblock (connector) ids, route order.
         blocks: the resolved blocks, same order.
         lane_ids: interior lane / lane-connector ids of the blocks, route then file order.
+        lanes: the lane objects of ``lane_ids``, same order.
     """
 
     roadblock_ids: tuple[str, ...]
     blocks: tuple[Roadblock, ...]
     lane_ids: tuple[str, ...]
+    lanes: tuple[LaneEdge, ...] = ()
+
+    def edge(self, lane_id: str) -> LaneEdge:
+        """The on-route lane (connector) ``lane_id``."""
+        return self.lanes[self.lane_ids.index(lane_id)]
 
 
 def load_route(map_api: NuPlanMap, roadblock_ids: Iterable[str]) -> RouteDicts:
@@ -92,28 +122,32 @@ def load_route(map_api: NuPlanMap, roadblock_ids: Iterable[str]) -> RouteDicts:
     """
     ids: list[str] = []
     blocks: list[Roadblock] = []
-    lanes: dict[str, None] = {}
+    lanes: dict[str, LaneEdge] = {}
     for block_id in dict.fromkeys(str(r) for r in roadblock_ids):
         block = resolve_block(map_api, block_id)
         if block is None:
-            raise RouteError(f"route roadblock '{block_id}' is neither a ROADBLOCK nor a ROADBLOCK_CONNECTOR "
-                             f"of map {map_api.location}")
+            raise RouteError(
+                f"route roadblock '{block_id}' is neither a ROADBLOCK nor a ROADBLOCK_CONNECTOR "
+                f"of map {map_api.location}"
+            )
         if block.id in ids:  # dict semantics: a re-inserted key keeps its first position
             continue
         ids.append(block.id)
         blocks.append(block)
-        lanes.update(dict.fromkeys(block.interior_ids))
-    return RouteDicts(tuple(ids), tuple(blocks), tuple(lanes))
+        for lane_id in block.interior_ids:
+            lanes[lane_id] = interior_edge(map_api, block, lane_id)
+    return RouteDicts(tuple(ids), tuple(blocks), tuple(lanes), tuple(lanes.values()))
 
 
 # ------------------------------------------------------------------------------------- route fixes
-def _nearest_baseline_point(path: np.ndarray, xy: np.ndarray) -> int:
+def _nearest_baseline_point(path: np.ndarray, xy: np.ndarray) -> tuple[int, np.ndarray]:
     distances = ((path[:, :2] - xy[None]) ** 2.0).sum(axis=-1) ** 0.5
     return int(np.argmin(distances)), distances
 
 
-def current_roadblock_candidates(rear_axle: np.ndarray, map_api: NuPlanMap,
-                                 route_ids: Sequence[str]) -> tuple[Roadblock, list[Roadblock]]:
+def current_roadblock_candidates(
+    rear_axle: np.ndarray, map_api: NuPlanMap, route_ids: Sequence[str]
+) -> tuple[Roadblock, list[Roadblock]]:
     """``get_current_roadblock_candidates``: the most promising start block and the candidates.
 
     Candidates are the ROADBLOCK and ROADBLOCK_CONNECTOR objects whose geometry intersects the square
@@ -136,7 +170,9 @@ def current_roadblock_candidates(rear_axle: np.ndarray, map_api: NuPlanMap,
         for layer in layers:
             nearest_id, _ = map_api.nearest(xy, layer)
             if nearest_id is not None:
-                block = (map_api.roadblock if layer == MapLayer.ROADBLOCK else map_api.roadblock_connector)(nearest_id)
+                block = (map_api.roadblock if layer == MapLayer.ROADBLOCK else map_api.roadblock_connector)(
+                    nearest_id
+                )
                 candidates.append(block)
     if not candidates:
         raise RouteError(f"no ROADBLOCK or ROADBLOCK_CONNECTOR in map {map_api.location}")
@@ -147,7 +183,7 @@ def current_roadblock_candidates(rear_axle: np.ndarray, map_api: NuPlanMap,
     for block in candidates:
         best_displacement = np.inf
         for lane_id in block.interior_ids:
-            path = map_api.lane_edge(lane_id).baseline_path
+            path = interior_edge(map_api, block, lane_id).baseline_path
             argmin, distances = _nearest_baseline_point(path, xy)
             heading_error = float(np.abs(normalize_angle(path[argmin, 2] - heading)))
             displacement = float(distances[argmin])
@@ -167,8 +203,9 @@ def current_roadblock_candidates(rear_axle: np.ndarray, map_api: NuPlanMap,
     return candidates[int(np.argmin(block_displacement))], candidates
 
 
-def bfs_roadblocks(map_api: NuPlanMap, start_id: str, target_ids: Sequence[str] | str, max_depth: int,
-                   forward: bool = True) -> tuple[list[Roadblock], list[str], bool]:
+def bfs_roadblocks(
+    map_api: NuPlanMap, start_id: str, target_ids: Sequence[str] | str, max_depth: int, forward: bool = True
+) -> tuple[list[Roadblock], list[str], bool]:
     """``BreadthFirstSearchRoadBlock.search``: level-by-level search without a visited set.
 
     Parents are keyed by ``(id, depth)`` (a later parent at the same depth overwrites an earlier one);
@@ -251,7 +288,9 @@ def correct_route(rear_axle: np.ndarray, map_api: NuPlanMap, route: RouteDicts) 
     if start_block.id not in ids:
         if not ids:
             raise RouteError("empty route: no roadblock ids at the current frame")
-        path, path_ids, found = bfs_roadblocks(map_api, ids[0], candidate_ids, BACKWARD_SEARCH_DEPTH, forward=False)
+        path, path_ids, found = bfs_roadblocks(
+            map_api, ids[0], candidate_ids, BACKWARD_SEARCH_DEPTH, forward=False
+        )
         if found:
             blocks[:0] = path[:-1]
             ids[:0] = path_ids[:-1]
@@ -259,8 +298,8 @@ def correct_route(rear_axle: np.ndarray, map_api: NuPlanMap, route: RouteDicts) 
             path, path_ids, found = bfs_roadblocks(map_api, start_block.id, ids[:3], FORWARD_SEARCH_DEPTH)
             if found:
                 end_idx = int(np.argmax(np.array(ids) == path_ids[-1]))
-                blocks = blocks[end_idx + 1:]
-                ids = ids[end_idx + 1:]
+                blocks = blocks[end_idx + 1 :]
+                ids = ids[end_idx + 1 :]
                 blocks[:0] = path
                 ids[:0] = path_ids
 
@@ -274,8 +313,8 @@ def correct_route(rear_axle: np.ndarray, map_api: NuPlanMap, route: RouteDicts) 
             to_insert[i] = (path[1:-1], path_ids[1:-1])
     offset = 1
     for i, (path, path_ids) in to_insert.items():
-        blocks[i + offset:i + offset] = path
-        ids[i + offset:i + offset] = path_ids
+        blocks[i + offset : i + offset] = path
+        ids[i + offset : i + offset] = path_ids
         offset += len(path)
 
     # Fix 3: cut loops
@@ -355,8 +394,9 @@ def parallel_path(discrete_path: np.ndarray, offset_m: float) -> np.ndarray:
     """``parallel_discrete_path``: every vertex shifted by ``offset_m`` along heading + pi/2 (left > 0)."""
     path = np.asarray(discrete_path, dtype=np.float64)
     theta = path[:, 2] + np.pi / 2
-    return np.column_stack([path[:, 0] + np.cos(theta) * offset_m, path[:, 1] + np.sin(theta) * offset_m,
-                            path[:, 2]])
+    return np.column_stack(
+        [path[:, 0] + np.cos(theta) * offset_m, path[:, 1] + np.sin(theta) * offset_m, path[:, 2]]
+    )
 
 
 # ------------------------------------------------------------------------------- lanes, centerline
@@ -365,9 +405,14 @@ def baseline_length_m(edge: LaneEdge) -> float:
     return float(shapely.length(shapely.linestrings(edge.baseline_path[:, :2])))
 
 
-def starting_lane(map_api: NuPlanMap, route: RouteDicts, rear_axle: np.ndarray,
-                  footprint: shapely.Polygon, center_xy: np.ndarray,
-                  intersecting_ids: Sequence[str]) -> LaneEdge:
+def starting_lane(
+    map_api: NuPlanMap,
+    route: RouteDicts,
+    rear_axle: np.ndarray,
+    footprint: shapely.Polygon,
+    center_xy: np.ndarray,
+    intersecting_ids: Sequence[str],
+) -> LaneEdge:
     """``_get_starting_lane``.
 
     1. On-route lanes among ``intersecting_ids`` (drivable-map polygons touching the rear-axle point):
@@ -380,7 +425,7 @@ def starting_lane(map_api: NuPlanMap, route: RouteDicts, rear_axle: np.ndarray,
     lanes, errors = [], []
     for lane_id in intersecting_ids:
         if lane_id in route_lanes:
-            lane = map_api.lane_edge(lane_id)
+            lane = route.edge(lane_id)
             argmin, _ = _nearest_baseline_point(lane.baseline_path, xy)
             errors.append(float(np.abs(normalize_angle(lane.baseline_path[argmin, 2] - float(rear_axle[2])))))
             lanes.append(lane)
@@ -388,8 +433,7 @@ def starting_lane(map_api: NuPlanMap, route: RouteDicts, rear_axle: np.ndarray,
         return lanes[int(np.argmin(np.abs(errors)))]
     chosen, closest = None, np.inf
     center = shapely.Point(float(center_xy[0]), float(center_xy[1]))
-    for lane_id in route.lane_ids:
-        lane = map_api.lane_edge(lane_id)
+    for lane in route.lanes:
         if lane.polygon is not None and lane.polygon.contains(center):
             chosen = lane
             break
@@ -401,8 +445,9 @@ def starting_lane(map_api: NuPlanMap, route: RouteDicts, rear_axle: np.ndarray,
     return chosen
 
 
-def dijkstra_lanes(map_api: NuPlanMap, start: LaneEdge, candidate_ids: Sequence[str],
-                   target_block_id: str) -> tuple[list[LaneEdge], bool]:
+def dijkstra_lanes(
+    map_api: NuPlanMap, start: LaneEdge, candidate_ids: Sequence[str], target_block_id: str
+) -> tuple[list[LaneEdge], bool]:
     """NAVSIM's lane-level ``Dijkstra.search`` (edge cost = baseline length, start cost 1).
 
     Only lanes in ``candidate_ids`` are expanded; the goal is any lane of ``target_block_id``. If it
@@ -433,7 +478,7 @@ def dijkstra_lanes(map_api: NuPlanMap, start: LaneEdge, candidate_ids: Sequence[
         for next_id in current.outgoing_ids:
             if next_id not in candidates:
                 continue
-            nxt = map_api.lane_edge(next_id)
+            nxt = next_edge(map_api, current, next_id)
             alt = d + baseline_length_m(nxt)
             if next_id not in expanded_ids and next_id not in frontier:
                 parent[next_id] = current
@@ -459,8 +504,9 @@ def dijkstra_lanes(map_api: NuPlanMap, start: LaneEdge, candidate_ids: Sequence[
     return path, found
 
 
-def discrete_centerline(map_api: NuPlanMap, route: RouteDicts, start: LaneEdge,
-                        search_depth: int = CENTERLINE_SEARCH_DEPTH) -> tuple[np.ndarray, list[str]]:
+def discrete_centerline(
+    map_api: NuPlanMap, route: RouteDicts, start: LaneEdge, search_depth: int = CENTERLINE_SEARCH_DEPTH
+) -> tuple[np.ndarray, list[str]]:
     """``_get_discrete_centerline``: Dijkstra from the starting lane to the last roadblock of the
     window of ``search_depth`` route blocks from the current one; baseline paths concatenated.
 
@@ -469,6 +515,6 @@ def discrete_centerline(map_api: NuPlanMap, route: RouteDicts, start: LaneEdge,
     """
     ids = np.array(route.roadblock_ids)
     start_idx = int(np.argmax(ids == start.roadblock_id)) if len(ids) else 0
-    window = route.roadblock_ids[start_idx:start_idx + search_depth]
+    window = route.roadblock_ids[start_idx : start_idx + search_depth]
     lanes, _ = dijkstra_lanes(map_api, start, route.lane_ids, window[-1])
     return np.concatenate([lane.baseline_path for lane in lanes], axis=0), [lane.id for lane in lanes]

@@ -194,7 +194,7 @@ class RoadNetwork:
         w = self.params["lane_width_m"]
         v = self.params["speed_mps"]
         cx, cy = center
-        r0 = lanes * w + 2.0  # half-size of the junction box
+        r0 = lanes * w + 9.0  # half-size of the junction box; lanes end (and stop) at its edge
         inbound: dict[int, list[str]] = {}
         outbound: dict[int, list[str]] = {}
         box = shapely.Polygon(_rot_square(center, r0, rotation_rad))
@@ -216,17 +216,18 @@ class RoadNetwork:
             for seq in (inbound[arm], outbound[arm]):
                 for a, b in zip(seq, seq[1:]):
                     self.link_lanes(a, b)
-            # crosswalk across the arm just outside the box, stop line before it on inbound lanes
-            cw = shapely.Polygon([c + u * (r0 + 0.5) + n * lanes * w, c + u * (r0 + 3.5) + n * lanes * w,
-                                  c + u * (r0 + 3.5) - n * lanes * w, c + u * (r0 + 0.5) - n * lanes * w])
+            # crosswalk across the arm inside the box (beyond the stop line, as in nuPlan maps);
+            # stop line on the inbound lanes' ends
+            cw = shapely.Polygon([c + u * (r0 - 4.5) + n * lanes * w, c + u * (r0 - 1.5) + n * lanes * w,
+                                  c + u * (r0 - 1.5) - n * lanes * w, c + u * (r0 - 4.5) - n * lanes * w])
             self.builder.add_crosswalk(cw)
             self.crosswalks.append(np.asarray(cw.exterior.coords)[:4])
-            sl = shapely.Polygon([c + u * (r0 + 4.0) + n * lanes * w, c + u * (r0 + 4.5) + n * lanes * w,
-                                  c + u * (r0 + 4.5), c + u * (r0 + 4.0)])
+            sl = shapely.Polygon([c + u * r0 + n * lanes * w, c + u * (r0 + 0.5) + n * lanes * w,
+                                  c + u * (r0 + 0.5), c + u * r0])
             stop_lines[arm] = self.builder.add_stop_line(sl)
             # sidewalks along the arm
             for side in (1, -1):
-                a = c + u * (r0 + 0.5) + side * n * (lanes * w + 1.5)
+                a = c + u * (r0 - 4.5) + side * n * (lanes * w + 1.5)
                 b = c + u * (r0 + arm_length_m) + side * n * (lanes * w + 1.5)
                 self.add_walkway_strip(a, b, 3.0)
         groups: list[str] = []
@@ -249,7 +250,24 @@ class RoadNetwork:
         return site
 
     # ------------------------------------------------------------------------------------ write
+    SHOULDER_M = 1.0
+
+    def finalize(self) -> None:
+        """Give every roadblock without an explicit polygon its lanes' union plus a shoulder, so a
+        car tracking a lane's edge stays on the drivable area (roadblocks are NAVSIM's road)."""
+        lanes_of: dict[str, list[SimEdge]] = {}
+        for e in self.edges.values():
+            if e.kind == "lane":
+                lanes_of.setdefault(e.roadblock_id, []).append(e)
+        w = self.params["lane_width_m"]
+        for rb, lanes in lanes_of.items():
+            if self.builder.has_roadblock_polygon(rb):
+                continue
+            parts = [shapely.LineString(e.xy).buffer(w / 2 + self.SHOULDER_M, cap_style="flat") for e in lanes]
+            self.builder.set_roadblock_polygon(rb, shapely.union_all(parts).buffer(0.01).buffer(-0.01))
+
     def write(self, maps_root) -> None:
+        self.finalize()
         self.builder.write(maps_root)
 
 
@@ -275,7 +293,16 @@ def add_roundabout(net: RoadNetwork, center, name: str, radius_m: float = 16.0, 
     c = np.asarray(center, float)
     delta = math.asin(min(0.9, (0.5 * w + 3.0) / radius_m))
     ring_outer, ring_inner = radius_m + w / 2 + 0.5, radius_m - w / 2 - 0.5
-    annulus = shapely.Point(c).buffer(ring_outer, 64).difference(shapely.Point(c).buffer(ring_inner, 64))
+    stubs = []
+    for k in range(n_arms):
+        th = rotation_rad + 2 * math.pi * k / n_arms
+        uu = np.array([math.cos(th), math.sin(th)])
+        nn = np.array([-uu[1], uu[0]])
+        r_end = ring_outer + 4.0
+        stubs.append(shapely.Polygon([c + uu * (ring_inner + 1.0) + nn * (w + 1.0), c + uu * r_end + nn * w,
+                                      c + uu * r_end - nn * w, c + uu * (ring_inner + 1.0) - nn * (w + 1.0)]))
+    annulus = shapely.union_all([shapely.Point(c).buffer(ring_outer, 64), *stubs]).difference(
+        shapely.Point(c).buffer(ring_inner, 64))
     inter = net.builder.add_intersection(annulus, is_traffic_light=False)
     net.builder.add_walkway(shapely.Point(c).buffer(ring_inner - 1.0, 32))  # central island (not drivable)
     thetas = [rotation_rad + 2 * math.pi * k / n_arms for k in range(n_arms)]
@@ -329,8 +356,12 @@ def add_highway(net: RoadNetwork, start, heading_rad: float, name: str, length_m
     p0 = np.asarray(start, float)
     bounds = [0.0, entry_at_m, entry_at_m + 80.0, exit_at_m, exit_at_m + 40.0, length_m]
     segs = []
+    half_width = lanes * w / 2
     for a, b in zip(bounds, bounds[1:]):
-        rb = net.add_roadblock()
+        # the roadblock polygon spans [a, b] so consecutive roadblocks abut (NAVSIM's drivable area
+        # is roadblocks, intersections and car parks only: connector gaps would be off-road)
+        rb = net.builder.add_roadblock(shapely.Polygon([p0 + u * a + n * half_width, p0 + u * b + n * half_width,
+                                                        p0 + u * b - n * half_width, p0 + u * a - n * half_width]))
         ids = []
         for k in range(lanes):
             off = ((lanes - 1) / 2 - k) * w
@@ -358,9 +389,10 @@ def add_highway(net: RoadNetwork, start, heading_rad: float, name: str, length_m
     e0, r = net.edges[segs[2][-1]], net.edges[ramp_out]
     exit_conn = net.add_connector(segs[2][-1], ramp_out, w, None,
                                   xy=bezier(e0.xy[-1], e0.heading[-1], r.xy[0], r.heading[0]), turn="exit")
-    net.builder.add_generic_drivable_area(
-        shapely.LineString(net.edges[exit_conn].xy).buffer(w * 0.75).union(
-            shapely.LineString(net.edges[entry_conn].xy).buffer(w * 0.75)))
+    # the merge and diverge areas are intersections (drivable, as nuPlan's junction areas are)
+    for conn in (entry_conn, exit_conn):
+        zone = shapely.LineString(net.edges[conn].xy).buffer(w * 0.9, cap_style="flat")
+        net.builder.add_intersection(zone.buffer(0.6, join_style="mitre"), is_traffic_light=False)
     site = Site("highway", name, tuple(p0 + u * length_m / 2), [segs[0][k] for k in range(lanes)] + [ramp_in],
                 {"segments": segs, "ramp_out": ramp_out, "ramp_in": ramp_in, "exit_conn": exit_conn,
                  "entry_conn": entry_conn, "lanes": lanes, "u": u, "n": n, "p0": p0})

@@ -558,7 +558,7 @@ def yielding(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     ego = _ego(sim, net, path, s0, rng, speed_scale=0.9)
     ego.ignores_lights = site.name == "stop_junction"
     # the crosswalk the ego meets: after the turn (on the exit arm) or before the box
-    cw_s = lane_len + net.edges[edges[1]].length_m + 2.0 if turn == "right" else lane_len - 2.0
+    cw_s = lane_len + net.edges[edges[1]].length_m - 3.0 if turn == "right" else lane_len + 3.0
     p = path.pose(cw_s)
     nrm = np.array([-math.sin(p[2]), math.cos(p[2])])
     half = lanes * net.params["lane_width_m"] + 2.5

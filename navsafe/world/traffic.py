@@ -346,7 +346,7 @@ class TrafficSim:
             nxt = self.net.edges[path.edge_ids[k + 1]]
             if edge.kind != "lane" or nxt.light_group is None:
                 continue
-            end_s = path.edge_start_s[k + 1] - 5.0  # stop line 4.5 m before the junction box
+            end_s = path.edge_start_s[k + 1] - 0.7  # the stop line at the lane's end
             dist = end_s - (a.s_m + 0.5 * a.size_m[0])
             if dist < -1.0:
                 return None  # already past the stop line: go on

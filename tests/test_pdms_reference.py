@@ -1,0 +1,127 @@
+"""The vectorised PDMS against the plain reference (tests/pdms_reference.py) on seeded random scenes,
+and the exactness of the accelerated geometry kernels against GEOS."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+
+from navsafe.pdms import tracker
+from navsafe.pdms.box_hits import quads_intersect
+from navsafe.pdms.interpolation import interpolate_trajectories
+from navsafe.pdms.point_in_polygon import PolygonGrid
+from navsafe.pdms.scorer import aggregate, score_states
+from navsafe.pdms.simulation import simulate
+from tests.pdms_reference import reference_pairwise, reference_score, reference_simulate
+from tests.pdms_scenes import random_scene
+
+SEEDS = list(range(16))
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_vectorised_equals_reference(seed: int):
+    ctx, proposals = random_scene(seed)
+    refs = interpolate_trajectories(proposals, ctx.initial_state)
+    batch = np.concatenate([ctx.reference_states[None], refs])
+    states = simulate(batch, ctx.initial_state)
+    np.testing.assert_allclose(states, reference_simulate(batch, ctx.initial_state), atol=1e-9, rtol=0)
+
+    metrics = score_states(states, ctx.observation, ctx.map_context)
+    ours = aggregate(metrics)
+    ref_metrics = reference_score(states, ctx.observation, ctx.map_context)
+    theirs = reference_pairwise(ref_metrics)
+    for a, b in (("nc", "no_at_fault_collisions"), ("dac", "drivable_area_compliance"),
+                 ("ddc", "driving_direction_compliance"), ("ttc", "time_to_collision_within_bound"),
+                 ("c", "comfort")):
+        np.testing.assert_array_equal(ours[b], theirs[a], err_msg=a)
+    np.testing.assert_allclose(ours["ego_progress"], theirs["ep"], atol=1e-9, rtol=0)
+    np.testing.assert_allclose(ours["score"], theirs["score"], atol=1e-9, rtol=0)
+    np.testing.assert_allclose(metrics.progress_raw_m, ref_metrics["progress"], atol=1e-9, rtol=0)
+    np.testing.assert_array_equal(metrics.collision_time_idx, ref_metrics["nc_time"])
+    np.testing.assert_array_equal(metrics.ttc_time_idx, ref_metrics["ttc_time"])
+
+
+def test_random_scenes_exercise_every_outcome():
+    seen = {k: set() for k in ("nc", "dac", "ddc", "ttc", "c")}
+    for seed in SEEDS:
+        ctx, proposals = random_scene(seed)
+        refs = interpolate_trajectories(proposals, ctx.initial_state)
+        states = simulate(np.concatenate([ctx.reference_states[None], refs]), ctx.initial_state)
+        m = score_states(states, ctx.observation, ctx.map_context)
+        for key, arr in (("nc", m.no_at_fault_collisions), ("dac", m.drivable_area_compliance),
+                         ("ddc", m.driving_direction_compliance), ("ttc", m.time_to_collision_within_bound),
+                         ("c", m.comfort)):
+            seen[key] |= set(arr.tolist())
+    assert seen["nc"] == {0.0, 0.5, 1.0}
+    assert seen["ddc"] == {0.0, 0.5, 1.0}
+    for key in ("dac", "ttc", "c"):
+        assert seen[key] == {0.0, 1.0}, key
+
+
+def test_structured_curvature_solve_equals_dense():
+    ctx, proposals = random_scene(3, n_proposals=40)
+    refs = interpolate_trajectories(proposals, ctx.initial_state)
+    stopped = refs.copy()
+    stopped[..., :3] = refs[:, :1, :3]  # all poses equal: zero speed, singular without the penalties
+    poses = np.concatenate([refs, stopped])[..., :3]
+    saved = tracker._STRUCTURED_SOLVE_MIN_BATCH
+    try:
+        tracker._STRUCTURED_SOLVE_MIN_BATCH = 10**9
+        v_dense, k_dense = tracker.fit_profiles(poses)
+        tracker._STRUCTURED_SOLVE_MIN_BATCH = 1
+        v_struct, k_struct = tracker.fit_profiles(poses)
+    finally:
+        tracker._STRUCTURED_SOLVE_MIN_BATCH = saved
+    np.testing.assert_allclose(v_struct, v_dense, atol=1e-10, rtol=0)
+    np.testing.assert_allclose(k_struct, k_dense, atol=1e-10, rtol=0)
+
+
+def test_simulation_does_not_depend_on_batch_size():
+    ctx, proposals = random_scene(5, n_proposals=70)  # >= 64: structured solve for the whole batch
+    refs = interpolate_trajectories(proposals, ctx.initial_state)
+    batch = np.concatenate([ctx.reference_states[None], refs])
+    whole = simulate(batch, ctx.initial_state)
+    small = np.concatenate([simulate(batch[i:i + 2], ctx.initial_state) for i in range(0, len(batch), 2)])
+    np.testing.assert_allclose(whole, small, atol=1e-9, rtol=0)
+
+
+def test_polygon_grid_equals_geos_including_boundary_points():
+    rng = np.random.default_rng(0)
+    angle = np.linspace(0, 2 * np.pi, 300, endpoint=False)
+    radius = 20 + 5 * np.sin(5 * angle)
+    ring = np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=1) + [312_000.0, 4_420_000.0]
+    hole = 0.2 * ring + 0.8 * ring.mean(axis=0)
+    poly = shapely.Polygon(ring, [hole[::-1]])
+    grid = PolygonGrid(poly, cell_m=0.3)
+    lo, hi = ring.min(axis=0) - 3, ring.max(axis=0) + 3
+    pts = rng.uniform(lo, hi, size=(200_000, 2))
+    mids = (ring + np.roll(ring, -1, axis=0)) / 2
+    pts = np.concatenate([pts, ring, mids, hole, ring + 1e-9])
+    expected = shapely.contains_xy(poly, pts[:, 0], pts[:, 1])
+    np.testing.assert_array_equal(grid.contains_xy(pts[:, 0], pts[:, 1]), expected)
+    axis_aligned = shapely.box(0.0, 0.0, 10.0, 5.0)
+    edge = np.array([[0.0, 2.0], [10.0, 2.0], [5.0, 0.0], [5.0, 5.0], [5.0, 2.5], [0.0, 0.0]])
+    np.testing.assert_array_equal(PolygonGrid(axis_aligned).contains_xy(edge[:, 0], edge[:, 1]),
+                                  [False, False, False, False, True, False])
+
+
+def test_quads_intersect_equals_geos():
+    rng = np.random.default_rng(1)
+    n = 20_000
+
+    def boxes(size):
+        c = rng.uniform(-6, 6, size=(size, 2)) + [5e5, 4e6]
+        h = rng.uniform(-np.pi, np.pi, size)
+        length, width = rng.uniform(0.3, 6, size), rng.uniform(0.3, 3, size)
+        lon = np.stack([length, -length, -length, length], 1) / 2
+        lat = np.stack([width, width, -width, -width], 1) / 2
+        x = c[:, :1] + lon * np.cos(h)[:, None] - lat * np.sin(h)[:, None]
+        y = c[:, 1:] + lon * np.sin(h)[:, None] + lat * np.cos(h)[:, None]
+        return np.stack([x, y], -1)
+
+    a, b = boxes(n), boxes(n)
+    # touching pairs: b shares a's edge (translated copy of a by one edge vector)
+    b[:500] = a[:500] + (a[:500, 0] - a[:500, 1])[:, None, :]
+    ring = lambda q: shapely.polygons(np.concatenate([q, q[:, :1]], axis=1))  # noqa: E731
+    np.testing.assert_array_equal(quads_intersect(a, b), shapely.intersects(ring(a), ring(b)))
