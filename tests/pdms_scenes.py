@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from navsafe.pdms.api import ScoringContext
 from navsafe.pdms.config import DEFAULT_CONFIG as CFG
 from navsafe.pdms.map_context import MapContext
 from navsafe.pdms.observation import Observation
-from navsafe.pdms.states import State, make_state
+from navsafe.pdms.states import make_state
 
 STEPS = CFG.num_observation_steps  # 51
 T = CFG.num_poses + 1  # 41
@@ -37,7 +39,7 @@ def straight_road(length_m: float = 300.0, lane_width_m: float = 3.5, start_x_m:
     cuts = [start_x_m, x_end] if split_every_m is None else list(np.arange(start_x_m, x_end, split_every_m)) + [x_end]
     roadblocks = []
     route = []
-    for k, (a, b) in enumerate(zip(cuts[:-1], cuts[1:])):
+    for k, (a, b) in enumerate(itertools.pairwise(cuts)):
         sfx = "" if split_every_m is None else f"_{k}"
         roadblocks.append((f"F{sfx}", rect(a, b, -w / 2, 1.5 * w),
                            [(f"f0{sfx}", rect(a, b, -w / 2, w / 2)), (f"f1{sfx}", rect(a, b, w / 2, 1.5 * w))]))

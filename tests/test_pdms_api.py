@@ -39,7 +39,7 @@ def test_batch_size_does_not_change_results():
 
 
 def test_input_validation_names_the_field():
-    ctx, proposals = random_scene(0)
+    ctx, _ = random_scene(0)
     with pytest.raises(ValueError, match="trajectories"):
         score_trajectories(np.zeros((4, 8, 2)), ctx)
     with pytest.raises(ValueError, match="trajectories"):

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tests.pdms_scenes import context, map_context, observation, rect, straight_poses, straight_road, track
 
 from navsafe.pdms import score_trajectories
 from navsafe.pdms.areas import ego_areas
@@ -17,6 +16,7 @@ from navsafe.pdms.map_context import MapContext
 from navsafe.pdms.observation import Observation
 from navsafe.pdms.scorer import aggregate, score_states
 from navsafe.pdms.states import EgoArea, State
+from tests.pdms_scenes import context, map_context, observation, rect, straight_poses, straight_road, track
 
 T = 41
 

@@ -123,5 +123,5 @@ def test_quads_intersect_equals_geos():
     a, b = boxes(n), boxes(n)
     # touching pairs: b shares a's edge (translated copy of a by one edge vector)
     b[:500] = a[:500] + (a[:500, 0] - a[:500, 1])[:, None, :]
-    ring = lambda q: shapely.polygons(np.concatenate([q, q[:, :1]], axis=1))  # noqa: E731
+    ring = lambda q: shapely.polygons(np.concatenate([q, q[:, :1]], axis=1))
     np.testing.assert_array_equal(quads_intersect(a, b), shapely.intersects(ring(a), ring(b)))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict
 from pathlib import Path
+from typing import Annotated
 
 import typer
 from rich.table import Table
@@ -44,8 +45,8 @@ def _case_table(result) -> Table:
 @app.command()
 @domain_errors
 def parity(
-    directory: Path = typer.Argument(..., help="Folder of parity case JSON files (or one file)."),
-    json_output: bool = typer.Option(False, "--json", help="Print machine-readable JSON instead of tables."),
+    directory: Annotated[Path, typer.Argument(help="Folder of parity case JSON files (or one file).")],
+    json_output: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON instead of tables.")] = False,
 ) -> None:
     """Score every parity case and compare with NAVSIM's expected values (exit 1 if any is off)."""
     from navsafe.pdms.parity import ParityFileError, run_parity
@@ -88,7 +89,7 @@ def parity(
 
 
 @app.command()
-def config(json_output: bool = typer.Option(False, "--json", help="Print JSON.")) -> None:
+def config(json_output: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False) -> None:
     """Show the PDMS constants in use and their hash."""
     from navsafe.pdms.config import DEFAULT_CONFIG
 

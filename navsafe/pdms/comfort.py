@@ -13,9 +13,16 @@ to 8 decimals, bounds strict, every step:
 6. yaw rate: unwrapped heading, window 5, poly 2, first derivative, ``|.| < 0.95``.
 
 The derivative step is ``mean(diff(t))`` of ``t = arange(T) * 0.1``, as NAVSIM computes it.
+
+``savgol_filter`` is linear in its input (for fixed window, order, derivative and length), so each
+filter is applied as the ``(T, T)`` matrix that SciPy itself produces from the identity, one matrix
+product for all proposals. This is SciPy's filter to the last few ulps (summation order differs),
+well below the 8-decimal rounding NAVSIM applies before the bounds.
 """
 
 from __future__ import annotations
+
+from functools import lru_cache
 
 import numpy as np
 from scipy.signal import savgol_filter
@@ -29,6 +36,21 @@ def _phase_unwrap(headings: np.ndarray) -> np.ndarray:
     adjustments = np.zeros_like(headings)
     adjustments[..., 1:] = np.cumsum(np.round(np.diff(headings, axis=-1) / two_pi), axis=-1)
     return headings - two_pi * adjustments
+
+
+@lru_cache(maxsize=32)
+def savgol_matrix(n_time: int, window: int, poly_order: int, deriv: int = 0, delta: float = 1.0) -> np.ndarray:
+    """``(T, T)`` matrix ``M`` with ``savgol_filter(y, ...) == y @ M.T`` (mode 'interp')."""
+    window = min(window, n_time)
+    matrix = savgol_filter(np.eye(n_time), window_length=window, polyorder=poly_order, deriv=deriv,
+                           delta=delta, axis=-1).T
+    matrix = np.ascontiguousarray(matrix)
+    matrix.setflags(write=False)
+    return matrix
+
+
+def _apply(signal: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    return signal @ matrix.T
 
 
 def _within(values: np.ndarray, low: float, high: float) -> np.ndarray:
@@ -46,11 +68,10 @@ def comfort_checks(states: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> n
     ay = states[..., State.ACCELERATION_Y]
 
     def accel(signal: np.ndarray, window: int) -> np.ndarray:
-        return np.round(savgol_filter(signal, polyorder=poly, window_length=min(window, n_time), axis=-1), dec)
+        return np.round(_apply(signal, savgol_matrix(n_time, window, poly)), dec)
 
     def derivative(signal: np.ndarray, window: int, poly_order: int, deriv: int) -> np.ndarray:
-        window = min(window, n_time)
-        return savgol_filter(signal, polyorder=poly_order, window_length=window, deriv=deriv, delta=dx, axis=-1)
+        return _apply(signal, savgol_matrix(n_time, window, poly_order, deriv, float(dx)))
 
     pre = config.comfort_accel_presmooth_window
     lon_accel = accel(ax, n_time)

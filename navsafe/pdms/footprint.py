@@ -9,18 +9,11 @@ from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.states import BoxPoint, State
 
 
-def _translate(centers: np.ndarray, headings: np.ndarray, lon_m: float, lat_m: float) -> np.ndarray:
-    """NAVSIM's ``translate_lon_and_lat`` (same arithmetic: ``lat cos(h + pi/2) + lon cos(h)``)."""
-    half_pi = np.pi / 2.0
-    h_lat = headings + half_pi
-    return centers + np.stack(
-        [lat_m * np.cos(h_lat) + lon_m * np.cos(headings), lat_m * np.sin(h_lat) + lon_m * np.sin(headings)],
-        axis=-1,
-    )
-
-
 def ego_coords(states: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
     """Footprint points of the Pacifica.
+
+    NAVSIM's ``translate_lon_and_lat`` offsets a corner by ``lat cos(h + pi/2) + lon cos(h)`` (and the
+    same with sin); the four trigonometric values are computed once and shared by all corners.
 
     Args:
         states: ``(N, T, len(State))`` rear-axle states, global frame.
@@ -29,15 +22,19 @@ def ego_coords(states: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> np.nd
     """
     headings = states[..., State.HEADING]
     cos, sin = np.cos(headings), np.sin(headings)
+    h_lat = headings + np.pi / 2.0
+    cos_lat, sin_lat = np.cos(h_lat), np.sin(h_lat)
     d = config.rear_axle_to_center_m
-    centers = states[..., State.X : State.Y + 1] + np.stack([d * cos, d * sin], axis=-1)
+    cx = states[..., State.X] + d * cos
+    cy = states[..., State.Y] + d * sin
     hl, hw = config.half_length_m, config.half_width_m
     out = np.empty(states.shape[:-1] + (len(BoxPoint), 2), dtype=np.float64)
-    out[..., BoxPoint.CENTER, :] = centers
-    out[..., BoxPoint.FRONT_LEFT, :] = _translate(centers, headings, hl, hw)
-    out[..., BoxPoint.FRONT_RIGHT, :] = _translate(centers, headings, hl, -hw)
-    out[..., BoxPoint.REAR_LEFT, :] = _translate(centers, headings, -hl, hw)
-    out[..., BoxPoint.REAR_RIGHT, :] = _translate(centers, headings, -hl, -hw)
+    out[..., BoxPoint.CENTER, 0] = cx
+    out[..., BoxPoint.CENTER, 1] = cy
+    for point, lon, lat in ((BoxPoint.FRONT_LEFT, hl, hw), (BoxPoint.FRONT_RIGHT, hl, -hw),
+                            (BoxPoint.REAR_LEFT, -hl, hw), (BoxPoint.REAR_RIGHT, -hl, -hw)):
+        out[..., point, 0] = cx + (lat * cos_lat + lon * cos)
+        out[..., point, 1] = cy + (lat * sin_lat + lon * sin)
     return out
 
 

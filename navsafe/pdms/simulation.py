@@ -9,12 +9,19 @@ from int microseconds (``100000 * 1e-6``, one ulp below 0.1) while the tracker u
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from navsafe.geometry import wrap_angle
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.states import State
 from navsafe.pdms.tracker import BatchLQRTracker
+
+
+#: Batches up to this size run the same step equations on Python floats (numpy's per-call overhead
+#: dominates for a handful of rollouts, e.g. NAVSIM's reference + agent pair).
+SCALAR_MAX_BATCH = 4
 
 
 def simulate(reference_states: np.ndarray, initial_state: np.ndarray,
@@ -34,6 +41,8 @@ def simulate(reference_states: np.ndarray, initial_state: np.ndarray,
     n, t_len, _ = refs.shape
     init = np.asarray(initial_state, dtype=np.float64)
     tracker = BatchLQRTracker(refs, config)
+    if n <= SCALAR_MAX_BATCH:
+        return _simulate_scalar(tracker, init, t_len, config)
 
     dt_control = int(config.interval_s * 1e6) * 1e-6  # TimeDuration between iterations, in seconds
     alpha_accel = dt_control / (dt_control + config.accel_time_constant_s)
@@ -76,4 +85,86 @@ def simulate(reference_states: np.ndarray, initial_state: np.ndarray,
         row[:, State.ANGULAR_VELOCITY] = yaw_rate_new
         row[:, State.ANGULAR_ACCELERATION] = (yaw_rate_new - yaw_rate) / dt_control
         accel, yaw_rate = accel_new, yaw_rate_new
+    return out
+
+
+def _simulate_scalar(tracker: BatchLQRTracker, init: np.ndarray, t_len: int, config: PDMSConfig) -> np.ndarray:
+    """The loop of :func:`simulate` on Python floats, one rollout at a time (same equations)."""
+    cfg = config
+    dt = cfg.interval_s
+    h = cfg.tracking_horizon
+    dt_control = int(cfg.interval_s * 1e6) * 1e-6
+    alpha_accel = dt_control / (dt_control + cfg.accel_time_constant_s)
+    alpha_steer = dt_control / (dt_control + cfg.steering_angle_time_constant_s)
+    wheel_base = cfg.vehicle_wheel_base_m
+    max_steer = cfg.max_steering_angle_rad
+    q_e, q_psi = cfg.q_lateral[0], cfg.q_lateral[1]
+    c = tracker._sums
+    s1, s2, c0, c1, c2, d0, d1, d2 = (c[k] for k in ("s1", "s2", "c0", "c1", "c2", "d0", "d1", "d2"))
+    b_lon = h * dt
+    inverse = -1.0 / (b_lon * cfg.q_longitudinal * b_lon + cfg.r_longitudinal)
+    stop_v = cfg.stopping_velocity_mps
+    gain = cfg.stopping_proportional_gain
+    dt2_l = dt * dt / wheel_base
+    dt3_l = dt**3 / wheel_base
+    two_pi, pi = 2.0 * math.pi, math.pi
+    per_step = [arr.T.tolist() for arr in (tracker._ref_x, tracker._ref_y, tracker._ref_h, tracker._sin_r,
+                                           tracker._cos_r, tracker._v_ref, tracker._k0, tracker._k1,
+                                           tracker._kn, tracker._km, tracker._ks)]
+    n = len(per_step[0])
+    out = np.zeros((n, t_len, len(State)), dtype=np.float64)
+    out[:, 0] = init
+    for p in range(n):
+        ref_x, ref_y, ref_h, sin_r, cos_r, v_refs, k0, k1, kn, km, ks = (arr[p] for arr in per_step)
+        x, y, heading = float(init[State.X]), float(init[State.Y]), float(init[State.HEADING])
+        vx, accel = float(init[State.VELOCITY_X]), float(init[State.ACCELERATION_X])
+        steering, yaw_rate = float(init[State.STEERING_ANGLE]), float(init[State.ANGULAR_VELOCITY])
+        rows = out[p]
+        for step in range(t_len - 1):
+            # --- tracker (BatchLQRTracker.commands)
+            lateral_error = -(x - ref_x[step]) * sin_r[step] + (y - ref_y[step]) * cos_r[step]
+            d_h = heading - ref_h[step]
+            heading_error = math.atan2(math.sin(d_h), math.cos(d_h))
+            v_ref = v_refs[step]
+            stop = v_ref <= stop_v and vx <= stop_v
+            if stop:
+                accel_cmd = -gain * (vx - v_ref)
+                steering_rate_cmd = 0.0
+            else:
+                accel_cmd = inverse * b_lon * cfg.q_longitudinal * (vx - v_ref)
+                alpha = accel_cmd * dt
+                vv, va, aa = vx * vx, vx * alpha, alpha * alpha
+                a01 = dt * (h * vx + s1 * alpha)
+                a12 = a01 / wheel_base
+                a02 = dt2_l * (c0 * vv + c1 * va + c2 * aa)
+                g1 = -dt * (vx * k0[step] + alpha * k1[step])
+                g0 = -dt * dt * (vv * kn[step] + va * km[step] + aa * ks[step])
+                b1 = dt2_l * (s1 * vx + s2 * alpha)
+                b0 = dt3_l * (d0 * vv + d1 * va + d2 * aa)
+                free_e = lateral_error + a01 * heading_error + a02 * steering + g0
+                f_psi = heading_error + a12 * steering + g1
+                free_psi = math.atan2(math.sin(f_psi), math.cos(f_psi))
+                inv = -1.0 / (q_e * b0 * b0 + q_psi * b1 * b1 + cfg.r_lateral)
+                steering_rate_cmd = inv * (q_e * b0 * free_e + q_psi * b1 * free_psi)
+            # --- bicycle (BatchKinematicBicycleModel.propagate_state)
+            accel_new = alpha_accel * (accel_cmd - accel) + accel
+            ideal_steering = dt_control * steering_rate_cmd + steering
+            filtered_steering = alpha_steer * (ideal_steering - steering) + steering
+            steering_rate_new = (filtered_steering - steering) / dt_control
+            x = x + vx * math.cos(heading) * dt_control
+            y = y + vx * math.sin(heading) * dt_control
+            heading = (heading + vx * math.tan(steering) / wheel_base * dt_control + pi) % two_pi - pi
+            vx = vx + accel_new * dt_control
+            steering = min(max(steering + steering_rate_new * dt_control, -max_steer), max_steer)
+            yaw_rate_new = vx * math.tan(steering) / wheel_base
+            rows[step + 1, State.X] = x
+            rows[step + 1, State.Y] = y
+            rows[step + 1, State.HEADING] = heading
+            rows[step + 1, State.VELOCITY_X] = vx
+            rows[step + 1, State.ACCELERATION_X] = accel_new
+            rows[step + 1, State.STEERING_ANGLE] = steering
+            rows[step + 1, State.STEERING_RATE] = steering_rate_new
+            rows[step + 1, State.ANGULAR_VELOCITY] = yaw_rate_new
+            rows[step + 1, State.ANGULAR_ACCELERATION] = (yaw_rate_new - yaw_rate) / dt_control
+            accel, yaw_rate = accel_new, yaw_rate_new
     return out

@@ -198,7 +198,7 @@ class BatchLQRTracker:
         if q[2] != 0.0:
             raise ValueError("q_lateral[2] (steering angle weight) must be 0 for the closed-form lateral LQR")
         h = config.tracking_horizon
-        n, num = self.velocity_profile.shape
+        num = self.velocity_profile.shape[1]
         steps = np.arange(num)
         ref_idx = np.minimum(steps + h, num - 1)
         # curvature windows kappa[i : ref_idx] padded with kappa[ref_idx], (N, num, h)

@@ -125,6 +125,9 @@ def _simulate_and_write(world: World, out: Path, split: str, index: int, scenari
     net = world.networks[location]
     setup = spec.setup(net, rng)
     sim: TrafficSim = setup.sim
+    from navsafe.world.scenarios import apply_right_of_way
+
+    apply_right_of_way(sim, net)
     ego = setup.ego
     log_name = f"2026.01.{1 + index % 28:02d}.{10 + index % 12:02d}.00.00_navsafe-{split}_{index:05d}"
     log_token = token_hex(seed, split, index, "log")

@@ -301,7 +301,8 @@ def add_roundabout(net: RoadNetwork, center, name: str, radius_m: float = 16.0, 
         r_end = ring_outer + 4.0
         stubs.append(shapely.Polygon([c + uu * (ring_inner + 1.0) + nn * (w + 1.0), c + uu * r_end + nn * w,
                                       c + uu * r_end - nn * w, c + uu * (ring_inner + 1.0) - nn * (w + 1.0)]))
-    annulus = shapely.union_all([shapely.Point(c).buffer(ring_outer, 64), *stubs]).difference(
+    # drivable out to 2.5 m beyond the ring lane (flared entries / exits, as real roundabouts)
+    annulus = shapely.union_all([shapely.Point(c).buffer(ring_outer + 2.5, 64), *stubs]).difference(
         shapely.Point(c).buffer(ring_inner, 64))
     inter = net.builder.add_intersection(annulus, is_traffic_light=False)
     net.builder.add_walkway(shapely.Point(c).buffer(ring_inner - 1.0, 32))  # central island (not drivable)

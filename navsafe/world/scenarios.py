@@ -136,7 +136,7 @@ def ordinary_junction(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     name = "signal_junction" if rng.uniform() < 0.7 else "stop_junction"
     site = _site(net, name)
     lanes = len(site.info["inbound"][0])
-    arm = int(rng.integers(4))
+    arm = int(rng.integers(4)) if name == "signal_junction" else 2 * int(rng.integers(2))  # major road at stops
     k = int(rng.integers(lanes))
     turn = "straight" if rng.uniform() < 0.6 else ("right" if k == lanes - 1 else "left" if k == 0 else "straight")
     edges = route_through(net, site, arm, k, turn)
@@ -284,7 +284,7 @@ def yellow_light(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     ego.speed_mps = ego.params.desired_speed_mps
     group = net.edges[edges[1]].light_group
     t_to_stop = (lane_len - 5.0 - ego.s_m) / max(ego.speed_mps, 1.0)
-    t_yellow = float(max(1.0, t_to_stop - rng.uniform(2.0, 4.0)))
+    t_yellow = float(max(1.0, t_to_stop - rng.uniform(1.2, 3.4)))
     yellow_s = net.signals["signal_junction"]["yellow_s"]
     sim.signals.overrides[group] = [(0.0, "green"), (t_yellow, "yellow"), (t_yellow + yellow_s, "red"), (t_yellow + yellow_s + 14.0, "green")]
     other = next(g for g in net.signals["signal_junction"]["groups"] if g != group)
@@ -393,7 +393,7 @@ def unprotected_left(net: RoadNetwork, rng: np.random.Generator) -> Setup:
 
     def oncoming(sim_, me):
         for a in sim_.actors_near(conflict, 80.0, exclude=me):
-            if a.path is not None and a.path.edge_ids[0] in site.info["inbound"][opposite] and sim_.time_to_point(a, conflict) < 4.5:
+            if a.path is not None and a.path.edge_ids[0] in site.info["inbound"][opposite] and sim_.time_to_point(a, conflict) < 3.2:
                 return True
         return False
 
@@ -417,7 +417,7 @@ def uncommon_sign(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     site = _site(net, "arterial")
     fwd = site.info["fwd"]
     sim = TrafficSim(net, SignalPlan(net), rng)
-    variant = "lane_closure" if rng.uniform() < 0.65 else "temporary_stop"
+    variant = "lane_closure" if rng.uniform() < 0.75 else "temporary_stop"
     lane = fwd[1] if variant == "lane_closure" else fwd[int(rng.integers(2))]
     e = net.edges[lane]
     s_zone = float(rng.uniform(150.0, 200.0))
@@ -437,7 +437,7 @@ def uncommon_sign(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     s0 = float(s_zone - rng.uniform(90.0, 120.0))
     ego = _ego(sim, net, path, s0, rng)
     if variant == "temporary_stop":
-        ego.holds.append(Hold(s_zone - 1.0, lambda sim_, me: False, min_wait_s=float(rng.uniform(1.0, 2.5))))
+        ego.holds.append(Hold(s_zone - 1.0, lambda sim_, me: False, min_wait_s=float(rng.uniform(0.5, 1.5))))
     for i in range(int(rng.integers(1, 4))):  # oncoming traffic on the other carriageway
         b = site.info["bwd"][int(rng.integers(2))]
         _vehicle(sim, net, [b], float(rng.uniform(0, 300)), rng, f"bwd{i}")
@@ -540,7 +540,7 @@ def yielding(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     """YLD: yield to pedestrians (or a cyclist) crossing the ego's path at a crosswalk."""
     site = _site(net, "stop_junction" if rng.uniform() < 0.5 else "signal_junction")
     lanes = len(site.info["inbound"][0])
-    arm = int(rng.integers(4))
+    arm = int(rng.integers(4)) if site.name == "signal_junction" else 2 * int(rng.integers(2))
     turn = "right" if rng.uniform() < 0.5 else "straight"
     k = lanes - 1 if turn == "right" else int(rng.integers(lanes))
     edges = route_through(net, site, arm, k, turn)
@@ -579,12 +579,13 @@ def yielding(net: RoadNetwork, rng: np.random.Generator) -> Setup:
 
     def someone_crossing(sim_, me):
         for ped in crossers:
-            if sim_.t_s < ped.wait_until_s - 1.5 or ped.s_m >= ped.walk_s[-1] - 0.5:
+            if sim_.t_s < ped.wait_until_s - 0.5 or ped.s_m >= ped.walk_s[-1] - 0.5:
                 continue
             q = ped.pose()
-            if abs((q[0] - p[0]) * nrm[0] + (q[1] - p[1]) * nrm[1]) < half - 0.5:
+            lateral = (q[0] - p[0]) * nrm[0] + (q[1] - p[1]) * nrm[1]
+            if abs(lateral) < half - 1.0:
                 return True
-            if sim_.t_s >= ped.wait_until_s - 1.5 and ped.s_m < 1.0:
+            if ped.s_m < 1.0:
                 return True
         return False
 
@@ -656,3 +657,64 @@ SCENARIOS: dict[str, ScenarioSpec] = {
 }
 CATEGORY_SCENARIOS: list[str] = ["RDBT", "YLLT", "EXR", "UNPL", "ENR", "UNTS", "OTLC", "NLA", "BWTH", "YLD"]
 ORDINARY_SCENARIOS: list[str] = ["ordinary_junction", "ordinary_cruise", "ordinary_cruise"]
+
+
+# ------------------------------------------------------------------------ right of way
+def apply_right_of_way(sim: TrafficSim, net: RoadNetwork) -> None:
+    """Junction rules for every vehicle that crosses a four-way junction on its path:
+
+    * stop-controlled junctions are two-way stops: arms 1 and 3 (minor road) stop and wait until
+      the box is clear and no major-road vehicle is within 4 s; arms 0 and 2 (major) have priority;
+    * left turns at signalised junctions yield to oncoming traffic (3.5 s gap).
+    """
+    sites = {s.name: s for s in net.sites if s.kind == "four_way"}
+    for a in sim.actors:
+        if a.path is None or a.walk is not None or a.fixed_pose is not None:
+            continue
+        for i, eid in enumerate(a.path.edge_ids):
+            edge = net.edges[eid]
+            if edge.kind != "connector" or i == 0:
+                continue
+            lane = a.path.edge_ids[i - 1]
+            site = next((s for s in sites.values() if any(lane in v for v in s.info["inbound"].values())), None)
+            if site is None:
+                continue
+            arm = next(k for k, v in site.info["inbound"].items() if lane in v)
+            s_conn = float(a.path.edge_start_s[i])
+            center = np.asarray(site.center)
+            r_box = float(site.info["r0"])
+            if not site.info["signalized"] and arm % 2 == 1:
+                a.holds.append(Hold(s_conn - 0.7, _minor_road_blocked(site, center, r_box), min_wait_s=0.8))
+            elif site.info["signalized"] and edge.turn == "left" and not any(h.s_stop_m > s_conn for h in a.holds):
+                opposite = (arm + 2) % 4
+                conflict = a.path.pose(s_conn + 0.45 * edge.length_m)[:2]
+                a.holds.append(Hold(s_conn + 4.0, _oncoming_blocked(site, opposite, conflict, 3.5)))
+
+
+def _minor_road_blocked(site: Site, center: np.ndarray, r_box: float):
+    def blocked(sim: TrafficSim, me: Actor) -> bool:
+        for other in sim.actors_near(center, r_box + 60.0, exclude=me):
+            p = other.pose()
+            if math.hypot(p[0] - center[0], p[1] - center[1]) < r_box + 1.0:
+                return True  # the box is not clear
+            if other.path is None:
+                continue
+            first = other.path.edge_ids[other.path.edge_at(other.s_m)]
+            arm = next((k for k, v in site.info["inbound"].items() if first in v), None)
+            if arm is not None and arm % 2 == 0 and sim.time_to_point(other, center) < 4.0:
+                return True  # a major-road vehicle is coming
+        return False
+
+    return blocked
+
+
+def _oncoming_blocked(site: Site, opposite: int, conflict: np.ndarray, gap_s: float):
+    def blocked(sim: TrafficSim, me: Actor) -> bool:
+        for other in sim.actors_near(conflict, 90.0, exclude=me):
+            if other.path is None or other.path.edge_ids[0] not in site.info["inbound"][opposite]:
+                continue
+            if sim.time_to_point(other, conflict) < gap_s:
+                return True
+        return False
+
+    return blocked
