@@ -30,8 +30,17 @@ def _unique_rows(coords: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return coords.reshape(n * t, *coords.shape[2:]), np.arange(n * t).reshape(n, t)
 
 
+def _popcount(words: np.ndarray) -> np.ndarray:
+    if hasattr(np, "bitwise_count"):
+        return np.bitwise_count(words).sum(axis=-1)
+    return np.unpackbits(words.view(np.uint8), axis=-1).sum(axis=-1)
+
+
 def ego_areas(coords: np.ndarray, map_context: MapContext) -> np.ndarray:
     """Area flags.
+
+    Every footprint point gets a bit mask of the polygons that contain it
+    (:meth:`MapContext.membership`); the flags are bit operations on those masks.
 
     Args:
         coords: ``(N, T, len(BoxPoint), 2)`` ego footprint points, global frame.
@@ -39,39 +48,24 @@ def ego_areas(coords: np.ndarray, map_context: MapContext) -> np.ndarray:
         ``(N, T, len(EgoArea)) bool``.
     """
     rows, index = _unique_rows(coords)
-    corners = rows[:, : BoxPoint.CENTER]  # (R, 4, 2)
-    cx, cy = corners[..., 0].ravel(), corners[..., 1].ravel()
     r = len(rows)
+    masks = map_context.membership(rows[..., 0].ravel(), rows[..., 1].ravel()).reshape(r, len(BoxPoint), -1)
+    corners = masks[:, : BoxPoint.CENTER]  # (R, 4, W)
+    center = masks[:, BoxPoint.CENTER]  # (R, W)
+    drivable = map_context.layer_bits(map_context.drivable_indices)
+    lanes = map_context.layer_bits(map_context.lane_indices)
+    on_route = map_context.layer_bits(map_context.on_route_lane_indices)
 
-    # NON_DRIVABLE_AREA: test each drivable polygon only on corners not yet covered
-    covered = np.zeros(r * 4, dtype=bool)
-    for i in map_context.drivable_indices:
-        todo = np.flatnonzero(~covered)
-        if len(todo) == 0:
-            break
-        covered[todo] = map_context.contains_xy(int(i), cx[todo], cy[todo])
-    non_drivable = ~covered.reshape(r, 4).all(axis=1)
-
-    # MULTIPLE_LANES: corners per lane
-    lanes_touched = np.zeros(r, dtype=np.int64)
-    any_lane_all_corners = np.zeros(r, dtype=bool)
-    for i in map_context.lane_indices:
-        inside = map_context.contains_xy(int(i), cx, cy).reshape(r, 4)
-        lanes_touched += inside.any(axis=1)
-        any_lane_all_corners |= inside.all(axis=1)
-    multiple_lanes = (lanes_touched > 1) & ~any_lane_all_corners
-
-    # ONCOMING_TRAFFIC: centre in no on-route lane
-    center = rows[:, BoxPoint.CENTER]
-    in_route = np.zeros(r, dtype=bool)
-    for i in map_context.on_route_lane_indices:
-        todo = np.flatnonzero(~in_route)
-        if len(todo) == 0:
-            break
-        in_route[todo] = map_context.contains_xy(int(i), center[todo, 0], center[todo, 1])
+    covered = ((corners & drivable) != 0).any(axis=-1)  # (R, 4): some drivable polygon holds the corner
+    non_drivable = ~covered.all(axis=1)
+    lane_corners = corners & lanes
+    touched = np.bitwise_or.reduce(lane_corners, axis=1)  # lanes holding at least one corner
+    all_four = np.bitwise_and.reduce(lane_corners, axis=1)  # lanes holding all four corners
+    multiple_lanes = (_popcount(touched) > 1) & ~(all_four != 0).any(axis=-1)
+    oncoming = ~((center & on_route) != 0).any(axis=-1)
 
     flags = np.zeros((r, len(EgoArea)), dtype=bool)
     flags[:, EgoArea.MULTIPLE_LANES] = multiple_lanes
     flags[:, EgoArea.NON_DRIVABLE_AREA] = non_drivable
-    flags[:, EgoArea.ONCOMING_TRAFFIC] = ~in_route
+    flags[:, EgoArea.ONCOMING_TRAFFIC] = oncoming
     return flags[index]

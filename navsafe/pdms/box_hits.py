@@ -75,6 +75,41 @@ def quads_intersect(quads_a: np.ndarray, quads_b: np.ndarray) -> np.ndarray:
     return out
 
 
+#: Margin [m] added to envelopes computed in a rotated frame (rounding of the rotation is far smaller).
+FRAME_MARGIN_M = 1e-6
+
+
+class EnvelopeFrame:
+    """A rotated frame for the envelope prefilter: road-aligned boxes get tight envelopes in it.
+
+    Axis-aligned envelopes of boxes rotated by 45 deg are twice their area, and cars in adjacent lanes
+    then always overlap; in the frame of the ego's initial heading they rarely do. The exact test
+    (separating axes / GEOS) still runs on global coordinates, so only the candidate set changes.
+    """
+
+    def __init__(self, origin_xy: np.ndarray, heading_rad: float):
+        self.origin = np.asarray(origin_xy, dtype=np.float64)
+        self.cos, self.sin = float(np.cos(heading_rad)), float(np.sin(heading_rad))
+
+    def points(self, xy: np.ndarray) -> np.ndarray:
+        dx = xy[..., 0] - self.origin[0]
+        dy = xy[..., 1] - self.origin[1]
+        return np.stack([self.cos * dx + self.sin * dy, -self.sin * dx + self.cos * dy], axis=-1)
+
+    def vectors(self, v: np.ndarray) -> np.ndarray:
+        return np.stack([self.cos * v[..., 0] + self.sin * v[..., 1], -self.sin * v[..., 0] + self.cos * v[..., 1]],
+                        axis=-1)
+
+    def quad_bounds(self, quads: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = quad_bounds(self.points(quads))
+        return lo - FRAME_MARGIN_M, hi + FRAME_MARGIN_M
+
+    def track_boxes(self, observation: Observation) -> np.ndarray:
+        """``(S, M, 4)`` envelopes of the track boxes in this frame (NaN where absent)."""
+        lo, hi = self.quad_bounds(np.asarray(observation.corners))
+        return np.concatenate([lo, hi], axis=-1)
+
+
 def quad_bounds(quads: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Envelopes ``lo, hi (..., 2)`` of quads ``(..., 4, 2)`` (column-wise min/max, exact)."""
     q = [quads[..., i, :] for i in range(4)]
@@ -83,35 +118,72 @@ def quad_bounds(quads: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def _candidates(ego_lo: np.ndarray, ego_hi: np.ndarray, obs_steps: np.ndarray,
-                observation: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Envelope candidates: pair arrays ``(pn, pj)`` and flat ``(cand_pair, cand_row)`` sorted by pair, row."""
-    track_box = observation.aabbs[obs_steps]  # (R, M, 4), NaN where absent
-    track_lo, track_hi = track_box[..., :2], track_box[..., 2:]
-    all_lo, all_hi = np.fmin.reduce(ego_lo, axis=1), np.fmax.reduce(ego_hi, axis=1)  # (N, 2)
-    trk_lo, trk_hi = np.fmin.reduce(track_lo, axis=0), np.fmax.reduce(track_hi, axis=0)  # (M, 2)
-    pair = (
-        (all_lo[:, None, 0] <= trk_hi[None, :, 0]) & (trk_lo[None, :, 0] <= all_hi[:, None, 0])
-        & (all_lo[:, None, 1] <= trk_hi[None, :, 1]) & (trk_lo[None, :, 1] <= all_hi[:, None, 1])
-    )
-    pn, pj = np.nonzero(pair)
+def _overlap(alx, aly, ahx, ahy, blx, bly, bhx, bhy) -> np.ndarray:
+    return (alx <= bhx) & (blx <= ahx) & (aly <= bhy) & (bly <= ahy)
+
+
+def _blocks(a: np.ndarray, block: int, reduce) -> np.ndarray:
+    """Reduce the last axis of ``(..., R)`` in blocks of ``block`` (R is a multiple of block)."""
+    return reduce(a.reshape(a.shape[:-1] + (-1, block)), axis=-1)
+
+
+def _candidates(ego_lo: np.ndarray, ego_hi: np.ndarray, obs_steps: np.ndarray, track_boxes: np.ndarray,
+                block: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Envelope candidates: pair arrays ``(pn, pj)`` and flat ``(cand_pair, cand_row)`` sorted by pair, row.
+
+    Three levels, each conservative: tracks whose whole-horizon envelope meets the envelope of all
+    ego rows; blocks of ``block`` rows per (proposal, track); single rows. Empty envelopes (absent
+    tracks, skipped rows: lo = +inf, hi = -inf) never overlap.
+    """
     n_rows = ego_lo.shape[1]
-    cand_p, cand_r = [], []
-    step = max(1, _CHUNK_ELEMENTS // n_rows)
-    for start in range(0, len(pn), step):
+    pad = -n_rows % block
+    inf = np.inf
+
+    def rows_of(a: np.ndarray, fill: float) -> np.ndarray:  # (X, R) -> (X, R + pad), contiguous
+        a = np.where(np.isnan(a), fill, a)
+        return np.ascontiguousarray(np.pad(a, ((0, 0), (0, pad)), constant_values=fill)) if pad else a
+
+    ego = [rows_of(ego_lo[..., 0], inf), rows_of(ego_lo[..., 1], inf),
+           rows_of(ego_hi[..., 0], -inf), rows_of(ego_hi[..., 1], -inf)]
+    boxes = track_boxes[obs_steps]  # (R, M, 4), NaN where absent
+    trk = [rows_of(boxes[..., 0].T, inf), rows_of(boxes[..., 1].T, inf),  # (M, R)
+           rows_of(boxes[..., 2].T, -inf), rows_of(boxes[..., 3].T, -inf)]
+    empty = np.zeros(0, np.intp)
+    lo_min, hi_max = np.minimum.reduce, np.maximum.reduce
+    reducers = (lo_min, lo_min, hi_max, hi_max)
+    union = [f(a, axis=None) for a, f in zip(ego, reducers, strict=True)]
+    trk_all = [f(a, axis=1) for a, f in zip(trk, reducers, strict=True)]
+    near = np.flatnonzero(_overlap(*union, *trk_all))
+    if len(near) == 0:
+        return empty, empty, empty, empty
+    trk = [np.ascontiguousarray(a[near]) for a in trk]
+    e_blocks = [_blocks(a, block, f) for a, f in zip(ego, reducers, strict=True)]  # (N, B)
+    t_blocks = [_blocks(a, block, f)[None] for a, f in zip(trk, reducers, strict=True)]  # (1, M', B)
+    width = n_rows + pad
+    flat_e = [a.ravel() for a in ego]
+    flat_t = [a.ravel() for a in trk]
+    m_near = len(near)
+    keys, rows_out = [], []
+    step = max(1, _CHUNK_ELEMENTS // (m_near * e_blocks[0].shape[1]))
+    for start in range(0, ego[0].shape[0], step):
         sl = slice(start, start + step)
-        elo, ehi = ego_lo[pn[sl]], ego_hi[pn[sl]]  # (P, R, 2)
-        tlo, thi = track_lo[:, pj[sl]].swapaxes(0, 1), track_hi[:, pj[sl]].swapaxes(0, 1)
-        hit = (
-            (elo[..., 0] <= thi[..., 0]) & (tlo[..., 0] <= ehi[..., 0])
-            & (elo[..., 1] <= thi[..., 1]) & (tlo[..., 1] <= ehi[..., 1])
-        )
-        p_idx, r_idx = np.nonzero(hit)
-        cand_p.append(p_idx + start)
-        cand_r.append(r_idx)
-    if not cand_p:
-        return pn, pj, np.zeros(0, np.intp), np.zeros(0, np.intp)
-    return pn, pj, np.concatenate(cand_p), np.concatenate(cand_r)
+        hit_blocks = _overlap(*(a[sl, None] for a in e_blocks), *t_blocks)  # (n, M', B)
+        bn, bj, bb = np.nonzero(hit_blocks)
+        if len(bn) == 0:
+            continue
+        bn = bn + start
+        rows = (bb[:, None] * block + np.arange(block)[None, :]).ravel()
+        bn4, bj4 = np.repeat(bn, block), np.repeat(bj, block)
+        hit = _overlap(*(a[bn4 * width + rows] for a in flat_e), *(a[bj4 * width + rows] for a in flat_t))
+        keys.append(bn4[hit] * m_near + bj4[hit])
+        rows_out.append(rows[hit])
+    if not keys:
+        return empty, empty, empty, empty
+    key = np.concatenate(keys)
+    rows = np.concatenate(rows_out)
+    pair_keys, cand_p = np.unique(key, return_inverse=True)
+    pn, pj_local = np.divmod(pair_keys, m_near)
+    return pn, near[pj_local], cand_p.ravel(), rows
 
 
 def first_box_track_hits(
@@ -120,11 +192,15 @@ def first_box_track_hits(
     ego_quads: Callable[[np.ndarray, np.ndarray], np.ndarray],
     obs_steps: np.ndarray,
     observation: Observation,
+    track_boxes: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The first intersecting row of every (proposal, track) pair that intersects at all.
 
     Args:
-        ego_lo, ego_hi: ``(N, R, 2)`` envelopes of the ego polygons (NaN rows are skipped).
+        ego_lo, ego_hi: ``(N, R, 2)`` envelopes of the ego polygons (NaN rows are skipped), in the
+            frame of ``track_boxes``; they only need to be conservative.
+        track_boxes: ``(S, M, 4)`` envelopes (xmin, ymin, xmax, ymax) of the track boxes in the same
+            frame (default: ``observation.aabbs``, global frame).
         ego_quads: ``(n, r) -> (P, 4, 2)`` corners FL, RL, RR, FR of the ego polygons of those rows,
             global frame (the polygon NAVSIM builds is this ring closed by FL).
         obs_steps: ``(R,)`` observation step each row is checked against.
@@ -136,7 +212,8 @@ def first_box_track_hits(
     if observation.num_tracks == 0 or ego_lo.shape[0] == 0 or ego_lo.shape[1] == 0:
         return empty
     obs_steps = np.asarray(obs_steps, dtype=np.intp)
-    pn, pj, cand_p, cand_r = _candidates(ego_lo, ego_hi, obs_steps, observation)
+    boxes = observation.aabbs if track_boxes is None else track_boxes
+    pn, pj, cand_p, cand_r = _candidates(ego_lo, ego_hi, obs_steps, boxes)
     if len(cand_p) == 0:
         return empty
     # groups of candidates per pair (cand_p is sorted); try each group's rows in doubling blocks

@@ -22,7 +22,7 @@ from enum import IntEnum
 import numpy as np
 import shapely
 
-from navsafe.pdms.box_hits import first_box_track_hits, quad_bounds, relative_angle
+from navsafe.pdms.box_hits import EnvelopeFrame, first_box_track_hits, relative_angle
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.observation import Observation
 from navsafe.pdms.states import BoxPoint, EgoArea, State
@@ -77,8 +77,10 @@ def no_at_fault_collisions(
     nc = np.ones(n_prop, dtype=np.float64)
     first_time = np.full(n_prop, np.inf)
     quads = coords[:, :, : BoxPoint.CENTER]
-    lo, hi = quad_bounds(quads)
-    n, t, j = first_box_track_hits(lo, hi, lambda nn, rr: quads[nn, rr], np.arange(n_steps), observation)
+    frame = EnvelopeFrame(states[0, 0, :2], float(states[0, 0, State.HEADING]))
+    lo, hi = frame.quad_bounds(quads)
+    n, t, j = first_box_track_hits(lo, hi, lambda nn, rr: quads[nn, rr], np.arange(n_steps), observation,
+                                   frame.track_boxes(observation))
     if len(n) == 0:
         return nc, first_time
     kind = classify_collisions(states, coords, observation, n, t, j, config)

@@ -16,11 +16,13 @@ from functools import cached_property
 import numpy as np
 import shapely
 
-from navsafe.pdms.point_in_polygon import PolygonGrid
+from navsafe.pdms.point_in_polygon import MembershipGrid, PolygonGrid, contains_masks
 from navsafe.pdms.states import MapLayer
 
-#: Point count from which point-in-polygon queries build and use a cell grid.
+#: Point count from which single-polygon queries build and use a cell grid.
 GRID_MIN_POINTS = 20_000
+#: Point x polygon count from which membership queries build and use the shared bit-mask grid.
+GRID_MIN_POINT_POLYGON_TESTS = 200_000
 
 #: Layers whose polygons are drivable area for NON_DRIVABLE_AREA (pdm_scorer._calculate_ego_area).
 DRIVABLE_LAYERS = (MapLayer.ROADBLOCK, MapLayer.INTERSECTION, MapLayer.DRIVABLE_AREA, MapLayer.CARPARK_AREA)
@@ -188,6 +190,32 @@ class MapContext:
 
     @cached_property
     def _grids(self) -> dict[int, PolygonGrid]:
+        return {}
+
+    def layer_bits(self, indices: np.ndarray) -> np.ndarray:
+        """``(W,) uint64`` mask with the bits of the given polygon indices (see :meth:`membership`)."""
+        words = max(1, -(-len(self.polygons) // 64))
+        out = np.zeros(words, dtype=np.uint64)
+        for i in np.asarray(indices, dtype=np.intp):
+            out[i // 64] |= np.uint64(1) << np.uint64(i % 64)
+        return out
+
+    def membership(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """``(K, W) uint64``: bit ``i % 64`` of word ``i // 64`` is set iff polygon i contains the point.
+
+        ``contains_xy`` semantics (boundary points are outside). Large queries go through a cached
+        :class:`~navsafe.pdms.point_in_polygon.MembershipGrid`; answers are the same either way.
+        """
+        x = np.asarray(x, dtype=np.float64).ravel()
+        y = np.asarray(y, dtype=np.float64).ravel()
+        if len(x) * len(self.polygons) >= GRID_MIN_POINT_POLYGON_TESTS:
+            if "grid" not in self._membership_grid:
+                self._membership_grid["grid"] = MembershipGrid(list(self.prepared_polygons))
+            return self._membership_grid["grid"].masks(x, y)
+        return contains_masks(list(self.prepared_polygons), x, y)
+
+    @cached_property
+    def _membership_grid(self) -> dict[str, MembershipGrid]:
         return {}
 
     def in_layer(self, x: np.ndarray, y: np.ndarray, layers: Iterable[MapLayer]) -> np.ndarray:

@@ -1,8 +1,8 @@
-"""Exact point-in-polygon for many points: a cell grid that answers most points with one gather.
+"""Exact point-in-polygon for many points: cell grids that answer most points with one gather.
 
 ``shapely.contains_xy`` (GEOS prepared geometry) costs ~0.1 us per point for the 500-vertex lane and
-roadblock polygons of a map patch; at 8192 proposals x 41 steps x 5 points that dominates scoring.
-:class:`PolygonGrid` classifies the cells of a grid over a polygon's bounds once:
+roadblock polygons of a map patch; at 8192 proposals x 41 steps x 5 points x P polygons that would
+dominate scoring. The cells of a grid over a polygon's bounds are classified once:
 
 * a cell is *boundary* if its closed, ``eps``-enlarged square may touch the polygon boundary (every
   edge is cut into pieces no longer than half a cell and each piece marks the cells its enlarged
@@ -13,12 +13,17 @@ roadblock polygons of a map patch; at 8192 proposals x 41 steps x 5 points that 
 
 A query point in an inside/outside cell takes that label (the point lies within ``eps`` of its
 computed cell even after floating-point rounding, and the enlarged cell is on one side of the
-boundary); points in boundary cells, and only those, go to ``contains_xy``. The answer is therefore
+boundary); points in boundary cells, and only those, go to ``contains_xy``. The answers are therefore
 the same as ``contains_xy`` for every point: boundary points are outside, as in
 ``shapely.vectorized.contains``.
+
+:class:`PolygonGrid` does this for one polygon; :class:`MembershipGrid` stacks all polygons of a map
+patch on one shared grid as bit masks, so that one gather answers every polygon at once.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 import shapely
@@ -29,6 +34,62 @@ OUTSIDE, INSIDE, BOUNDARY = 0, 1, 2
 CELL_EPS_M = 1e-6
 
 
+def _rings(polygon: shapely.Polygon) -> list[np.ndarray]:
+    return [np.asarray(polygon.exterior.coords)] + [np.asarray(r.coords) for r in polygon.interiors]
+
+
+def classify_cells(polygon: shapely.Polygon, x0: float, y0: float, cell_m: float, nx: int, ny: int) -> np.ndarray:
+    """``(ny, nx) uint8`` OUTSIDE / INSIDE / BOUNDARY labels of the cells ``[x0 + i h, x0 + (i+1) h) x ...``."""
+    state = np.zeros((ny, nx), dtype=np.uint8)
+    eps = CELL_EPS_M
+    for ring in _rings(polygon):
+        a = ring[:-1] - (x0, y0)
+        b = ring[1:] - (x0, y0)
+        length = np.hypot(*(b - a).T)
+        pieces = np.maximum(1, np.ceil(length / (0.5 * cell_m)).astype(np.int64))
+        edge = np.repeat(np.arange(len(a)), pieces)
+        first = np.repeat(np.cumsum(pieces) - pieces, pieces)
+        k = np.arange(len(edge)) - first
+        d = b[edge] - a[edge]
+        p0 = a[edge] + d * (k / pieces[edge])[:, None]
+        p1 = a[edge] + d * ((k + 1) / pieces[edge])[:, None]
+        lo = np.minimum(p0, p1) - eps
+        hi = np.maximum(p0, p1) + eps
+        ix0 = np.floor(lo[:, 0] / cell_m).astype(np.int64)
+        iy0 = np.floor(lo[:, 1] / cell_m).astype(np.int64)
+        ix1 = np.floor(hi[:, 0] / cell_m).astype(np.int64)
+        iy1 = np.floor(hi[:, 1] / cell_m).astype(np.int64)
+        span = int(max((ix1 - ix0).max(initial=0), (iy1 - iy0).max(initial=0)))
+        for dx in range(span + 1):
+            for dy in range(span + 1):
+                ix = np.minimum(ix0 + dx, ix1)
+                iy = np.minimum(iy0 + dy, iy1)
+                ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+                state[iy[ok], ix[ok]] = BOUNDARY
+    free = (state != BOUNDARY).ravel()
+    start = free.copy()  # a run starts at a free cell whose left neighbour (same row) is not free
+    start[1:] &= ~free[:-1]
+    start[::nx] = free[::nx]
+    run_id = np.cumsum(start) - 1
+    starts = np.flatnonzero(start)
+    if len(starts):
+        iy, ix = np.divmod(starts, nx)
+        inside = shapely.contains_xy(polygon, x0 + (ix + 0.5) * cell_m, y0 + (iy + 0.5) * cell_m)
+        labels = np.where(inside, INSIDE, OUTSIDE).astype(np.uint8)
+        flat = state.ravel()
+        flat[free] = labels[run_id[free]]
+    return state
+
+
+def _cell_indices(x: np.ndarray, y: np.ndarray, x0: float, y0: float, cell_m: float, nx: int, ny: int):
+    with np.errstate(invalid="ignore"):
+        fx = np.floor((x - x0) / cell_m)
+        fy = np.floor((y - y0) / cell_m)
+    in_grid = (fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny)
+    idx = np.flatnonzero(in_grid)
+    return idx, fy[idx].astype(np.intp) * nx + fx[idx].astype(np.intp)
+
+
 class PolygonGrid:
     """Inside / outside / boundary labels of the cells of a grid over one polygon."""
 
@@ -36,88 +97,87 @@ class PolygonGrid:
         self.polygon = shapely.Polygon(polygon)
         shapely.prepare(self.polygon)
         minx, miny, maxx, maxy = self.polygon.bounds
-        width, height = maxx - minx, maxy - miny
-        cell = max(cell_m, float(np.sqrt(max(width * height, 1e-12) / max_cells)))
+        cell = max(cell_m, float(np.sqrt(max((maxx - minx) * (maxy - miny), 1e-12) / max_cells)))
         self.cell_m = cell
         self.x0, self.y0 = minx - cell, miny - cell
-        self.nx = int(np.ceil(width / cell)) + 3
-        self.ny = int(np.ceil(height / cell)) + 3
-        state = np.zeros((self.ny, self.nx), dtype=np.uint8)
-        self._mark_boundary(state)
-        self._label_runs(state)
-        self.state = state
-
-    def _rings(self) -> list[np.ndarray]:
-        rings = [np.asarray(self.polygon.exterior.coords)]
-        rings += [np.asarray(r.coords) for r in self.polygon.interiors]
-        return rings
-
-    def _mark_boundary(self, state: np.ndarray) -> None:
-        cell = self.cell_m
-        eps = CELL_EPS_M
-        for ring in self._rings():
-            a = ring[:-1] - (self.x0, self.y0)
-            b = ring[1:] - (self.x0, self.y0)
-            length = np.hypot(*(b - a).T)
-            pieces = np.maximum(1, np.ceil(length / (0.5 * cell)).astype(np.int64))
-            edge = np.repeat(np.arange(len(a)), pieces)
-            first = np.repeat(np.cumsum(pieces) - pieces, pieces)
-            k = np.arange(len(edge)) - first
-            frac0 = k / pieces[edge]
-            frac1 = (k + 1) / pieces[edge]
-            d = b[edge] - a[edge]
-            p0 = a[edge] + d * frac0[:, None]
-            p1 = a[edge] + d * frac1[:, None]
-            lo = np.minimum(p0, p1) - eps
-            hi = np.maximum(p0, p1) + eps
-            ix0 = np.floor(lo[:, 0] / cell).astype(np.int64)
-            iy0 = np.floor(lo[:, 1] / cell).astype(np.int64)
-            ix1 = np.floor(hi[:, 0] / cell).astype(np.int64)
-            iy1 = np.floor(hi[:, 1] / cell).astype(np.int64)
-            # pieces span at most two cells per axis, but be safe for any span
-            span = int(max((ix1 - ix0).max(initial=0), (iy1 - iy0).max(initial=0)))
-            for dx in range(span + 1):
-                for dy in range(span + 1):
-                    ix = np.minimum(ix0 + dx, ix1)
-                    iy = np.minimum(iy0 + dy, iy1)
-                    ok = (ix >= 0) & (ix < self.nx) & (iy >= 0) & (iy < self.ny)
-                    state[iy[ok], ix[ok]] = BOUNDARY
-
-    def _label_runs(self, state: np.ndarray) -> None:
-        free = state != BOUNDARY
-        flat = free.ravel()
-        # a run starts at a free cell whose left neighbour (same row) is not free
-        start = flat.copy()
-        start[1:] &= ~flat[:-1]
-        start[:: self.nx] = flat[:: self.nx]
-        run_id = np.cumsum(start) - 1
-        starts = np.flatnonzero(start)
-        if len(starts) == 0:
-            return
-        iy, ix = np.divmod(starts, self.nx)
-        cx = self.x0 + (ix + 0.5) * self.cell_m
-        cy = self.y0 + (iy + 0.5) * self.cell_m
-        inside = shapely.contains_xy(self.polygon, cx, cy)
-        labels = np.where(inside, INSIDE, OUTSIDE).astype(np.uint8)
-        out = state.ravel()
-        out[flat] = labels[run_id[flat]]
+        self.nx = int(np.ceil((maxx - minx) / cell)) + 3
+        self.ny = int(np.ceil((maxy - miny) / cell)) + 3
+        self.state = classify_cells(self.polygon, self.x0, self.y0, cell, self.nx, self.ny)
 
     def contains_xy(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """``shapely.contains_xy(polygon, x, y)`` for arrays of points."""
-        x = np.asarray(x, dtype=np.float64)
-        y = np.asarray(y, dtype=np.float64)
-        with np.errstate(invalid="ignore"):
-            fx = np.floor((x - self.x0) / self.cell_m)
-            fy = np.floor((y - self.y0) / self.cell_m)
-        in_grid = (fx >= 0) & (fx < self.nx) & (fy >= 0) & (fy < self.ny)
+        """``shapely.contains_xy(polygon, x, y)`` for 1-D arrays of points."""
+        x = np.asarray(x, dtype=np.float64).ravel()
+        y = np.asarray(y, dtype=np.float64).ravel()
         out = np.zeros(x.shape, dtype=bool)
-        idx = np.flatnonzero(in_grid)
-        if len(idx) == 0:
-            return out
-        labels = self.state[fy.ravel()[idx].astype(np.intp), fx.ravel()[idx].astype(np.intp)]
-        flat_out = out.ravel()
-        flat_out[idx] = labels == INSIDE
+        idx, cells = _cell_indices(x, y, self.x0, self.y0, self.cell_m, self.nx, self.ny)
+        labels = self.state.ravel()[cells]
+        out[idx] = labels == INSIDE
         unsure = idx[labels == BOUNDARY]
         if len(unsure):
-            flat_out[unsure] = shapely.contains_xy(self.polygon, x.ravel()[unsure], y.ravel()[unsure])
+            out[unsure] = shapely.contains_xy(self.polygon, x[unsure], y[unsure])
+        return out
+
+
+def contains_masks(polygons: Sequence[shapely.Polygon], x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``(K, W) uint64`` bit masks: bit p of word p // 64 is ``contains_xy(polygons[p], x, y)``."""
+    words = max(1, -(-len(polygons) // 64))
+    out = np.zeros((len(x), words), dtype=np.uint64)
+    for p, poly in enumerate(polygons):
+        inside = shapely.contains_xy(poly, x, y)
+        out[inside, p // 64] |= np.uint64(1) << np.uint64(p % 64)
+    return out
+
+
+class MembershipGrid:
+    """All polygons of a map patch on one grid: per cell, bit masks of 'inside' and 'boundary'."""
+
+    def __init__(self, polygons: Sequence[shapely.Polygon], cell_m: float = 0.25, max_cells: int = 1_500_000):
+        self.polygons = list(polygons)
+        bounds = np.array([p.bounds for p in self.polygons]) if self.polygons else np.zeros((1, 4))
+        minx, miny = bounds[:, 0].min(), bounds[:, 1].min()
+        maxx, maxy = bounds[:, 2].max(), bounds[:, 3].max()
+        cell = max(cell_m, float(np.sqrt(max((maxx - minx) * (maxy - miny), 1e-12) / max_cells)))
+        self.cell_m = cell
+        self.x0, self.y0 = minx - cell, miny - cell
+        self.nx = int(np.ceil((maxx - minx) / cell)) + 3
+        self.ny = int(np.ceil((maxy - miny) / cell)) + 3
+        self.words = max(1, -(-len(self.polygons) // 64))
+        inside = np.zeros((self.ny, self.nx, self.words), dtype=np.uint64)
+        boundary = np.zeros((self.ny, self.nx, self.words), dtype=np.uint64)
+        for p, poly in enumerate(self.polygons):
+            px0, py0, px1, py1 = poly.bounds
+            ix0 = max(0, int(np.floor((px0 - self.x0) / cell)) - 1)
+            iy0 = max(0, int(np.floor((py0 - self.y0) / cell)) - 1)
+            ix1 = min(self.nx, int(np.floor((px1 - self.x0) / cell)) + 2)
+            iy1 = min(self.ny, int(np.floor((py1 - self.y0) / cell)) + 2)
+            state = classify_cells(poly, self.x0 + ix0 * cell, self.y0 + iy0 * cell, cell, ix1 - ix0, iy1 - iy0)
+            bit = np.uint64(1) << np.uint64(p % 64)
+            word = p // 64
+            inside[iy0:iy1, ix0:ix1, word][state == INSIDE] |= bit
+            boundary[iy0:iy1, ix0:ix1, word][state == BOUNDARY] |= bit
+        self.inside = inside.reshape(-1, self.words)
+        self.boundary = boundary.reshape(-1, self.words)
+
+    def masks(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Exact :func:`contains_masks` of all polygons for 1-D arrays of points."""
+        x = np.asarray(x, dtype=np.float64).ravel()
+        y = np.asarray(y, dtype=np.float64).ravel()
+        out = np.zeros((len(x), self.words), dtype=np.uint64)
+        idx, cells = _cell_indices(x, y, self.x0, self.y0, self.cell_m, self.nx, self.ny)
+        out[idx] = self.inside[cells]
+        unsure_bits = self.boundary[cells]
+        outside = np.ones(len(x), dtype=bool)
+        outside[idx] = False
+        rest = np.flatnonzero(outside)  # off the grid: ask GEOS for every polygon
+        if len(rest):
+            out[rest] = contains_masks(self.polygons, x[rest], y[rest])
+        rows = np.flatnonzero(unsure_bits.any(axis=1))
+        if len(rows):
+            bits = np.unpackbits(unsure_bits[rows].view(np.uint8), axis=1, bitorder="little")  # (U, 64 W)
+            for p in np.flatnonzero(bits[:, : len(self.polygons)].any(axis=0)):
+                sel = rows[bits[:, p].astype(bool)]
+                pts = idx[sel]
+                inside = shapely.contains_xy(self.polygons[p], x[pts], y[pts])
+                word, bit = p // 64, np.uint64(1) << np.uint64(p % 64)
+                out[pts[inside], word] |= bit
         return out

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from navsafe.pdms.box_hits import first_box_track_hits, quad_bounds, relative_angle
+from navsafe.pdms.box_hits import FRAME_MARGIN_M, EnvelopeFrame, first_box_track_hits, relative_angle
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.map_context import MapContext
 from navsafe.pdms.observation import Observation
@@ -57,11 +57,13 @@ def time_to_collision(
         return ttc, first_time
     quads = coords[:, :, : BoxPoint.CENTER]  # (N, T, 4, 2)
     shifts = look_ahead_shifts(states, config)  # (N, T, K, 2)
-    lo, hi = quad_bounds(quads)  # shifting a point set shifts its envelope exactly
+    frame = EnvelopeFrame(states[0, 0, :2], float(states[0, 0, State.HEADING]))
+    lo, hi = frame.quad_bounds(quads)  # shifting a point set shifts its envelope
+    frame_shifts = frame.vectors(shifts)
     speeds = np.hypot(states[..., State.VELOCITY_X], states[..., State.VELOCITY_Y])
     moving = speeds >= config.ttc_stopped_speed_threshold_mps  # slower: hits are skipped
-    lo = np.where(moving[..., None], lo, np.nan)[:, :, None] + shifts
-    hi = np.where(moving[..., None], hi, np.nan)[:, :, None] + shifts
+    lo = np.where(moving[..., None], lo, np.nan)[:, :, None] + frame_shifts - FRAME_MARGIN_M
+    hi = np.where(moving[..., None], hi, np.nan)[:, :, None] + frame_shifts + FRAME_MARGIN_M
     row_t = np.repeat(np.arange(n_steps), k_len)
     row_k = np.tile(np.arange(k_len), n_steps)
 
@@ -69,7 +71,7 @@ def time_to_collision(
         return quads[nn, row_t[rr]] + shifts[nn, row_t[rr], row_k[rr]][:, None, :]
 
     n, r, j = first_box_track_hits(lo.reshape(n_prop, -1, 2), hi.reshape(n_prop, -1, 2), shifted_quads,
-                                   row_t + offsets[row_k], observation)
+                                   row_t + offsets[row_k], observation, frame.track_boxes(observation))
     if len(n) == 0:
         return ttc, first_time
     t = row_t[r]

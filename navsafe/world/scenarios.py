@@ -284,7 +284,7 @@ def yellow_light(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     ego.speed_mps = ego.params.desired_speed_mps
     group = net.edges[edges[1]].light_group
     t_to_stop = (lane_len - 5.0 - ego.s_m) / max(ego.speed_mps, 1.0)
-    t_yellow = float(max(1.0, t_to_stop - rng.uniform(1.2, 3.4)))
+    t_yellow = float(max(1.0, t_to_stop - rng.uniform(1.0, 3.0)))
     yellow_s = net.signals["signal_junction"]["yellow_s"]
     sim.signals.overrides[group] = [(0.0, "green"), (t_yellow, "yellow"), (t_yellow + yellow_s, "red"), (t_yellow + yellow_s + 14.0, "green")]
     other = next(g for g in net.signals["signal_junction"]["groups"] if g != group)
@@ -392,8 +392,10 @@ def unprotected_left(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     conflict = path.pose(lane_len + 0.45 * net.edges[edges[1]].length_m)[:2]
 
     def oncoming(sim_, me):
-        for a in sim_.actors_near(conflict, 80.0, exclude=me):
-            if a.path is not None and a.path.edge_ids[0] in site.info["inbound"][opposite] and sim_.time_to_point(a, conflict) < 3.2:
+        # accepted gap: the time to clear the conflict point from the current speed, plus 1.5 s
+        need = 1.5 + (math.sqrt(2 * 14.0 / me.params.accel_mps2) if me.speed_mps < 2.0 else 14.0 / me.speed_mps)
+        for a in sim_.actors_near(conflict, 100.0, exclude=me):
+            if a.path is not None and a.path.edge_ids[0] in site.info["inbound"][opposite] and sim_.time_to_zone(a, conflict, 4.0) < need:
                 return True
         return False
 
@@ -401,7 +403,8 @@ def unprotected_left(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     for i in range(int(rng.integers(3, 6))):
         k = int(rng.integers(2))
         e = route_through(net, site, opposite, k, "straight")
-        _vehicle(sim, net, e, float(lane_len - 10.0 - i * rng.uniform(22.0, 40.0)), rng, f"onc{i}")
+        gap = rng.uniform(25.0, 40.0) if i < 2 else rng.uniform(60.0, 110.0)
+        _vehicle(sim, net, e, float(lane_len - 10.0 - i * gap), rng, f"onc{i}")
     spawn_background(sim, net, site, rng, 3, avoid=(arm, 0))
     sim.actors = [a for a in sim.actors if a.is_ego or a.path is None or a.path.edge_ids[0] in site.info["inbound"][opposite]
                   or a.path.edge_ids[0] in site.info["inbound"][arm]]
@@ -583,10 +586,14 @@ def yielding(net: RoadNetwork, rng: np.random.Generator) -> Setup:
                 continue
             q = ped.pose()
             lateral = (q[0] - p[0]) * nrm[0] + (q[1] - p[1]) * nrm[1]
-            if abs(lateral) < half - 1.0:
-                return True
-            if ped.s_m < 1.0:
-                return True
+            corridor = 0.5 * net.params["lane_width_m"] + 1.5
+            if abs(lateral) < corridor:
+                return True  # in front of the ego
+            speed = ped.params.desired_speed_mps if ped.params else 1.3
+            walking_in = np.sign(ped.walk[-1] - ped.walk[0]) @ nrm * np.sign(lateral) < 0
+            if walking_in and abs(lateral) - speed * 2.5 < corridor:
+                return True  # about to step in front of the ego
+
         return False
 
     ego.holds.append(Hold(cw_s - 2.0, someone_crossing, min_wait_s=1.0 if site.name == "stop_junction" else 0.0))
@@ -688,7 +695,7 @@ def apply_right_of_way(sim: TrafficSim, net: RoadNetwork) -> None:
             elif site.info["signalized"] and edge.turn == "left" and not any(h.s_stop_m > s_conn for h in a.holds):
                 opposite = (arm + 2) % 4
                 conflict = a.path.pose(s_conn + 0.45 * edge.length_m)[:2]
-                a.holds.append(Hold(s_conn + 4.0, _oncoming_blocked(site, opposite, conflict, 3.5)))
+                a.holds.append(Hold(s_conn + 4.0, _oncoming_blocked(site, opposite, conflict, 5.5)))
 
 
 def _minor_road_blocked(site: Site, center: np.ndarray, r_box: float):
@@ -701,7 +708,7 @@ def _minor_road_blocked(site: Site, center: np.ndarray, r_box: float):
                 continue
             first = other.path.edge_ids[other.path.edge_at(other.s_m)]
             arm = next((k for k, v in site.info["inbound"].items() if first in v), None)
-            if arm is not None and arm % 2 == 0 and sim.time_to_point(other, center) < 4.0:
+            if arm is not None and arm % 2 == 0 and sim.time_to_zone(other, center, r_box + 2.0) < 5.0:
                 return True  # a major-road vehicle is coming
         return False
 
@@ -713,7 +720,7 @@ def _oncoming_blocked(site: Site, opposite: int, conflict: np.ndarray, gap_s: fl
         for other in sim.actors_near(conflict, 90.0, exclude=me):
             if other.path is None or other.path.edge_ids[0] not in site.info["inbound"][opposite]:
                 continue
-            if sim.time_to_point(other, conflict) < gap_s:
+            if sim.time_to_zone(other, conflict, 4.0) < gap_s:
                 return True
         return False
 

@@ -222,6 +222,21 @@ class TrafficSim:
             return math.inf
         return max(ahead, 0.0) / max(actor.speed_mps, 0.5)
 
+    def time_to_zone(self, actor: Actor, center, radius_m: float) -> float:
+        """Seconds until ``actor``'s path (from its position on) first comes within ``radius_m``
+        of ``center``; 0 if it is inside now, inf if its path never does."""
+        if actor.path is None:
+            return math.inf
+        p = actor.pose()
+        if math.hypot(p[0] - center[0], p[1] - center[1]) < radius_m:
+            return 0.0
+        ahead = actor.path.s > actor.s_m
+        d = np.hypot(actor.path.xy[:, 0] - center[0], actor.path.xy[:, 1] - center[1])
+        inside = np.flatnonzero(ahead & (d < radius_m))
+        if inside.size == 0:
+            return math.inf
+        return float(actor.path.s[inside[0]] - actor.s_m) / max(actor.speed_mps, 0.5)
+
     def add(self, actor: Actor) -> Actor:
         self.actors.append(actor)
         return actor
@@ -260,12 +275,11 @@ class TrafficSim:
         v = a.speed_mps
         look = max(40.0, v * 5.0)
         gap, v_lead = self._leader(i, a, poses, active, look)
-        stop_gap = self._stop_line_gap(a)
-        if stop_gap is not None and stop_gap < gap:
-            gap, v_lead = stop_gap, 0.0
-        hold_gap = self._hold_gap(a)
-        if hold_gap is not None and hold_gap < gap:
-            gap, v_lead = hold_gap, 0.0
+        # virtual stop points: the IDM keeps ``min_gap_m`` to an obstacle, so shift them by it to
+        # stop with the front bumper half a metre before the line
+        for virtual in (self._stop_line_gap(a), self._hold_gap(a)):
+            if virtual is not None and virtual + p.min_gap_m - 0.5 < gap:
+                gap, v_lead = virtual + p.min_gap_m - 0.5, 0.0
         # curve speed: the slowest admissible speed ahead, reachable by comfortable braking
         s_ahead = np.linspace(a.s_m, min(a.s_m + look, path.length_m), 25)
         kappa = np.interp(s_ahead, path.s, path.curvature)
