@@ -125,3 +125,48 @@ def test_quads_intersect_equals_geos():
     b[:500] = a[:500] + (a[:500, 0] - a[:500, 1])[:, None, :]
     ring = lambda q: shapely.polygons(np.concatenate([q, q[:, :1]], axis=1))
     np.testing.assert_array_equal(quads_intersect(a, b), shapely.intersects(ring(a), ring(b)))
+
+
+def test_membership_grid_equals_geos_for_many_polygons():
+    from navsafe.pdms.point_in_polygon import MembershipGrid, contains_masks
+
+    rng = np.random.default_rng(2)
+    polygons = []
+    for _ in range(70):  # > 64: two mask words
+        c = rng.uniform(0, 60, size=2) + [3.2e5, 4.1e6]
+        a = np.sort(rng.uniform(0, 2 * np.pi, 12))
+        r = rng.uniform(2, 9, 12)
+        polygons.append(shapely.Polygon(np.stack([c[0] + r * np.cos(a), c[1] + r * np.sin(a)], 1)))
+    grid = MembershipGrid(polygons, cell_m=0.4)
+    pts = rng.uniform([3.2e5 - 20, 4.1e6 - 20], [3.2e5 + 80, 4.1e6 + 80], size=(100_000, 2))  # some off-grid
+    verts = np.concatenate([np.asarray(p.exterior.coords) for p in polygons])
+    pts = np.concatenate([pts, verts, (verts[1:] + verts[:-1]) / 2])
+    np.testing.assert_array_equal(grid.masks(pts[:, 0], pts[:, 1]), contains_masks(polygons, pts[:, 0], pts[:, 1]))
+
+
+def test_scalar_and_vector_simulation_paths_agree():
+    from navsafe.pdms import simulation
+
+    ctx, proposals = random_scene(8, n_proposals=3)
+    batch = np.concatenate([ctx.reference_states[None], interpolate_trajectories(proposals, ctx.initial_state)])
+    saved = simulation.SCALAR_MAX_BATCH
+    try:
+        simulation.SCALAR_MAX_BATCH = 0
+        vector = simulate(batch, ctx.initial_state)
+        simulation.SCALAR_MAX_BATCH = 100
+        scalar = simulate(batch, ctx.initial_state)
+    finally:
+        simulation.SCALAR_MAX_BATCH = saved
+    np.testing.assert_allclose(scalar, vector, atol=1e-9, rtol=0)
+
+
+def test_comfort_filters_equal_scipy_savgol():
+    from scipy.signal import savgol_filter
+
+    from navsafe.pdms.comfort import savgol_matrix
+
+    y = np.random.default_rng(4).normal(size=(64, 41)) * 5
+    for window, poly, deriv in ((41, 2, 0), (8, 2, 0), (41, 2, 1), (5, 3, 2), (5, 2, 1)):
+        ours = y @ savgol_matrix(41, window, poly, deriv, 0.1).T
+        theirs = savgol_filter(y, window_length=window, polyorder=poly, deriv=deriv, delta=0.1, axis=-1)
+        np.testing.assert_allclose(ours, theirs, atol=1e-9, rtol=0)

@@ -102,5 +102,6 @@ def score_trajectories(trajectories: np.ndarray, context: ScoringContext, interv
         refs = interpolate_trajectories(chunk, context.initial_state, interval_s, context.timestamp_us, cfg)
         states = simulate(np.concatenate([context.reference_states[None], refs]), context.initial_state, cfg)
         parts.append(aggregate(score_states(states, context.observation, context.map_context, cfg), cfg))
-    columns = {c: np.concatenate([p[c] for p in parts]) if parts else np.zeros(0) for c in RESULT_COLUMNS}
-    return pd.DataFrame(columns, columns=list(RESULT_COLUMNS))
+    table = np.column_stack([np.concatenate([p[c] for p in parts]) if parts else np.zeros(0)
+                             for c in RESULT_COLUMNS])
+    return pd.DataFrame(table, columns=list(RESULT_COLUMNS))

@@ -26,6 +26,8 @@ import shapely
 from navsafe.pdms.observation import Observation
 
 _CHUNK_ELEMENTS = 1 << 22
+#: Up to this many envelope candidates are decided in one exact pass instead of doubling rounds.
+_SINGLE_PASS_CANDIDATES = 4096
 #: Separating-axis margin [m]: separations or overlaps closer to zero than this are left to GEOS.
 SAT_MARGIN_M = 1e-7
 #: Largest |a0 - a1 + a2 - a3| [m] for which a quad is treated as a parallelogram.
@@ -122,9 +124,15 @@ def _overlap(alx, aly, ahx, ahy, blx, bly, bhx, bhy) -> np.ndarray:
     return (alx <= bhx) & (blx <= ahx) & (aly <= bhy) & (bly <= ahy)
 
 
-def _blocks(a: np.ndarray, block: int, reduce) -> np.ndarray:
-    """Reduce the last axis of ``(..., R)`` in blocks of ``block`` (R is a multiple of block)."""
-    return reduce(a.reshape(a.shape[:-1] + (-1, block)), axis=-1)
+def _blocks(a: np.ndarray, block: int, op) -> np.ndarray:
+    """Reduce the last axis of ``(..., R)`` in blocks of ``block`` (R is a multiple of block).
+
+    Written as ``block - 1`` elementwise ops on strided slices: numpy reductions over a tiny inner
+    axis are slow."""
+    out = a[..., 0::block]
+    for i in range(1, block):
+        out = op(out, a[..., i::block])
+    return out
 
 
 def _candidates(ego_lo: np.ndarray, ego_hi: np.ndarray, obs_steps: np.ndarray, track_boxes: np.ndarray,
@@ -140,8 +148,10 @@ def _candidates(ego_lo: np.ndarray, ego_hi: np.ndarray, obs_steps: np.ndarray, t
     inf = np.inf
 
     def rows_of(a: np.ndarray, fill: float) -> np.ndarray:  # (X, R) -> (X, R + pad), contiguous
-        a = np.where(np.isnan(a), fill, a)
-        return np.ascontiguousarray(np.pad(a, ((0, 0), (0, pad)), constant_values=fill)) if pad else a
+        out = np.full((a.shape[0], n_rows + pad), fill)
+        out[:, :n_rows] = a
+        out[np.isnan(out)] = fill
+        return out
 
     ego = [rows_of(ego_lo[..., 0], inf), rows_of(ego_lo[..., 1], inf),
            rows_of(ego_hi[..., 0], -inf), rows_of(ego_hi[..., 1], -inf)]
@@ -157,8 +167,9 @@ def _candidates(ego_lo: np.ndarray, ego_hi: np.ndarray, obs_steps: np.ndarray, t
     if len(near) == 0:
         return empty, empty, empty, empty
     trk = [np.ascontiguousarray(a[near]) for a in trk]
-    e_blocks = [_blocks(a, block, f) for a, f in zip(ego, reducers, strict=True)]  # (N, B)
-    t_blocks = [_blocks(a, block, f)[None] for a, f in zip(trk, reducers, strict=True)]  # (1, M', B)
+    ops = (np.minimum, np.minimum, np.maximum, np.maximum)
+    e_blocks = [_blocks(a, block, f) for a, f in zip(ego, ops, strict=True)]  # (N, B)
+    t_blocks = [_blocks(a, block, f)[None] for a, f in zip(trk, ops, strict=True)]  # (1, M', B)
     width = n_rows + pad
     flat_e = [a.ravel() for a in ego]
     flat_t = [a.ravel() for a in trk]
@@ -216,6 +227,15 @@ def first_box_track_hits(
     pn, pj, cand_p, cand_r = _candidates(ego_lo, ego_hi, obs_steps, boxes)
     if len(cand_p) == 0:
         return empty
+    if len(cand_p) <= _SINGLE_PASS_CANDIDATES:  # small problems: one exact pass over all candidates
+        rows = cand_r
+        hit = quads_intersect(ego_quads(pn[cand_p], rows), observation.corners[obs_steps[rows], pj[cand_p]])
+        hp, hr = cand_p[hit], rows[hit]
+        first = np.ones(len(hp), dtype=bool)  # candidates are sorted by (pair, row)
+        first[1:] = hp[1:] != hp[:-1]
+        n, j, r = pn[hp[first]], pj[hp[first]], hr[first]
+        order = np.lexsort((j, n))
+        return n[order], r[order], j[order]
     # groups of candidates per pair (cand_p is sorted); try each group's rows in doubling blocks
     groups, starts, counts = np.unique(cand_p, return_index=True, return_counts=True)
     found = np.full(len(groups), -1, dtype=np.intp)  # candidate index of the first hit

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import shapely
 
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.states import BoxPoint, State
@@ -36,18 +35,6 @@ def ego_coords(states: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> np.nd
         out[..., point, 0] = cx + (lat * cos_lat + lon * cos)
         out[..., point, 1] = cy + (lat * sin_lat + lon * sin)
     return out
-
-
-def polygon_rings(coords: np.ndarray) -> np.ndarray:
-    """``(..., 5, 2)`` closed rings FL, RL, RR, FR, FL from footprint points (CENTER replaced by FL)."""
-    rings = coords.copy()
-    rings[..., BoxPoint.CENTER, :] = rings[..., BoxPoint.FRONT_LEFT, :]
-    return rings
-
-
-def polygons(rings: np.ndarray) -> np.ndarray:
-    """shapely polygons from ``(..., 5, 2)`` rings (object array of the leading shape)."""
-    return shapely.polygons(rings)
 
 
 def box_corners(centers: np.ndarray, headings: np.ndarray, lengths: np.ndarray, widths: np.ndarray) -> np.ndarray:

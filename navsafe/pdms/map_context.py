@@ -209,14 +209,13 @@ class MapContext:
         x = np.asarray(x, dtype=np.float64).ravel()
         y = np.asarray(y, dtype=np.float64).ravel()
         if len(x) * len(self.polygons) >= GRID_MIN_POINT_POLYGON_TESTS:
-            if "grid" not in self._membership_grid:
-                self._membership_grid["grid"] = MembershipGrid(list(self.prepared_polygons))
-            return self._membership_grid["grid"].masks(x, y)
+            return self.membership_grid.masks(x, y)
         return contains_masks(list(self.prepared_polygons), x, y)
 
     @cached_property
-    def _membership_grid(self) -> dict[str, MembershipGrid]:
-        return {}
+    def membership_grid(self) -> MembershipGrid:
+        """The shared bit-mask grid of all polygons (built on first use, then kept)."""
+        return MembershipGrid(list(self.prepared_polygons))
 
     def in_layer(self, x: np.ndarray, y: np.ndarray, layers: Iterable[MapLayer]) -> np.ndarray:
         """Point strictly inside any polygon of the layers (``PDMDrivableMap.is_in_layer``, 'within')."""

@@ -18,7 +18,6 @@ from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.states import State
 from navsafe.pdms.tracker import BatchLQRTracker
 
-
 #: Batches up to this size run the same step equations on Python floats (numpy's per-call overhead
 #: dominates for a handful of rollouts, e.g. NAVSIM's reference + agent pair).
 SCALAR_MAX_BATCH = 4

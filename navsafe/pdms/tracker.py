@@ -2,14 +2,16 @@
 
 Two least-squares fits run once per proposal on the 41 reference poses:
 
-* velocity: ``dp_k ~ (cos th_k, sin th_k) dt v_k`` with ``v_k = v0 + dt sum_{j<k} a_j`` and a jerk
-  penalty (NAVSIM's banded matrix, quirk included: see ``_velocity_fit_operator``). The normal matrix ``A^T A + lambda R^T R`` does not depend on the headings
-  (``cos^2 + sin^2 = 1``), so it is inverted once (``pinv``, as NAVSIM) and shared by all proposals;
-  ``A^T y`` reduces to suffix sums of the along-heading displacements.
+* velocity: ``dp_k ~ (cos th_k, sin th_k) dt v_k`` with ``v_k = v0 + dt sum_{j<k} a_j`` and NAVSIM's
+  "jerk" penalty (its banded matrix, quirk included: see ``_velocity_fit_operator``). The normal
+  matrix ``A^T A + lambda R^T R`` does not depend on the headings (``cos^2 + sin^2 = 1``), so it is
+  inverted once (``pinv``, as NAVSIM) and shared by all proposals; ``A^T y`` reduces to suffix sums of
+  the along-heading displacements.
 * curvature: ``dth_i ~ v_i dt kappa_i`` with ``kappa_i = kappa0 + dt sum_{j<i} kappadot_j``, a
   curvature-rate penalty and a tiny penalty on ``kappa0``. Its normal matrix depends on the fitted
-  speeds, so it is built in closed form from suffix sums and solved batched (``np.linalg.solve``; the
-  matrix is symmetric positive definite, where NAVSIM's ``pinv`` gives the same minimiser).
+  speeds: it is built from suffix sums and solved by batched LU, or, for large batches, by an O(M)
+  tridiagonal-plus-one-row solve. The matrix is symmetric positive definite, so both give the
+  minimiser NAVSIM's ``pinv`` gives.
 
 Each control step then runs the stopping P-controller or the one-step longitudinal and lateral LQRs;
 the lateral system's 10-step composition is written in closed form (see :class:`BatchLQRTracker`),

@@ -94,9 +94,11 @@ def _site(net: RoadNetwork, name: str) -> Site:
 
 
 def spawn_background(sim: TrafficSim, net: RoadNetwork, site: Site, rng: np.random.Generator, n: int,
-                     avoid: tuple[int, int] | None = None, prefix: str = "veh") -> None:
+                     avoid: tuple[int, int] | None = None, prefix: str = "veh",
+                     avoid_arms: tuple[int, ...] = ()) -> None:
     """``n`` vehicles on random inbound lanes of a junction site, spaced along the lane."""
-    lanes = [(arm, k) for arm in site.info["inbound"] for k in range(len(site.info["inbound"][arm]))]
+    lanes = [(arm, k) for arm in site.info["inbound"] if arm not in avoid_arms
+             for k in range(len(site.info["inbound"][arm]))]
     used: dict[tuple[int, int], list[float]] = {}
     for i in range(n):
         arm, k = lanes[int(rng.integers(len(lanes)))]
@@ -283,8 +285,8 @@ def yellow_light(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     ego = _ego(sim, net, path, float(lane_len - rng.uniform(70.0, 95.0)), rng, speed0=None)
     ego.speed_mps = ego.params.desired_speed_mps
     group = net.edges[edges[1]].light_group
-    t_to_stop = (lane_len - 5.0 - ego.s_m) / max(ego.speed_mps, 1.0)
-    t_yellow = float(max(1.0, t_to_stop - rng.uniform(1.0, 3.0)))
+    t_to_stop = (lane_len - 0.7 - ego.s_m - 0.5 * ego.size_m[0]) / max(ego.speed_mps, 1.0)
+    t_yellow = float(max(1.0, t_to_stop - rng.uniform(0.8, 2.8)))
     yellow_s = net.signals["signal_junction"]["yellow_s"]
     sim.signals.overrides[group] = [(0.0, "green"), (t_yellow, "yellow"), (t_yellow + yellow_s, "red"), (t_yellow + yellow_s + 14.0, "green")]
     other = next(g for g in net.signals["signal_junction"]["groups"] if g != group)
@@ -570,7 +572,8 @@ def yielding(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     for i in range(n_peds):
         side = 1 if rng.uniform() < 0.5 else -1
         a_pt, b_pt = p[:2] + side * nrm * half, p[:2] - side * nrm * half
-        walk, ws = walk_polyline([a_pt, b_pt])
+        along = np.array([math.cos(p[2]), math.sin(p[2])]) * (1 if turn == "right" else -1)
+        walk, ws = walk_polyline([a_pt, b_pt, b_pt - side * nrm * 1.5 + along * 12.0])  # then off along the sidewalk
         cyclist = rng.uniform() < 0.2
         ped = Actor(f"{'cyc' if cyclist else 'ped'}{i}-{int(rng.integers(1 << 30)):08x}",
                     "bicycle" if cyclist else "pedestrian", (1.8, 0.6, 1.7) if cyclist else (0.6, 0.6, 1.75), None, 0.0,
@@ -597,7 +600,8 @@ def yielding(net: RoadNetwork, rng: np.random.Generator) -> Setup:
         return False
 
     ego.holds.append(Hold(cw_s - 2.0, someone_crossing, min_wait_s=1.0 if site.name == "stop_junction" else 0.0))
-    spawn_background(sim, net, site, rng, 3, avoid=(arm, k))
+    exit_arm = {"right": (arm + 1) % 4, "straight": (arm + 2) % 4}[turn]
+    spawn_background(sim, net, site, rng, 3, avoid=(arm, k), avoid_arms=(exit_arm,))
     _clear_around(sim, ego)
     for a in sim.actors:
         if site.name == "stop_junction":

@@ -275,11 +275,12 @@ class TrafficSim:
         v = a.speed_mps
         look = max(40.0, v * 5.0)
         gap, v_lead = self._leader(i, a, poses, active, look)
-        # virtual stop points: the IDM keeps ``min_gap_m`` to an obstacle, so shift them by it to
-        # stop with the front bumper half a metre before the line
-        for virtual in (self._stop_line_gap(a), self._hold_gap(a)):
-            if virtual is not None and virtual + p.min_gap_m - 0.5 < gap:
-                gap, v_lead = virtual + p.min_gap_m - 0.5, 0.0
+        # stop lines are IDM obstacles (as PDM-Closed treats red lights); the IDM keeps
+        # ``min_gap_m`` to an obstacle, so shift the line by it to stop half a metre before it
+        stop_gap = self._stop_line_gap(a)
+        if stop_gap is not None and stop_gap + p.min_gap_m - 0.5 < gap:
+            gap, v_lead = stop_gap + p.min_gap_m - 0.5, 0.0
+        hold_gap = self._hold_gap(a)
         # curve speed: the slowest admissible speed ahead, reachable by comfortable braking
         s_ahead = np.linspace(a.s_m, min(a.s_m + look, path.length_m), 25)
         kappa = np.interp(s_ahead, path.s, path.curvature)
@@ -290,6 +291,13 @@ class TrafficSim:
         free = 1.0 - (v / v0) ** 4
         inter = (s_star / max(gap, 0.1)) ** 2 if gap < 200 else 0.0
         acc = p.accel_mps2 * (free - inter)
+        if hold_gap is not None:
+            # yielding (holds): brake late, as people do, at the constant deceleration that stops
+            # half a metre before the point, once that deceleration reaches 2 m/s^2
+            room = max(hold_gap - 0.5, 0.05)
+            need = v * v / (2.0 * room)
+            if need > 2.0 or hold_gap < 1.0:
+                acc = min(acc, -min(need, 4.0) if v > 0.05 else -v / DT_S)
         if a.is_ego and path.length_m - a.s_m < 15.0:
             acc = min(acc, 0.0)
         return float(np.clip(acc, -6.0, p.accel_mps2))
@@ -368,10 +376,11 @@ class TrafficSim:
             if state == "green":
                 return None
             if state == "yellow":
-                # dilemma zone: stop if comfortably possible, else go
+                # dilemma zone (permissive yellow): go if the stop line is reached before red or a
+                # comfortable stop is impossible, else stop
                 t_left = self.signals.time_to_change(nxt.light_group, self.t_s)
                 can_stop = a.speed_mps**2 / (2 * 3.0) < dist
-                will_clear = (dist + 10.0) / max(a.speed_mps, 0.1) < t_left + a.params.yellow_go_margin_s
+                will_clear = dist / max(a.speed_mps, 0.1) < t_left + a.params.yellow_go_margin_s
                 if will_clear or not can_stop:
                     return None
             return max(dist, 0.0)
