@@ -54,6 +54,7 @@ def main(argv: list[str] | None = None) -> None:
 
     sys.path.insert(0, str(REPO))
     from navsafe.pdms import score_trajectories
+    from navsafe.pdms.api import _blas_limit
     from navsafe.pdms.interpolation import interpolate_trajectories
     from navsafe.pdms.parity import load_case
     from navsafe.pdms.scorer import aggregate, score_states
@@ -82,7 +83,9 @@ def main(argv: list[str] | None = None) -> None:
 
         total()  # warm caches (grids, prepared polygons) as a long-running evaluator would have them
         repeat = args.repeat if n <= 1000 else max(1, args.repeat // 2)
-        t_sim, t_score, t_total = best_of(sim, repeat), best_of(score, repeat), best_of(total, repeat)
+        with _blas_limit():  # as score_trajectories runs them
+            t_sim, t_score = best_of(sim, repeat), best_of(score, repeat)
+        t_total = best_of(total, repeat)
         tracemalloc.start()
         total()
         peak = tracemalloc.get_traced_memory()[1] / 2**20
@@ -99,10 +102,11 @@ def main(argv: list[str] | None = None) -> None:
         traj = proposals(case.proposal_poses, n)
         refs = interpolate_trajectories(traj, ctx.initial_state, case.proposal_interval_s)
         batch = np.concatenate([ctx.reference_states[None], refs])
-        t_rsim = best_of(lambda batch=batch: reference_simulate(batch, ctx.initial_state), 1)
-        states = simulate(batch, ctx.initial_state)
-        t_rscore = best_of(lambda states=states: reference_pairwise(
-            reference_score(states, ctx.observation, ctx.map_context)), 1)
+        with _blas_limit():
+            t_rsim = best_of(lambda batch=batch: reference_simulate(batch, ctx.initial_state), 1)
+            states = simulate(batch, ctx.initial_state)
+            t_rscore = best_of(lambda states=states: reference_pairwise(
+                reference_score(states, ctx.observation, ctx.map_context)), 1)
         t_vec = rows.get(n) or best_of(lambda traj=traj: score_trajectories(traj, ctx), args.repeat)
         ref_total = t_rsim + t_rscore
         print(f"{n:>6} {t_rsim * 1e3:>11.1f} {t_rscore * 1e3:>13.1f} {ref_total * 1e3:>13.1f} {t_vec * 1e3:>14.2f} "

@@ -45,7 +45,7 @@ def category_table(results: pd.DataFrame, categories: dict[str, str] | None = No
     default), or are dropped as NAVSIM does otherwise; ``n_invalid`` shows how many there were.
     """
     df = results.copy()
-    df["category"] = df["token"].map(categories or {}).fillna(UNCATEGORISED)
+    df["category"] = df["token"].map(categories or {}).astype(object).fillna(UNCATEGORISED)
     if invalid_as_zero:
         df.loc[~df["valid"], list(SUBSCORES) + ["pdms"]] = 0.0
     else:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import pandas as pd
@@ -14,6 +16,27 @@ from navsafe.pdms.observation import Observation
 from navsafe.pdms.scorer import aggregate, score_states
 from navsafe.pdms.simulation import simulate
 from navsafe.pdms.states import RESULT_COLUMNS, State
+
+#: BLAS threads while scoring. The kernels are small matrix products (41 x 41 filters, 40 x 40 fits)
+#: for which OpenBLAS threads only add contention (10-20x slower on a busy 2-core machine); scale out
+#: over scenes with processes instead. ``None`` leaves the BLAS settings alone.
+BLAS_THREADS: int | None = 1
+
+
+@lru_cache(maxsize=1)
+def _threadpool_controller():
+    try:
+        from threadpoolctl import ThreadpoolController
+    except ImportError:  # optional: without it BLAS keeps its own thread count
+        return None
+    return ThreadpoolController()
+
+
+def _blas_limit():
+    controller = _threadpool_controller() if BLAS_THREADS is not None else None
+    if controller is None:
+        return contextlib.nullcontext()
+    return controller.limit(limits=BLAS_THREADS, user_api="blas")
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,11 +120,12 @@ def score_trajectories(trajectories: np.ndarray, context: ScoringContext, interv
         raise ValueError("batch_size: must be >= 1")
     cfg = context.config
     parts: list[dict[str, np.ndarray]] = []
-    for start in range(0, len(traj), batch_size):
-        chunk = traj[start : start + batch_size]
-        refs = interpolate_trajectories(chunk, context.initial_state, interval_s, context.timestamp_us, cfg)
-        states = simulate(np.concatenate([context.reference_states[None], refs]), context.initial_state, cfg)
-        parts.append(aggregate(score_states(states, context.observation, context.map_context, cfg), cfg))
+    with _blas_limit():
+        for start in range(0, len(traj), batch_size):
+            chunk = traj[start : start + batch_size]
+            refs = interpolate_trajectories(chunk, context.initial_state, interval_s, context.timestamp_us, cfg)
+            states = simulate(np.concatenate([context.reference_states[None], refs]), context.initial_state, cfg)
+            parts.append(aggregate(score_states(states, context.observation, context.map_context, cfg), cfg))
     table = np.column_stack([np.concatenate([p[c] for p in parts]) if parts else np.zeros(0)
                              for c in RESULT_COLUMNS])
     return pd.DataFrame(table, columns=list(RESULT_COLUMNS))

@@ -21,8 +21,10 @@ from navsafe.pdms.states import MapLayer
 
 #: Point count from which single-polygon queries build and use a cell grid.
 GRID_MIN_POINTS = 20_000
-#: Point x polygon count from which membership queries build and use the shared bit-mask grid.
-GRID_MIN_POINT_POLYGON_TESTS = 200_000
+#: Point x polygon count from which membership queries build and use the shared bit-mask grid ...
+GRID_MIN_POINT_POLYGON_TESTS = 100_000
+#: ... and from which they use it once it exists.
+GRID_REUSE_POINT_POLYGON_TESTS = 5_000
 
 #: Layers whose polygons are drivable area for NON_DRIVABLE_AREA (pdm_scorer._calculate_ego_area).
 DRIVABLE_LAYERS = (MapLayer.ROADBLOCK, MapLayer.INTERSECTION, MapLayer.DRIVABLE_AREA, MapLayer.CARPARK_AREA)
@@ -208,7 +210,9 @@ class MapContext:
         """
         x = np.asarray(x, dtype=np.float64).ravel()
         y = np.asarray(y, dtype=np.float64).ravel()
-        if len(x) * len(self.polygons) >= GRID_MIN_POINT_POLYGON_TESTS:
+        tests = len(x) * len(self.polygons)
+        built = "membership_grid" in self.__dict__
+        if tests >= GRID_MIN_POINT_POLYGON_TESTS or (built and tests >= GRID_REUSE_POINT_POLYGON_TESTS):
             return self.membership_grid.masks(x, y)
         return contains_masks(list(self.prepared_polygons), x, y)
 

@@ -255,10 +255,9 @@ def _init_worker(seed: int, out: str) -> None:
     _WORKER_WORLD["out"] = Path(out)
 
 
-def _run_job(job: tuple[str, int, str, str, int]) -> dict:
-    split, index, scenario, preset_name, seed = job
-    rec = _simulate_and_write(_WORKER_WORLD["world"], _WORKER_WORLD["out"], split, index, scenario,
-                              PRESETS[preset_name], seed)
+def _run_job(job: tuple[str, int, str, Preset, int]) -> dict:
+    split, index, scenario, preset, seed = job
+    rec = _simulate_and_write(_WORKER_WORLD["world"], _WORKER_WORLD["out"], split, index, scenario, preset, seed)
     return asdict(rec)
 
 
@@ -268,7 +267,7 @@ def _configure_gdal() -> None:
     pyogrio.set_gdal_config_options({"OGR_CURRENT_DATE": FIXED_GPKG_DATE})
 
 
-def plan_jobs(preset: Preset, seed: int) -> list[tuple[str, int, str, str, int]]:
+def plan_jobs(preset: Preset, seed: int) -> list[tuple[str, int, str, Preset, int]]:
     from navsafe.world.scenarios import CATEGORY_SCENARIOS, ORDINARY_SCENARIOS
 
     jobs = []
@@ -276,7 +275,7 @@ def plan_jobs(preset: Preset, seed: int) -> list[tuple[str, int, str, str, int]]
                                      ("trainval", preset.train_logs_per_category, preset.train_ordinary_logs)):
         names = [c for c in CATEGORY_SCENARIOS for _ in range(per_cat)]
         names += [ORDINARY_SCENARIOS[i % len(ORDINARY_SCENARIOS)] for i in range(ordinary)]
-        jobs += [(split, i, name, preset.name, seed) for i, name in enumerate(names)]
+        jobs += [(split, i, name, preset, seed) for i, name in enumerate(names)]
     return jobs
 
 
