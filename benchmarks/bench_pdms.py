@@ -35,12 +35,17 @@ def proposals(base: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
 
 
 def best_of(fn, repeat: int) -> float:
+    """Best wall time of ``repeat`` runs, garbage collector off while timing (as ``timeit``)."""
     times = []
-    for _ in range(repeat):
-        gc.collect()
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
+    gc.collect()
+    gc.disable()
+    try:
+        for _ in range(repeat):
+            start = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - start)
+    finally:
+        gc.enable()
     return min(times)
 
 

@@ -60,8 +60,8 @@ class Preset:
 PRESETS: dict[str, Preset] = {
     "tiny": Preset("tiny", 0, 4, 0, 2, camera_px=(256, 144), max_clip_s=16.0),
     "mini": Preset("mini", 2, 8, 4, 24),
-    "navtest": Preset("navtest", 2, 116, 8, 400, max_clip_s=60.0),
-    "navtrain": Preset("navtrain", 2, 116, 60, 1100, max_clip_s=60.0),
+    "navtest": Preset("navtest", 1, 126, 0, 0, max_clip_s=60.0),
+    "navtrain": Preset("navtrain", 0, 0, 10, 1100, max_clip_s=60.0),
 }
 
 #: Map locations of the world and their road parameters (lane widths, speeds, signal timing).

@@ -311,7 +311,7 @@ def _highway_vehicles(sim, net, site, rng, n, exclude_s=None, lanes=None):
             full += [a, c]
         full.append(edges[-1])
         p = build_path(net, full)
-        s0 = float(rng.uniform(0.0, 260.0))
+        s0 = float(rng.uniform(0.0, 600.0))
         if exclude_s is not None and any(abs(s0 - e) < 25.0 for e in exclude_s.get(k, [])):
             continue
         exclude_s.setdefault(k, []).append(s0) if exclude_s is not None else None
@@ -445,7 +445,7 @@ def uncommon_sign(net: RoadNetwork, rng: np.random.Generator) -> Setup:
         ego.holds.append(Hold(s_zone - 1.0, lambda sim_, me: False, min_wait_s=float(rng.uniform(0.5, 1.5))))
     for i in range(int(rng.integers(1, 4))):  # oncoming traffic on the other carriageway
         b = site.info["bwd"][int(rng.integers(2))]
-        _vehicle(sim, net, [b], float(rng.uniform(0, 300)), rng, f"bwd{i}")
+        _vehicle(sim, net, [b], float(rng.uniform(0, 900)), rng, f"bwd{i}")
     if variant == "lane_closure":
         f0 = net.edges[fwd[0]]
         _vehicle(sim, net, [fwd[0]], float(s0 + rng.uniform(60.0, 90.0)), rng, "lead", path=Path(f0.xy, [fwd[0]], np.array([0.0])))
@@ -478,7 +478,7 @@ def overtaking(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     ego.speed_mps = ego.params.desired_speed_mps * 0.95
     for i in range(int(rng.integers(1, 4))):
         b = site.info["bwd"][int(rng.integers(2))]
-        _vehicle(sim, net, [b], float(rng.uniform(0, 300)), rng, f"bwd{i}")
+        _vehicle(sim, net, [b], float(rng.uniform(0, 900)), rng, f"bwd{i}")
     f0 = net.edges[fwd[0]]
     _vehicle(sim, net, [fwd[0]], float(s0 + rng.uniform(70.0, 110.0)), rng, "lead", path=Path(f0.xy, [fwd[0]], np.array([0.0])))
     _clear_around(sim, ego)
@@ -628,13 +628,13 @@ def ordinary_cruise(net: RoadNetwork, rng: np.random.Generator) -> Setup:
                 lead.params.desired_speed_mps *= 0.6
         for i in range(int(rng.integers(1, 4))):
             b = site.info["bwd"][int(rng.integers(2))]
-            _vehicle(sim, net, [b], float(rng.uniform(0, 300)), rng, f"bwd{i}")
+            _vehicle(sim, net, [b], float(rng.uniform(0, 900)), rng, f"bwd{i}")
         edges = [lane]
     else:
         site = _site(net, "highway")
         segs = site.info["segments"]
         k = int(rng.integers(site.info["lanes"] - 1))
-        chain = [seg[k] for seg in segs[:4]]
+        chain = [seg[k] for seg in segs]
         edges = []
         for a, b in zip(chain, chain[1:]):
             edges += [a, next(c for c in net.edges[a].successors if net.edges[c].successors[0] == b)]
@@ -643,7 +643,7 @@ def ordinary_cruise(net: RoadNetwork, rng: np.random.Generator) -> Setup:
         ego = _ego(sim, net, path, float(rng.uniform(5.0, 40.0)), rng)
         _highway_vehicles(sim, net, site, rng, int(rng.integers(3, 8)), exclude_s={k: [ego.s_m]})
     _clear_around(sim, ego)
-    return Setup(sim, ego, roadblocks_of(net, edges), site.name, max_duration_s=20.0)
+    return Setup(sim, ego, roadblocks_of(net, edges), site.name, max_duration_s=70.0)
 
 
 CATEGORY_CODES: dict[str, str] = {

@@ -21,7 +21,7 @@ def add_sites(net: RoadNetwork, rng: np.random.Generator) -> None:
                      rotation_rad=float(rng.uniform(-0.3, 0.3)) + math.pi / 7)
     add_roundabout(net, (0.0, 800.0), "roundabout", radius_m=float(rng.uniform(14.0, 19.0)),
                    rotation_rad=float(rng.uniform(0, math.pi / 2)))
-    add_highway(net, (-1400.0, -1200.0), float(rng.uniform(-0.2, 0.2)), "highway")
-    add_arterial(net, (1400.0, 700.0), float(rng.uniform(-0.5, 0.5)), "arterial",
-                 curvature_1pm=float(rng.choice([0.0, 0.0015, -0.0015])))
+    add_highway(net, (-1900.0, -1200.0), float(rng.uniform(-0.2, 0.2)), "highway", length_m=1000.0)
+    add_arterial(net, (1400.0, 700.0), float(rng.uniform(-0.5, 0.5)), "arterial", length_m=1100.0,
+                 curvature_1pm=float(rng.choice([0.0, 0.0006, -0.0006])))
     add_parking_lot(net, (-1200.0, 900.0), float(rng.uniform(-0.4, 0.4)), "parking_lot")
