@@ -88,7 +88,9 @@ def render_scene(scene: Scene, out: str | Path, radius_m: float = 45.0, syntheti
         axes[0, 1].axis("off")
     if synthetic_note:
         fig.suptitle(synthetic_note, color="#b35900", fontsize=10, fontweight="bold")
-    fig.tight_layout()
+        fig.tight_layout(rect=(0, 0, 1, 0.95))
+    else:
+        fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)
