@@ -4,10 +4,15 @@ from pathlib import Path
 
 import pytest
 
-from navsafe.data.logs import write_log
 from navsafe.data.loader import SceneLoader
+from navsafe.data.logs import write_log
 from navsafe.data.scene_filter import (
-    SceneFilter, SceneFilterError, extract_windows, read_data_split, read_scene_filter, write_scene_filter,
+    SceneFilter,
+    SceneFilterError,
+    extract_windows,
+    read_data_split,
+    read_scene_filter,
+    write_scene_filter,
 )
 from tests.conftest import NAVSAFE_SPLIT, straight_log_frames
 

@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from navsafe.data.scene import DEFAULT_SAMPLING, AgentInput, Scene, SensorConfig, Trajectory, TrajectorySampling
+from navsafe.data.scene import (
+    DEFAULT_SAMPLING,
+    AgentInput,
+    Scene,
+    SensorConfig,
+    Trajectory,
+    TrajectorySampling,
+)
 
 
 class ConstantVelocityAgent:

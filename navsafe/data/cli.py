@@ -7,7 +7,15 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from navsafe.clikit import DataRootOption, FilterOption, MapsRootOption, SplitOption, console, domain_errors, make_loader
+from navsafe.clikit import (
+    DataRootOption,
+    FilterOption,
+    MapsRootOption,
+    SplitOption,
+    console,
+    domain_errors,
+    make_loader,
+)
 
 app = typer.Typer(help="List NAVSIM-format scenes and render them.", no_args_is_help=True)
 

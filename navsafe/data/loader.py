@@ -27,8 +27,18 @@ import numpy as np
 
 from navsafe.data.logs import LogFormatError, read_log
 from navsafe.data.scene import (
-    CAMERA_NAMES, AgentInput, Annotations, Camera, Cameras, EgoStatus, Frame, Lidar, Scene, SceneMetadata,
-    SensorConfig, Trajectory,
+    CAMERA_NAMES,
+    AgentInput,
+    Annotations,
+    Camera,
+    Cameras,
+    EgoStatus,
+    Frame,
+    Lidar,
+    Scene,
+    SceneMetadata,
+    SensorConfig,
+    Trajectory,
 )
 from navsafe.data.scene_filter import SceneFilter, SceneWindow, extract_windows
 from navsafe.data.sensors import read_image, read_pcd

@@ -114,7 +114,7 @@ def validate_log(frames: Any, path: str | Path = "<memory>") -> None:
 class _Numpy1CompatPickler(pickle._Pickler):  # type: ignore[name-defined]
     """Pure-Python pickler that spells numpy globals as numpy 1.x does (``numpy.core``)."""
 
-    def save_global(self, obj: Any, name: str | None = None) -> None:  # noqa: D102
+    def save_global(self, obj: Any, name: str | None = None) -> None:
         module = getattr(obj, "__module__", None) or ""
         if module.startswith("numpy._core") and self.proto >= 4:
             qualname = name or obj.__qualname__

@@ -53,7 +53,7 @@ def category_table(results: pd.DataFrame, categories: dict[str, str] | None = No
 
     def summarise(group: pd.DataFrame) -> dict[str, float]:
         out = {c: float(group[c].mean()) if group[c].notna().any() else float("nan") for c in TABLE_COLUMNS}
-        out["n_tokens"] = int(len(group))
+        out["n_tokens"] = len(group)
         out["n_invalid"] = int((~group["valid"]).sum())
         return out
 

@@ -7,7 +7,15 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from navsafe.clikit import DataRootOption, FilterOption, MapsRootOption, SplitOption, console, domain_errors, progress_bars
+from navsafe.clikit import (
+    DataRootOption,
+    FilterOption,
+    MapsRootOption,
+    SplitOption,
+    console,
+    domain_errors,
+    progress_bars,
+)
 
 
 @domain_errors

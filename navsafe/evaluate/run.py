@@ -22,8 +22,17 @@ from typing import Any
 
 from navsafe import __version__
 from navsafe.evaluate.results import (
-    JOURNAL, MANIFEST, RESULTS, SUBSCORES, Journal, git_hash, invalid_row, rows_to_table, stable_hash,
-    write_json, write_table,
+    JOURNAL,
+    MANIFEST,
+    RESULTS,
+    SUBSCORES,
+    Journal,
+    git_hash,
+    invalid_row,
+    rows_to_table,
+    stable_hash,
+    write_json,
+    write_table,
 )
 
 ProgressCallback = Callable[[int, int, str], None]

@@ -25,7 +25,6 @@ import shapely
 
 from navsafe.pdms.observation import Observation
 
-_CHUNK_ELEMENTS = 1 << 22
 #: Up to this many envelope candidates are decided in one exact pass instead of doubling rounds.
 _SINGLE_PASS_CANDIDATES = 4096
 #: Separating-axis margin [m]: separations or overlaps closer to zero than this are left to GEOS.
@@ -77,6 +76,9 @@ def quads_intersect(quads_a: np.ndarray, quads_b: np.ndarray) -> np.ndarray:
     return out
 
 
+Envelopes = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+"""``(lo_x, lo_y, hi_x, hi_y)``, each ``(N, R)`` float64: one envelope per proposal and row (NaN: skip)."""
+
 #: Margin [m] added to envelopes computed in a rotated frame (rounding of the rotation is far smaller).
 FRAME_MARGIN_M = 1e-6
 
@@ -106,10 +108,44 @@ class EnvelopeFrame:
         lo, hi = quad_bounds(self.points(quads))
         return lo - FRAME_MARGIN_M, hi + FRAME_MARGIN_M
 
+    def quad_envelopes(self, quads: np.ndarray) -> Envelopes:
+        """Envelopes of quads ``(..., 4, 2)`` in this frame as ``(lo_x, lo_y, hi_x, hi_y)``, each ``(...)``.
+
+        The same bounds as :meth:`quad_bounds` (widened by ``FRAME_MARGIN_M``), computed per
+        component without stacking temporaries.
+        """
+        dx = quads[..., 0] - self.origin[0]  # (..., 4)
+        dy = quads[..., 1] - self.origin[1]
+        fx = self.cos * dx
+        fx += self.sin * dy
+        fy = self.cos * dy
+        fy -= self.sin * dx
+        out = []
+        for f in (fx, fy):
+            lo = np.minimum(np.minimum(f[..., 0], f[..., 1]), np.minimum(f[..., 2], f[..., 3]))
+            lo -= FRAME_MARGIN_M
+            out.append(lo)
+        for f in (fx, fy):
+            hi = np.maximum(np.maximum(f[..., 0], f[..., 1]), np.maximum(f[..., 2], f[..., 3]))
+            hi += FRAME_MARGIN_M
+            out.append(hi)
+        return out[0], out[1], out[2], out[3]
+
     def track_boxes(self, observation: Observation) -> np.ndarray:
-        """``(S, M, 4)`` envelopes of the track boxes in this frame (NaN where absent)."""
-        lo, hi = self.quad_bounds(np.asarray(observation.corners))
-        return np.concatenate([lo, hi], axis=-1)
+        """``(S, M, 4)`` envelopes of the track boxes in this frame (NaN where absent), cached per frame."""
+        cache = observation.frame_cache
+        key = ("track_boxes", float(self.origin[0]), float(self.origin[1]), self.cos, self.sin)
+        if key not in cache:
+            lo, hi = self.quad_bounds(np.asarray(observation.corners))
+            boxes = np.concatenate([lo, hi], axis=-1)
+            boxes.setflags(write=False)
+            cache[key] = boxes
+        return cache[key]
+
+
+def ego_frame(states: np.ndarray) -> EnvelopeFrame:
+    """The envelope frame of a batch ``(N, T, 11)`` of rollouts: the initial rear-axle pose (row 0, t = 0)."""
+    return EnvelopeFrame(states[0, 0, :2], float(states[0, 0, 2]))
 
 
 def quad_bounds(quads: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -124,77 +160,67 @@ def _overlap(alx, aly, ahx, ahy, blx, bly, bhx, bhy) -> np.ndarray:
     return (alx <= bhx) & (blx <= ahx) & (aly <= bhy) & (bly <= ahy)
 
 
-def _blocks(a: np.ndarray, block: int, op) -> np.ndarray:
-    """Reduce the last axis of ``(..., R)`` in blocks of ``block`` (R is a multiple of block).
-
-    Written as ``block - 1`` elementwise ops on strided slices: numpy reductions over a tiny inner
-    axis are slow."""
-    out = a[..., 0::block]
-    for i in range(1, block):
-        out = op(out, a[..., i::block])
-    return out
+#: Proposal chunk of the dense row test, in (proposal x track x row) elements (keeps it in cache).
+_DENSE_CHUNK_ELEMENTS = 1 << 16
 
 
-def _candidates(ego_lo: np.ndarray, ego_hi: np.ndarray, obs_steps: np.ndarray, track_boxes: np.ndarray,
-                block: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _candidates(ego: Envelopes, obs_steps: np.ndarray,
+                track_boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Envelope candidates: pair arrays ``(pn, pj)`` and flat ``(cand_pair, cand_row)`` sorted by pair, row.
 
-    Three levels, each conservative: tracks whose whole-horizon envelope meets the envelope of all
-    ego rows; blocks of ``block`` rows per (proposal, track); single rows. Empty envelopes (absent
-    tracks, skipped rows: lo = +inf, hi = -inf) never overlap.
+    Two levels, both conservative: tracks whose whole-horizon envelope meets the envelope of all ego
+    rows; then every (proposal, near track, row) triple at once, as a dense broadcast comparison in
+    proposal chunks (a few comparisons per element are cheaper than gathering candidate blocks).
+    NaN envelopes (absent tracks, skipped rows) never overlap. ``np.flatnonzero`` of the dense
+    ``(n, track, row)`` mask lists the candidates already sorted by (proposal, track, row).
+
+    Args:
+        ego: ``(N, R)`` envelope components of the ego rows.
+        obs_steps: ``(R,)`` observation step of each row.
+        track_boxes: ``(S, M, 4)`` track envelopes (xmin, ymin, xmax, ymax), NaN where absent.
     """
-    n_rows = ego_lo.shape[1]
-    pad = -n_rows % block
-    inf = np.inf
-
-    def rows_of(a: np.ndarray, fill: float) -> np.ndarray:  # (X, R) -> (X, R + pad), contiguous
-        out = np.full((a.shape[0], n_rows + pad), fill)
-        out[:, :n_rows] = a
-        out[np.isnan(out)] = fill
-        return out
-
-    ego = [rows_of(ego_lo[..., 0], inf), rows_of(ego_lo[..., 1], inf),
-           rows_of(ego_hi[..., 0], -inf), rows_of(ego_hi[..., 1], -inf)]
-    boxes = track_boxes[obs_steps]  # (R, M, 4), NaN where absent
-    trk = [rows_of(boxes[..., 0].T, inf), rows_of(boxes[..., 1].T, inf),  # (M, R)
-           rows_of(boxes[..., 2].T, -inf), rows_of(boxes[..., 3].T, -inf)]
     empty = np.zeros(0, np.intp)
-    lo_min, hi_max = np.minimum.reduce, np.maximum.reduce
-    reducers = (lo_min, lo_min, hi_max, hi_max)
-    union = [f(a, axis=None) for a, f in zip(ego, reducers, strict=True)]
-    trk_all = [f(a, axis=1) for a, f in zip(trk, reducers, strict=True)]
-    near = np.flatnonzero(_overlap(*union, *trk_all))
+    n_prop, n_rows = ego[0].shape
+    boxes = track_boxes[obs_steps]  # (R, M, 4)
+    # whole-horizon unions; fmin / fmax skip NaN (an all-NaN union stays NaN and meets nothing)
+    union = [np.fmin.reduce(ego[0], axis=None), np.fmin.reduce(ego[1], axis=None),
+             np.fmax.reduce(ego[2], axis=None), np.fmax.reduce(ego[3], axis=None)]
+    trk_lo = np.fmin.reduce(boxes[..., :2], axis=0)  # (M, 2)
+    trk_hi = np.fmax.reduce(boxes[..., 2:], axis=0)
+    near = np.flatnonzero(_overlap(*union, trk_lo[:, 0], trk_lo[:, 1], trk_hi[:, 0], trk_hi[:, 1]))
     if len(near) == 0:
         return empty, empty, empty, empty
-    trk = [np.ascontiguousarray(a[near]) for a in trk]
-    ops = (np.minimum, np.minimum, np.maximum, np.maximum)
-    e_blocks = [_blocks(a, block, f) for a, f in zip(ego, ops, strict=True)]  # (N, B)
-    t_blocks = [_blocks(a, block, f)[None] for a, f in zip(trk, ops, strict=True)]  # (1, M', B)
-    width = n_rows + pad
-    flat_e = [a.ravel() for a in ego]
-    flat_t = [a.ravel() for a in trk]
     m_near = len(near)
-    keys, rows_out = [], []
-    step = max(1, _CHUNK_ELEMENTS // (m_near * e_blocks[0].shape[1]))
-    for start in range(0, ego[0].shape[0], step):
+    trk = [np.ascontiguousarray(boxes[:, near, c].T)[None] for c in range(4)]  # (1, M', R)
+    ego_lo_x, ego_lo_y, ego_hi_x, ego_hi_y = (a[:, None, :] for a in ego)  # (N, 1, R) views
+    step = max(1, _DENSE_CHUNK_ELEMENTS // (m_near * n_rows))
+    hit = np.empty((min(step, n_prop), m_near, n_rows), dtype=bool)
+    tmp = np.empty_like(hit)
+    flats = []
+    for start in range(0, n_prop, step):
         sl = slice(start, start + step)
-        hit_blocks = _overlap(*(a[sl, None] for a in e_blocks), *t_blocks)  # (n, M', B)
-        bn, bj, bb = np.nonzero(hit_blocks)
-        if len(bn) == 0:
-            continue
-        bn = bn + start
-        rows = (bb[:, None] * block + np.arange(block)[None, :]).ravel()
-        bn4, bj4 = np.repeat(bn, block), np.repeat(bj, block)
-        hit = _overlap(*(a[bn4 * width + rows] for a in flat_e), *(a[bj4 * width + rows] for a in flat_t))
-        keys.append(bn4[hit] * m_near + bj4[hit])
-        rows_out.append(rows[hit])
-    if not keys:
+        h, t = hit[: len(ego[0][sl])], tmp[: len(ego[0][sl])]
+        np.less_equal(ego_lo_x[sl], trk[2], out=h)
+        np.less_equal(trk[0], ego_hi_x[sl], out=t)
+        h &= t
+        np.less_equal(ego_lo_y[sl], trk[3], out=t)
+        h &= t
+        np.less_equal(trk[1], ego_hi_y[sl], out=t)
+        h &= t
+        flat = np.flatnonzero(h)
+        if len(flat):
+            flats.append(flat + start * m_near * n_rows)
+    if not flats:
         return empty, empty, empty, empty
-    key = np.concatenate(keys)
-    rows = np.concatenate(rows_out)
-    pair_keys, cand_p = np.unique(key, return_inverse=True)
+    flat = np.concatenate(flats)
+    key, rows = np.divmod(flat, n_rows)  # key = n * M' + j_local, sorted
+    new_pair = np.empty(len(key), dtype=bool)
+    new_pair[0] = True
+    np.not_equal(key[1:], key[:-1], out=new_pair[1:])
+    pair_keys = key[new_pair]
+    cand_p = np.cumsum(new_pair) - 1
     pn, pj_local = np.divmod(pair_keys, m_near)
-    return pn, near[pj_local], cand_p.ravel(), rows
+    return pn, near[pj_local], cand_p, rows
 
 
 def first_box_track_hits(
@@ -219,12 +245,25 @@ def first_box_track_hits(
     Returns:
         ``(n, r, j)`` int arrays, one entry per intersecting pair, sorted by (n, j).
     """
+    ego = (np.ascontiguousarray(ego_lo[..., 0]), np.ascontiguousarray(ego_lo[..., 1]),
+           np.ascontiguousarray(ego_hi[..., 0]), np.ascontiguousarray(ego_hi[..., 1]))
+    return first_hits(ego, ego_quads, obs_steps, observation, track_boxes)
+
+
+def first_hits(
+    ego: Envelopes,
+    ego_quads: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    obs_steps: np.ndarray,
+    observation: Observation,
+    track_boxes: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`first_box_track_hits` with the ego envelopes as four ``(N, R)`` component arrays."""
     empty = (np.zeros(0, np.intp),) * 3
-    if observation.num_tracks == 0 or ego_lo.shape[0] == 0 or ego_lo.shape[1] == 0:
+    if observation.num_tracks == 0 or ego[0].shape[0] == 0 or ego[0].shape[1] == 0:
         return empty
     obs_steps = np.asarray(obs_steps, dtype=np.intp)
     boxes = observation.aabbs if track_boxes is None else track_boxes
-    pn, pj, cand_p, cand_r = _candidates(ego_lo, ego_hi, obs_steps, boxes)
+    pn, pj, cand_p, cand_r = _candidates(ego, obs_steps, boxes)
     if len(cand_p) == 0:
         return empty
     if len(cand_p) <= _SINGLE_PASS_CANDIDATES:  # small problems: one exact pass over all candidates
@@ -233,36 +272,33 @@ def first_box_track_hits(
         hp, hr = cand_p[hit], rows[hit]
         first = np.ones(len(hp), dtype=bool)  # candidates are sorted by (pair, row)
         first[1:] = hp[1:] != hp[:-1]
-        n, j, r = pn[hp[first]], pj[hp[first]], hr[first]
-        order = np.lexsort((j, n))
-        return n[order], r[order], j[order]
+        # pairs are sorted by (n, j): so are the first hits
+        return pn[hp[first]], hr[first], pj[hp[first]]
     # groups of candidates per pair (cand_p is sorted); try each group's rows in doubling blocks
-    groups, starts, counts = np.unique(cand_p, return_index=True, return_counts=True)
-    found = np.full(len(groups), -1, dtype=np.intp)  # candidate index of the first hit
-    offset = np.zeros(len(groups), dtype=np.intp)
-    active = np.arange(len(groups))
+    n_pairs = len(pn)
+    starts = np.searchsorted(cand_p, np.arange(n_pairs))
+    ends = np.append(starts[1:], len(cand_p))
+    found = np.full(n_pairs, -1, dtype=np.intp)  # candidate index of the first hit
+    pos = starts.copy()  # next candidate to try, per pair
+    active = np.arange(n_pairs)
     block = 2
     while len(active):
-        width = min(block, int((counts[active] - offset[active]).max()))
-        idx = starts[active, None] + offset[active, None] + np.arange(width)[None, :]  # (G, B)
-        ok = idx < (starts[active] + counts[active])[:, None]
+        width = min(block, int((ends[active] - pos[active]).max()))
+        idx = pos[active, None] + np.arange(width)[None, :]  # (G, B)
+        ok = idx < ends[active, None]
         flat = idx[ok]
         rows = cand_r[flat]
-        n_flat, j_flat = pn[cand_p[flat]], pj[cand_p[flat]]
-        hit_flat = quads_intersect(ego_quads(n_flat, rows), observation.corners[obs_steps[rows], j_flat])
+        pair = cand_p[flat]
+        hit_flat = quads_intersect(ego_quads(pn[pair], rows), observation.corners[obs_steps[rows], pj[pair]])
         hit = np.zeros(idx.shape, dtype=bool)
         hit[ok] = hit_flat
         any_hit = hit.any(axis=1)
         found[active[any_hit]] = idx[any_hit, hit[any_hit].argmax(axis=1)]
-        offset[active] += width
-        active = active[~any_hit & (offset[active] < counts[active])]
+        pos[active] += width
+        active = active[~any_hit & (pos[active] < ends[active])]
         block *= 2
-    done = found >= 0
-    first = found[done]
-    pairs = groups[done]
-    n, j, r = pn[pairs], pj[pairs], cand_r[first]
-    order = np.lexsort((j, n))
-    return n[order], r[order], j[order]
+    done = np.flatnonzero(found >= 0)  # pairs are sorted by (n, j)
+    return pn[done], cand_r[found[done]], pj[done]
 
 
 def relative_angle(ego_x: np.ndarray, ego_y: np.ndarray, ego_heading: np.ndarray,

@@ -22,7 +22,7 @@ from enum import IntEnum
 import numpy as np
 import shapely
 
-from navsafe.pdms.box_hits import EnvelopeFrame, first_box_track_hits, relative_angle
+from navsafe.pdms.box_hits import Envelopes, ego_frame, first_hits, relative_angle
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.observation import Observation
 from navsafe.pdms.states import BoxPoint, EgoArea, State
@@ -64,12 +64,15 @@ def no_at_fault_collisions(
     areas: np.ndarray,
     observation: Observation,
     config: PDMSConfig = DEFAULT_CONFIG,
+    envelopes: Envelopes | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """NC per proposal.
 
     Args:
         states: ``(N, T, len(State))`` simulated states; coords ``(N, T, 5, 2)`` footprint points;
             areas ``(N, T, len(EgoArea))``.
+        envelopes: optional ``(N, T)`` envelope components of the footprints in
+            :func:`~navsafe.pdms.box_hits.ego_frame` ``(states)`` (shared with TTC; computed if absent).
     Returns:
         ``nc (N,)`` in {0, 0.5, 1} and ``collision_time_idx (N,)`` (first at-fault step, inf if none).
     """
@@ -77,10 +80,11 @@ def no_at_fault_collisions(
     nc = np.ones(n_prop, dtype=np.float64)
     first_time = np.full(n_prop, np.inf)
     quads = coords[:, :, : BoxPoint.CENTER]
-    frame = EnvelopeFrame(states[0, 0, :2], float(states[0, 0, State.HEADING]))
-    lo, hi = frame.quad_bounds(quads)
-    n, t, j = first_box_track_hits(lo, hi, lambda nn, rr: quads[nn, rr], np.arange(n_steps), observation,
-                                   frame.track_boxes(observation))
+    frame = ego_frame(states)
+    if envelopes is None:
+        envelopes = frame.quad_envelopes(quads)
+    n, t, j = first_hits(envelopes, lambda nn, rr: quads[nn, rr], np.arange(n_steps), observation,
+                         frame.track_boxes(observation))
     if len(n) == 0:
         return nc, first_time
     kind = classify_collisions(states, coords, observation, n, t, j, config)

@@ -139,6 +139,11 @@ class Observation:
         hi = self.corners.max(axis=2)
         return np.concatenate([lo, hi], axis=-1)
 
+    @cached_property
+    def frame_cache(self) -> dict:
+        """Per-observation cache of derived arrays keyed by their parameters (e.g. envelopes per frame)."""
+        return {}
+
     def is_agent(self, config: PDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
         """``(M,)`` whether the first-sighting type is in nuplan's AGENT_TYPES."""
         return np.array([t in config.agent_types for t in self.track_types], dtype=bool)

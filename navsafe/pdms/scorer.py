@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from navsafe.pdms.areas import ego_areas
+from navsafe.pdms.box_hits import ego_frame
 from navsafe.pdms.collisions import no_at_fault_collisions
 from navsafe.pdms.comfort import comfort
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
@@ -20,7 +21,7 @@ from navsafe.pdms.footprint import ego_coords
 from navsafe.pdms.map_context import MapContext
 from navsafe.pdms.observation import Observation
 from navsafe.pdms.progress import pairwise_ego_progress, raw_progress
-from navsafe.pdms.states import EgoArea, State
+from navsafe.pdms.states import BoxPoint, EgoArea, State
 from navsafe.pdms.ttc import time_to_collision
 
 
@@ -51,10 +52,11 @@ def score_states(states: np.ndarray, observation: Observation, map_context: MapC
         raise ValueError(f"states must have shape (N, T, {len(State)}), got {states.shape}")
     coords = ego_coords(states, config)
     areas = ego_areas(coords, map_context)
-    nc, collision_time = no_at_fault_collisions(states, coords, areas, observation, config)
+    envelopes = ego_frame(states).quad_envelopes(coords[:, :, : BoxPoint.CENTER])  # shared by NC and TTC
+    nc, collision_time = no_at_fault_collisions(states, coords, areas, observation, config, envelopes)
     dac = np.where(areas[:, :, EgoArea.NON_DRIVABLE_AREA].any(axis=1), 0.0, 1.0)
     ddc = driving_direction_compliance(coords, areas, config)
-    ttc, ttc_time = time_to_collision(states, coords, areas, observation, map_context, config)
+    ttc, ttc_time = time_to_collision(states, coords, areas, observation, map_context, config, envelopes)
     return MetricArrays(
         no_at_fault_collisions=nc,
         drivable_area_compliance=dac,

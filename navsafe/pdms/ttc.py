@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from navsafe.pdms.box_hits import FRAME_MARGIN_M, EnvelopeFrame, first_box_track_hits, relative_angle
+from navsafe.pdms.box_hits import FRAME_MARGIN_M, Envelopes, ego_frame, first_hits, relative_angle
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.map_context import MapContext
 from navsafe.pdms.observation import Observation
@@ -39,12 +39,15 @@ def time_to_collision(
     observation: Observation,
     map_context: MapContext,
     config: PDMSConfig = DEFAULT_CONFIG,
+    envelopes: Envelopes | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """TTC per proposal.
 
     Args:
         states: ``(N, T, len(State))`` simulated states; coords ``(N, T, 5, 2)`` footprint points;
             areas ``(N, T, len(EgoArea))``.
+        envelopes: optional ``(N, T)`` envelope components of the footprints in
+            :func:`~navsafe.pdms.box_hits.ego_frame` ``(states)`` (shared with NC; computed if absent).
     Returns:
         ``ttc (N,)`` in {0, 1} and ``ttc_time_idx (N,)`` (first violating step, inf if none).
     """
@@ -56,22 +59,33 @@ def time_to_collision(
     if observation.num_tracks == 0:
         return ttc, first_time
     quads = coords[:, :, : BoxPoint.CENTER]  # (N, T, 4, 2)
-    shifts = look_ahead_shifts(states, config)  # (N, T, K, 2)
-    frame = EnvelopeFrame(states[0, 0, :2], float(states[0, 0, State.HEADING]))
-    lo, hi = frame.quad_bounds(quads)  # shifting a point set shifts its envelope
-    frame_shifts = frame.vectors(shifts)
+    frame = ego_frame(states)
+    if envelopes is None:
+        envelopes = frame.quad_envelopes(quads)
+    # look_ahead_shifts without the (N, T, K, 2) array: the shift of row (t, k) is dxy[t] * delta_t[k]
     speeds = np.hypot(states[..., State.VELOCITY_X], states[..., State.VELOCITY_Y])
+    heading = states[..., State.HEADING]
+    dxy = np.empty((n_prop, n_steps, 2), dtype=np.float64)
+    np.multiply(np.cos(heading), speeds, out=dxy[..., 0])
+    np.multiply(np.sin(heading), speeds, out=dxy[..., 1])
+    delta_t = np.array([float(k) * config.interval_s for k in config.ttc_future_steps])
     moving = speeds >= config.ttc_stopped_speed_threshold_mps  # slower: hits are skipped
-    lo = np.where(moving[..., None], lo, np.nan)[:, :, None] + frame_shifts - FRAME_MARGIN_M
-    hi = np.where(moving[..., None], hi, np.nan)[:, :, None] + frame_shifts + FRAME_MARGIN_M
+    # row (t, k) envelope: the envelope at t shifted by the frame image of the shift (shifting a point
+    # set shifts its envelope); rounding of the rotated shift is far below FRAME_MARGIN_M
+    frame_dxy = (frame.cos * dxy[..., 0] + frame.sin * dxy[..., 1], frame.cos * dxy[..., 1] - frame.sin * dxy[..., 0])
+    rows = []
+    for i, (env, margin) in enumerate(zip(envelopes, (-FRAME_MARGIN_M,) * 2 + (FRAME_MARGIN_M,) * 2, strict=True)):
+        base = np.where(moving, env, np.nan) + margin  # (N, T)
+        rows.append((base[:, :, None] + frame_dxy[i % 2][:, :, None] * delta_t).reshape(n_prop, n_steps * k_len))
     row_t = np.repeat(np.arange(n_steps), k_len)
     row_k = np.tile(np.arange(k_len), n_steps)
 
     def shifted_quads(nn: np.ndarray, rr: np.ndarray) -> np.ndarray:
-        return quads[nn, row_t[rr]] + shifts[nn, row_t[rr], row_k[rr]][:, None, :]
+        t, k = row_t[rr], row_k[rr]
+        return quads[nn, t] + (dxy[nn, t] * delta_t[k][:, None])[:, None, :]
 
-    n, r, j = first_box_track_hits(lo.reshape(n_prop, -1, 2), hi.reshape(n_prop, -1, 2), shifted_quads,
-                                   row_t + offsets[row_k], observation, frame.track_boxes(observation))
+    n, r, j = first_hits(tuple(rows), shifted_quads, row_t + offsets[row_k], observation,
+                         frame.track_boxes(observation))
     if len(n) == 0:
         return ttc, first_time
     t = row_t[r]

@@ -13,7 +13,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import shapely
 
 from navsafe.data.scene import Scene
 from navsafe.geometry import global_to_ego

@@ -36,7 +36,7 @@ from navsafe.data.scene_filter import SceneFilter, write_scene_filter
 from navsafe.data.sensors import write_image, write_pcd
 from navsafe.world.labels import write_marker
 from navsafe.world.network import RoadNetwork
-from navsafe.world.traffic import DT_S, REAR_AXLE_TO_CENTER_M, SignalPlan, TrafficSim
+from navsafe.world.traffic import DT_S, REAR_AXLE_TO_CENTER_M, TrafficSim
 
 GENERATOR = f"navsafe-world/{__version__}"
 KEYFRAME_EVERY = 5  # 10 Hz simulation, 2 Hz key frames
@@ -55,13 +55,16 @@ class Preset:
     train_ordinary_logs: int
     camera_px: tuple[int, int] = (384, 216)
     max_clip_s: float = 24.0
+    ordinary_mix: tuple[str, ...] = ("ordinary_junction", "ordinary_cruise", "ordinary_cruise")
 
 
 PRESETS: dict[str, Preset] = {
     "tiny": Preset("tiny", 0, 4, 0, 2, camera_px=(256, 144), max_clip_s=16.0),
     "mini": Preset("mini", 2, 8, 4, 24),
-    "navtest": Preset("navtest", 1, 126, 0, 0, max_clip_s=60.0),
-    "navtrain": Preset("navtrain", 0, 0, 10, 1100, max_clip_s=60.0),
+    "navtest": Preset("navtest", 1, 126, 0, 0, max_clip_s=60.0,
+                      ordinary_mix=("ordinary_cruise",) * 4 + ("ordinary_junction",)),
+    "navtrain": Preset("navtrain", 0, 0, 10, 1100, max_clip_s=60.0,
+                       ordinary_mix=("ordinary_cruise",) * 4 + ("ordinary_junction",)),
 }
 
 #: Map locations of the world and their road parameters (lane widths, speeds, signal timing).
@@ -147,7 +150,7 @@ def _simulate_and_write(world: World, out: Path, split: str, index: int, scenari
     frames = []
     tokens = [token_hex(seed, split, index, k) for k in range(len(samples))]
     weather = setup.weather
-    from navsafe.world.sensors_render import GroundScene, render_front_camera, render_lidar
+    from navsafe.world.sensors_render import render_front_camera, render_lidar
 
     ground = _ground_cache(net)
     route_roadblocks = setup.route_roadblock_ids
@@ -268,13 +271,13 @@ def _configure_gdal() -> None:
 
 
 def plan_jobs(preset: Preset, seed: int) -> list[tuple[str, int, str, Preset, int]]:
-    from navsafe.world.scenarios import CATEGORY_SCENARIOS, ORDINARY_SCENARIOS
+    from navsafe.world.scenarios import CATEGORY_SCENARIOS
 
     jobs = []
     for split, per_cat, ordinary in (("test", preset.test_logs_per_category, preset.test_ordinary_logs),
                                      ("trainval", preset.train_logs_per_category, preset.train_ordinary_logs)):
         names = [c for c in CATEGORY_SCENARIOS for _ in range(per_cat)]
-        names += [ORDINARY_SCENARIOS[i % len(ORDINARY_SCENARIOS)] for i in range(ordinary)]
+        names += [preset.ordinary_mix[i % len(preset.ordinary_mix)] for i in range(ordinary)]
         jobs += [(split, i, name, preset, seed) for i, name in enumerate(names)]
     return jobs
 

@@ -15,7 +15,17 @@ import numpy as np
 
 from navsafe.geometry import global_to_ego
 from navsafe.world.network import RoadNetwork, Site
-from navsafe.world.traffic import EGO_SIZE_M, Actor, DriverParams, SignalPlan, TrafficSim, build_path, walk_polyline
+from navsafe.world.traffic import (
+    EGO_SIZE_M,
+    Actor,
+    DriverParams,
+    Hold,
+    Path,
+    SignalPlan,
+    TrafficSim,
+    build_path,
+    walk_polyline,
+)
 
 LOCATIONS = ("us-pa-pittsburgh-hazelwood", "us-nv-las-vegas-strip", "us-ma-boston", "sg-one-north")
 VEHICLE_SIZES = ((4.6, 1.9, 1.6), (4.9, 2.0, 1.8), (5.4, 2.1, 2.0), (4.2, 1.8, 1.5))
@@ -165,8 +175,6 @@ def _overlaps(a: Actor, b: Actor) -> bool:
 
 
 # ------------------------------------------------------------------------------- helpers
-from navsafe.world.network import add_roundabout  # noqa: E402,F401  (sites are built in sites.py)
-from navsafe.world.traffic import Hold, Path  # noqa: E402
 
 
 def _ego(sim: TrafficSim, net: RoadNetwork, path: Path, s0: float, rng: np.random.Generator,
