@@ -19,53 +19,76 @@ from navsafe.pdms.map_context import MapContext
 from navsafe.pdms.states import BoxPoint, EgoArea
 
 
-def _unique_rows(coords: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Flatten ``(N, T, P, 2)`` to the distinct (n, t) rows: step 0 is shared when all rows agree."""
-    n, t = coords.shape[:2]
+def _unique_points(coords: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The footprint points of the distinct (n, t) rows, point-major.
+
+    Step 0 is shared when all rows agree (the logged initial state) and is then tested once.
+
+    Args:
+        coords: ``(N, T, P, 2)`` footprint points.
+    Returns:
+        ``x, y`` of shape ``(P, R)`` (point p of row r) and ``index (N, T)``, the row of each (n, t).
+    """
+    n, t, n_points = coords.shape[:3]
+    x = coords[..., 0].transpose(2, 0, 1)  # (P, N, T) views
+    y = coords[..., 1].transpose(2, 0, 1)
     if n > 1 and np.array_equal(coords[:, 0], np.broadcast_to(coords[:1, 0], coords[:, 0].shape)):
-        rows = np.concatenate([coords[:1, 0], coords[:, 1:].reshape(n * (t - 1), *coords.shape[2:])])
+        r = 1 + n * (t - 1)
+        xs, ys = np.empty((n_points, r)), np.empty((n_points, r))
+        for out, src in ((xs, x), (ys, y)):
+            out[:, 0] = src[:, 0, 0]
+            out[:, 1:].reshape(n_points, n, t - 1)[:] = src[:, :, 1:]
         index = np.zeros((n, t), dtype=np.intp)
         index[:, 1:] = 1 + np.arange(n * (t - 1)).reshape(n, t - 1)
-        return rows, index
-    return coords.reshape(n * t, *coords.shape[2:]), np.arange(n * t).reshape(n, t)
+        return xs, ys, index
+    return (np.ascontiguousarray(x).reshape(n_points, n * t), np.ascontiguousarray(y).reshape(n_points, n * t),
+            np.arange(n * t).reshape(n, t))
 
 
 def _popcount(words: np.ndarray) -> np.ndarray:
+    """Set bits per element of a uint64 array."""
     if hasattr(np, "bitwise_count"):
-        return np.bitwise_count(words).sum(axis=-1)
-    return np.unpackbits(words.view(np.uint8), axis=-1).sum(axis=-1)
+        return np.bitwise_count(words)
+    return np.unpackbits(words[..., None].view(np.uint8), axis=-1).sum(axis=-1)
 
 
 def ego_areas(coords: np.ndarray, map_context: MapContext) -> np.ndarray:
     """Area flags.
 
     Every footprint point gets a bit mask of the polygons that contain it
-    (:meth:`MapContext.membership`); the flags are bit operations on those masks.
+    (:meth:`MapContext.membership`); the flags are bit operations on those masks, one 64-polygon
+    word at a time on ``(R,)`` arrays (reductions over the tiny corner and word axes are slow in numpy).
 
     Args:
         coords: ``(N, T, len(BoxPoint), 2)`` ego footprint points, global frame.
     Returns:
         ``(N, T, len(EgoArea)) bool``.
     """
-    rows, index = _unique_rows(coords)
-    r = len(rows)
-    masks = map_context.membership(rows[..., 0].ravel(), rows[..., 1].ravel()).reshape(r, len(BoxPoint), -1)
-    corners = masks[:, : BoxPoint.CENTER]  # (R, 4, W)
-    center = masks[:, BoxPoint.CENTER]  # (R, W)
+    xs, ys, index = _unique_points(coords)
+    n_points, r = xs.shape
+    masks = map_context.membership(xs.ravel(), ys.ravel()).reshape(n_points, r, -1)  # (P, R, W)
     drivable = map_context.layer_bits(map_context.drivable_indices)
     lanes = map_context.layer_bits(map_context.lane_indices)
     on_route = map_context.layer_bits(map_context.on_route_lane_indices)
+    corners = range(BoxPoint.CENTER)
 
-    covered = ((corners & drivable) != 0).any(axis=-1)  # (R, 4): some drivable polygon holds the corner
-    non_drivable = ~covered.all(axis=1)
-    lane_corners = corners & lanes
-    touched = np.bitwise_or.reduce(lane_corners, axis=1)  # lanes holding at least one corner
-    all_four = np.bitwise_and.reduce(lane_corners, axis=1)  # lanes holding all four corners
-    multiple_lanes = (_popcount(touched) > 1) & ~(all_four != 0).any(axis=-1)
-    oncoming = ~((center & on_route) != 0).any(axis=-1)
+    covered = np.zeros((len(corners), r), dtype=bool)  # some drivable polygon holds the corner
+    n_touched = np.zeros(r, dtype=np.int64)  # lanes holding at least one corner
+    one_lane_holds_all = np.zeros(r, dtype=bool)
+    on_route_center = np.zeros(r, dtype=bool)
+    for w in range(masks.shape[2]):
+        word = masks[:, :, w]  # (P, R)
+        for c in corners:
+            covered[c] |= (word[c] & drivable[w]) != 0
+        lane_corners = [word[c] & lanes[w] for c in corners]
+        touched = (lane_corners[0] | lane_corners[1]) | (lane_corners[2] | lane_corners[3])
+        all_four = (lane_corners[0] & lane_corners[1]) & (lane_corners[2] & lane_corners[3])
+        n_touched += _popcount(touched)
+        one_lane_holds_all |= all_four != 0
+        on_route_center |= (word[BoxPoint.CENTER] & on_route[w]) != 0
 
-    flags = np.zeros((r, len(EgoArea)), dtype=bool)
-    flags[:, EgoArea.MULTIPLE_LANES] = multiple_lanes
-    flags[:, EgoArea.NON_DRIVABLE_AREA] = non_drivable
-    flags[:, EgoArea.ONCOMING_TRAFFIC] = oncoming
+    flags = np.empty((r, len(EgoArea)), dtype=bool)
+    flags[:, EgoArea.MULTIPLE_LANES] = (n_touched > 1) & ~one_lane_holds_all
+    flags[:, EgoArea.NON_DRIVABLE_AREA] = ~((covered[0] & covered[1]) & (covered[2] & covered[3]))
+    flags[:, EgoArea.ONCOMING_TRAFFIC] = ~on_route_center
     return flags[index]

@@ -159,19 +159,46 @@ class MembershipGrid:
         self.boundary = boundary.reshape(-1, self.words)
 
     def masks(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Exact :func:`contains_masks` of all polygons for 1-D arrays of points."""
+        """Exact :func:`contains_masks` of all polygons for 1-D arrays of points.
+
+        Points off the grid are clamped to its border cells: those lie outside every polygon's bounds
+        (the grid has a margin of one cell), so their labels are OUTSIDE, or BOUNDARY (then GEOS
+        decides), both right for a point further out.
+        """
         x = np.asarray(x, dtype=np.float64).ravel()
         y = np.asarray(y, dtype=np.float64).ravel()
+        with np.errstate(invalid="ignore"):
+            fx = np.floor((x - self.x0) / self.cell_m)
+            fy = np.floor((y - self.y0) / self.cell_m)
+        if not (np.isfinite(fx.sum()) and np.isfinite(fy.sum())):
+            return self._masks_nonfinite(x, y)
+        np.clip(fx, 0, self.nx - 1, out=fx)
+        np.clip(fy, 0, self.ny - 1, out=fy)
+        fy *= self.nx
+        fy += fx  # integers below 2**53: exact
+        cells = fy.astype(np.intp)
+        out = self.inside[cells]
+        unsure_bits = self.boundary[cells]
+        self._resolve_boundary(out, unsure_bits, np.arange(len(x)), x, y)
+        return out
+
+    def _masks_nonfinite(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """:meth:`masks` for inputs with non-finite coordinates (those are sent to GEOS)."""
         out = np.zeros((len(x), self.words), dtype=np.uint64)
         idx, cells = _cell_indices(x, y, self.x0, self.y0, self.cell_m, self.nx, self.ny)
         out[idx] = self.inside[cells]
-        unsure_bits = self.boundary[cells]
         outside = np.ones(len(x), dtype=bool)
         outside[idx] = False
         rest = np.flatnonzero(outside)  # off the grid: ask GEOS for every polygon
         if len(rest):
             out[rest] = contains_masks(self.polygons, x[rest], y[rest])
-        rows = np.flatnonzero(unsure_bits.any(axis=1))
+        self._resolve_boundary(out, self.boundary[cells], idx, x, y)
+        return out
+
+    def _resolve_boundary(self, out: np.ndarray, unsure_bits: np.ndarray, idx: np.ndarray, x: np.ndarray,
+                          y: np.ndarray) -> None:
+        """Ask GEOS, per polygon, for the points ``idx`` whose cell is a boundary cell of that polygon."""
+        rows = np.flatnonzero(unsure_bits.any(axis=1)) if self.words > 1 else np.flatnonzero(unsure_bits[:, 0])
         if len(rows):
             bits = np.unpackbits(unsure_bits[rows].view(np.uint8), axis=1, bitorder="little")  # (U, 64 W)
             for p in np.flatnonzero(bits[:, : len(self.polygons)].any(axis=0)):
@@ -180,4 +207,3 @@ class MembershipGrid:
                 inside = shapely.contains_xy(self.polygons[p], x[pts], y[pts])
                 word, bit = p // 64, np.uint64(1) << np.uint64(p % 64)
                 out[pts[inside], word] |= bit
-        return out

@@ -99,6 +99,14 @@ def roadblocks_of(net: RoadNetwork, edge_ids: list[str]) -> list[str]:
     return out
 
 
+def connect_lanes(net: RoadNetwork, lanes: list[str]) -> list[str]:
+    """Edge ids driving through consecutive lanes: each lane followed by the connector into the next."""
+    edges: list[str] = []
+    for a, b in zip(lanes, lanes[1:]):
+        edges += [a, next(c for c in net.edges[a].successors if net.edges[c].successors[0] == b)]
+    return edges + [lanes[-1]]
+
+
 def _site(net: RoadNetwork, name: str) -> Site:
     return next(s for s in net.sites if s.name == name)
 
@@ -311,20 +319,13 @@ def _highway_vehicles(sim, net, site, rng, n, exclude_s=None, lanes=None):
     lanes = range(site.info["lanes"]) if lanes is None else lanes
     for i in range(n):
         k = int(rng.choice(list(lanes)))
-        edges = [seg[k] for seg in segs]
-        conns = []
-        full = []
-        for a, b in zip(edges, edges[1:]):
-            c = next(c for c in net.edges[a].successors if net.edges[c].successors[0] == b)
-            full += [a, c]
-        full.append(edges[-1])
+        full = connect_lanes(net, [seg[k] for seg in segs])
         p = build_path(net, full)
         s0 = float(rng.uniform(0.0, 600.0))
         if exclude_s is not None and any(abs(s0 - e) < 25.0 for e in exclude_s.get(k, [])):
             continue
         exclude_s.setdefault(k, []).append(s0) if exclude_s is not None else None
         _vehicle(sim, net, full, s0, rng, f"hwy{i}", path=p)
-        del conns
 
 
 def exit_ramp(net: RoadNetwork, rng: np.random.Generator) -> Setup:
@@ -332,12 +333,8 @@ def exit_ramp(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     site = _site(net, "highway")
     segs = site.info["segments"]
     right = site.info["lanes"] - 1
-    chain = [segs[0][right], segs[1][right], segs[2][right]]
-    full = []
-    for a, b in zip(chain, chain[1:]):
-        full += [a, next(c for c in net.edges[a].successors if net.edges[c].successors[0] == b)]
-    full += [segs[2][right], site.info["exit_conn"], site.info["ramp_out"]]
-    full = [e for i, e in enumerate(full) if i == 0 or e != full[i - 1]]
+    full = connect_lanes(net, [segs[0][right], segs[1][right], segs[2][right]])
+    full += [site.info["exit_conn"], site.info["ramp_out"]]
     path = build_path(net, full)
     sim = TrafficSim(net, SignalPlan(net), rng)
     s_exit = sum(net.edges[e].length_m for e in full[:-2])
@@ -357,9 +354,7 @@ def enter_ramp(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     site = _site(net, "highway")
     segs = site.info["segments"]
     right = site.info["lanes"] - 1
-    full = [site.info["ramp_in"], site.info["entry_conn"], segs[1][right]]
-    nxt = next(c for c in net.edges[segs[1][right]].successors if net.edges[c].successors[0] == segs[2][right])
-    full += [nxt, segs[2][right]]
+    full = [site.info["ramp_in"], site.info["entry_conn"], *connect_lanes(net, [segs[1][right], segs[2][right]])]
     path = build_path(net, full)
     sim = TrafficSim(net, SignalPlan(net), rng)
     ramp_len = net.edges[full[0]].length_m
@@ -642,11 +637,7 @@ def ordinary_cruise(net: RoadNetwork, rng: np.random.Generator) -> Setup:
         site = _site(net, "highway")
         segs = site.info["segments"]
         k = int(rng.integers(site.info["lanes"] - 1))
-        chain = [seg[k] for seg in segs]
-        edges = []
-        for a, b in zip(chain, chain[1:]):
-            edges += [a, next(c for c in net.edges[a].successors if net.edges[c].successors[0] == b)]
-        edges.append(chain[-1])
+        edges = connect_lanes(net, [seg[k] for seg in segs])
         path = build_path(net, edges)
         ego = _ego(sim, net, path, float(rng.uniform(5.0, 40.0)), rng)
         _highway_vehicles(sim, net, site, rng, int(rng.integers(3, 8)), exclude_s={k: [ego.s_m]})
