@@ -96,27 +96,30 @@ def interpolate_trajectories(
     t_knots = np.concatenate([[timestamp_us], knots_us]).astype(np.float64)
 
     absolute = relative_to_absolute(poses, init[:3])
-    # linear split state: x, y, vx, vy, ax, ay, steering (time is interpolated by nuplan too, unused)
-    linear = np.zeros((n, k_used + 1, 7), dtype=np.float64)
-    linear[:, 0] = init[[State.X, State.Y, State.VELOCITY_X, State.VELOCITY_Y, State.ACCELERATION_X,
-                         State.ACCELERATION_Y, State.STEERING_ANGLE]]
-    linear[:, 1:, 0:2] = absolute[..., :2]
+    # linear split state: x, y, vx, vy, ax, ay, steering (time is interpolated by nuplan too, unused).
+    # Only x, y differ between proposals: the other channels are the initial state at knot 0 and 0 at
+    # the agent knots for every proposal, so they are interpolated once and broadcast (same arithmetic).
+    linear_xy = np.empty((n, k_used + 1, 2), dtype=np.float64)
+    linear_xy[:, 0] = init[[State.X, State.Y]]
+    linear_xy[:, 1:] = absolute[..., :2]
+    linear_rest = np.zeros((1, k_used + 1, 5), dtype=np.float64)
+    linear_rest[:, 0] = init[[State.VELOCITY_X, State.VELOCITY_Y, State.ACCELERATION_X, State.ACCELERATION_Y,
+                              State.STEERING_ANGLE]]
     angular = np.empty((n, k_used + 1, 1), dtype=np.float64)
     angular[:, 0, 0] = init[State.HEADING]
     angular[:, 1:, 0] = absolute[..., 2]
     angular = np.unwrap(angular, axis=1)
 
     t_new = sample_times_us(int(t_knots[0]), int(t_knots[-1]), config, timestamp_us).astype(np.float64)
-    lin = _interp1d_linear(t_knots, linear, t_new)
+    lin_xy = _interp1d_linear(t_knots, linear_xy, t_new)
+    lin_rest = _interp1d_linear(t_knots, linear_rest, t_new)[0]
     ang = _interp1d_linear(t_knots, angular, t_new)
 
     out = np.zeros((n, len(t_new), len(State)), dtype=np.float64)
-    out[..., State.X] = lin[..., 0]
-    out[..., State.Y] = lin[..., 1]
+    out[..., State.X] = lin_xy[..., 0]
+    out[..., State.Y] = lin_xy[..., 1]
     out[..., State.HEADING] = wrap_angle(ang[..., 0])
-    out[..., State.VELOCITY_X] = lin[..., 2]
-    out[..., State.VELOCITY_Y] = lin[..., 3]
-    out[..., State.ACCELERATION_X] = lin[..., 4]
-    out[..., State.ACCELERATION_Y] = lin[..., 5]
-    out[..., State.STEERING_ANGLE] = lin[..., 6]
+    for i, column in enumerate((State.VELOCITY_X, State.VELOCITY_Y, State.ACCELERATION_X, State.ACCELERATION_Y,
+                                State.STEERING_ANGLE)):
+        out[..., column] = lin_rest[:, i]
     return out

@@ -92,22 +92,28 @@ def _solve_curvature_structured(w: np.ndarray, u: np.ndarray, y: np.ndarray, con
     b = w[:, 1:] * u[:, 1:]
     d = u[:, 1:] * y[:, 1:]
     size = m - 1
-    # Thomas forward sweep for two right-hand sides (d and b)
-    c_prime = np.empty((n, size))
-    rhs_d = np.empty((n, size))
-    rhs_b = np.empty((n, size))
-    denom = diag[:, 0]
-    c_prime[:, 0] = -lam / denom
-    rhs_d[:, 0] = d[:, 0] / denom
-    rhs_b[:, 0] = b[:, 0] / denom
+    # Thomas sweeps for two right-hand sides (d and b), step-major (size, N) so that every step of the
+    # sweep reads and writes contiguous rows; the elementwise arithmetic is unchanged
+    diag_t = np.ascontiguousarray(diag.T)
+    b_t = np.ascontiguousarray(b.T)
+    d_t = np.ascontiguousarray(d.T)
+    c_prime = np.empty((size, n))
+    rhs_d = np.empty((size, n))
+    rhs_b = np.empty((size, n))
+    denom = diag_t[0]
+    c_prime[0] = -lam / denom
+    rhs_d[0] = d_t[0] / denom
+    rhs_b[0] = b_t[0] / denom
     for i in range(1, size):
-        denom = diag[:, i] + lam * c_prime[:, i - 1]
-        c_prime[:, i] = -lam / denom
-        rhs_d[:, i] = (d[:, i] + lam * rhs_d[:, i - 1]) / denom
-        rhs_b[:, i] = (b[:, i] + lam * rhs_b[:, i - 1]) / denom
+        denom = diag_t[i] + lam * c_prime[i - 1]
+        c_prime[i] = -lam / denom
+        rhs_d[i] = (d_t[i] + lam * rhs_d[i - 1]) / denom
+        rhs_b[i] = (b_t[i] + lam * rhs_b[i - 1]) / denom
     for i in range(size - 2, -1, -1):
-        rhs_d[:, i] -= c_prime[:, i] * rhs_d[:, i + 1]
-        rhs_b[:, i] -= c_prime[:, i] * rhs_b[:, i + 1]
+        rhs_d[i] -= c_prime[i] * rhs_d[i + 1]
+        rhs_b[i] -= c_prime[i] * rhs_b[i + 1]
+    rhs_d = np.ascontiguousarray(rhs_d.T)  # back to (N, size): the sums below reduce along rows as before
+    rhs_b = np.ascontiguousarray(rhs_b.T)
     a = np.sum(w * w, axis=1) + config.initial_curvature_penalty
     c = np.sum(w * y, axis=1)
     kappa0 = (c - np.sum(b * rhs_d, axis=1)) / (a - np.sum(b * rhs_b, axis=1))

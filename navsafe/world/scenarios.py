@@ -625,6 +625,7 @@ def ordinary_cruise(net: RoadNetwork, rng: np.random.Generator) -> Setup:
         path = Path(e.xy, [lane], np.array([0.0]))
         s0 = float(rng.uniform(5.0, 60.0))
         ego = _ego(sim, net, path, s0, rng)
+        lead = None
         if rng.uniform() < 0.6:  # car following, sometimes stop-and-go
             lead = _vehicle(sim, net, [lane], s0 + float(rng.uniform(20.0, 40.0)), rng, "lead", path=path)
             if rng.uniform() < 0.5:
@@ -633,6 +634,7 @@ def ordinary_cruise(net: RoadNetwork, rng: np.random.Generator) -> Setup:
             b = site.info["bwd"][int(rng.integers(2))]
             _vehicle(sim, net, [b], float(rng.uniform(0, 900)), rng, f"bwd{i}")
         edges = [lane]
+        _arterial_extras(sim, net, site, ego, rng, lead)
     else:
         site = _site(net, "highway")
         segs = site.info["segments"]
@@ -643,6 +645,39 @@ def ordinary_cruise(net: RoadNetwork, rng: np.random.Generator) -> Setup:
         _highway_vehicles(sim, net, site, rng, int(rng.integers(3, 8)), exclude_s={k: [ego.s_m]})
     _clear_around(sim, ego)
     return Setup(sim, ego, roadblocks_of(net, edges), site.name, max_duration_s=70.0)
+
+
+def _arterial_extras(sim: TrafficSim, net: RoadNetwork, site: Site, ego: Actor, rng: np.random.Generator,
+                     lead: Actor | None) -> None:
+    """Life on the arterial: stop-and-go for the lead, a lane-changing car and a cyclist on the
+    other carriageway, and now and then a jaywalker crossing well ahead of the ego."""
+    bwd = site.info["bwd"]
+    if lead is not None and rng.uniform() < 0.5:  # stop-and-go: the lead stops for a few seconds
+        s_stop = lead.s_m + float(rng.uniform(60.0, 120.0))
+        t_go = float(rng.uniform(8.0, 14.0))
+        lead.holds.append(Hold(s_stop, lambda sim_, me, t_go=t_go: sim_.t_s < t_go))
+    if rng.uniform() < 0.5:  # a lane change on the other carriageway
+        s_lc = float(rng.uniform(200.0, 700.0))
+        a, b = (bwd[0], bwd[1]) if rng.uniform() < 0.5 else (bwd[1], bwd[0])
+        _vehicle(sim, net, [a], s_lc - float(rng.uniform(60.0, 120.0)), rng, "lc",
+                 path=lane_change_path(net, a, b, s_lc, 40.0))
+    if rng.uniform() < 0.4:  # a cyclist in the right lane of the other carriageway
+        e = net.edges[bwd[1]]
+        params = DriverParams(float(rng.uniform(4.0, 5.5)), headway_s=1.0, accel_mps2=0.8)
+        sim.add(Actor(f"cyc-{int(rng.integers(1 << 30)):08x}", "bicycle", (1.8, 0.6, 1.7),
+                      Path(e.xy, [bwd[1]], np.array([0.0])), float(rng.uniform(0, 900)), params.desired_speed_mps,
+                      params))
+    if rng.uniform() < 0.3:  # a jaywalker crossing 90-140 m ahead, gone before the ego arrives
+        p = ego.path.pose(ego.s_m + float(rng.uniform(90.0, 140.0)))
+        nrm = np.array([-math.sin(p[2]), math.cos(p[2])])
+        half = 2 * net.params["lane_width_m"] + 2.0
+        side = 1 if rng.uniform() < 0.5 else -1
+        walk, ws = walk_polyline([p[:2] + side * nrm * half, p[:2] - side * nrm * half])
+        ped = Actor(f"jay-{int(rng.integers(1 << 30)):08x}", "pedestrian", (0.6, 0.6, 1.75), None, 0.0, 0.0,
+                    DriverParams(float(rng.uniform(1.3, 1.8))))
+        ped.walk, ped.walk_s = walk, ws
+        ped.wait_until_s = float(rng.uniform(0.0, 2.0))
+        sim.add(ped)
 
 
 CATEGORY_CODES: dict[str, str] = {
