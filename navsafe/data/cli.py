@@ -37,12 +37,9 @@ def ls_command(
     label = synthetic_label(root)
     if label:
         console.print(f"[bold yellow]{label}[/]")
-    splits = Table(title=f"splits under {root / 'navsim_logs'}")
-    for col in ("split", "logs"):
-        splits.add_column(col)
-    for name in available_splits(root):
-        splits.add_row(name, str(len(list((root / "navsim_logs" / name).glob("*.pkl")))))
-    console.print(splits)
+    counts = ", ".join(f"{name}: {len(list((root / 'navsim_logs' / name).glob('*.pkl')))} logs"
+                       for name in available_splits(root))
+    console.print(f"splits under {root / 'navsim_logs'}: {counts or 'none'}")
     loader = make_loader(root, split, scene_filter, maps_root)
     table = Table(title=f"split '{split}': {len(loader)} selected scenes")
     for col in ("log", "map", "frames", "selected tokens"):
