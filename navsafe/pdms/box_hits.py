@@ -6,8 +6,8 @@ STRtree per step (``query(polygons, predicate="intersects")``): an envelope test
 ``intersects`` on closed sets (touching counts). NC and TTC only ever use the *first* hit of each
 (proposal, track) pair (see ``collisions.py`` / ``ttc.py``), so here:
 
-1. envelope tests run as numpy comparisons, first per (proposal, track) over the whole horizon, then
-   per row for the surviving pairs;
+1. envelope tests run as numpy comparisons, first per track over the whole horizon, then densely
+   for every (proposal, near track, row) triple (``_candidates``);
 2. each pair's candidate rows are tried in order, in doubling blocks, until its first exact hit;
 3. the exact test on two parallelograms (ego footprint, track box) is a separating-axis test on their
    four edge normals; a pair whose separation or overlap is within ``SAT_MARGIN_M`` of zero (touching,

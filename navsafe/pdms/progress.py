@@ -17,7 +17,6 @@ from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.map_context import MapContext
 from navsafe.pdms.states import BoxPoint
 
-
 #: Query points per chunk of :func:`locate_on_polyline` (each chunk prunes the segments on its own bounds).
 _LOCATE_CHUNK = 128
 #: Relative and absolute slack [m] of the pruning bound (far above the rounding of the distances).
