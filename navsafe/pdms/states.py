@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from enum import IntEnum
 
+from navsafe.data.map_api import MapLayer as _MapLayer
+
 
 class State(IntEnum):
     """Last axis of a state array ``(N, T, len(State))``: rear axle, global frame, body-frame rates."""
@@ -44,16 +46,9 @@ class EgoArea(IntEnum):
     ONCOMING_TRAFFIC = 2
 
 
-class MapLayer(IntEnum):
-    """Drivable-map polygon types (nuplan ``SemanticMapLayer`` values)."""
-
-    LANE = 0
-    INTERSECTION = 1
-    DRIVABLE_AREA = 5
-    LANE_CONNECTOR = 11
-    CARPARK_AREA = 15
-    ROADBLOCK = 17
-    ROADBLOCK_CONNECTOR = 18
+# One enum for map layers across navsafe: the data layer's (nuplan ``SemanticMapLayer`` values);
+# the drivable map uses LANE, INTERSECTION, LANE_CONNECTOR, CARPARK_AREA, ROADBLOCK(_CONNECTOR).
+MapLayer = _MapLayer
 
 
 #: Result columns in NAVSIM v1.1's PDMResults order, then our raw progress.
