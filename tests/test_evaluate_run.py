@@ -128,3 +128,13 @@ def test_eval_on_the_embedded_world_gives_a_category_table(tmp_path: Path):
 def test_unknown_agent_fails_fast_with_suggestion(sample: Path, tmp_path: Path):
     result = runner.invoke(build_app(), ["eval", "--agent", "humen", "--data-root", str(sample), "--out", str(tmp_path / "x")])
     assert result.exit_code == 1 and "did you mean human" in result.output
+
+
+def test_missing_maps_fail_fast_with_what_to_set(tmp_path: Path, monkeypatch):
+    if not EXPECTED:
+        pytest.skip("shared realformat-sample missing")
+    monkeypatch.delenv("NUPLAN_MAPS_ROOT", raising=False)
+    root = tmp_path / "nomaps"
+    shutil.copytree(REALFORMAT, root, ignore=shutil.ignore_patterns("maps"))
+    with pytest.raises(ValueError, match="NUPLAN_MAPS_ROOT"):
+        evaluate(EvalConfig(agent="human", data_root=str(root)), tmp_path / "run", backend="sequential")

@@ -153,6 +153,11 @@ def evaluate(config: EvalConfig, out_dir: str | Path, workers: int = 1, backend:
     todo = [t for t in tokens if t not in done]
     store = MetricCacheStore(config.cache_dir)
     missing = [t for t in todo if not store.has(t)]
+    if missing and loader.maps_root is None:
+        from navsafe.data.loader import DataRootError
+
+        raise DataRootError(f"{len(missing)} tokens need a metric cache, which needs the nuPlan maps: pass "
+                            "--maps-root or set NUPLAN_MAPS_ROOT (or put them in DATA_ROOT/maps)")
     t_cache = time.perf_counter()
     if missing:
         store.build(loader, missing, workers=workers, backend=backend, progress=cache_progress)

@@ -61,7 +61,7 @@ class Preset:
 PRESETS: dict[str, Preset] = {
     "tiny": Preset("tiny", 0, 4, 0, 2, camera_px=(256, 144), max_clip_s=16.0),
     "mini": Preset("mini", 2, 8, 4, 24),
-    "navtest": Preset("navtest", 1, 126, 0, 0, max_clip_s=60.0,
+    "navtest": Preset("navtest", 1, 130, 0, 0, max_clip_s=64.0,
                       ordinary_mix=("ordinary_cruise",) * 4 + ("ordinary_junction",)),
     "navtrain": Preset("navtrain", 0, 0, 10, 1100, max_clip_s=60.0,
                        ordinary_mix=("ordinary_cruise",) * 4 + ("ordinary_junction",)),
