@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
-from navsafe.pdms.interpolation import interpolate_trajectories
+from navsafe.pdms.interpolation import interpolate_poses, interpolate_trajectories
 from navsafe.pdms.map_context import MapContext
 from navsafe.pdms.observation import Observation
 from navsafe.pdms.scorer import aggregate, score_states
@@ -37,6 +37,10 @@ def _blas_limit():
     if controller is None:
         return contextlib.nullcontext()
     return controller.limit(limits=BLAS_THREADS, user_api="blas")
+
+
+#: Column index of the result table (built once: inferring the column dtype each call costs ~25 us).
+_RESULT_INDEX = pd.Index(list(RESULT_COLUMNS))
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,9 +127,10 @@ def score_trajectories(trajectories: np.ndarray, context: ScoringContext, interv
     with _blas_limit():
         for start in range(0, len(traj), batch_size):
             chunk = traj[start : start + batch_size]
-            refs = interpolate_trajectories(chunk, context.initial_state, interval_s, context.timestamp_us, cfg)
-            states = simulate(np.concatenate([context.reference_states[None], refs]), context.initial_state, cfg)
+            refs = interpolate_poses(chunk, context.initial_state, interval_s, context.timestamp_us, cfg)
+            poses = np.concatenate([context.reference_states[None, :, : State.HEADING + 1], refs])
+            states = simulate(poses, context.initial_state, cfg)  # the tracker only follows the poses
             parts.append(aggregate(score_states(states, context.observation, context.map_context, cfg), cfg))
     table = np.column_stack([np.concatenate([p[c] for p in parts]) if parts else np.zeros(0)
                              for c in RESULT_COLUMNS])
-    return pd.DataFrame(table, columns=list(RESULT_COLUMNS))
+    return pd.DataFrame(table, columns=_RESULT_INDEX)

@@ -22,16 +22,21 @@ from navsafe.pdms.states import BoxPoint, EgoArea
 def _unique_points(coords: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The footprint points of the distinct (n, t) rows, point-major.
 
-    Step 0 is shared when all rows agree (the logged initial state) and is then tested once.
+    Step 0 is shared when all rows agree (the logged initial state) and is then tested once, unless
+    the points are already point-major (:func:`~navsafe.pdms.footprint.ego_footprint`): then they are
+    used as they are, without a copy.
 
     Args:
         coords: ``(N, T, P, 2)`` footprint points.
     Returns:
-        ``x, y`` of shape ``(P, R)`` (point p of row r) and ``index (N, T)``, the row of each (n, t).
+        ``x, y`` of shape ``(P, R)`` (point p of row r) and ``index (N, T)``, the row of each (n, t),
+        or None when ``R = N T`` in (n, t) order.
     """
     n, t, n_points = coords.shape[:3]
     x = coords[..., 0].transpose(2, 0, 1)  # (P, N, T) views
     y = coords[..., 1].transpose(2, 0, 1)
+    if x.flags.c_contiguous and y.flags.c_contiguous:
+        return x.reshape(n_points, n * t), y.reshape(n_points, n * t), None
     if n > 1 and np.array_equal(coords[:, 0], np.broadcast_to(coords[:1, 0], coords[:, 0].shape)):
         r = 1 + n * (t - 1)
         xs, ys = np.empty((n_points, r)), np.empty((n_points, r))
@@ -91,4 +96,4 @@ def ego_areas(coords: np.ndarray, map_context: MapContext) -> np.ndarray:
     flags[:, EgoArea.MULTIPLE_LANES] = (n_touched > 1) & ~one_lane_holds_all
     flags[:, EgoArea.NON_DRIVABLE_AREA] = ~((covered[0] & covered[1]) & (covered[2] & covered[3]))
     flags[:, EgoArea.ONCOMING_TRAFFIC] = ~on_route_center
-    return flags[index]
+    return flags.reshape(coords.shape[:2] + (len(EgoArea),)) if index is None else flags[index]

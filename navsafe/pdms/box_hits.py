@@ -33,47 +33,121 @@ SAT_MARGIN_M = 1e-7
 PARALLELOGRAM_TOL_M = 1e-9
 
 
-def _sat_parallelograms(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
-    """``(P,) int8`` for quads ``(P, 4, 2)``: 1 intersect, 0 disjoint, -1 leave to GEOS."""
-    ax0, ay0, ax1, ay1, ax2, ay2, ax3, ay3 = (qa[:, i, k] for i in range(4) for k in range(2))
-    bx0, by0, bx1, by1, bx2, by2, bx3, by3 = (qb[:, i, k] for i in range(4) for k in range(2))
-    # half edge vectors and centres (a parallelogram is centre +- u +- v)
-    aux, auy = (ax0 - ax1) * 0.5, (ay0 - ay1) * 0.5
-    avx, avy = (ax1 - ax2) * 0.5, (ay1 - ay2) * 0.5
-    bux, buy = (bx0 - bx1) * 0.5, (by0 - by1) * 0.5
-    bvx, bvy = (bx1 - bx2) * 0.5, (by1 - by2) * 0.5
-    dx = (bx0 + bx2) * 0.5 - (ax0 + ax2) * 0.5
-    dy = (by0 + by2) * 0.5 - (ay0 + ay2) * 0.5
-    disjoint = np.zeros(len(qa), dtype=bool)
-    overlap = np.ones(len(qa), dtype=bool)
-    for lx, ly in ((-auy, aux), (-avy, avx), (-buy, bux), (-bvy, bvx)):
-        radius = (np.abs(aux * lx + auy * ly) + np.abs(avx * lx + avy * ly)
-                  + np.abs(bux * lx + buy * ly) + np.abs(bvx * lx + bvy * ly))
-        gap = np.abs(dx * lx + dy * ly) - radius
-        tol = SAT_MARGIN_M * np.hypot(lx, ly)
+#: Rows of a parallelogram table (:func:`parallelogram_table`): centre, half edges, ``|u x v|`` and the
+#: separation tolerances of the two edge-normal axes.
+CX, CY, UX, UY, VX, VY, AREA, TOL_U, TOL_V = range(9)
+TABLE_ROWS = 9
+
+
+def parallelogram_table(quads: np.ndarray) -> np.ndarray:
+    """``(9, P)`` separating-axis data of quads ``(..., 4, 2)`` (flattened to P), rows as ``CX .. TOL_V``.
+
+    A parallelogram is ``c +- u +- v`` with ``c = (q0 + q2) / 2``, ``u = (q0 - q1) / 2``,
+    ``v = (q1 - q2) / 2``; ``AREA = |u x v|`` is its own radius on both of its edge normals ``perp(u)``,
+    ``perp(v)``, and ``TOL_U = SAT_MARGIN_M |u|``, ``TOL_V = SAT_MARGIN_M |v|`` are the margins on
+    those (unnormalised) axes. A quad whose fourth corner is off ``c + u - v`` by more than
+    ``PARALLELOGRAM_TOL_M`` gets infinite tolerances: every pair with it is left to GEOS.
+    """
+    q = np.asarray(quads, dtype=np.float64).reshape(-1, 4, 2)
+    x0, y0, x1, y1, x2, y2, x3, y3 = (q[:, i, k] for i in range(4) for k in range(2))
+    out = np.empty((TABLE_ROWS, len(q)), dtype=np.float64)
+    out[CX] = (x0 + x2) * 0.5
+    out[CY] = (y0 + y2) * 0.5
+    ux, uy, vx, vy = out[UX], out[UY], out[VX], out[VY]
+    np.multiply(x0 - x1, 0.5, out=ux)
+    np.multiply(y0 - y1, 0.5, out=uy)
+    np.multiply(x1 - x2, 0.5, out=vx)
+    np.multiply(y1 - y2, 0.5, out=vy)
+    np.abs(ux * vy - uy * vx, out=out[AREA])
+    np.multiply(np.sqrt(ux * ux + uy * uy), SAT_MARGIN_M, out=out[TOL_U])
+    np.multiply(np.sqrt(vx * vx + vy * vy), SAT_MARGIN_M, out=out[TOL_V])
+    skew_x = x0 - x1 + x2 - x3
+    skew_y = y0 - y1 + y2 - y3
+    skewed = skew_x * skew_x + skew_y * skew_y > PARALLELOGRAM_TOL_M**2
+    out[TOL_U:, skewed] = np.inf
+    return out
+
+
+def rectangle_table(boxes: np.ndarray) -> np.ndarray:
+    """``(9, P)`` table (as :func:`parallelogram_table`) of boxes built as ``c +- u +- v``, filled in place.
+
+    Args:
+        boxes: ``(9, ...)`` with rows ``CX .. VY`` set (e.g. :attr:`~navsafe.pdms.footprint.Footprint.boxes`);
+            rows ``AREA, TOL_U, TOL_V`` are written. Returned as its ``(9, P)`` view.
+
+    For boxes whose corners were computed as ``c + (+-u +- v)`` in floating point (the ego footprint,
+    :func:`~navsafe.pdms.footprint.ego_footprint`): each corner is then within one rounding of the
+    coordinate (``ulp(|c|) / 2`` plus that of the edge sum) of ``c +- u +- v``, i.e. below 1e-9 m
+    for |coordinates| < 8e6 m and far below ``SAT_MARGIN_M`` for any map, so no skew check is needed.
+    """
+    out = boxes.reshape(TABLE_ROWS, -1)
+    ux, uy, vx, vy = out[UX], out[UY], out[VX], out[VY]
+    np.abs(ux * vy - uy * vx, out=out[AREA])
+    np.multiply(np.sqrt(ux * ux + uy * uy), SAT_MARGIN_M, out=out[TOL_U])
+    np.multiply(np.sqrt(vx * vx + vy * vy), SAT_MARGIN_M, out=out[TOL_V])
+    return out
+
+
+def sat_verdict(ta: np.ndarray, tb: np.ndarray) -> np.ndarray:
+    """``(P,) int8`` for parallelogram pairs given as ``(9, P)`` tables: 1 intersect, 0 disjoint, -1 ask GEOS.
+
+    Separating axes are the four edge normals. On ``perp(w)`` the projection of a vector ``z`` is
+    ``w x z``; the radius of a parallelogram ``c +- u +- v`` is ``|w x u| + |w x v|`` (``AREA`` on its
+    own normals), so the four gaps need the four cross products of the half edges of a and b and the
+    four of the centre offset. A gap within the axis tolerance of zero (touching, or too close to call
+    in floating point) is left to GEOS; so is every pair with a skewed quad (infinite tolerance).
+    """
+    aux, auy, avx, avy, a_area, a_tol_u, a_tol_v = ta[UX], ta[UY], ta[VX], ta[VY], ta[AREA], ta[TOL_U], ta[TOL_V]
+    bux, buy, bvx, bvy, b_area, b_tol_u, b_tol_v = tb[UX], tb[UY], tb[VX], tb[VY], tb[AREA], tb[TOL_U], tb[TOL_V]
+    dx = tb[CX] - ta[CX]
+    dy = tb[CY] - ta[CY]
+    uu = np.abs(aux * buy - auy * bux)  # |u_a x u_b|
+    uv = np.abs(aux * bvy - auy * bvx)
+    vu = np.abs(avx * buy - avy * bux)
+    vv = np.abs(avx * bvy - avy * bvx)
+    gaps = (
+        (np.abs(aux * dy - auy * dx) - ((a_area + uu) + uv), a_tol_u),  # axis perp(u_a)
+        (np.abs(avx * dy - avy * dx) - ((a_area + vu) + vv), a_tol_v),  # axis perp(v_a)
+        (np.abs(bux * dy - buy * dx) - ((b_area + uu) + vu), b_tol_u),  # axis perp(u_b)
+        (np.abs(bvx * dy - bvy * dx) - ((b_area + uv) + vv), b_tol_v),  # axis perp(v_b)
+    )
+    disjoint = gaps[0][0] > gaps[0][1]
+    overlap = gaps[0][0] < -gaps[0][1]
+    for gap, tol in gaps[1:]:
         disjoint |= gap > tol
         overlap &= gap < -tol
-    skew_a = np.hypot(ax0 - ax1 + ax2 - ax3, ay0 - ay1 + ay2 - ay3)
-    skew_b = np.hypot(bx0 - bx1 + bx2 - bx3, by0 - by1 + by2 - by3)
-    regular = (skew_a <= PARALLELOGRAM_TOL_M) & (skew_b <= PARALLELOGRAM_TOL_M)
-    verdict = np.where(disjoint, 0, np.where(overlap, 1, -1)).astype(np.int8)
-    verdict[~regular] = -1
+    verdict = overlap.astype(np.int8)
+    verdict[~(disjoint | overlap)] = -1
     return verdict
+
+
+def _geos_intersects(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+    """GEOS ``intersects`` of closed quads ``(P, 4, 2)`` (the polygons NAVSIM builds: rings closed by q0)."""
+    ring_a = np.concatenate([qa, qa[:, :1]], axis=1)
+    ring_b = np.concatenate([qb, qb[:, :1]], axis=1)
+    return shapely.intersects(shapely.polygons(ring_a), shapely.polygons(ring_b))
 
 
 def quads_intersect(quads_a: np.ndarray, quads_b: np.ndarray) -> np.ndarray:
     """``(P,) bool``: closed quadrilaterals ``(P, 4, 2)`` intersect (touching counts), as GEOS says."""
     if len(quads_a) == 0:
         return np.zeros(0, dtype=bool)
-    verdict = _sat_parallelograms(quads_a, quads_b)
+    verdict = sat_verdict(parallelogram_table(quads_a), parallelogram_table(quads_b))
     out = verdict == 1
     unsure = np.flatnonzero(verdict == -1)
     if len(unsure):
-        qa, qb = quads_a[unsure], quads_b[unsure]
-        ring_a = np.concatenate([qa, qa[:, :1]], axis=1)
-        ring_b = np.concatenate([qb, qb[:, :1]], axis=1)
-        out[unsure] = shapely.intersects(shapely.polygons(ring_a), shapely.polygons(ring_b))
+        out[unsure] = _geos_intersects(quads_a[unsure], quads_b[unsure])
     return out
+
+
+def track_table(observation: Observation) -> np.ndarray:
+    """``(9, S * M)`` parallelogram table of the track boxes (column ``s * M + j``), cached per observation."""
+    cache = observation.frame_cache
+    if "parallelograms" not in cache:
+        table = parallelogram_table(np.asarray(observation.corners))
+        table.setflags(write=False)
+        cache["parallelograms"] = table
+    return cache["parallelograms"]
 
 
 Envelopes = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
@@ -129,6 +203,45 @@ class EnvelopeFrame:
             hi = np.maximum(np.maximum(f[..., 0], f[..., 1]), np.maximum(f[..., 2], f[..., 3]))
             hi += FRAME_MARGIN_M
             out.append(hi)
+        return out[0], out[1], out[2], out[3]
+
+    def table_envelopes(self, table: np.ndarray, quads: np.ndarray) -> Envelopes:
+        """Envelopes in this frame of the parallelograms of a ``(9, P)`` :func:`parallelogram_table`.
+
+        Centre in the frame +- the frame extents ``|u_f| + |v_f|`` of the half edges, widened by
+        ``FRAME_MARGIN_M`` (far above the few ulps by which a corner differs from ``c +- u +- v``); a
+        skewed quad (infinite tolerance in the table) gets the envelope of its corners
+        (:meth:`quad_envelopes`). Cheaper than :meth:`quad_envelopes` (one point and two vectors per
+        quad instead of four points); both are conservative, which is all the prefilter needs.
+
+        Args:
+            table: ``(9, P)`` table of ``quads``.
+            quads: ``(..., 4, 2)`` the quads, ``prod(...) = P``.
+        Returns:
+            ``(lo_x, lo_y, hi_x, hi_y)``, each of shape ``(...)``.
+        """
+        c, s = self.cos, self.sin
+        dx = table[CX] - self.origin[0]
+        dy = table[CY] - self.origin[1]
+        ux, uy, vx, vy = table[UX], table[UY], table[VX], table[VY]
+        ext_x = np.abs(c * ux + s * uy)
+        ext_x += np.abs(c * vx + s * vy)
+        ext_x += FRAME_MARGIN_M
+        ext_y = np.abs(c * uy - s * ux)
+        ext_y += np.abs(c * vy - s * vx)
+        ext_y += FRAME_MARGIN_M
+        fx = c * dx
+        fx += s * dy
+        fy = c * dy
+        fy -= s * dx
+        shape = quads.shape[:-2]
+        out = [(fx - ext_x).reshape(shape), (fy - ext_y).reshape(shape),
+               (fx + ext_x).reshape(shape), (fy + ext_y).reshape(shape)]
+        skewed = np.flatnonzero(np.isinf(table[TOL_U]))
+        if len(skewed):
+            exact = self.quad_envelopes(quads.reshape(-1, 4, 2)[skewed])
+            for env, value in zip(out, exact, strict=True):
+                env.reshape(-1)[skewed] = value
         return out[0], out[1], out[2], out[3]
 
     def track_boxes(self, observation: Observation) -> np.ndarray:
@@ -256,8 +369,14 @@ def first_hits(
     obs_steps: np.ndarray,
     observation: Observation,
     track_boxes: np.ndarray | None = None,
+    ego_table: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`first_box_track_hits` with the ego envelopes as four ``(N, R)`` component arrays."""
+    """:func:`first_box_track_hits` with the ego envelopes as four ``(N, R)`` component arrays.
+
+    ``ego_table``: optional ``(n, r) -> (9, P)`` :func:`parallelogram_table` of the same polygons as
+    ``ego_quads`` (default: built from ``ego_quads``); the separating-axis test runs on it and
+    ``ego_quads`` is then only asked for the few pairs left to GEOS.
+    """
     empty = (np.zeros(0, np.intp),) * 3
     if observation.num_tracks == 0 or ego[0].shape[0] == 0 or ego[0].shape[1] == 0:
         return empty
@@ -266,9 +385,24 @@ def first_hits(
     pn, pj, cand_p, cand_r = _candidates(ego, obs_steps, boxes)
     if len(cand_p) == 0:
         return empty
+    tracks = track_table(observation)
+    n_tracks = observation.num_tracks
+
+    def intersects(nn: np.ndarray, rr: np.ndarray, jj: np.ndarray) -> np.ndarray:
+        """``(P,) bool``: ego polygon of row ``rr`` of proposal ``nn`` meets track ``jj`` at its step."""
+        steps = obs_steps[rr]
+        ta = ego_table(nn, rr) if ego_table is not None else parallelogram_table(ego_quads(nn, rr))
+        verdict = sat_verdict(ta, tracks[:, steps * n_tracks + jj])
+        out = verdict == 1
+        unsure = np.flatnonzero(verdict == -1)
+        if len(unsure):
+            out[unsure] = _geos_intersects(ego_quads(nn[unsure], rr[unsure]),
+                                           observation.corners[steps[unsure], jj[unsure]])
+        return out
+
     if len(cand_p) <= _SINGLE_PASS_CANDIDATES:  # small problems: one exact pass over all candidates
         rows = cand_r
-        hit = quads_intersect(ego_quads(pn[cand_p], rows), observation.corners[obs_steps[rows], pj[cand_p]])
+        hit = intersects(pn[cand_p], rows, pj[cand_p])
         hp, hr = cand_p[hit], rows[hit]
         first = np.ones(len(hp), dtype=bool)  # candidates are sorted by (pair, row)
         first[1:] = hp[1:] != hp[:-1]
@@ -287,9 +421,8 @@ def first_hits(
         idx = pos[active, None] + np.arange(width)[None, :]  # (G, B)
         ok = idx < ends[active, None]
         flat = idx[ok]
-        rows = cand_r[flat]
         pair = cand_p[flat]
-        hit_flat = quads_intersect(ego_quads(pn[pair], rows), observation.corners[obs_steps[rows], pj[pair]])
+        hit_flat = intersects(pn[pair], cand_r[flat], pj[pair])
         hit = np.zeros(idx.shape, dtype=bool)
         hit[ok] = hit_flat
         any_hit = hit.any(axis=1)

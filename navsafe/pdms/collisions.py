@@ -22,7 +22,7 @@ from enum import IntEnum
 import numpy as np
 import shapely
 
-from navsafe.pdms.box_hits import Envelopes, ego_frame, first_hits, relative_angle
+from navsafe.pdms.box_hits import Envelopes, ego_frame, first_hits, parallelogram_table, relative_angle
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.observation import Observation
 from navsafe.pdms.states import BoxPoint, EgoArea, State
@@ -65,6 +65,7 @@ def no_at_fault_collisions(
     observation: Observation,
     config: PDMSConfig = DEFAULT_CONFIG,
     envelopes: Envelopes | None = None,
+    ego_table: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """NC per proposal.
 
@@ -73,6 +74,8 @@ def no_at_fault_collisions(
             areas ``(N, T, len(EgoArea))``.
         envelopes: optional ``(N, T)`` envelope components of the footprints in
             :func:`~navsafe.pdms.box_hits.ego_frame` ``(states)`` (shared with TTC; computed if absent).
+        ego_table: optional ``(9, N * T)`` :func:`~navsafe.pdms.box_hits.parallelogram_table` of the
+            footprints (shared with TTC; computed if absent).
     Returns:
         ``nc (N,)`` in {0, 0.5, 1} and ``collision_time_idx (N,)`` (first at-fault step, inf if none).
     """
@@ -83,8 +86,10 @@ def no_at_fault_collisions(
     frame = ego_frame(states)
     if envelopes is None:
         envelopes = frame.quad_envelopes(quads)
+    if ego_table is None:
+        ego_table = parallelogram_table(quads)
     n, t, j = first_hits(envelopes, lambda nn, rr: quads[nn, rr], np.arange(n_steps), observation,
-                         frame.track_boxes(observation))
+                         frame.track_boxes(observation), lambda nn, rr: ego_table[:, nn * n_steps + rr])
     if len(n) == 0:
         return nc, first_time
     kind = classify_collisions(states, coords, observation, n, t, j, config)

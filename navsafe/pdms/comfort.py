@@ -32,10 +32,17 @@ from navsafe.pdms.states import State
 
 
 def _phase_unwrap(headings: np.ndarray) -> np.ndarray:
+    """NAVSIM's ``phase_unwrap`` along the last axis: ``h - 2 pi cumsum(round(diff(h) / 2 pi))`` (in place
+    on one contiguous copy; the same operations)."""
     two_pi = 2.0 * np.pi
-    adjustments = np.zeros_like(headings)
-    adjustments[..., 1:] = np.cumsum(np.round(np.diff(headings, axis=-1) / two_pi), axis=-1)
-    return headings - two_pi * adjustments
+    h = np.ascontiguousarray(headings)
+    steps = h[..., 1:] - h[..., :-1]
+    steps /= two_pi
+    np.round(steps, out=steps)
+    adjustments = np.zeros_like(h)
+    np.cumsum(steps, axis=-1, out=adjustments[..., 1:])
+    adjustments *= two_pi
+    return h - adjustments
 
 
 @lru_cache(maxsize=32)

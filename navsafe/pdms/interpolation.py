@@ -62,24 +62,10 @@ def _interp1d_linear(x_knots: np.ndarray, y_knots: np.ndarray, x_new: np.ndarray
     return slope * (x_new - x_lo)[None, :, None] + y_lo
 
 
-def interpolate_trajectories(
-    poses_ego: np.ndarray,
-    initial_state: np.ndarray,
-    interval_s: float = 0.5,
-    timestamp_us: int = 0,
-    config: PDMSConfig = DEFAULT_CONFIG,
-) -> np.ndarray:
-    """Reference states the tracker follows.
-
-    Args:
-        poses_ego: ``(N, K, 3)`` (or ``(K, 3)``) rear-axle poses (x, y, heading) in the ego frame at
-            ``t = interval_s, 2 interval_s, ..., K interval_s``.
-        initial_state: ``(len(State),)`` initial ego state, global frame, rear axle.
-        interval_s: spacing of the poses (NAVSIM: 0.5 s).
-        timestamp_us: time of the initial state (enters the int-us truncation).
-    Returns:
-        ``(N, num_poses + 1, len(State)) float64``, global frame, rear axle.
-    """
+def _interpolate(poses_ego: np.ndarray, initial_state: np.ndarray, interval_s: float, timestamp_us: int,
+                 config: PDMSConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Interpolated ``(N, T, 3)`` poses and the ``(T, 5)`` proposal-independent channels (vx, vy, ax, ay,
+    steering angle) of :func:`interpolate_trajectories`."""
     poses = np.asarray(poses_ego, dtype=np.float64)
     if poses.ndim == 2:
         poses = poses[None]
@@ -111,14 +97,48 @@ def interpolate_trajectories(
     angular = np.unwrap(angular, axis=1)
 
     t_new = sample_times_us(int(t_knots[0]), int(t_knots[-1]), config, timestamp_us).astype(np.float64)
-    lin_xy = _interp1d_linear(t_knots, linear_xy, t_new)
-    lin_rest = _interp1d_linear(t_knots, linear_rest, t_new)[0]
-    ang = _interp1d_linear(t_knots, angular, t_new)
+    out = np.empty((n, len(t_new), 3), dtype=np.float64)
+    out[..., :2] = _interp1d_linear(t_knots, linear_xy, t_new)
+    out[..., 2] = wrap_angle(_interp1d_linear(t_knots, angular, t_new)[..., 0])
+    return out, _interp1d_linear(t_knots, linear_rest, t_new)[0]
 
-    out = np.zeros((n, len(t_new), len(State)), dtype=np.float64)
-    out[..., State.X] = lin_xy[..., 0]
-    out[..., State.Y] = lin_xy[..., 1]
-    out[..., State.HEADING] = wrap_angle(ang[..., 0])
+
+def interpolate_poses(
+    poses_ego: np.ndarray,
+    initial_state: np.ndarray,
+    interval_s: float = 0.5,
+    timestamp_us: int = 0,
+    config: PDMSConfig = DEFAULT_CONFIG,
+) -> np.ndarray:
+    """The poses of :func:`interpolate_trajectories` alone, ``(N, num_poses + 1, 3)`` (x, y, heading).
+
+    All the tracker uses (:func:`~navsafe.pdms.simulation.simulate` accepts them directly); skips
+    writing the other state channels.
+    """
+    return _interpolate(poses_ego, initial_state, interval_s, timestamp_us, config)[0]
+
+
+def interpolate_trajectories(
+    poses_ego: np.ndarray,
+    initial_state: np.ndarray,
+    interval_s: float = 0.5,
+    timestamp_us: int = 0,
+    config: PDMSConfig = DEFAULT_CONFIG,
+) -> np.ndarray:
+    """Reference states the tracker follows.
+
+    Args:
+        poses_ego: ``(N, K, 3)`` (or ``(K, 3)``) rear-axle poses (x, y, heading) in the ego frame at
+            ``t = interval_s, 2 interval_s, ..., K interval_s``.
+        initial_state: ``(len(State),)`` initial ego state, global frame, rear axle.
+        interval_s: spacing of the poses (NAVSIM: 0.5 s).
+        timestamp_us: time of the initial state (enters the int-us truncation).
+    Returns:
+        ``(N, num_poses + 1, len(State)) float64``, global frame, rear axle.
+    """
+    poses, lin_rest = _interpolate(poses_ego, initial_state, interval_s, timestamp_us, config)
+    out = np.zeros(poses.shape[:2] + (len(State),), dtype=np.float64)
+    out[..., : State.HEADING + 1] = poses
     for i, column in enumerate((State.VELOCITY_X, State.VELOCITY_Y, State.ACCELERATION_X, State.ACCELERATION_Y,
                                 State.STEERING_ANGLE)):
         out[..., column] = lin_rest[:, i]

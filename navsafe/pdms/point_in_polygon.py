@@ -70,14 +70,16 @@ def classify_cells(polygon: shapely.Polygon, x0: float, y0: float, cell_m: float
     start = free.copy()  # a run starts at a free cell whose left neighbour (same row) is not free
     start[1:] &= ~free[:-1]
     start[::nx] = free[::nx]
-    run_id = np.cumsum(start) - 1
     starts = np.flatnonzero(start)
     if len(starts):
         iy, ix = np.divmod(starts, nx)
         inside = shapely.contains_xy(polygon, x0 + (ix + 0.5) * cell_m, y0 + (iy + 0.5) * cell_m)
         labels = np.where(inside, INSIDE, OUTSIDE).astype(np.uint8)
-        flat = state.ravel()
-        flat[free] = labels[run_id[free]]
+        # every cell from one run start to the next gets that run's label: right for the free cells (the
+        # only ones written; the others in between are boundary cells), and far cheaper than a cumsum
+        painted = np.full(len(free), BOUNDARY, dtype=np.uint8)
+        painted[starts[0] :] = np.repeat(labels, np.diff(np.append(starts, len(free))))
+        np.copyto(state.ravel(), painted, where=free)
     return state
 
 
@@ -121,17 +123,31 @@ class PolygonGrid:
 def contains_masks(polygons: Sequence[shapely.Polygon], x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """``(K, W) uint64`` bit masks: bit p of word p // 64 is ``contains_xy(polygons[p], x, y)``."""
     words = max(1, -(-len(polygons) // 64))
-    out = np.zeros((len(x), words), dtype=np.uint64)
-    for p, poly in enumerate(polygons):
-        inside = shapely.contains_xy(poly, x, y)
-        out[inside, p // 64] |= np.uint64(1) << np.uint64(p % 64)
-    return out
+    out = np.zeros((len(x), 8 * words), dtype=np.uint8)
+    if len(polygons) and len(x):
+        geoms = np.empty(len(polygons), dtype=object)
+        geoms[:] = list(polygons)
+        # one broadcast GEOS call for all polygons, (P, K), packed to little-endian words
+        inside = shapely.contains_xy(geoms[:, None], np.asarray(x)[None, :], np.asarray(y)[None, :])
+        packed = np.packbits(inside.T, axis=1, bitorder="little")
+        out[:, : packed.shape[1]] = packed
+    return out.view("<u8").astype(np.uint64, copy=False)
+
+
+#: Points per chunk of :meth:`MembershipGrid.masks`.
+_MASK_CHUNK_POINTS = 1 << 15
 
 
 class MembershipGrid:
     """All polygons of a map patch on one grid: per cell, bit masks of 'inside' and 'boundary'."""
 
-    def __init__(self, polygons: Sequence[shapely.Polygon], cell_m: float = 0.25, max_cells: int = 1_500_000):
+    def __init__(self, polygons: Sequence[shapely.Polygon], cell_m: float = 0.125, max_cells: int = 1_500_000):
+        """``cell_m``: the finest cell [m]; coarser where the patch needs more than ``max_cells`` cells.
+
+        Points in boundary cells go to GEOS, so the cell size trades memory (``2 * 8 * W`` bytes per
+        cell) for query time: for a 95 m x 100 m patch of 7 polygons, 0.125 m cells (9 MiB) send half
+        as many points to GEOS as 0.25 m cells (2 MiB), and build in ~13 ms.
+        """
         self.polygons = list(polygons)
         bounds = np.array([p.bounds for p in self.polygons]) if self.polygons else np.zeros((1, 4))
         minx, miny = bounds[:, 0].min(), bounds[:, 1].min()
@@ -167,19 +183,33 @@ class MembershipGrid:
         """
         x = np.asarray(x, dtype=np.float64).ravel()
         y = np.asarray(y, dtype=np.float64).ravel()
-        with np.errstate(invalid="ignore"):
-            fx = np.floor((x - self.x0) / self.cell_m)
-            fy = np.floor((y - self.y0) / self.cell_m)
-        if not (np.isfinite(fx.sum()) and np.isfinite(fy.sum())):
+        with np.errstate(invalid="ignore", over="ignore"):
+            finite = np.isfinite(x.sum()) and np.isfinite(y.sum())
+        if not finite:
             return self._masks_nonfinite(x, y)
-        np.clip(fx, 0, self.nx - 1, out=fx)
-        np.clip(fy, 0, self.ny - 1, out=fy)
-        fy *= self.nx
-        fy += fx  # integers below 2**53: exact
-        cells = fy.astype(np.intp)
-        out = self.inside[cells]
-        unsure_bits = self.boundary[cells]
-        self._resolve_boundary(out, unsure_bits, np.arange(len(x)), x, y)
+        out = np.empty((len(x), self.words), dtype=np.uint64)
+        unsure_points, unsure_bits = [], []
+        # chunks of points: the temporaries stay in cache (and are reused instead of freshly mapped)
+        for start in range(0, len(x), _MASK_CHUNK_POINTS):
+            stop = min(start + _MASK_CHUNK_POINTS, len(x))
+            fx = np.subtract(x[start:stop], self.x0)
+            fx /= self.cell_m
+            np.floor(fx, out=fx)
+            fy = np.subtract(y[start:stop], self.y0)
+            fy /= self.cell_m
+            np.floor(fy, out=fy)
+            np.clip(fx, 0, self.nx - 1, out=fx)
+            np.clip(fy, 0, self.ny - 1, out=fy)
+            fy *= self.nx
+            fy += fx  # integers below 2**53: exact
+            cells = fy.astype(np.intp)
+            np.take(self.inside, cells, axis=0, out=out[start:stop])
+            bits = self.boundary[cells]
+            rows = np.flatnonzero(bits.any(axis=1)) if self.words > 1 else np.flatnonzero(bits[:, 0])
+            unsure_points.append(rows + start)
+            unsure_bits.append(bits[rows])
+        if unsure_points:
+            self._resolve_points(out, np.concatenate(unsure_points), np.concatenate(unsure_bits), x, y)
         return out
 
     def _masks_nonfinite(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -199,11 +229,16 @@ class MembershipGrid:
                           y: np.ndarray) -> None:
         """Ask GEOS, per polygon, for the points ``idx`` whose cell is a boundary cell of that polygon."""
         rows = np.flatnonzero(unsure_bits.any(axis=1)) if self.words > 1 else np.flatnonzero(unsure_bits[:, 0])
-        if len(rows):
-            bits = np.unpackbits(unsure_bits[rows].view(np.uint8), axis=1, bitorder="little")  # (U, 64 W)
-            for p in np.flatnonzero(bits[:, : len(self.polygons)].any(axis=0)):
-                sel = rows[bits[:, p].astype(bool)]
-                pts = idx[sel]
-                inside = shapely.contains_xy(self.polygons[p], x[pts], y[pts])
-                word, bit = p // 64, np.uint64(1) << np.uint64(p % 64)
-                out[pts[inside], word] |= bit
+        self._resolve_points(out, idx[rows], unsure_bits[rows], x, y)
+
+    def _resolve_points(self, out: np.ndarray, points: np.ndarray, bits: np.ndarray, x: np.ndarray,
+                        y: np.ndarray) -> None:
+        """Ask GEOS, per polygon, for the ``points`` (indices into x, y and out) whose ``(U, W)`` bits are set."""
+        if len(points) == 0:
+            return
+        unpacked = np.unpackbits(bits.view(np.uint8), axis=1, bitorder="little")  # (U, 64 W)
+        for p in np.flatnonzero(unpacked[:, : len(self.polygons)].any(axis=0)):
+            pts = points[unpacked[:, p].astype(bool)]
+            inside = shapely.contains_xy(self.polygons[p], x[pts], y[pts])
+            word, bit = p // 64, np.uint64(1) << np.uint64(p % 64)
+            out[pts[inside], word] |= bit

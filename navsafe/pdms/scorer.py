@@ -12,12 +12,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from navsafe.pdms.areas import ego_areas
-from navsafe.pdms.box_hits import ego_frame
+from navsafe.pdms.box_hits import ego_frame, rectangle_table
 from navsafe.pdms.collisions import no_at_fault_collisions
 from navsafe.pdms.comfort import comfort
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.ddc import driving_direction_compliance
-from navsafe.pdms.footprint import ego_coords
+from navsafe.pdms.footprint import ego_footprint
 from navsafe.pdms.map_context import MapContext
 from navsafe.pdms.observation import Observation
 from navsafe.pdms.progress import pairwise_ego_progress, raw_progress
@@ -50,13 +50,18 @@ def score_states(states: np.ndarray, observation: Observation, map_context: MapC
     """All metrics of ``(N, T, len(State))`` simulated rollouts (global frame, rear axle)."""
     if states.ndim != 3 or states.shape[-1] != len(State):
         raise ValueError(f"states must have shape (N, T, {len(State)}), got {states.shape}")
-    coords = ego_coords(states, config)
+    footprint = ego_footprint(states, config)
+    coords = footprint.coords
     areas = ego_areas(coords, map_context)
-    envelopes = ego_frame(states).quad_envelopes(coords[:, :, : BoxPoint.CENTER])  # shared by NC and TTC
-    nc, collision_time = no_at_fault_collisions(states, coords, areas, observation, config, envelopes)
+    # footprints as parallelograms and their envelopes in the ego frame, shared by NC and TTC
+    quads = coords[:, :, : BoxPoint.CENTER]
+    table = rectangle_table(footprint.boxes)
+    envelopes = ego_frame(states).table_envelopes(table, quads)
+    nc, collision_time = no_at_fault_collisions(states, coords, areas, observation, config, envelopes, table)
     dac = np.where(areas[:, :, EgoArea.NON_DRIVABLE_AREA].any(axis=1), 0.0, 1.0)
     ddc = driving_direction_compliance(coords, areas, config)
-    ttc, ttc_time = time_to_collision(states, coords, areas, observation, map_context, config, envelopes)
+    ttc, ttc_time = time_to_collision(states, coords, areas, observation, map_context, config, envelopes, table,
+                                      (footprint.cos, footprint.sin))
     return MetricArrays(
         no_at_fault_collisions=nc,
         drivable_area_compliance=dac,

@@ -28,15 +28,15 @@ def simulate(reference_states: np.ndarray, initial_state: np.ndarray,
     """Track the references from the initial state.
 
     Args:
-        reference_states: ``(N, T, len(State))`` interpolated references (only poses are used),
-            global frame, rear axle; ``T = num_poses + 1``.
+        reference_states: ``(N, T, len(State))`` interpolated references, or their ``(N, T, 3)`` poses
+            (x, y, heading: all that is used), global frame, rear axle; ``T = num_poses + 1``.
         initial_state: ``(len(State),)`` the logged initial ego state (row 0 of every rollout).
     Returns:
         ``(N, T, len(State)) float64`` simulated states, global frame, rear axle.
     """
     refs = np.asarray(reference_states, dtype=np.float64)
-    if refs.ndim != 3 or refs.shape[-1] != len(State):
-        raise ValueError(f"reference_states must have shape (N, T, {len(State)}), got {refs.shape}")
+    if refs.ndim != 3 or refs.shape[-1] not in (3, len(State)):
+        raise ValueError(f"reference_states must have shape (N, T, {len(State)}) or (N, T, 3), got {refs.shape}")
     n, t_len, _ = refs.shape
     init = np.asarray(initial_state, dtype=np.float64)
     tracker = BatchLQRTracker(refs, config)
@@ -58,6 +58,7 @@ def simulate(reference_states: np.ndarray, initial_state: np.ndarray,
     accel = np.full(n, init[State.ACCELERATION_X])
     steering = np.full(n, init[State.STEERING_ANGLE])
     yaw_rate = np.full(n, init[State.ANGULAR_VELOCITY])
+    tan_steering = np.tan(steering)  # carried over: the new step's tan is the next step's old one
 
     for step in range(t_len - 1):
         accel_cmd, steering_rate_cmd = tracker.commands(step, x, y, heading, vx, steering)
@@ -69,10 +70,11 @@ def simulate(reference_states: np.ndarray, initial_state: np.ndarray,
         # propagate_state: Euler step with the old speed and steering angle
         x = x + vx * np.cos(heading) * dt_control
         y = y + vx * np.sin(heading) * dt_control
-        heading = wrap_angle(heading + vx * np.tan(steering) / wheel_base * dt_control)
+        heading = wrap_angle(heading + vx * tan_steering / wheel_base * dt_control)
         vx = vx + accel_new * dt_control
         steering = np.clip(steering + steering_rate_new * dt_control, -max_steer, max_steer)
-        yaw_rate_new = vx * np.tan(steering) / wheel_base
+        tan_steering = np.tan(steering)
+        yaw_rate_new = vx * tan_steering / wheel_base
         row = out[:, step + 1]
         row[:, State.X] = x
         row[:, State.Y] = y
@@ -118,7 +120,7 @@ def _simulate_scalar(tracker: BatchLQRTracker, init: np.ndarray, t_len: int, con
         x, y, heading = float(init[State.X]), float(init[State.Y]), float(init[State.HEADING])
         vx, accel = float(init[State.VELOCITY_X]), float(init[State.ACCELERATION_X])
         steering, yaw_rate = float(init[State.STEERING_ANGLE]), float(init[State.ANGULAR_VELOCITY])
-        rows = out[p]
+        rows = []  # per step: x, y, heading, vx, ax, steering, steering rate, yaw rate, yaw acceleration
         for step in range(t_len - 1):
             # --- tracker (BatchLQRTracker.commands)
             lateral_error = -(x - ref_x[step]) * sin_r[step] + (y - ref_y[step]) * cos_r[step]
@@ -156,14 +158,14 @@ def _simulate_scalar(tracker: BatchLQRTracker, init: np.ndarray, t_len: int, con
             vx = vx + accel_new * dt_control
             steering = min(max(steering + steering_rate_new * dt_control, -max_steer), max_steer)
             yaw_rate_new = vx * math.tan(steering) / wheel_base
-            rows[step + 1, State.X] = x
-            rows[step + 1, State.Y] = y
-            rows[step + 1, State.HEADING] = heading
-            rows[step + 1, State.VELOCITY_X] = vx
-            rows[step + 1, State.ACCELERATION_X] = accel_new
-            rows[step + 1, State.STEERING_ANGLE] = steering
-            rows[step + 1, State.STEERING_RATE] = steering_rate_new
-            rows[step + 1, State.ANGULAR_VELOCITY] = yaw_rate_new
-            rows[step + 1, State.ANGULAR_ACCELERATION] = (yaw_rate_new - yaw_rate) / dt_control
+            rows.append((x, y, heading, vx, accel_new, steering, steering_rate_new, yaw_rate_new,
+                         (yaw_rate_new - yaw_rate) / dt_control))
             accel, yaw_rate = accel_new, yaw_rate_new
+        if rows:
+            out[p][1:, _SCALAR_COLUMNS] = np.array(rows, dtype=np.float64)
     return out
+
+
+#: State columns of the per-step tuples of :func:`_simulate_scalar` (the others stay 0 after step 0).
+_SCALAR_COLUMNS = [State.X, State.Y, State.HEADING, State.VELOCITY_X, State.ACCELERATION_X, State.STEERING_ANGLE,
+                   State.STEERING_RATE, State.ANGULAR_VELOCITY, State.ANGULAR_ACCELERATION]

@@ -95,25 +95,24 @@ def _solve_curvature_structured(w: np.ndarray, u: np.ndarray, y: np.ndarray, con
     # Thomas sweeps for two right-hand sides (d and b), step-major (size, N) so that every step of the
     # sweep reads and writes contiguous rows; the elementwise arithmetic is unchanged
     diag_t = np.ascontiguousarray(diag.T)
-    b_t = np.ascontiguousarray(b.T)
-    d_t = np.ascontiguousarray(d.T)
-    c_prime = np.empty((size, n))
-    rhs_d = np.empty((size, n))
-    rhs_b = np.empty((size, n))
+    # both right-hand sides in one (size, 2, N) array: one operation per step for the two sweeps
+    c_prime = np.empty((size, 1, n))
+    rhs = np.empty((size, 2, n))
+    rhs[:, 0] = d.T
+    rhs[:, 1] = b.T
     denom = diag_t[0]
     c_prime[0] = -lam / denom
-    rhs_d[0] = d_t[0] / denom
-    rhs_b[0] = b_t[0] / denom
+    rhs[0] /= denom
     for i in range(1, size):
-        denom = diag_t[i] + lam * c_prime[i - 1]
+        denom = diag_t[i] + lam * c_prime[i - 1, 0]
         c_prime[i] = -lam / denom
-        rhs_d[i] = (d_t[i] + lam * rhs_d[i - 1]) / denom
-        rhs_b[i] = (b_t[i] + lam * rhs_b[i - 1]) / denom
+        row = rhs[i]
+        row += lam * rhs[i - 1]
+        row /= denom
     for i in range(size - 2, -1, -1):
-        rhs_d[i] -= c_prime[i] * rhs_d[i + 1]
-        rhs_b[i] -= c_prime[i] * rhs_b[i + 1]
-    rhs_d = np.ascontiguousarray(rhs_d.T)  # back to (N, size): the sums below reduce along rows as before
-    rhs_b = np.ascontiguousarray(rhs_b.T)
+        rhs[i] -= c_prime[i] * rhs[i + 1]
+    rhs_d = np.ascontiguousarray(rhs[:, 0].T)  # back to (N, size): the sums below reduce along rows as before
+    rhs_b = np.ascontiguousarray(rhs[:, 1].T)
     a = np.sum(w * w, axis=1) + config.initial_curvature_penalty
     c = np.sum(w * y, axis=1)
     kappa0 = (c - np.sum(b * rhs_d, axis=1)) / (a - np.sum(b * rhs_b, axis=1))
@@ -125,11 +124,13 @@ def _solve_curvature_structured(w: np.ndarray, u: np.ndarray, y: np.ndarray, con
     return sol
 
 
-def fit_profiles(poses: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> tuple[np.ndarray, np.ndarray]:
+def fit_profiles(poses: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG,
+                 heading_trig: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Velocity and curvature profiles from reference poses.
 
     Args:
         poses: ``(N, T, 3)`` reference rear-axle poses (x, y, heading), global frame, ``T = num_poses + 1``.
+        heading_trig: optional ``(cos, sin)`` of ``poses[:, :-1, 2]``, each ``(N, T - 1)`` (computed if absent).
     Returns:
         ``velocity_mps (N, T - 1)`` and ``curvature_1pm (N, T - 1)``.
     """
@@ -141,7 +142,8 @@ def fit_profiles(poses: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> tupl
     n, m = dheading.shape
 
     # --- velocity: x = P @ A^T y, A^T y = [dt * sum_k p_k, dt^2 * sum_{k>=j} p_k (j >= 1)]
-    along = np.cos(headings) * dxy[..., 0] + np.sin(headings) * dxy[..., 1]  # (N, M)
+    cos_h, sin_h = (np.cos(headings), np.sin(headings)) if heading_trig is None else heading_trig
+    along = cos_h * dxy[..., 0] + sin_h * dxy[..., 1]  # (N, M)
     suffix = np.cumsum(along[:, ::-1], axis=1)[:, ::-1]
     aty = np.empty((n, m), dtype=np.float64)
     aty[:, 0] = dt * suffix[:, 0]
@@ -197,29 +199,30 @@ class BatchLQRTracker:
     """
 
     def __init__(self, reference_states: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG):
-        """``reference_states``: ``(N, T, len(State))`` interpolated reference, global frame, rear axle."""
+        """``reference_states``: ``(N, T, len(State))`` interpolated reference (or its ``(N, T, 3)`` poses), global frame, rear axle."""
         self.config = config
         poses = np.asarray(reference_states[..., :3], dtype=np.float64)
         self.poses = poses
-        self.velocity_profile, self.curvature_profile = fit_profiles(poses, config)
         q = config.q_lateral
         if q[2] != 0.0:
             raise ValueError("q_lateral[2] (steering angle weight) must be 0 for the closed-form lateral LQR")
         h = config.tracking_horizon
-        num = self.velocity_profile.shape[1]
+        num = poses.shape[1] - 1
+        # per step, (N,) arrays: reference pose and sin/cos of its heading (the latter shared with the fit)
+        self._ref_x = poses[:, :num, 0].T.copy()
+        self._ref_y = poses[:, :num, 1].T.copy()
+        self._ref_h = poses[:, :num, 2].T.copy()
+        self._sin_r = np.sin(self._ref_h)
+        self._cos_r = np.cos(self._ref_h)
+        self.velocity_profile, self.curvature_profile = fit_profiles(poses, config, (self._cos_r.T, self._sin_r.T))
         steps = np.arange(num)
         ref_idx = np.minimum(steps + h, num - 1)
         # curvature windows kappa[i : ref_idx] padded with kappa[ref_idx], (N, num, h)
         window_idx = np.minimum(steps[:, None] + np.arange(h)[None, :], ref_idx[:, None])
         window = self.curvature_profile[:, window_idx]
         weights = _window_weights(h)
-        # per step, (N,) arrays: v_ref, sin/cos of the reference heading, curvature window sums
+        # per step, (N,) arrays: v_ref, curvature window sums
         self._v_ref = self.velocity_profile[:, ref_idx].T.copy()
-        self._ref_x = poses[:, :num, 0].T.copy()
-        self._ref_y = poses[:, :num, 1].T.copy()
-        self._ref_h = poses[:, :num, 2].T.copy()
-        self._sin_r = np.sin(self._ref_h)
-        self._cos_r = np.cos(self._ref_h)
         sums = np.einsum("nsk,wk->wsn", window, weights)
         self._k0, self._k1, self._kn, self._km, self._ks = (sums[i].copy() for i in range(5))
         self._sums = _horizon_sums(h)
@@ -241,8 +244,9 @@ class BatchLQRTracker:
         # longitudinal one-step LQR, B = horizon * dt (batch_lqr._solve_one_step_longitudinal_lqr)
         b_lon = h * dt
         inverse = -1.0 / (b_lon * cfg.q_longitudinal * b_lon + cfg.r_longitudinal)
-        accel = np.where(stop, -cfg.stopping_proportional_gain * (vx - v_ref),
-                         inverse * b_lon * cfg.q_longitudinal * (vx - v_ref))
+        speed_error = vx - v_ref
+        accel = np.where(stop, -cfg.stopping_proportional_gain * speed_error,
+                         inverse * b_lon * cfg.q_longitudinal * speed_error)
 
         # lateral LQR, closed form in v = vx and alpha = accel * dt
         alpha = accel * dt
@@ -256,6 +260,7 @@ class BatchLQRTracker:
         b0 = dt**3 / wheel_base * (c["d0"] * vv + c["d1"] * va + c["d2"] * aa)
         free_e = lateral_error + a01 * heading_error + a02 * steering + g0
         free_psi = normalize_angle(heading_error + a12 * steering + g1)
-        inv = -1.0 / (q_e * b0 * b0 + q_psi * b1 * b1 + cfg.r_lateral)
-        steering_rate = np.where(stop, 0.0, inv * (q_e * b0 * free_e + q_psi * b1 * free_psi))
+        qb0, qb1 = q_e * b0, q_psi * b1  # B^T Q, shared by the gain and the feedback
+        inv = -1.0 / (qb0 * b0 + qb1 * b1 + cfg.r_lateral)
+        steering_rate = np.where(stop, 0.0, inv * (qb0 * free_e + qb1 * free_psi))
         return accel, steering_rate

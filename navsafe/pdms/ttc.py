@@ -16,7 +16,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from navsafe.pdms.box_hits import FRAME_MARGIN_M, Envelopes, ego_frame, first_hits, relative_angle
+from navsafe.pdms.box_hits import (
+    CX,
+    CY,
+    FRAME_MARGIN_M,
+    Envelopes,
+    ego_frame,
+    first_hits,
+    parallelogram_table,
+    relative_angle,
+)
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.map_context import MapContext
 from navsafe.pdms.observation import Observation
@@ -40,6 +49,8 @@ def time_to_collision(
     map_context: MapContext,
     config: PDMSConfig = DEFAULT_CONFIG,
     envelopes: Envelopes | None = None,
+    ego_table: np.ndarray | None = None,
+    heading_trig: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """TTC per proposal.
 
@@ -48,6 +59,9 @@ def time_to_collision(
             areas ``(N, T, len(EgoArea))``.
         envelopes: optional ``(N, T)`` envelope components of the footprints in
             :func:`~navsafe.pdms.box_hits.ego_frame` ``(states)`` (shared with NC; computed if absent).
+        ego_table: optional ``(9, N * T)`` :func:`~navsafe.pdms.box_hits.parallelogram_table` of the
+            footprints (shared with NC; computed if absent).
+        heading_trig: optional ``(cos, sin)`` of the headings, each ``(N, T)`` (from the footprint).
     Returns:
         ``ttc (N,)`` in {0, 1} and ``ttc_time_idx (N,)`` (first violating step, inf if none).
     """
@@ -66,8 +80,9 @@ def time_to_collision(
     speeds = np.hypot(states[..., State.VELOCITY_X], states[..., State.VELOCITY_Y])
     heading = states[..., State.HEADING]
     dxy = np.empty((n_prop, n_steps, 2), dtype=np.float64)
-    np.multiply(np.cos(heading), speeds, out=dxy[..., 0])
-    np.multiply(np.sin(heading), speeds, out=dxy[..., 1])
+    cos, sin = (np.cos(heading), np.sin(heading)) if heading_trig is None else heading_trig
+    np.multiply(cos, speeds, out=dxy[..., 0])
+    np.multiply(sin, speeds, out=dxy[..., 1])
     delta_t = np.array([float(k) * config.interval_s for k in config.ttc_future_steps])
     moving = speeds >= config.ttc_stopped_speed_threshold_mps  # slower: hits are skipped
     # row (t, k) envelope: the envelope at t shifted by the frame image of the shift (shifting a point
@@ -75,8 +90,14 @@ def time_to_collision(
     frame_dxy = (frame.cos * dxy[..., 0] + frame.sin * dxy[..., 1], frame.cos * dxy[..., 1] - frame.sin * dxy[..., 0])
     rows = []
     for i, (env, margin) in enumerate(zip(envelopes, (-FRAME_MARGIN_M,) * 2 + (FRAME_MARGIN_M,) * 2, strict=True)):
-        base = np.where(moving, env, np.nan) + margin  # (N, T)
-        rows.append((base[:, :, None] + frame_dxy[i % 2][:, :, None] * delta_t).reshape(n_prop, n_steps * k_len))
+        base = np.where(moving, env, np.nan)  # (N, T)
+        base += margin
+        row = np.empty((n_prop, n_steps, k_len))
+        for k in range(k_len):  # one (N, T) operation per look-ahead (broadcasting over a length-4 axis is slow)
+            out = row[:, :, k]
+            np.multiply(frame_dxy[i % 2], delta_t[k], out=out)
+            out += base
+        rows.append(row.reshape(n_prop, n_steps * k_len))
     row_t = np.repeat(np.arange(n_steps), k_len)
     row_k = np.tile(np.arange(k_len), n_steps)
 
@@ -84,8 +105,21 @@ def time_to_collision(
         t, k = row_t[rr], row_k[rr]
         return quads[nn, t] + (dxy[nn, t] * delta_t[k][:, None])[:, None, :]
 
+    if ego_table is None:
+        ego_table = parallelogram_table(quads)
+
+    def shifted_table(nn: np.ndarray, rr: np.ndarray) -> np.ndarray:
+        # the footprint's table with the centre moved by the shift: the half edges do not change, and the
+        # shifted corners differ from centre + shift +- u +- v by a few ulps (far below SAT_MARGIN_M)
+        t, k = row_t[rr], row_k[rr]
+        src = nn * n_steps + t
+        table = ego_table[:, src]
+        table[CX] += dxy[nn, t, 0] * delta_t[k]
+        table[CY] += dxy[nn, t, 1] * delta_t[k]
+        return table
+
     n, r, j = first_hits(tuple(rows), shifted_quads, row_t + offsets[row_k], observation,
-                         frame.track_boxes(observation))
+                         frame.track_boxes(observation), shifted_table)
     if len(n) == 0:
         return ttc, first_time
     t = row_t[r]
