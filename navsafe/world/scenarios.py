@@ -398,9 +398,14 @@ def unprotected_left(net: RoadNetwork, rng: np.random.Generator) -> Setup:
 
     def oncoming(sim_, me):
         # accepted gap: the time to clear the conflict point from the current speed, plus 1.5 s
-        need = 1.5 + (math.sqrt(2 * 14.0 / me.params.accel_mps2) if me.speed_mps < 2.0 else 14.0 / me.speed_mps)
+        need = 2.5 + (math.sqrt(2 * 14.0 / me.params.accel_mps2) if me.speed_mps < 2.0 else 14.0 / me.speed_mps)
         for a in sim_.actors_near(conflict, 100.0, exclude=me):
-            if a.path is not None and a.path.edge_ids[0] in site.info["inbound"][opposite] and sim_.time_to_zone(a, conflict, 4.0) < need:
+            if a.path is None or a.path.edge_ids[0] not in site.info["inbound"][opposite]:
+                continue
+            p = a.pose()
+            if math.hypot(p[0] - conflict[0], p[1] - conflict[1]) < 9.0:
+                return True  # still passing the conflict point
+            if sim_.time_to_zone(a, conflict, 4.0) < need:
                 return True
         return False
 
@@ -505,6 +510,7 @@ def no_lane_area(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     ego = _ego(sim, net, path, 0.0, rng, speed0=float(rng.uniform(2.0, 4.0)))
     ego.params.desired_speed_mps = float(rng.uniform(3.5, 5.0))
     ego.params.headway_s = 2.0
+    ego.params.pedestrian_margin_m = 1.5
     for row in (-1, 1):  # parked cars in two rows either side of the aisle
         for x in np.arange(6.0, L - 4.0, 2.9):
             if rng.uniform() < 0.55:

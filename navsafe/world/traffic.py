@@ -79,6 +79,7 @@ class DriverParams:
     lateral_accel_mps2: float = 2.0
     lateral_offset_m: float = 0.0
     yellow_go_margin_s: float = 0.0
+    pedestrian_margin_m: float = 0.6
 
 
 @dataclass
@@ -321,7 +322,9 @@ class TrafficSim:
         best_gap, best_v = 1e9, 0.0
         for k, actor_index in enumerate(idx):
             other = self.actors[actor_index]
-            half_w = 0.5 * (a.size_m[1] + other.size_m[1]) + (0.6 if other.kind == "pedestrian" else 0.2)
+            # people on foot get a wider berth (wider still where there are no lanes: car parks)
+            margin = a.params.pedestrian_margin_m if other.walk is not None else 0.2
+            half_w = 0.5 * (a.size_m[1] + other.size_m[1]) + margin
             if dmin[k] > half_w or j[k] == 0 and pts_s[0] == a.s_m and dmin[k] > 0.5 * a.size_m[0]:
                 continue
             ahead = pts_s[j[k]] - a.s_m
