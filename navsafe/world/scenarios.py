@@ -415,9 +415,8 @@ def unprotected_left(net: RoadNetwork, rng: np.random.Generator) -> Setup:
         e = route_through(net, site, opposite, k, "straight")
         gap = rng.uniform(25.0, 40.0) if i < 2 else rng.uniform(60.0, 110.0)
         _vehicle(sim, net, e, float(lane_len - 10.0 - i * gap), rng, f"onc{i}")
-    spawn_background(sim, net, site, rng, 3, avoid=(arm, 0))
-    sim.actors = [a for a in sim.actors if a.is_ego or a.path is None or a.path.edge_ids[0] in site.info["inbound"][opposite]
-                  or a.path.edge_ids[0] in site.info["inbound"][arm]]
+    # background only on the ego's own arm: oncoming right-turners would share its exit road
+    spawn_background(sim, net, site, rng, 3, avoid=(arm, 0), avoid_arms=(opposite, (arm + 1) % 4, (arm + 3) % 4))
     _clear_around(sim, ego)
     t0 = max(0.0, (lane_len - s0 - 20.0) / max(ego.speed_mps, 1.0))
     return Setup(sim, ego, roadblocks_of(net, edges), "signal_junction", max_duration_s=22.0,

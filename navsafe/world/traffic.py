@@ -395,6 +395,16 @@ class TrafficSim:
             a.speed_mps = 0.0
             return
         speed = a.params.desired_speed_mps if a.params else 1.3
+        # pedestrians do not walk into cars: wait while the next 1.5 m of the walk is blocked
+        ahead = _walk_pose(a.walk, a.walk_s, a.s_m + 1.5)
+        for other, pose, on in zip(self.actors, poses, active):
+            if not on or other is a or other.kind not in ("vehicle", "bicycle") or other.walk is not None:
+                continue
+            c, s_ = math.cos(pose[2]), math.sin(pose[2])
+            dx, dy = ahead[0] - pose[0], ahead[1] - pose[1]
+            if abs(c * dx + s_ * dy) < 0.5 * other.size_m[0] + 0.8 and abs(-s_ * dx + c * dy) < 0.5 * other.size_m[1] + 0.8:
+                a.speed_mps = 0.0
+                return
         a.speed_mps = speed
         a.s_m += speed * DT_S
         if a.s_m >= a.walk_s[-1]:
