@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,11 @@ SHARED = REPO.parent / "shared"
 REALFORMAT = SHARED / "realformat-sample"
 NAVSAFE_SPLIT = SHARED / "navsafe-split"
 PARITY_CASES = SHARED / "pdms-parity" / "cases"
+REALFORMAT_EXPECTED: dict = (
+    json.loads((REALFORMAT / "expected" / "real_reader_outputs.json").read_text()) if REALFORMAT.is_dir() else {}
+)
+"""What NAVSIM's and nuplan-devkit's readers returned on the real-format sample (empty if absent)."""
+REALFORMAT_LOCAL_ORIGIN = np.array([589700.0, 4473400.0])  # README: local coordinates are metres from this UTM point
 
 
 @pytest.fixture
@@ -24,6 +30,21 @@ def realformat_root(tmp_path: Path) -> Path:
     dst = tmp_path / "realformat"
     shutil.copytree(REALFORMAT, dst)
     return dst
+
+
+@pytest.fixture(scope="module")
+def realformat_loader(tmp_path_factory):
+    """A SceneLoader over a writable copy of the real-format sample, with its own scene filter."""
+    import shutil
+
+    from navsafe.data.loader import SceneLoader
+    from navsafe.data.scene_filter import read_scene_filter
+
+    if not REALFORMAT_EXPECTED:
+        pytest.skip("shared realformat-sample missing")
+    root = tmp_path_factory.mktemp("rf") / "realformat"
+    shutil.copytree(REALFORMAT, root)
+    return SceneLoader(root, "test", read_scene_filter(root / "scene_filter" / "realformat_sample.yaml"))
 
 
 def straight_log_frames(log_name: str = "log-a", n: int = 20, speed_mps: float = 5.0, heading_rad: float = 0.3,

@@ -2,38 +2,25 @@
 
 from __future__ import annotations
 
-import json
-import shutil
-
 import numpy as np
 import pytest
 import shapely
 
 from navsafe.agents import load_agent
-from navsafe.data.loader import SceneLoader
-from navsafe.data.scene_filter import read_scene_filter
 from navsafe.geometry import global_to_ego
 from navsafe.pdms.idm import DEFAULT_IDM, ProposalGenerator, ego_footprint, idm_step
 from navsafe.pdms.pdm_closed import ForecastObservation, PDMClosedAgent, TrackBoxes, run_pdm_closed
 from navsafe.pdms.route import PDMPath
-from tests.conftest import REALFORMAT
+from tests.conftest import REALFORMAT_EXPECTED, REALFORMAT_LOCAL_ORIGIN
 
-EXPECTED = (
-    json.loads((REALFORMAT / "expected" / "real_reader_outputs.json").read_text())
-    if REALFORMAT.is_dir()
-    else {}
-)
-LOCAL_ORIGIN = np.array([589700.0, 4473400.0])  # README: local coordinates are metres from this UTM point
+EXPECTED = REALFORMAT_EXPECTED
+LOCAL_ORIGIN = REALFORMAT_LOCAL_ORIGIN
 TOKENS = list(EXPECTED.get("metric_cache", {}))
 
 
 @pytest.fixture(scope="module")
-def loader(tmp_path_factory):
-    if not EXPECTED:
-        pytest.skip("shared realformat-sample missing")
-    root = tmp_path_factory.mktemp("rf") / "realformat"
-    shutil.copytree(REALFORMAT, root)
-    return SceneLoader(root, "test", read_scene_filter(root / "scene_filter" / "realformat_sample.yaml"))
+def loader(realformat_loader):
+    return realformat_loader
 
 
 @pytest.fixture(scope="module")

@@ -5,14 +5,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import shutil
 
 import numpy as np
 import pytest
 import shapely
 
 from navsafe.data.loader import SceneLoader
-from navsafe.data.scene_filter import read_scene_filter
 from navsafe.pdms.api import score_trajectories
 from navsafe.pdms.metric_cache import (
     MANIFEST,
@@ -22,33 +20,18 @@ from navsafe.pdms.metric_cache import (
     build_metric_cache,
     read_metadata,
 )
-from tests.conftest import REALFORMAT
+from navsafe.pdms.states import RESULT_COLUMNS
+from tests.conftest import REALFORMAT_EXPECTED, REALFORMAT_LOCAL_ORIGIN
 
-EXPECTED = (
-    json.loads((REALFORMAT / "expected" / "real_reader_outputs.json").read_text())
-    if REALFORMAT.is_dir()
-    else {}
-)
-LOCAL_ORIGIN = np.array([589700.0, 4473400.0])
+EXPECTED = REALFORMAT_EXPECTED
+LOCAL_ORIGIN = REALFORMAT_LOCAL_ORIGIN
 TOKENS = list(EXPECTED.get("metric_cache", {}))
-SUBSCORES = (
-    "no_at_fault_collisions",
-    "drivable_area_compliance",
-    "ego_progress",
-    "time_to_collision_within_bound",
-    "comfort",
-    "driving_direction_compliance",
-    "score",
-)
+SUBSCORES = RESULT_COLUMNS[:7]  # NAVSIM's PDMResults columns
 
 
 @pytest.fixture(scope="module")
-def loader(tmp_path_factory):
-    if not EXPECTED:
-        pytest.skip("shared realformat-sample missing")
-    root = tmp_path_factory.mktemp("rf") / "realformat"
-    shutil.copytree(REALFORMAT, root)
-    return SceneLoader(root, "test", read_scene_filter(root / "scene_filter" / "realformat_sample.yaml"))
+def loader(realformat_loader):
+    return realformat_loader
 
 
 @pytest.fixture(scope="module")

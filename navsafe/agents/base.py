@@ -30,3 +30,20 @@ class Agent(Protocol):
         """Load weights etc.; called once per worker before the first trajectory."""
 
     def compute_trajectory(self, agent_input: AgentInput, scene: Scene | None = None) -> Trajectory: ...
+
+
+class SensorlessAgent:
+    """Base of agents that read no sensors and load nothing (the baselines, PDM-Closed)."""
+
+    requires_scene: bool = False
+
+    def get_sensor_config(self) -> SensorConfig:
+        return SensorConfig.none()
+
+    def initialize(self) -> None:
+        return None
+
+    def _need_scene(self, scene: Scene | None) -> Scene:
+        if scene is None:
+            raise ValueError(f"{type(self).__name__}.compute_trajectory: needs the scene (requires_scene = True)")
+        return scene

@@ -4,17 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 
+from navsafe.agents.base import SensorlessAgent
 from navsafe.data.scene import (
     DEFAULT_SAMPLING,
     AgentInput,
     Scene,
-    SensorConfig,
     Trajectory,
     TrajectorySampling,
 )
 
 
-class ConstantVelocityAgent:
+class ConstantVelocityAgent(SensorlessAgent):
     """Straight ahead at the current speed ``|(vx, vy)|``: poses ``((k + 1) dt v, 0, 0)``."""
 
     requires_scene = False
@@ -25,12 +25,6 @@ class ConstantVelocityAgent:
     def name(self) -> str:
         return "constant_velocity"
 
-    def get_sensor_config(self) -> SensorConfig:
-        return SensorConfig.none()
-
-    def initialize(self) -> None:
-        return None
-
     def compute_trajectory(self, agent_input: AgentInput, scene: Scene | None = None) -> Trajectory:
         speed_mps = float(np.hypot(*agent_input.current.ego_velocity_mps))
         poses = np.zeros((self.sampling.num_poses, 3))
@@ -38,7 +32,7 @@ class ConstantVelocityAgent:
         return Trajectory(poses, self.sampling)
 
 
-class HumanAgent:
+class HumanAgent(SensorlessAgent):
     """Log replay: the recorded future of the scene (NAVSIM's HumanAgent, privileged)."""
 
     requires_scene = True
@@ -49,13 +43,5 @@ class HumanAgent:
     def name(self) -> str:
         return "human"
 
-    def get_sensor_config(self) -> SensorConfig:
-        return SensorConfig.none()
-
-    def initialize(self) -> None:
-        return None
-
     def compute_trajectory(self, agent_input: AgentInput, scene: Scene | None = None) -> Trajectory:
-        if scene is None:
-            raise ValueError("HumanAgent.compute_trajectory: needs the scene (requires_scene = True)")
-        return scene.get_future_trajectory(self.sampling.num_poses)
+        return self._need_scene(scene).get_future_trajectory(self.sampling.num_poses)

@@ -25,10 +25,9 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-SUBSCORES: tuple[str, ...] = (
-    "no_at_fault_collisions", "drivable_area_compliance", "ego_progress", "time_to_collision_within_bound",
-    "comfort", "driving_direction_compliance",
-)
+from navsafe.pdms.states import RESULT_COLUMNS
+
+SUBSCORES: tuple[str, ...] = RESULT_COLUMNS[:6]
 """NAVSIM v1.1 ``PDMResults`` columns, in NAVSIM's order (the score is our ``pdms`` column)."""
 SHORT_NAMES: dict[str, str] = {
     "no_at_fault_collisions": "NC", "drivable_area_compliance": "DAC", "ego_progress": "EP",

@@ -32,9 +32,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import shapely
 
+from navsafe.agents.base import SensorlessAgent
 from navsafe.data.map_api import MapLayer as NuPlanLayer
 from navsafe.data.map_api import NuPlanMap
-from navsafe.data.scene import DEFAULT_SAMPLING, AgentInput, Frame, Scene, SensorConfig, Trajectory
+from navsafe.data.scene import DEFAULT_SAMPLING, AgentInput, Frame, Scene, Trajectory
 from navsafe.geometry import global_to_ego
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.footprint import box_corners
@@ -510,7 +511,7 @@ def run_pdm_closed(
 
 
 # ------------------------------------------------------------------------------------------ agent
-class PDMClosedAgent:
+class PDMClosedAgent(SensorlessAgent):
     """PDM-Closed as a (privileged) agent: 8 poses at 0.5 s in the ego frame from its 0.1 s plan.
 
     Needs the scene (route, map, boxes), so ``requires_scene = True`` (local evaluation only).
@@ -528,16 +529,8 @@ class PDMClosedAgent:
     def name(self) -> str:
         return "pdm_closed"
 
-    def get_sensor_config(self) -> SensorConfig:
-        return SensorConfig.none()
-
-    def initialize(self) -> None:
-        return None
-
     def compute_trajectory(self, agent_input: AgentInput, scene: Scene | None = None) -> Trajectory:
-        if scene is None:
-            raise ValueError("PDMClosedAgent.compute_trajectory: needs the scene (requires_scene = True)")
-        result = run_pdm_closed(scene, self.pdm, self.config)
+        result = run_pdm_closed(self._need_scene(scene), self.pdm, self.config)
         step = round(self.sampling.interval_s / self.pdm.interval_s)
         idx = step * np.arange(1, self.sampling.num_poses + 1)
         if idx[-1] >= len(result.poses):

@@ -190,8 +190,7 @@ def _simulate_and_write(world: World, out: Path, split: str, index: int, scenari
         img = render_front_camera(ground, ego_local, boxes_cls, snap["light_heads"], preset.camera_px, weather)
         write_image(blob / frame["cams"]["CAM_F0"]["data_path"], img)
         lidar_rng = np.random.default_rng([seed, index, k, 99])
-        ego_rear_local = rear.copy()
-        write_pcd(blob / frame["lidar_path"], render_lidar(ego_rear_local, boxes_cls, lidar_rng, weather))
+        write_pcd(blob / frame["lidar_path"], render_lidar(rear, boxes_cls, lidar_rng, weather))
     write_log(out / "navsim_logs" / split / f"{log_name}.pkl", frames)
     t0, t1 = setup.event_window_s
     return LogRecord(log_name, split, location, spec.category, setup.site, (t0, t1), weather, tokens,
