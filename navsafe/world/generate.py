@@ -205,21 +205,24 @@ def _simulate_and_write(world: World, out: Path, split: str, index: int, scenari
                      [0.5 * k for k in range(len(tokens))], setup.notes)
 
 
-STANDSTILL_MPS = 0.3
+#: below this speed the ego has (all but) stopped: the decision a category tests has been made,
+#: and what follows (creeping, starting again) is extrapolated well enough to say nothing of it
+NEAR_STANDSTILL_MPS = 1.5
 
 
 def _window_by_place(ego_s_m: list[float], span_m: tuple[float, float],
                      speeds_mps: list[float] | None = None) -> tuple[float, float]:
     """Key-frame times (s) from the first with the ego at or past ``span_m[0]`` to the last one
     still before ``span_m[1]`` ((-1, -1), an empty window, if it never gets there); with
-    ``speeds_mps``, ending at the first key frame in that span where the ego stands still."""
+    ``speeds_mps``, ending at the first key frame in that span where the ego (nearly) stands still
+    (below :data:`NEAR_STANDSTILL_MPS`)."""
     s = np.asarray(ego_s_m)
     inside = np.flatnonzero((s >= span_m[0]) & (s <= span_m[1]))
     if inside.size == 0:
         return -1.0, -1.0
     first, last = int(inside[0]), int(inside[-1])
     if speeds_mps is not None:
-        still = np.flatnonzero(np.asarray(speeds_mps)[first:last + 1] < STANDSTILL_MPS)
+        still = np.flatnonzero(np.asarray(speeds_mps)[first:last + 1] < NEAR_STANDSTILL_MPS)
         if still.size:
             last = first + int(still[0])
     return 0.5 * first, 0.5 * last

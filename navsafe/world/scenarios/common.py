@@ -270,11 +270,15 @@ def traffic_from_behind(sim: TrafficSim, net: RoadNetwork, lane: str, s_ego_m: f
 
 def gap_needed(vehicles: list[Actor], ahead_s: float = 6.0, behind_time_s: float = 3.0):
     """A hold condition: blocked while one of ``vehicles`` (on the parallel target lane) is beside
-    the ego or would close to it within ``behind_time_s``."""
+    the ego or would close to it within ``behind_time_s``, plus up to 3 s more the slower the ego
+    is than it (a lane change from a standstill takes about 6 s to get up to speed)."""
 
     def blocked(sim: TrafficSim, me: Actor) -> bool:
         for f in vehicles:
-            if f.active and -2.0 * ahead_s < me.s_m - f.s_m < ahead_s + f.speed_mps * behind_time_s:
+            if not f.active:
+                continue
+            deficit = max(0.0, 1.0 - me.speed_mps / max(f.speed_mps, 1.0))
+            if -2.0 * ahead_s < me.s_m - f.s_m < ahead_s + f.speed_mps * (behind_time_s + 3.0 * deficit):
                 return True
         return False
 

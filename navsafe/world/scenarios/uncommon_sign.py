@@ -1,8 +1,9 @@
 """Uncommon traffic sign (UNTS): road works on the arterial, signed with a construction-zone
 sign, that force a lane change, a lane shift or a stop:
 
-* ``lane_closure``: a cone taper closes the ego's lane ahead of a work truck and barriers; the
-  driver merges late into the next lane, in a gap of its traffic, and returns after the zone;
+* ``lane_closure``: a cone taper (with an arrow-board trailer in it) closes the ego's lane ahead
+  of a work truck and barriers; the driver merges late into the next lane, in a gap of its
+  traffic, and returns after the zone;
 * ``lane_shift``: works on the right edge (a work truck, then cones) push the lane 1.8-2.4 m
   to the left; the driver straddles the lane line past them;
 * ``flagger``: a road worker with a STOP paddle stands in the lane; the driver stops until he
@@ -35,6 +36,7 @@ from navsafe.world.scenarios.common import (
 from navsafe.world.traffic import Actor, DriverParams, Hold, Path, SignalPlan, TrafficSim, walk_polyline
 
 WORK_TRUCK_SIZE_M = (6.8, 2.4, 2.8)
+ARROW_BOARD_SIZE_M = (3.2, 2.0, 2.6)
 
 
 def uncommon_sign(net: RoadNetwork, rng: np.random.Generator) -> Setup:
@@ -59,6 +61,8 @@ def uncommon_sign(net: RoadNetwork, rng: np.random.Generator) -> Setup:
         taper_m = float(rng.uniform(14.0, 22.0))
         for d in np.arange(0.0, taper_m + 0.1, taper_m / 6):
             place("traffic_cone", s_zone + d, -w / 2 + (w - 0.3) * d / taper_m)
+        # an arrow-board trailer in the closed lane a third into the taper, the work truck after it
+        place("vehicle", s_zone + 0.3 * taper_m + 0.5 * ARROW_BOARD_SIZE_M[0], 0.0, ARROW_BOARD_SIZE_M, along=True)
         place("vehicle", s_zone + taper_m + 6.0, 0.0, WORK_TRUCK_SIZE_M, along=True)
         for d in np.arange(taper_m + 14.0, taper_m + 40.0, 5.0):
             place("barrier", s_zone + d, 0.0)

@@ -93,4 +93,4 @@ def unprotected_left(net: RoadNetwork, rng: np.random.Generator) -> Setup:
 
 
 
-SPECS = [ScenarioSpec("UNPL", "Unprotected left", unprotected_left, rank=3, log_weight=3.5)]
+SPECS = [ScenarioSpec("UNPL", "Unprotected left", unprotected_left, rank=3, log_weight=4.5)]
