@@ -330,10 +330,11 @@ def add_roundabout(net: RoadNetwork, center, name: str, radius_m: float = 16.0, 
         r_end = ring_outer + 4.0
         stubs.append(shapely.Polygon([c + uu * (ring_inner + 1.0) + nn * (w + 3.0), c + uu * r_end + nn * (w + 1.0),
                                       c + uu * r_end - nn * (w + 1.0), c + uu * (ring_inner + 1.0) - nn * (w + 3.0)]))
-    # drivable out to 2.5 m beyond the ring lane (flared entries / exits, as real roundabouts)
-    # and in to a 1.5 m mountable apron around the central island
-    annulus = shapely.union_all([shapely.Point(c).buffer(ring_outer + 2.5, 64), *stubs]).difference(
-        shapely.Point(c).buffer(ring_inner - 1.5, 64))
+    # drivable out to 2.5 m beyond the ring lane (flared entries / exits, as real roundabouts,
+    # their corners rounded with a 4 m radius so a car's body does not sweep over the curb on the
+    # way out) and in to a 1.5 m mountable apron around the central island
+    flared = shapely.union_all([shapely.Point(c).buffer(ring_outer + 2.5, 64), *stubs])
+    annulus = flared.buffer(4.0, 16).buffer(-4.0, 16).difference(shapely.Point(c).buffer(ring_inner - 1.5, 64))
     inter = net.builder.add_intersection(annulus, is_traffic_light=False)
     net.builder.add_walkway(shapely.Point(c).buffer(ring_inner - 2.5, 32))  # central island (not drivable)
     thetas = [rotation_rad + 2 * math.pi * k / n_arms for k in range(n_arms)]

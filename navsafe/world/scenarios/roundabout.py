@@ -53,8 +53,10 @@ def roundabout(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     merge_xy = net.edges[edges[2]].xy[0]
 
     def circulating(sim_, me):
+        # a 3 s gap when rolling in, up to 5 s from a standstill (getting going takes that long)
+        need_s = 3.0 + 2.0 * max(0.0, 1.0 - me.speed_mps / 4.0)
         for a in sim_.actors_near(merge_xy, 40.0, exclude=me):
-            if a.path is not None and any(e in ring for e in a.path.edge_ids) and sim_.time_to_point(a, merge_xy) < 3.0:
+            if a.path is not None and any(e in ring for e in a.path.edge_ids) and sim_.time_to_point(a, merge_xy) < need_s:
                 return True
         return False
 
@@ -68,8 +70,9 @@ def roundabout(net: RoadNetwork, rng: np.random.Generator) -> Setup:
         veh = vehicle(sim, net, e, s_start, rng, f"rdbt{i}", speed_scale=0.8, path=p)
         if s_start < net.edges[e[0]].length_m:
             mxy = net.edges[e[2]].xy[0]
+            # entering traffic yields to circulating traffic (the ego included) 4 s away
             veh.holds.append(Hold(net.edges[e[0]].length_m - 1.0,
-                                  lambda sim_, me, mxy=mxy: any(sim_.time_to_point(a, mxy) < 2.5 for a in sim_.actors_near(mxy, 30.0, exclude=me)
+                                  lambda sim_, me, mxy=mxy: any(sim_.time_to_point(a, mxy) < 4.0 for a in sim_.actors_near(mxy, 40.0, exclude=me)
                                                                 if a.path is not None and any(x in ring for x in a.path.edge_ids))))
     clear_around(sim, ego)
     spawn_pedestrians(sim, net, rng, int(rng.integers(1, 4)), site.center, 60.0)
