@@ -170,8 +170,9 @@ def test_event_window_by_place():
 
     assert _window_by_place([0.0, 5.0, 10.0, 15.0, 20.0, 25.0], (8.0, 21.0)) == (1.0, 2.0)
     assert _window_by_place([0.0, 5.0], (8.0, 21.0)) == (-1.0, -1.0)
-    # ending at the first standstill inside the span
-    assert _window_by_place([0.0, 9.0, 12.0, 12.1, 16.0], (8.0, 21.0), [5.0, 4.0, 1.0, 0.1, 3.0]) == (0.5, 1.5)
+    # ending at the first (near) standstill inside the span: below NEAR_STANDSTILL_MPS
+    assert _window_by_place([0.0, 9.0, 12.0, 12.1, 16.0], (8.0, 21.0), [5.0, 4.0, 1.0, 0.1, 3.0]) == (0.5, 1.0)
+    assert _window_by_place([0.0, 9.0, 12.0, 12.1, 16.0], (8.0, 21.0), [5.0, 4.0, 1.6, 0.1, 3.0]) == (0.5, 1.5)
 
 
 def test_every_scenario_module_registers_its_generators():
