@@ -48,8 +48,11 @@ def measure_seed(preset: str, seed: int, workers: int, out: Path, keep: bool) ->
     if not (keep and root.exists()):
         shutil.rmtree(root.parent, ignore_errors=True)
         t0 = time.perf_counter()
-        manifest = generate_world(root, preset, seed=seed, workers=workers, progress=_printer(f"seed {seed}"))
+        stages: dict = {}
+        manifest = generate_world(root, preset, seed=seed, workers=workers, progress=_printer(f"seed {seed}", stages))
         info["generation_s"] = time.perf_counter() - t0
+        ends = sorted(stages.items(), key=lambda kv: kv[1][1])
+        info["stages_s"] = {name: end - (ends[i - 1][1][1] if i else 0.0) for i, (name, (_, end)) in enumerate(ends)}
         info["logs"] = len(manifest["logs"])
         info["frames"] = sum(len(r["tokens"]) for r in manifest["logs"])
         info["size_mb"] = _dir_size_mb(root)
@@ -69,11 +72,18 @@ def measure_seed(preset: str, seed: int, workers: int, out: Path, keep: bool) ->
     return info
 
 
-def _printer(label: str):
+def _printer(label: str, stages: dict | None = None):
+    """Progress lines every 10 s; with ``stages``, the seconds each stage ("logs", "navtest:
+    metric caches", ...) took, from its first report to its last."""
     last = [0.0]
+    start = time.monotonic()
 
     def progress(done: int, total: int, what: str) -> None:
         now = time.monotonic()
+        if stages is not None:
+            stage = what.rsplit(" ", 1)[0] if what.startswith(("logs", "nav")) else what
+            first, _ = stages.get(stage, (now - start, 0.0))
+            stages[stage] = (first, now - start)
         if now - last[0] > 10.0 or done == total:
             last[0] = now
             print(f"  [{label}] {done}/{total} {what}", flush=True)
@@ -124,7 +134,9 @@ def check_lines(info: dict, cats: dict[str, str]) -> list[str]:
         lines.append(f"  - ... {len(bad) - 25} more (navsafe_world/split_filter.csv lists every token)")
     if "generation_s" in info:
         lines.insert(0, f"generation with filtering: {info['generation_s']:.0f} s, {info['logs']} logs, "
-                        f"{info['frames']} key frames, {info['size_mb']:.0f} MiB")
+                        f"{info['frames']} key frames, {info['size_mb']:.0f} MiB (goal <= 480 s)"
+                        + (" - " + ", ".join(f"{k} {v:.0f} s" for k, v in info["stages_s"].items())
+                           if info.get("stages_s") else ""))
     return lines
 
 

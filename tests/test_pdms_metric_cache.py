@@ -13,6 +13,8 @@ import shapely
 from navsafe.data.loader import SceneLoader
 from navsafe.pdms.api import score_trajectories
 from navsafe.pdms.metric_cache import (
+    FORMAT_VERSION,
+    MAGIC,
     MANIFEST,
     MetricCache,
     MetricCacheError,
@@ -133,9 +135,9 @@ def test_unbuildable_token_reports_the_reason(loader):
 # ------------------------------------------------------------------------------------- storage
 def test_round_trip_is_bit_identical(caches, tmp_path):
     mc = caches[TOKENS[2]]
-    path = mc.save(tmp_path / mc.log_name / f"{mc.token}.npz")
-    with np.load(path, allow_pickle=False) as data:  # no object arrays in the file
-        assert all(data[k].dtype != object for k in data.files)
+    path = mc.save(tmp_path / mc.log_name / f"{mc.token}.nsmc")
+    header = read_metadata(path)
+    assert header["format_version"] == FORMAT_VERSION and path.read_bytes().startswith(MAGIC)
     back = MetricCache.load(path)
     for f in dataclasses.fields(MetricCache):
         a, b = getattr(mc, f.name), getattr(back, f.name)
@@ -155,12 +157,66 @@ def test_round_trip_is_bit_identical(caches, tmp_path):
     )
 
 
+@pytest.mark.parametrize("damage", ["truncate", "flip_payload", "other_version", "not_a_cache", "pickle",
+                                    "array_outside_payload"])
+def test_damaged_cache_files_are_refused_with_the_path(caches, tmp_path, damage):
+    import json
+    import pickle
+    import struct
+
+    mc = caches[TOKENS[2]]
+    path = mc.save(tmp_path / f"{mc.token}.nsmc")
+    data = path.read_bytes()
+    start = len(MAGIC) + 8
+    (n,) = struct.unpack_from("<Q", data, len(MAGIC))
+    header, payload = json.loads(data[start:start + n]), data[start + n:]
+
+    def rewrite(new_header: dict, new_payload: bytes) -> bytes:
+        h = json.dumps(new_header).encode()
+        return MAGIC + struct.pack("<Q", len(h)) + h + new_payload
+
+    if damage == "truncate":
+        data = data[: len(data) - 100]
+    elif damage == "flip_payload":
+        raw = bytearray(payload)
+        raw[len(raw) // 2] ^= 0xFF
+        data = data[: start + n] + bytes(raw)
+    elif damage == "other_version":
+        data = rewrite({**header, "format_version": 1}, payload)
+    elif damage == "not_a_cache":
+        data = b"PK\x03\x04 an old npz"
+    elif damage == "pickle":
+        data = pickle.dumps({"token": mc.token})
+    else:
+        header["arrays"][0]["offset"] = len(payload)
+        data = rewrite(header, payload)
+    path.write_bytes(data)
+    with pytest.raises(MetricCacheError, match=str(path).replace(".", r"\.")):
+        MetricCache.load(path)
+
+
+def test_a_torn_file_in_a_store_is_removed_and_rebuilt(loader, tmp_path):
+    store = MetricCacheStore(tmp_path / "cache")
+    store.build(loader, TOKENS[:2], backend="sequential")
+    good = store.load(TOKENS[0])
+    path = store.path(TOKENS[0])
+    path.write_bytes(path.read_bytes()[:-10])  # what a power cut after the rename can leave
+    again = MetricCacheStore(tmp_path / "cache")
+    assert again.has(TOKENS[0])  # the index cannot tell ...
+    with pytest.raises(MetricCacheError, match="removed it, the next run rebuilds it"):
+        again.load(TOKENS[0])  # ... reading can
+    assert not path.exists() and not MetricCacheStore(tmp_path / "cache").has(TOKENS[0])
+    report = MetricCacheStore(tmp_path / "cache").build(loader, TOKENS[:2], backend="sequential")
+    assert report.built == [TOKENS[0]] and report.skipped == [TOKENS[1]]
+    assert MetricCache.load(path).trajectory_poses.tobytes() == good.trajectory_poses.tobytes()
+
+
 def test_store_build_is_resumable(loader, tmp_path):
     store = MetricCacheStore(tmp_path / "cache")
     first = store.build(loader, TOKENS[:3], backend="sequential")
     assert first.built == TOKENS[:3] and not first.failed and store.tokens() == sorted(TOKENS[:3])
     log = loader.log_of(TOKENS[3])
-    stale = tmp_path / "cache" / log / f".{TOKENS[3]}.npz.4242.tmp"
+    stale = tmp_path / "cache" / log / f".{TOKENS[3]}.nsmc.4242.tmp"
     stale.write_bytes(b"half-written")
     (tmp_path / "cache" / MANIFEST).unlink()  # the manifest is rebuilt from the files on disk
     store = MetricCacheStore(tmp_path / "cache")
@@ -172,7 +228,7 @@ def test_store_build_is_resumable(loader, tmp_path):
     manifest = json.loads((tmp_path / "cache" / MANIFEST).read_text())
     assert sorted(manifest["entries"]) == sorted(TOKENS)
     entry = manifest["entries"][TOKENS[0]]
-    assert entry["path"] == f"{log}/{TOKENS[0]}.npz" and entry["config_hash"] == store.config_hash
+    assert entry["path"] == f"{log}/{TOKENS[0]}.nsmc" and entry["config_hash"] == store.config_hash
     assert store.load(TOKENS[4]).token == TOKENS[4]
 
 

@@ -213,7 +213,7 @@ def test_a_resumed_build_leaves_no_orphan_tmp_files(world: Path, tmp_path: Path)
     from navsafe.pdms.cache_store import MetricCacheStore
 
     cache = tmp_path / "cache"
-    dead = cache / "somelog" / ".0123456789abcdef.npz.999999999.tmp"  # no such process
+    dead = cache / "somelog" / ".0123456789abcdef.nsmc.999999999.tmp"  # no such process
     dead.parent.mkdir(parents=True)
     dead.write_bytes(b"half a file")
     mine = cache / f".manifest.json.{__import__('os').getppid()}.tmp"  # a live process (our parent)

@@ -1,4 +1,4 @@
-"""A folder of metric caches: ``<cache>/<log_name>/<token>.npz`` + ``manifest.json``, built in
+"""A folder of metric caches: ``<cache>/<log_name>/<token>.nsmc`` + ``manifest.json``, built in
 parallel, resumable, with input digests (a cache of other data is never used)."""
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from navsafe.pdms.metric_cache import (
     FORMAT_NAME,
     FORMAT_VERSION,
     MANIFEST,
+    SUFFIX,
     MetricCache,
     MetricCacheError,
     ProgressCallback,
@@ -71,7 +72,7 @@ def _build_one(token: str) -> tuple[str, str | None, str | None, str | None, str
         scene = loader.load(token, sensor_config=SensorConfig.none())
         cache = build_metric_cache(scene, _WORKER["config"], _WORKER["pdm"])
         cache.info["inputs"] = inputs
-        rel = Path(cache.log_name) / f"{token}.npz"
+        rel = Path(cache.log_name) / f"{token}{SUFFIX}"
         cache.save(_WORKER["cache_dir"] / rel)
         return token, cache.log_name, rel.as_posix(), None, inputs
     except Exception as exc:  # noqa: BLE001 - a failed token is reported, never a crash
@@ -113,10 +114,10 @@ def _pid_alive(pid: int) -> bool:
 
 
 class MetricCacheStore:
-    """A folder of metric caches: ``<cache_dir>/<log_name>/<token>.npz`` + ``manifest.json``.
+    """A folder of metric caches: ``<cache_dir>/<log_name>/<token>.nsmc`` + ``manifest.json``.
 
     The manifest is an index; files on disk are the truth: a finished file always has its final
-    name (atomic rename), so on open any ``*.npz`` missing from the manifest is added and a manifest
+    name (atomic rename), so on open any ``*.nsmc`` missing from the manifest is added and a manifest
     entry whose file is gone is dropped. Entries built with another config hash count as absent,
     and so does an entry whose recorded input digest (log and map content, config, version; see
     :func:`input_digest`) is not the one the caller's data gives: a cache of other data, or of a
@@ -151,7 +152,7 @@ class MetricCacheStore:
                 self._failed = dict(data.get("failed", {}))
             except (OSError, ValueError):
                 entries = {}
-        on_disk = {p.stem: p for p in self.cache_dir.glob("*/*.npz")} if self.cache_dir.is_dir() else {}
+        on_disk = {p.stem: p for p in self.cache_dir.glob(f"*/*{SUFFIX}")} if self.cache_dir.is_dir() else {}
         for token, path in on_disk.items():
             rel = path.relative_to(self.cache_dir).as_posix()
             if token in entries and entries[token].get("path") == rel:
@@ -218,7 +219,15 @@ class MetricCacheStore:
                 f"token {token!r} has no metric cache with config {self.config_hash} in "
                 f"{self.cache_dir}{hint}"
             )
-        return MetricCache.load(self.path(token))
+        path = self.path(token)
+        try:
+            return MetricCache.load(path)
+        except MetricCacheError as exc:
+            # a torn or damaged file (a power cut after the rename, a disk error) is not a cache:
+            # removed, so the next build (the next run) makes it again instead of failing forever
+            path.unlink(missing_ok=True)
+            self._entries.pop(token, None)
+            raise MetricCacheError(f"{exc}; removed it, the next run rebuilds it") from None
 
     # ------------------------------------------------------------------ building
     def build(

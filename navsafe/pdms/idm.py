@@ -92,7 +92,7 @@ def idm_step(
         accel = a * (
             1 - (speed_mps / target_speed_mps) ** idm.acceleration_exponent - (s_star / s_alpha) ** 2
         )
-    accel = np.clip(accel, -b, a)
+    accel = np.minimum(np.maximum(accel, -b), a)  # np.clip, without its dispatch overhead
     return progress_m + dt_s * speed_mps, speed_mps + dt_s * accel
 
 
@@ -104,6 +104,8 @@ class ForecastOccupancy(Protocol):
     def tokens_at(self, time_idx: int) -> Sequence[str]: ...
 
     def polygons_at(self, time_idx: int) -> np.ndarray: ...
+
+    def centroids_at(self, time_idx: int) -> np.ndarray: ...
 
     def intersecting(self, time_idx: int, geometry: shapely.Geometry) -> np.ndarray: ...
 
@@ -118,6 +120,15 @@ def ego_footprint(pose: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> shap
         center, np.asarray(pose[2]), np.asarray(config.vehicle_length_m), np.asarray(config.vehicle_width_m)
     )
     return shapely.Polygon(corners)
+
+
+def ego_footprints(poses: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
+    """:func:`ego_footprint` of ``(P, 3)`` rear-axle poses at once: ``(P,)`` shapely polygons."""
+    d = config.rear_axle_to_center_m
+    centers = np.column_stack([poses[:, 0] + d * np.cos(poses[:, 2]), poses[:, 1] + d * np.sin(poses[:, 2])])
+    n = len(poses)
+    corners = box_corners(centers, poses[:, 2], np.full(n, config.vehicle_length_m), np.full(n, config.vehicle_width_m))
+    return shapely.polygons(corners)
 
 
 class ProposalGenerator:
@@ -153,11 +164,15 @@ class ProposalGenerator:
         self.idm_states = np.zeros((self.n_proposals, t, 2), dtype=np.float64)
         self.leading = np.zeros((self.n_proposals, t, 3), dtype=np.float64)
         self._corridors: dict[int, shapely.Geometry] = {}
+        self._lengths: dict[int, float] = {}
         self.num_generated = 0
 
     # ------------------------------------------------------------------ public
     def generate(self, rear_axle: np.ndarray, speed_mps: float, num_poses: int = 40) -> np.ndarray:
         """Unroll every proposal for ``num_poses`` steps from the ego state; returns ``poses``.
+
+        NAVSIM unrolls one path's proposals after the other; each proposal depends only on its own
+        state and the (fixed) forecast, so stepping all of them together gives the same numbers.
 
         Args:
             rear_axle: ``(3,)`` global rear-axle pose; ``speed_mps``: rear-axle vx.
@@ -169,25 +184,32 @@ class ProposalGenerator:
             self.idm_states[idcs, 0, 0] = progress
             self.idm_states[idcs, 0, 1] = speed_mps
             self.poses[idcs, 0] = path.interpolate([progress])[0]
-            for time_idx in range(1, num_poses + 1):
-                self._step(lateral, idcs, time_idx)
+        every = np.arange(self.n_proposals)
+        groups = self._groups(every)
+        for time_idx in range(1, num_poses + 1):
+            self._step(every, time_idx, groups)
         self.num_generated = num_poses
         return self.poses
 
     def extend(self, proposal_idx: int) -> np.ndarray:
         """``generate_trajectory``: continue proposal ``proposal_idx`` to ``trajectory_num_poses``;
         returns its ``(trajectory_num_poses + 1, 3)`` poses."""
-        lateral = proposal_idx // self.n_speeds
         for time_idx in range(self.num_generated + 1, self.trajectory_num_poses + 1):
-            self._step(lateral, np.array([proposal_idx]), time_idx)
+            self._step(np.array([proposal_idx]), time_idx)
         return self.poses[proposal_idx].copy()
 
     # ------------------------------------------------------------------ internals
     def _batch(self, lateral: int) -> np.ndarray:
         return np.arange(lateral * self.n_speeds, (lateral + 1) * self.n_speeds)
 
-    def _step(self, lateral: int, idcs: np.ndarray, time_idx: int) -> None:
-        self._update_leading(lateral, idcs, time_idx)
+    def _groups(self, idcs: np.ndarray) -> list[tuple[int, np.ndarray]]:
+        """``idcs`` split by path: ``[(lateral, proposal indices), ...]``."""
+        laterals = idcs // self.n_speeds
+        return [(int(lat), idcs[laterals == lat]) for lat in np.unique(laterals)]
+
+    def _step(self, idcs: np.ndarray, time_idx: int, groups: list[tuple[int, np.ndarray]] | None = None) -> None:
+        groups = self._groups(idcs) if groups is None else groups
+        self._update_leading(groups, time_idx)
         prev = self.idm_states[idcs, time_idx - 1]
         lead = self.leading[idcs, time_idx]
         progress, speed = idm_step(
@@ -202,7 +224,8 @@ class ProposalGenerator:
         )
         self.idm_states[idcs, time_idx, 0] = progress
         self.idm_states[idcs, time_idx, 1] = speed
-        self.poses[idcs, time_idx] = self.paths[lateral].interpolate(progress)
+        for lateral, sel in groups:
+            self.poses[sel, time_idx] = self.paths[lateral].interpolate(self.idm_states[sel, time_idx, 0])
 
     def corridor(self, lateral: int) -> shapely.Geometry:
         """``_get_driving_corridor`` of path ``lateral`` (needs its initial progress set)."""
@@ -219,35 +242,43 @@ class ProposalGenerator:
             )
         return self._corridors[lateral]
 
-    def _update_leading(self, lateral: int, idcs: np.ndarray, time_idx: int) -> None:
+    def _path_length(self, lateral: int) -> float:
+        """``path.length`` as NAVSIM reads it (the shapely LineString's), cached per path."""
+        if lateral not in self._lengths:
+            self._lengths[lateral] = float(shapely.length(self.paths[lateral].linestring))
+        return self._lengths[lateral]
+
+    def _update_leading(self, groups: list[tuple[int, np.ndarray]], time_idx: int) -> None:
         if time_idx % self.idm.leading_agent_update_rate != 0:
-            self.leading[idcs, time_idx] = self.leading[idcs, time_idx - 1]
+            for _, sel in groups:
+                self.leading[sel, time_idx] = self.leading[sel, time_idx - 1]
             return
         obs = self.observation
-        path = self.paths[lateral]
-        hits = obs.intersecting(time_idx, self.corridor(lateral))
         tokens = obs.tokens_at(time_idx)
         polygons = obs.polygons_at(time_idx)
-        keep = [int(j) for j in hits if tokens[int(j)] not in obs.collided_tokens]
-        if keep:
-            centroids = shapely.centroid(polygons[keep])
-            object_progress = shapely.line_locate_point(path.linestring, centroids)
-        else:
-            object_progress = np.zeros(0)
-        for p in idcs:
-            row = np.zeros(3, dtype=np.float64)
-            ego_progress = self.idm_states[p, time_idx - 1, 0]
-            ahead = [k for k in range(len(keep)) if object_progress[k] > ego_progress]
-            if ahead:
-                pose = self.poses[p, time_idx - 1]
-                footprint = ego_footprint(pose, self.config)
-                distances = shapely.distance(footprint, polygons[[keep[k] for k in ahead]])
-                arg = int(np.argmin(distances))
-                nearest = tokens[keep[ahead[arg]]]
-                row[0] = ego_progress + distances[arg]
-                if RED_LIGHT_TOKEN not in nearest:
-                    row[1] = obs.lead_speed_mps(nearest, float(pose[2]))
+        for lateral, sel in groups:
+            path = self.paths[lateral]
+            hits = obs.intersecting(time_idx, self.corridor(lateral))
+            keep = np.array([int(j) for j in hits if tokens[int(j)] not in obs.collided_tokens], dtype=np.int64)
+            rows = np.zeros((len(sel), 3), dtype=np.float64)
+            ego_progress = self.idm_states[sel, time_idx - 1, 0]
+            if len(keep):
+                object_progress = shapely.line_locate_point(path.linestring, obs.centroids_at(time_idx)[keep])
+                ahead = object_progress[None, :] > ego_progress[:, None]  # (proposals, candidates)
             else:
-                row[0] = float(shapely.length(path.linestring))
-                row[2] = self.config.vehicle_length_m / 2
-            self.leading[p, time_idx] = row
+                ahead = np.zeros((len(sel), 0), dtype=bool)
+            led = ahead.any(axis=1)
+            rows[~led, 0] = self._path_length(lateral)
+            rows[~led, 2] = self.config.vehicle_length_m / 2
+            if led.any():
+                poses = self.poses[sel[led], time_idx - 1]
+                footprints = ego_footprints(poses, self.config)
+                distances = shapely.distance(footprints[:, None], polygons[keep][None, :])
+                distances = np.where(ahead[led], distances, np.inf)
+                arg = np.argmin(distances, axis=1)  # the first nearest, in candidate order as NAVSIM
+                rows[led, 0] = ego_progress[led] + distances[np.arange(len(arg)), arg]
+                for r, k, heading in zip(np.flatnonzero(led), arg, poses[:, 2]):
+                    nearest = tokens[keep[k]]
+                    if RED_LIGHT_TOKEN not in nearest:
+                        rows[r, 1] = obs.lead_speed_mps(nearest, float(heading))
+            self.leading[sel, time_idx] = rows

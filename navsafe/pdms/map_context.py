@@ -21,9 +21,11 @@ from navsafe.pdms.states import MapLayer
 
 #: Point count from which single-polygon queries build and use a cell grid.
 GRID_MIN_POINTS = 20_000
-#: Point x polygon count from which membership queries build and use the shared bit-mask grid ...
-GRID_MIN_POINT_POLYGON_TESTS = 100_000
-#: ... and from which they use it once it exists.
+#: Point count from which membership queries build and use the shared bit-mask grid (building it
+#: costs ~30 ms for a 200 m patch; GEOS on the bounding-box candidates costs ~0.6 us a point, so the
+#: grid pays from ~50,000 points: vocabulary scoring, not one token's 15 PDM-Closed proposals) ...
+GRID_MIN_MEMBERSHIP_POINTS = 40_000
+#: ... and the point x polygon count from which they use it once it exists.
 GRID_REUSE_POINT_POLYGON_TESTS = 5_000
 
 #: Layers whose polygons are drivable area for NON_DRIVABLE_AREA (pdm_scorer._calculate_ego_area).
@@ -212,7 +214,7 @@ class MapContext:
         y = np.asarray(y, dtype=np.float64).ravel()
         tests = len(x) * len(self.polygons)
         built = "membership_grid" in self.__dict__
-        if tests >= GRID_MIN_POINT_POLYGON_TESTS or (built and tests >= GRID_REUSE_POINT_POLYGON_TESTS):
+        if len(x) >= GRID_MIN_MEMBERSHIP_POINTS or (built and tests >= GRID_REUSE_POINT_POLYGON_TESTS):
             return self.membership_grid.masks(x, y)
         return contains_masks(list(self.prepared_polygons), x, y)
 

@@ -1,4 +1,4 @@
-"""NAVSIM v1.1's metric cache (spec §3): the format (:class:`MetricCache`, its npz file, metadata),
+"""NAVSIM v1.1's metric cache (spec §3): the format (:class:`MetricCache`, its file, metadata),
 stored without pickle. Building one is :mod:`navsafe.pdms.cache_build`, the ground-truth track
 interpolation :mod:`navsafe.pdms.gt_tracks`, a folder of them :mod:`navsafe.pdms.cache_store`
 (their names stay importable from here).
@@ -17,9 +17,11 @@ interpolation :mod:`navsafe.pdms.gt_tracks`, a folder of them :mod:`navsafe.pdms
 * the drivable map (ids, types, polygons in NAVSIM's order, +-100 m around the ego centre), the
   corrected route's lane ids and PDM-Closed's centerline.
 
-Storage: one ``<cache>/<log_name>/<token>.npz`` per token (numpy arrays, ``allow_pickle=False``;
-metadata as UTF-8 JSON in the ``metadata_json`` array; polygons as WKB bytes concatenated in
-``map_polygons_wkb`` with ``map_polygons_offsets``), written atomically (temporary file + rename), and
+Storage: one ``<cache>/<log_name>/<token>.nsmc`` per token: a magic line, a JSON header (the
+metadata and, per array, its dtype, shape and byte range, the payload's CRC-32) and the arrays'
+raw bytes (polygons as WKB bytes concatenated in ``map_polygons_wkb`` with
+``map_polygons_offsets``); no pickle. One read per file and ``np.frombuffer`` views (an npz of 15
+compressed members cost eval 2.3 ms a token in zip, inflate and ``.npy`` header parsing). Written atomically (temporary file + rename), and
 ``<cache>/manifest.json`` (token, log, path, navsafe version, config hash; failures with reasons).
 The format is described in ``docs/metric_cache.md``.
 """
@@ -29,7 +31,10 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
 import os
+import struct
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +42,7 @@ from typing import Any
 
 import numpy as np
 import shapely
+from shapely.errors import GEOSException
 
 from navsafe.pdms.api import ScoringContext
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
@@ -49,8 +55,14 @@ from navsafe.pdms.pdm_closed import (
 from navsafe.pdms.states import MapLayer, State
 
 FORMAT_NAME = "navsafe-metric-cache"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 MANIFEST = "manifest.json"
+#: file name suffix of one token's cache
+SUFFIX = ".nsmc"
+#: first bytes of every cache file; then the header length (uint64, little-endian), the UTF-8 JSON
+#: header and the payload (raw array bytes)
+MAGIC = b"NAVSAFE-METRIC-CACHE\n"
+_HEADER_LEN = struct.Struct("<Q")
 
 
 ProgressCallback = Callable[[int, int, str], None]
@@ -219,11 +231,9 @@ class MetricCache:
         )
 
     # ------------------------------------------------------------------ storage
-    def to_arrays(self) -> dict[str, np.ndarray]:
-        """Every field as a plain (non-object) numpy array, ready for ``np.savez``."""
-        wkb = [bytes(b) for b in shapely.to_wkb(self.map_polygons)] if len(self.map_polygons) else []
-        offsets = np.cumsum([0] + [len(b) for b in wkb]).astype(np.int64)
-        meta = {
+    def metadata(self) -> dict[str, Any]:
+        """The JSON part of the file: identity, ids, types and PDM-Closed's ``info``."""
+        return {
             "format": FORMAT_NAME,
             "format_version": FORMAT_VERSION,
             "token": self.token,
@@ -238,8 +248,12 @@ class MetricCache:
             "route_roadblock_ids": list(self.route_roadblock_ids),
             "info": self.info,
         }
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """Every array field as a plain (non-object) numpy array, polygons as WKB bytes."""
+        wkb = [bytes(b) for b in shapely.to_wkb(self.map_polygons)] if len(self.map_polygons) else []
+        offsets = np.cumsum([0] + [len(b) for b in wkb]).astype(np.int64)
         return {
-            "metadata_json": np.frombuffer(json.dumps(meta, sort_keys=True).encode("utf-8"), dtype=np.uint8),
             "initial_state": self.initial_state,
             "trajectory_poses": self.trajectory_poses,
             "trajectory_times_us": self.trajectory_times_us,
@@ -255,16 +269,30 @@ class MetricCache:
             "centerline": self.centerline,
         }
 
+    def to_bytes(self) -> bytes:
+        """The file's bytes: :data:`MAGIC`, header length, JSON header, raw payload (uncompressed:
+        the doubles of polygons and tracks shrink by 30 % only, and inflating them cost eval 0.4 ms
+        a token; a CRC-32 in the header catches damage instead of zlib's)."""
+        index, chunks, offset = [], [], 0
+        for name, arr in self.to_arrays().items():
+            a = np.ascontiguousarray(arr)
+            index.append({"name": name, "dtype": a.dtype.str, "shape": list(a.shape), "offset": offset,
+                          "nbytes": int(a.nbytes)})
+            chunks.append(a.tobytes())
+            offset += a.nbytes
+        payload = b"".join(chunks)
+        header = json.dumps({**self.metadata(), "arrays": index, "payload_nbytes": offset,
+                             "payload_crc32": zlib.crc32(payload)}, sort_keys=True).encode("utf-8")
+        return MAGIC + _HEADER_LEN.pack(len(header)) + header + payload
+
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write to ``path`` atomically (a temporary file in the same folder, then ``os.replace``)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.parent / f".{path.name}.{os.getpid()}.tmp"
         try:
-            with open(tmp, "wb") as fh:
-                np.savez_compressed(fh, **self.to_arrays())
-                fh.flush()
-                os.fsync(fh.fileno())
+            with open(tmp, "wb") as fh:  # no fsync (1.2 ms a file): a file torn by a power cut fails
+                fh.write(self.to_bytes())  # its size / CRC-32 check on load and is rebuilt
             os.replace(tmp, path)
         finally:
             if tmp.exists():
@@ -276,47 +304,78 @@ class MetricCache:
         """Read a file written by :meth:`save` (no pickle)."""
         path = Path(path)
         try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {k: data[k] for k in data.files}
-        except (OSError, ValueError) as exc:
+            data = path.read_bytes()
+        except OSError as exc:
             raise MetricCacheError(f"{path}: not a readable metric cache ({exc})") from None
+        meta, raw = _split_header(path, data)
+        if len(raw) != meta.get("payload_nbytes"):
+            raise MetricCacheError(f"{path}: payload has {len(raw)} bytes, header says {meta.get('payload_nbytes')}")
+        if zlib.crc32(raw) != meta.get("payload_crc32"):
+            raise MetricCacheError(f"{path}: corrupt payload (CRC-32 mismatch)")
+        arrays: dict[str, np.ndarray] = {}
         try:
-            meta = json.loads(arrays.pop("metadata_json").tobytes().decode("utf-8"))
-        except (KeyError, ValueError) as exc:
-            raise MetricCacheError(f"{path}: missing or invalid metadata_json ({exc})") from None
-        if meta.get("format") != FORMAT_NAME or meta.get("format_version") != FORMAT_VERSION:
-            raise MetricCacheError(
-                f"{path}: format {meta.get('format')} v{meta.get('format_version')}, "
-                f"expected {FORMAT_NAME} v{FORMAT_VERSION}"
+            for item in meta["arrays"]:
+                dtype, shape = np.dtype(item["dtype"]), tuple(int(n) for n in item["shape"])
+                count, offset = math.prod(shape), int(item["offset"])
+                if dtype.hasobject or count * dtype.itemsize != item["nbytes"] or offset + item["nbytes"] > len(raw):
+                    raise ValueError(f"array {item['name']!r} does not fit the payload")
+                arrays[item["name"]] = np.frombuffer(raw, dtype, count, offset).reshape(shape)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise MetricCacheError(f"{path}: invalid array index ({exc})") from None
+        try:
+            blob = arrays.pop("map_polygons_wkb").tobytes()
+            offsets = arrays.pop("map_polygons_offsets")
+            polygons = (
+                shapely.from_wkb([blob[a:b] for a, b in itertools.pairwise(offsets)])
+                if len(offsets) > 1
+                else np.empty(0, dtype=object)
             )
-        blob = arrays.pop("map_polygons_wkb").tobytes()
-        offsets = arrays.pop("map_polygons_offsets")
-        polygons = (
-            shapely.from_wkb([blob[a:b] for a, b in itertools.pairwise(offsets)])
-            if len(offsets) > 1
-            else np.empty(0, dtype=object)
-        )
-        return cls(
-            token=meta["token"],
-            log_name=meta["log_name"],
-            map_name=meta["map_name"],
-            timestamp_us=int(meta["timestamp_us"]),
-            track_ids=tuple(meta["track_ids"]),
-            track_types=tuple(meta["track_types"]),
-            map_polygon_ids=tuple(meta["map_polygon_ids"]),
-            map_polygon_types=tuple(meta["map_polygon_types"]),
-            map_polygons=polygons,
-            route_lane_ids=tuple(meta["route_lane_ids"]),
-            route_roadblock_ids=tuple(meta["route_roadblock_ids"]),
-            info=meta.get("info", {}),
-            **arrays,
-        )
+            return cls(
+                token=meta["token"],
+                log_name=meta["log_name"],
+                map_name=meta["map_name"],
+                timestamp_us=int(meta["timestamp_us"]),
+                track_ids=tuple(meta["track_ids"]),
+                track_types=tuple(meta["track_types"]),
+                map_polygon_ids=tuple(meta["map_polygon_ids"]),
+                map_polygon_types=tuple(meta["map_polygon_types"]),
+                map_polygons=polygons,
+                route_lane_ids=tuple(meta["route_lane_ids"]),
+                route_roadblock_ids=tuple(meta["route_roadblock_ids"]),
+                info=meta.get("info", {}),
+                **arrays,
+            )
+        except (KeyError, TypeError, GEOSException) as exc:
+            raise MetricCacheError(f"{path}: incomplete metric cache ({type(exc).__name__}: {exc})") from None
+
+
+def _split_header(path: Path, data: bytes) -> tuple[dict[str, Any], bytes]:
+    """``(header, payload bytes)`` of a cache file's bytes; :class:`MetricCacheError` unless it is
+    one of this format and version."""
+    start = len(MAGIC) + _HEADER_LEN.size
+    if not data.startswith(MAGIC) or len(data) < start:
+        raise MetricCacheError(f"{path}: not a metric cache file (no {FORMAT_NAME} magic)")
+    (n,) = _HEADER_LEN.unpack_from(data, len(MAGIC))
+    try:
+        meta = json.loads(data[start:start + n].decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise MetricCacheError(f"{path}: invalid header ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME or meta.get("format_version") != FORMAT_VERSION:
+        got = meta.get("format_version") if isinstance(meta, dict) else None
+        raise MetricCacheError(f"{path}: format version {got}, expected {FORMAT_NAME} v{FORMAT_VERSION}")
+    return meta, data[start + n:]
 
 
 def read_metadata(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Only the JSON metadata of a cache file (cheap: the other arrays are not decompressed)."""
-    with np.load(path, allow_pickle=False) as data:
-        return json.loads(data["metadata_json"].tobytes().decode("utf-8"))
+    """Only the JSON header of a cache file (cheap: the payload is not decompressed)."""
+    path = Path(path)
+    with open(path, "rb") as fh:
+        head = fh.read(len(MAGIC) + _HEADER_LEN.size)
+        if not head.startswith(MAGIC) or len(head) < len(MAGIC) + _HEADER_LEN.size:
+            raise MetricCacheError(f"{path}: not a metric cache file (no {FORMAT_NAME} magic)")
+        (n,) = _HEADER_LEN.unpack_from(head, len(MAGIC))
+        meta, _ = _split_header(path, head + fh.read(n))
+    return {k: v for k, v in meta.items() if k not in ("arrays", "payload_nbytes")}
 
 
 # the build and store halves live in their own modules; these names stay importable from here

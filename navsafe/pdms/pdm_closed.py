@@ -310,6 +310,7 @@ class ForecastObservation:
             self._maps.append(all_polys)
             self._trees.append(shapely.STRtree(all_polys, node_capacity=10))
         self._res = pdm.observation_sample_res
+        self._centroids: dict[int, np.ndarray] = {}
         # objects touching the ego at t = 0 (a red light only when the ego is within it)
         footprint = ego_footprint(rear_axle, config)
         collided = []
@@ -330,6 +331,13 @@ class ForecastObservation:
 
     def polygons_at(self, time_idx: int) -> np.ndarray:
         return self._maps[self.map_index(time_idx)]
+
+    def centroids_at(self, time_idx: int) -> np.ndarray:
+        """``(K,)`` shapely centroids of :meth:`polygons_at` (computed once per map)."""
+        i = self.map_index(time_idx)
+        if i not in self._centroids:
+            self._centroids[i] = shapely.centroid(self._maps[i])
+        return self._centroids[i]
 
     def intersecting(self, time_idx: int, geometry: shapely.Geometry) -> np.ndarray:
         return np.sort(self._trees[self.map_index(time_idx)].query(geometry, predicate="intersects"))

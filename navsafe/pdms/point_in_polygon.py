@@ -127,8 +127,17 @@ def contains_masks(polygons: Sequence[shapely.Polygon], x: np.ndarray, y: np.nda
     if len(polygons) and len(x):
         geoms = np.empty(len(polygons), dtype=object)
         geoms[:] = list(polygons)
-        # one broadcast GEOS call for all polygons, (P, K), packed to little-endian words
-        inside = shapely.contains_xy(geoms[:, None], np.asarray(x)[None, :], np.asarray(y)[None, :])
+        x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+        # only (polygon, point) pairs inside the polygon's bounding box (edges included) can be
+        # 'contains' (most are not: a point lies in the boxes of a few polygons of the patch); those
+        # go to GEOS in one call, the others are outside
+        b = shapely.bounds(geoms)
+        candidate = ((x[None, :] >= b[:, 0, None]) & (x[None, :] <= b[:, 2, None])
+                     & (y[None, :] >= b[:, 1, None]) & (y[None, :] <= b[:, 3, None]))  # (P, K)
+        inside = np.zeros(candidate.shape, dtype=bool)
+        pi, ki = np.nonzero(candidate)
+        if len(pi):
+            inside[pi, ki] = shapely.contains_xy(geoms[pi], x[ki], y[ki])
         packed = np.packbits(inside.T, axis=1, bitorder="little")
         out[:, : packed.shape[1]] = packed
     return out.view("<u8").astype(np.uint64, copy=False)

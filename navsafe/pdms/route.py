@@ -325,7 +325,7 @@ def correct_route(rear_axle: np.ndarray, map_api: NuPlanMap, route: RouteDicts) 
 # ---------------------------------------------------------------------------------------- PDMPath
 def _interp1d_rows(x: np.ndarray, y: np.ndarray, x_new: np.ndarray) -> np.ndarray:
     """scipy ``interp1d(x, y, axis=0)`` (kind linear, ``_call_linear``) at ``x_new``; ``x`` sorted."""
-    idx = np.searchsorted(x, x_new).clip(1, len(x) - 1)
+    idx = np.minimum(np.maximum(np.searchsorted(x, x_new), 1), len(x) - 1)
     lo, hi = idx - 1, idx
     slope = (y[hi] - y[lo]) / (x[hi] - x[lo])[:, None]
     return slope * (x_new - x[lo])[:, None] + y[lo]
@@ -370,7 +370,7 @@ class PDMPath:
 
     def interpolate(self, distances_m: np.ndarray | Sequence[float]) -> np.ndarray:
         """``(K, 3)`` poses (x, y, heading in [-pi, pi]) at arc lengths ``distances_m (K,)``."""
-        d = np.clip(np.asarray(distances_m, dtype=np.float64).reshape(-1), 1e-5, self.length)
+        d = np.minimum(np.maximum(np.asarray(distances_m, dtype=np.float64).reshape(-1), 1e-5), self.length)
         out = _interp1d_rows(self._x, self._y, d)
         out[..., 2] = normalize_angle(out[..., 2])
         out[np.isnan(out)] = 0.0

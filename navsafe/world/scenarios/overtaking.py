@@ -72,4 +72,4 @@ def overtaking(net: RoadNetwork, rng: np.random.Generator) -> Setup:
                  notes={"stopped": bool(stopped)})
 
 
-SPECS = [ScenarioSpec("OTLC", "Overtaking with lane change", overtaking, rank=6, log_weight=2.5)]
+SPECS = [ScenarioSpec("OTLC", "Overtaking with lane change", overtaking, rank=6, log_weight=5.0)]
