@@ -40,23 +40,24 @@ def _to_camera(points_ego: np.ndarray, rotation: np.ndarray, translation: np.nda
 
 
 def _clip_near(poly_cam: np.ndarray) -> np.ndarray:
-    """Sutherland-Hodgman clip of a camera-frame polygon ``(k, 3)`` to z >= NEAR_M."""
-    front = poly_cam[:, 2] >= NEAR_M
-    if front.all():  # the usual cases, without the loop (same result)
+    """Sutherland-Hodgman clip of a camera-frame polygon ``(k, 3)`` to z >= NEAR_M.
+
+    Vectorised over the edges (a ground polygon behind the camera can have hundreds of
+    vertices): edge i from vertex a = p[i] to b = p[i + 1] emits a if it is in front, then the
+    crossing ``a + t (b - a)`` if the edge crosses the plane, in that order, as the loop does."""
+    z = poly_cam[:, 2]
+    front = z >= NEAR_M
+    if front.all():  # the usual cases, without any of it (same result)
         return poly_cam
     if not front.any():
         return np.zeros((0, 3))
-    out = []
-    k = len(poly_cam)
-    for i in range(k):
-        a, b = poly_cam[i], poly_cam[(i + 1) % k]
-        ina, inb = a[2] >= NEAR_M, b[2] >= NEAR_M
-        if ina:
-            out.append(a)
-        if ina != inb:
-            t = (NEAR_M - a[2]) / (b[2] - a[2])
-            out.append(a + t * (b - a))
-    return np.array(out) if out else np.zeros((0, 3))
+    nxt = np.roll(poly_cam, -1, axis=0)
+    crosses = front != np.roll(front, -1)
+    with np.errstate(divide="ignore", invalid="ignore"):  # rows of edges that do not cross are dropped
+        t = (NEAR_M - z) / (nxt[:, 2] - z)
+        crossing = poly_cam + t[:, None] * (nxt - poly_cam)
+    emitted = np.stack([front, crosses], axis=1).ravel()
+    return np.stack([poly_cam, crossing], axis=1).reshape(-1, 3)[emitted]
 
 
 def _project(poly_cam: np.ndarray, intrinsics: np.ndarray) -> list[tuple[float, float]]:
