@@ -59,7 +59,8 @@ def overtaking(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     ego.params.comfort_decel_mps2 = float(rng.uniform(2.2, 3.0))
     # left-lane traffic coming from behind: the pull-out waits for a gap
     fast = traffic_from_behind(sim, net, left, s0, rng, int(rng.integers(2, 5)))
-    ego.holds.append(Hold(s_lc + 0.5 * ego.size_m[0] + 1.0, gap_needed(fast)))
+    # waiting for it nosed out a quarter into the pull-out (0.5 m across), as drivers do to see past
+    ego.holds.append(Hold(s_lc + 0.25 * lc_len + 0.5 * ego.size_m[0], gap_needed(fast)))
     for i in range(int(rng.integers(1, 4))):  # oncoming traffic on the other carriageway
         b = site.info["bwd"][int(rng.integers(2))]
         vehicle(sim, net, [b], float(rng.uniform(0, 900)), rng, f"bwd{i}")
