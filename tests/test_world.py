@@ -293,3 +293,19 @@ def test_overtaking_route_stays_in_the_lane_the_driver_leaves():
     assert setup.route_roadblock_ids == [lane.roadblock_id]
     offsets = np.hypot(*(setup.ego.path.xy[:, None, :] - lane.xy[None, ::5, :]).T).min(axis=1)
     assert offsets.max() > 0.8 * net.params["lane_width_m"]  # it pulls out into the next lane
+
+
+def test_human_trajectory_from_poses_equals_the_human_agent(small_world):
+    """The filtering reads the human's future straight from the log's ego poses; it must be what
+    the human agent returns from the full scene, bit for bit."""
+    from navsafe.agents import load_agent
+    from navsafe.data.loader import SceneLoader
+
+    loader = SceneLoader(small_world, "test")
+    human = load_agent("human")
+    tokens = loader.tokens()
+    assert tokens
+    for token in tokens[:: max(1, len(tokens) // 25)]:
+        fast = loader.human_trajectory(token)
+        full = human.compute_trajectory(loader.agent_input(token), loader.load(token))
+        assert fast.poses.tobytes() == full.poses.tobytes() and fast.sampling == full.sampling

@@ -30,6 +30,7 @@ import numpy as np
 from navsafe.data.logs import LogFormatError, read_log
 from navsafe.data.scene import (
     CAMERA_NAMES,
+    NAVSIM_INTERVAL_S,
     AgentInput,
     Annotations,
     Camera,
@@ -41,6 +42,7 @@ from navsafe.data.scene import (
     SceneMetadata,
     SensorConfig,
     Trajectory,
+    TrajectorySampling,
 )
 from navsafe.data.scene_filter import SceneFilter, SceneWindow, extract_windows
 from navsafe.data.sensors import read_image, read_pcd
@@ -276,8 +278,20 @@ class SceneLoader:
         )
 
     def human_trajectory(self, token: str, num_poses: int = 8) -> Trajectory:
-        """The logged future (human) trajectory of ``token``, 0.5 s poses, current ego frame."""
-        return self.load(token, sensor_config=SensorConfig.none(), with_map=False).get_future_trajectory(num_poses)
+        """The logged future (human) trajectory of ``token``, 0.5 s poses, current ego frame: what
+        ``load(token).get_future_trajectory(num_poses)`` gives, from the ego poses alone (no boxes,
+        sensors or map are parsed)."""
+        frames = self.frame_dicts(token)
+        h = self.scene_filter.num_history_frames
+        if num_poses < 1 or h + num_poses > len(frames):
+            raise ValueError(f"human_trajectory (token {token}): {num_poses} poses requested, "
+                             f"{len(frames) - h} future frames available")
+        try:
+            poses = np.stack([ego_status_from_frame(f).ego_pose for f in frames[h - 1 : h + num_poses]]).astype(np.float64)
+        except ValueError as exc:
+            raise LogFormatError(f"{self._logs[self.log_of(token)].path}: token {token}: {exc}") from None
+        return Trajectory(global_to_ego(poses[1:], poses[0]),
+                          TrajectorySampling(num_poses=num_poses, interval_s=NAVSIM_INTERVAL_S))
 
     def map_api(self, location: str) -> Any:
         """The (cached) nuPlan map of ``location``; raises when no maps root is known."""

@@ -182,8 +182,9 @@ def _init_scorer(root: str, split: str, scene_filter) -> None:
     from navsafe.data.loader import SceneLoader
     from navsafe.pdms.cache_store import MetricCacheStore
 
+    # inputs: the metric-cache input digest per log (it depends on the log and map files only)
     _SCORER.update(loader=SceneLoader(root, split, scene_filter), store=MetricCacheStore(Path(root) / CACHE_DIR),
-                   agents={a: load_agent(a) for a in AGENTS})
+                   agents={a: load_agent(a) for a in AGENTS}, inputs={})
 
 
 def _score_token(token: str) -> dict:
@@ -198,15 +199,17 @@ def _score_token(token: str) -> dict:
     loader, store, agents = _SCORER["loader"], _SCORER["store"], _SCORER["agents"]
     log_name = loader.log_of(token)
     try:
-        inputs = store.inputs_of(loader, token)
+        inputs = _SCORER["inputs"].get(log_name) or _SCORER["inputs"].setdefault(log_name, store.inputs_of(loader, token))
         context = store.load(token, inputs).scoring_context()
-        agent_input, scene = loader.agent_input(token), loader.load(token)
+        agent_input = loader.agent_input(token)
     except Exception as exc:  # noqa: BLE001 - data, not the agents
         return {"token": token, INFRASTRUCTURE_ERROR: f"{type(exc).__name__}: {exc}"}
     poses, out = {}, {"token": token, "log_name": log_name}
     for name, agent in agents.items():
         try:
-            poses[name] = trajectory_poses(agent.compute_trajectory(agent_input, scene) if agent.requires_scene
+            # the human is log replay: its future poses straight from the log (what HumanAgent returns
+            # from the full scene, without parsing the boxes; a test checks the two agree)
+            poses[name] = trajectory_poses(loader.human_trajectory(token) if name == "human"
                                            else agent.compute_trajectory(agent_input))
         except Exception as exc:  # noqa: BLE001 - an invalid output or a raise: that agent's result here
             out[name] = _invalid(f"{type(exc).__name__}: {exc}")
