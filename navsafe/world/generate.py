@@ -71,7 +71,7 @@ PRESETS: dict[str, Preset] = {
     "tiny": Preset("tiny", 0, 4, 0, 2, camera_px=(256, 144), max_clip_s=16.0),
     # logs per category are scaled by each category's log_weight (few kept tokens, more clips)
     "mini": Preset("mini", 2, 12, 4, 225, max_clip_s=30.0, ordinary_mix=ORDINARY_MIX),
-    "navtest": Preset("navtest", 1, 600, 0, 0, max_clip_s=40.0, ordinary_mix=ORDINARY_MIX),
+    "navtest": Preset("navtest", 1, 850, 0, 0, max_clip_s=40.0, ordinary_mix=ORDINARY_MIX),
     "navtrain": Preset("navtrain", 0, 0, 10, 5000, max_clip_s=40.0, ordinary_mix=ORDINARY_MIX),
 }
 
