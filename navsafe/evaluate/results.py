@@ -18,7 +18,7 @@ import json
 import math
 import os
 import subprocess
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -83,6 +83,23 @@ class Journal:
                     )
                 rows[rec["row"]["token"]] = rec["row"]
         return rows
+
+    def record_all(self, rows: Iterable[Mapping[str, Any]], done: dict[str, dict[str, Any]], failure_key: str,
+                   progress: Callable[[int, int, str], None] | None = None, total: int = 0) -> list[Mapping[str, Any]]:
+        """Journal each finished row (and put it in ``done`` by token) as it arrives; rows carrying
+        ``failure_key`` (an infrastructure failure, not a result) are not journaled but returned,
+        so the caller can stop the run and the next run retries them. ``progress(i, total, token)``
+        after every row."""
+        failed = []
+        for i, row in enumerate(rows):
+            if failure_key in row:
+                failed.append(row)
+                continue
+            self.append(row)
+            done[row["token"]] = row
+            if progress is not None:
+                progress(i + 1, total, row["token"])
+        return failed
 
     def append(self, row: Mapping[str, Any]) -> None:
         clean = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()}

@@ -224,19 +224,12 @@ def evaluate(config: EvalConfig, out_dir: str | Path, workers: int = 1, backend:
     if todo:
         from navsafe.parallel import map_tokens
 
-        failed: list[tuple[str, str]] = []
-        for i, row in enumerate(map_tokens(_evaluate_token, todo, backend=backend, workers=workers,
-                                           initializer=_init_worker, initargs=(config,),
-                                           on_crash=lambda token, reason: invalid_row(token, loader.log_of(token), reason))):
-            if INFRASTRUCTURE_ERROR in row:
-                failed.append((row["token"], row[INFRASTRUCTURE_ERROR]))
-                continue
-            journal.append(row)
-            done[row["token"]] = row
-            if progress is not None:
-                progress(i + 1, len(todo), row["token"])
+        finished = map_tokens(_evaluate_token, todo, backend=backend, workers=workers, initializer=_init_worker,
+                              initargs=(config,),
+                              on_crash=lambda token, reason: invalid_row(token, loader.log_of(token), reason))
+        failed = journal.record_all(finished, done, INFRASTRUCTURE_ERROR, progress, len(todo))
         if failed:
-            token, reason = failed[0]
+            token, reason = failed[0]["token"], failed[0][INFRASTRUCTURE_ERROR]
             raise EvalInfrastructureError(
                 f"{len(failed)} of {len(todo)} tokens could not be scored (first: token {token}: {reason}); "
                 f"nothing was recorded for them, {len(todo) - len(failed)} others are in {journal.path}; "

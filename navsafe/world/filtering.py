@@ -157,17 +157,10 @@ def _score_split(root: Path, name: str, split: str, all_yaml: Path, workers: int
     done = journal.load()
     todo = [t for t in tokens if t not in done]
     stage = _staged(progress, f"{name}: human and constant velocity")
-    failed = []
-    for i, rec in enumerate(map_tokens(_score_token, todo, backend="sequential" if workers <= 1 else "process",
-                                       workers=workers, initializer=_init_scorer, initargs=(str(root), split, sf),
-                                       on_crash=lambda t, reason: {**_crashed(t, reason), "log_name": loader.log_of(t)})):
-        if INFRASTRUCTURE_ERROR in rec:
-            failed.append(rec)
-            continue
-        journal.append(rec)
-        done[rec["token"]] = rec
-        if stage is not None:
-            stage(i + 1, len(todo), rec["token"])
+    records = map_tokens(_score_token, todo, backend="sequential" if workers <= 1 else "process",
+                         workers=workers, initializer=_init_scorer, initargs=(str(root), split, sf),
+                         on_crash=lambda t, reason: {**_crashed(t, reason), "log_name": loader.log_of(t)})
+    failed = journal.record_all(records, done, INFRASTRUCTURE_ERROR, stage, len(todo))
     if failed:
         raise EvalInfrastructureError(f"{len(failed)} of {len(todo)} tokens of the world's {name} could not be "
                                       f"scored (first: token {failed[0]['token']}: {failed[0][INFRASTRUCTURE_ERROR]})")
