@@ -45,9 +45,12 @@ def overtaking(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     # where the ego is stuck behind the blocker: at once for a stopped one, after catching up for a slow one
     t_catch = 0.0 if stopped else max(0.0, (s_block - s0 - 40.0) / max(v_limit - v_block, 1.0))
     s_blocker_then = s_block + v_block * t_catch
-    # a 2-2.5 s lane change at the approach speed (>= 16 m), all but done (98 %) when level with
-    # its rear: NAVSIM's ego box (2.3 m wide) then clears it by about 0.8 m
-    lc_len = max(16.0, v_limit * float(rng.uniform(2.0, 2.5)))
+    # the lane change is all but done (98 %) when level with the blocker's rear: NAVSIM's ego box
+    # (2.3 m wide) then clears it by about 0.8 m. Round a slow car: 2-2.5 s at the approach speed
+    # (>= 16 m). Round a stopped one people pull out short and slowly (the curve-speed rule slows
+    # the ego to about 6 m/s), so the wait for a gap is some 7-12 m behind it, not 15-20 m
+    lc_len = (max(14.0, v_limit * float(rng.uniform(1.1, 1.5))) if stopped
+              else max(16.0, v_limit * float(rng.uniform(2.0, 2.5))))
     s_lc = s_blocker_then - 0.5 * blocker.size_m[0] - 0.9 * lc_len
     pass_len = (0.0 if stopped else v_block * 6.0) + blocker.size_m[0] + float(rng.uniform(6.0, 14.0))
     back_at = s_lc + lc_len + pass_len if rng.uniform() < 0.8 else None
