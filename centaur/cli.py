@@ -2,19 +2,112 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
 import centaur
+from navsafe.clikit import (
+    DataRootOption,
+    FilterOption,
+    MapsRootOption,
+    console,
+    domain_errors,
+    print_warning,
+    progress_bars,
+    styled,
+)
 
 app = typer.Typer(help=(centaur.__doc__ or "").split("\n")[0], no_args_is_help=True)
+vocab_app = typer.Typer(help="Planning vocabularies: show one, build one by k-means.", no_args_is_help=True)
+app.add_typer(vocab_app, name="vocab")
 
-
-@app.callback()
-def _group() -> None:
-    """Keep this a command group even while it has one command."""
+TrainSplitOption = typer.Option("trainval", "--split", help="Log folder under navsim_logs/ (trainval = navtrain).")
 
 
 @app.command("about")
 def about() -> None:
     """Say what this package holds and what is still to come."""
     typer.echo((centaur.__doc__ or "").strip())
+
+
+# ------------------------------------------------------------------------------- vocab
+@vocab_app.command("show")
+@domain_errors
+def vocab_show(
+    vocab: str = typer.Argument(..., help="A shipped vocabulary (hydra_mdp_8192) or a .npy file."),
+    out: Path = typer.Option(None, "--out", help="Write a picture of the trajectories (PNG) here."),
+) -> None:
+    """Print a vocabulary's size and extent; with --out draw its trajectories in the ego frame."""
+    from navsafe.vocab import load_vocabulary
+
+    v = load_vocabulary(vocab)
+    end = v.end_points()
+    console.print(styled((v.name, "bold"), f": {v.size} trajectories x {v.num_poses} poses at {v.interval_s:g} s "
+                         f"({v.horizon_s:g} s), from {v.source}"))
+    console.print(f"end point x {end[:, 0].min():.2f} .. {end[:, 0].max():.2f} m, y {end[:, 1].min():.2f} .. "
+                  f"{end[:, 1].max():.2f} m (ego frame: x forward, y left); sha256 {v.sha256[:16]}")
+    if out is not None:
+        from centaur.plots import draw_vocabulary
+
+        draw_vocabulary(v, out)
+        console.print(f"picture: {out}")
+
+
+@vocab_app.command("build")
+@domain_errors
+def vocab_build(
+    data_root: Path = DataRootOption,
+    split: str = TrainSplitOption,
+    scene_filter: Path = FilterOption,
+    k: int = typer.Option(1024, "--k", min=1, help="Number of trajectories."),
+    out: Path = typer.Option(..., "--out", help="The vocabulary file to write (.npy, float32 (K, 40, 3))."),
+    seed: int = typer.Option(0, "--seed", min=0, help="k-means seed."),
+) -> None:
+    """Build a vocabulary by k-means over the human futures (4 s, resampled to 10 Hz) of a split."""
+    import numpy as np
+
+    from navsafe.clikit import make_loader
+    from navsafe.vocab import build_vocabulary, resample_future, save_vocabulary
+
+    loader = make_loader(data_root, split, scene_filter, None)
+    tokens = loader.tokens()
+    if not tokens:
+        raise ValueError(f"split '{split}' selects 0 tokens: nothing to cluster")
+    with progress_bars("human futures") as (progress,):
+        futures = []
+        for i, token in enumerate(tokens):
+            futures.append(loader.human_trajectory(token).poses)
+            progress(i + 1, len(tokens), token)
+    poses = build_vocabulary(resample_future(np.stack(futures)), k, seed)
+    save_vocabulary(poses, out)
+    console.print(f"{out}: {len(poses)} trajectories from the human futures of {len(tokens)} tokens "
+                  f"(split {split}, k-means seed {seed})")
+
+
+# ------------------------------------------------------------------------------- targets
+@app.command("targets")
+@domain_errors
+def targets_command(
+    data_root: Path = DataRootOption,
+    split: str = TrainSplitOption,
+    scene_filter: Path = FilterOption,
+    maps_root: Path = MapsRootOption,
+    vocab: str = typer.Option("hydra_mdp_8192", "--vocab", help="A shipped vocabulary or a .npy file."),
+    out: Path = typer.Option(..., "--out", help="Targets folder (parts/, journal, manifest.json)."),
+    cache: Path = typer.Option(None, "--cache", help="Metric-cache folder; default as navsafe eval's."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Worker processes."),
+    backend: str = typer.Option("process", "--backend", help="sequential | process | ray."),
+    overwrite: bool = typer.Option(False, "--overwrite", metavar="", help="Discard existing targets in OUT."),
+) -> None:
+    """PDMS distillation targets: NC, DAC, DDC, TTC, EP, C and PDMS of every vocabulary trajectory on
+    every token of the split (NAVSIM v1.1, as navsafe eval scores them); resumable after a kill."""
+    from centaur.targets import compute_targets, config_from_options
+
+    config = config_from_options(data_root, split, vocab, out, scene_filter, maps_root, cache)
+    with progress_bars("metric caches", "targets") as (cache_progress, progress):
+        report = compute_targets(config, workers=workers, backend=backend, overwrite=overwrite, progress=progress,
+                                 cache_progress=cache_progress, warn=print_warning)
+    per = "" if report.seconds_per_token is None else f", {report.seconds_per_token:.2f} s per token per worker"
+    console.print(f"{out}: targets of {report.n_tokens} tokens ({report.n_resumed} resumed) in "
+                  f"{report.seconds:.0f} s{per}")
