@@ -111,3 +111,36 @@ def targets_command(
     per = "" if report.seconds_per_token is None else f", {report.seconds_per_token:.2f} s per token per worker"
     console.print(f"{out}: targets of {report.n_tokens} tokens ({report.n_resumed} resumed) in "
                   f"{report.seconds:.0f} s{per}")
+
+
+# ------------------------------------------------------------------------------- train
+@app.command("train")
+@domain_errors
+def train_command(
+    model: str = typer.Option(..., "--model", help="hydra | ego_status_mlp."),
+    data_root: Path = DataRootOption,
+    split: str = TrainSplitOption,
+    scene_filter: Path = FilterOption,
+    targets: Path = typer.Option(None, "--targets", help="Targets folder of `navsafe centaur targets` (hydra)."),
+    vocab: str = typer.Option("hydra_mdp_8192", "--vocab", help="The vocabulary the targets were computed for."),
+    out: Path = typer.Option(..., "--out", help="Checkpoint folder (config.json, model.pt, last.pt, losses)."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed (same seed, same weights on CPU)."),
+    epochs: int = typer.Option(None, "--epochs", min=1, help="Epochs; default: the preset's."),
+    device: str = typer.Option("cpu", "--device", help="cpu | cuda | auto."),
+    preset: str = typer.Option("mini", "--preset", help="tiny (tests, seconds) | mini (the mini world, <= 20 min)."),
+    features: Path = typer.Option(None, "--features", help="Feature-cache folder; default DATA_ROOT/feature_cache."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Worker processes for building the feature cache."),
+    threads: int = typer.Option(None, "--threads", min=1, help="torch threads for training (default: torch's)."),
+) -> None:
+    """Train a planner; resumable from its last finished epoch (run the same command again)."""
+    from centaur.train import TrainConfig, train
+    from navsafe.data.loader import resolve_data_root
+
+    root = resolve_data_root(data_root)
+    config = TrainConfig(model=model, data_root=str(root), out=str(out), seed=seed, preset=preset, epochs=epochs,
+                         device=device, split=split, scene_filter=str(scene_filter) if scene_filter else None,
+                         targets=str(targets) if targets else None, vocab=vocab,
+                         features=str(features) if features else None, workers=workers, threads=threads)
+    with progress_bars("features + training") as (progress,):
+        folder = train(config, progress=progress, log=lambda m: console.print(m))
+    console.print(f"checkpoint: {folder} (model.pt, config.json, loss_curve.png)")

@@ -121,6 +121,9 @@ class TargetsConfig:
 
 
 def _init_worker(config: TargetsConfig) -> None:
+    from navsafe.pdms.api import limit_blas_for_process
+
+    limit_blas_for_process()
     from navsafe.pdms.cache_store import MetricCacheStore
     from navsafe.vocab import load_vocabulary
 

@@ -22,8 +22,26 @@ def register_agent(name: str, target: str) -> None:
     _REGISTRY[name] = target
 
 
+#: other packages contribute agents through this entry-point group (name -> "module:attr"),
+#: e.g. centaur's ``hydra`` and ``ego_status_mlp``; navsafe never imports them itself
+ENTRY_POINT_GROUP = "navsafe.agents"
+
+
+def _plugin_agents() -> dict[str, str]:
+    from importlib import metadata
+
+    try:
+        return {ep.name: ep.value for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
+    except Exception:  # noqa: BLE001 - broken metadata must not break the built-in agents
+        return {}
+
+
+def _all_agents() -> dict[str, str]:
+    return {**_plugin_agents(), **_REGISTRY}
+
+
 def available_agents() -> list[str]:
-    return sorted(_REGISTRY)
+    return sorted(_all_agents())
 
 
 def load_agent(name_or_target: str, **kwargs: Any) -> Agent:
@@ -33,10 +51,11 @@ def load_agent(name_or_target: str, **kwargs: Any) -> Agent:
         AgentError: unknown name (with "did you mean ..."), unimportable module, missing attribute,
             or an object that is not an agent.
     """
-    target = _REGISTRY.get(name_or_target)
+    known = _all_agents()
+    target = known.get(name_or_target)
     if target is None:
         if ":" not in name_or_target:
-            close = difflib.get_close_matches(name_or_target, _REGISTRY, n=3)
+            close = difflib.get_close_matches(name_or_target, known, n=3)
             hint = f"; did you mean {', '.join(close)}?" if close else ""
             raise AgentError(
                 f"unknown agent {name_or_target!r}{hint} (known: {', '.join(available_agents())}; "
@@ -52,7 +71,13 @@ def load_agent(name_or_target: str, **kwargs: Any) -> Agent:
         factory = getattr(module, attr)
     except AttributeError:
         raise AgentError(f"agent {name_or_target!r}: module {module_name!r} has no attribute {attr!r}") from None
-    agent = factory(**kwargs)
+    try:
+        agent = factory(**kwargs)
+    except TypeError as exc:
+        if kwargs:
+            raise AgentError(f"agent {name_or_target!r}: does not take the options {', '.join(sorted(kwargs))} "
+                             f"({exc})") from None
+        raise
     missing = [m for m in ("name", "get_sensor_config", "initialize", "compute_trajectory") if not hasattr(agent, m)]
     if missing:
         raise AgentError(f"agent {name_or_target!r}: {type(agent).__name__} lacks {', '.join(missing)}")

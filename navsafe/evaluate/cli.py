@@ -20,6 +20,20 @@ from navsafe.clikit import (
 )
 
 
+def parse_agent_args(pairs: list[str]) -> dict[str, str]:
+    """``["checkpoint=DIR", "device=cpu"]`` -> ``{"checkpoint": "DIR", "device": "cpu"}`` (values
+    stay strings; the agent converts them). A pair without ``=`` or a repeated key is an error."""
+    out: dict[str, str] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--agent-arg {pair!r}: expected KEY=VALUE")
+        if key.strip() in out:
+            raise ValueError(f"--agent-arg: {key.strip()!r} given twice")
+        out[key.strip()] = value
+    return out
+
+
 @domain_errors
 def eval_command(
     agent: str = typer.Option(..., "--agent", help="Agent name (constant_velocity, human, pdm_closed) or module:Class."),
@@ -33,6 +47,8 @@ def eval_command(
     backend: str = typer.Option("process", "--backend", help="sequential | process | ray."),
     categories: Path = typer.Option(None, "--categories", help="token,category CSV/Parquet/JSON; default: the world's own."),
     overwrite: bool = typer.Option(False, "--overwrite", metavar="", help="Discard an existing run in OUT instead of resuming."),
+    agent_arg: list[str] = typer.Option(None, "--agent-arg", metavar="KEY=VALUE",
+                                        help="An option for the agent (repeatable), e.g. checkpoint=models/hydra-s0."),
 ) -> None:
     """Evaluate an agent with NAVSIM v1.1's PDM Score: builds missing metric caches, runs the agent,
     scores every token, writes per-token Parquet + manifest (resumable) and prints the summary."""
@@ -43,12 +59,14 @@ def eval_command(
 
     root = resolve_data_root(data_root)
     cats = read_category_map(categories) if categories else world_categories(root)
+    agent_kwargs = parse_agent_args(agent_arg or [])
     config = EvalConfig(agent=agent, data_root=str(root), split=split,
                         scene_filter=str(scene_filter) if scene_filter else None,
-                        maps_root=str(maps_root) if maps_root else None, cache_dir=str(cache) if cache else None)
+                        maps_root=str(maps_root) if maps_root else None, cache_dir=str(cache) if cache else None,
+                        agent_kwargs=agent_kwargs)
     from navsafe.agents import load_agent
 
-    load_agent(agent)  # fail fast, with "did you mean", before any work
+    load_agent(agent, **agent_kwargs)  # fail fast, with "did you mean", before any work
     with progress_bars("metric caches", f"evaluating {agent}") as (cache_progress, progress):
         result = evaluate(config, out, workers=workers, backend=backend, categories=cats, overwrite=overwrite,
                           progress=progress, cache_progress=cache_progress, warn=print_warning)

@@ -82,6 +82,9 @@ _STATE: dict[str, Any] = {}
 
 
 def _init_worker(config: EvalConfig) -> None:
+    from navsafe.pdms.api import limit_blas_for_process
+
+    limit_blas_for_process()
     from navsafe.data.loader import SceneLoader
     from navsafe.data.scene_filter import read_scene_filter
     from navsafe.pdms.cache_store import MetricCacheStore

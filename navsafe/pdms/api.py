@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -32,9 +33,24 @@ def _threadpool_controller():
     return ThreadpoolController()
 
 
+#: set once :func:`limit_blas_for_process` has limited this process's BLAS for good
+_PROCESS_LIMITED: list[int] = []
+
+
+def limit_blas_for_process() -> None:
+    """Limit BLAS to :data:`BLAS_THREADS` for the rest of this process (a scoring worker's), so
+    that :func:`score_trajectories` need not set and restore the limit on every call (about 0.3 ms,
+    a tenth of scoring one trajectory). Library callers who do not call it keep their own BLAS
+    settings outside :func:`score_trajectories`."""
+    controller = _threadpool_controller() if BLAS_THREADS is not None else None
+    if controller is not None and os.getpid() not in _PROCESS_LIMITED:
+        controller.limit(limits=BLAS_THREADS, user_api="blas")  # not restored: for the whole process
+        _PROCESS_LIMITED.append(os.getpid())
+
+
 def _blas_limit():
     controller = _threadpool_controller() if BLAS_THREADS is not None else None
-    if controller is None:
+    if controller is None or os.getpid() in _PROCESS_LIMITED:
         return contextlib.nullcontext()
     return controller.limit(limits=BLAS_THREADS, user_api="blas")
 

@@ -51,6 +51,9 @@ _WORKER: dict[str, Any] = {}
 
 
 def _init_worker(loader_or_spec: Any, cache_dir: str, config: PDMSConfig, pdm: PDMClosedConfig) -> None:
+    from navsafe.pdms.api import limit_blas_for_process
+
+    limit_blas_for_process()
     if isinstance(loader_or_spec, dict):
         from navsafe.data.loader import SceneLoader
 

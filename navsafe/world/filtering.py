@@ -171,6 +171,9 @@ _SCORER: dict = {}
 
 
 def _init_scorer(root: str, split: str, scene_filter) -> None:
+    from navsafe.pdms.api import limit_blas_for_process
+
+    limit_blas_for_process()
     from navsafe.agents import load_agent
     from navsafe.data.loader import SceneLoader
     from navsafe.pdms.cache_store import MetricCacheStore

@@ -1,0 +1,324 @@
+"""Training of the planners: ``navsafe centaur train --model hydra|ego_status_mlp``.
+
+The learning side of the agent protocol, as NAVSIM users know it: a feature builder (``centaur.features``),
+a target builder (the logged human future; for ``hydra`` also the PDMS targets of
+``navsafe centaur targets``), ``forward``, ``compute_loss`` and an optimizer, driven by :func:`train`.
+
+A checkpoint folder holds ``config.json`` (model, feature and training settings, the vocabulary
+hash), ``model.pt`` (the ``state_dict``, loadable with ``torch.load(..., weights_only=True)``),
+``last.pt`` (model + optimizer + epoch, for resuming), ``losses.json`` and ``loss_curve.png``.
+Same seed, same data, CPU: same weights (deterministic algorithms, seeded sampling, one thread
+order; ``--threads`` does not change results on CPU).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from navsafe import __version__
+
+MODELS = ("hydra", "ego_status_mlp")
+
+
+@dataclass(frozen=True)
+class TrainPreset:
+    """Training budget. ``tiny``: tests (seconds); ``mini``: the mini world (<= 20 min, 2 cores)."""
+
+    name: str
+    epochs: int
+    batch_size: int
+    queries: int  # vocabulary trajectories per step (hydra)
+    lr: float = 1e-4
+    d_model: int = 64
+    num_layers: int = 2
+    max_tokens: int | None = None
+
+
+PRESETS = {
+    "tiny": TrainPreset("tiny", epochs=3, batch_size=4, queries=64, lr=1e-3, d_model=32, num_layers=1, max_tokens=16),
+    "mini": TrainPreset("mini", epochs=12, batch_size=16, queries=512, lr=1e-4),
+}
+#: per step, the queried trajectories always include these many nearest the human and best by target
+NEAREST_HUMAN = 16
+BEST_BY_TARGET = 16
+
+
+class TrainError(ValueError):
+    """A training run that cannot start or resume (one line)."""
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % (2**32))
+    torch.manual_seed(seed)
+    torch.use_deterministic_algorithms(True, warn_only=True)
+
+
+# ------------------------------------------------------------------------------ data
+class PlannerDataset(torch.utils.data.Dataset):
+    """Tokens of a split with cached features (and, for hydra, targets ``(K, 7)``)."""
+
+    def __init__(self, features, tokens: list[str], targets=None) -> None:
+        self.features = features
+        self.tokens = list(tokens)
+        self.targets = targets
+
+    def __len__(self) -> int:
+        return len(self.tokens)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        token = self.tokens[i]
+        f = self.features.load(token)
+        item = {"image": torch.from_numpy(f["image"]), "bev": torch.from_numpy(f["bev"]),
+                "ego": torch.from_numpy(f["ego"]), "human": torch.from_numpy(f["human"])}
+        if self.targets is not None:
+            item["targets"] = torch.from_numpy(self.targets.load(token))
+        return item
+
+
+def _collate(items: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    return {k: torch.stack([it[k] for it in items]) for k in items[0]}
+
+
+# ------------------------------------------------------------------------------ models
+class EgoStatusMLP(nn.Module):
+    """NAVSIM's Ego Status MLP: ego status ``(B, 8)`` -> MLP -> ``(B, 8, 3)`` poses (x, y, heading)."""
+
+    def __init__(self, hidden: int = 512) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(8, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                                 nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, 8 * 3))
+
+    def forward(self, ego: torch.Tensor) -> torch.Tensor:
+        out = self.net(ego.float()).view(-1, 8, 3)
+        return torch.cat([out[..., :2], torch.tanh(out[..., 2:]) * math.pi], dim=-1)
+
+
+def select_queries(rng: np.random.Generator, k_total: int, n: int, nearest: np.ndarray, best: np.ndarray) -> np.ndarray:
+    """``n`` vocabulary indices for one step: the given nearest-to-human and best-by-target ones,
+    the rest drawn uniformly without replacement (sorted, unique)."""
+    must = np.unique(np.concatenate([nearest, best]))
+    if len(must) >= n:
+        return np.sort(must[:n])
+    pool = np.setdiff1d(np.arange(k_total), must, assume_unique=False)
+    extra = rng.choice(pool, size=n - len(must), replace=False)
+    return np.sort(np.concatenate([must, extra]))
+
+
+@dataclass
+class TrainConfig:
+    model: str
+    data_root: str
+    out: str
+    seed: int = 0
+    preset: str = "mini"
+    epochs: int | None = None
+    device: str = "cpu"
+    split: str = "trainval"
+    scene_filter: str | None = None
+    targets: str | None = None
+    vocab: str = "hydra_mdp_8192"
+    features: str | None = None
+    workers: int = 1
+    threads: int | None = None
+    extra: dict = field(default_factory=dict)
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise TrainError("--device cuda: no CUDA device is available here (use --device cpu or auto)")
+    if name not in ("cpu", "cuda"):
+        raise TrainError(f"--device {name!r}: choose cpu, cuda or auto")
+    return torch.device(name)
+
+
+def _plot_losses(history: list[dict[str, float]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
+    epochs = [h["epoch"] for h in history]
+    for key in [k for k in history[0] if k not in ("epoch", "seconds", "steps")]:
+        ax.plot(epochs, [h[key] for h in history], marker="o", label=key)
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("training loss (mean over the epoch)")
+    ax.set_yscale("log")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def load_state_dict(path: Path) -> dict:
+    """``torch.load(path, weights_only=True)``: a file holding pickled objects is refused."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - torch raises UnpicklingError, RuntimeError, ...
+        raise TrainError(f"{path}: not a plain weights file ({type(exc).__name__}: "
+                         f"{str(exc).splitlines()[0][:160]})") from None
+
+
+def train(config: TrainConfig, progress=None, log=print) -> Path:
+    """Train one model; resumable from its last finished epoch. Returns the checkpoint folder."""
+    from centaur.features import FeatureCache, FeatureConfig, build_feature_cache
+    from navsafe.data.loader import SceneLoader
+    from navsafe.data.scene_filter import read_scene_filter
+
+    if config.model not in MODELS:
+        raise TrainError(f"--model {config.model!r}: choose {', '.join(MODELS)}")
+    if config.preset not in PRESETS:
+        raise TrainError(f"--preset {config.preset!r}: choose {', '.join(PRESETS)}")
+    preset = PRESETS[config.preset]
+    epochs = config.epochs if config.epochs is not None else preset.epochs
+    if epochs < 1:
+        raise TrainError(f"--epochs must be >= 1, got {epochs}")
+    device = resolve_device(config.device)
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    out = Path(config.out)
+    seed_everything(config.seed)
+
+    sf = read_scene_filter(config.scene_filter) if config.scene_filter else None
+    loader = SceneLoader(config.data_root, config.split, sf)
+    tokens = loader.tokens()
+    targets = vocab = None
+    if config.model == "hydra":
+        from centaur.targets import Targets
+        from navsafe.vocab import load_vocabulary
+
+        if config.targets is None:
+            raise TrainError("--model hydra needs --targets (run `navsafe centaur targets` first)")
+        targets = Targets(config.targets)
+        vocab = load_vocabulary(config.vocab)
+        if targets.vocab_sha256 != vocab.sha256:
+            raise TrainError(f"{config.targets}: targets of another vocabulary than {config.vocab}")
+        missing = [t for t in tokens if t not in targets]
+        if missing:
+            raise TrainError(f"{len(missing)} of {len(tokens)} tokens have no targets in {config.targets} (first "
+                             f"{missing[0]}); compute them with the same --split / --filter")
+    if preset.max_tokens is not None:
+        tokens = tokens[: preset.max_tokens]
+    if not tokens:
+        raise TrainError(f"split '{config.split}' selects 0 tokens: nothing to train on")
+    feat_cfg = FeatureConfig()
+    feat_root = Path(config.features) if config.features else Path(config.data_root) / "feature_cache"
+    t0 = time.perf_counter()
+    features = build_feature_cache(config.data_root, config.split, tokens, feat_root, config.scene_filter, feat_cfg,
+                                   workers=config.workers, progress=progress)
+    features = FeatureCache(feat_root, feat_cfg)
+    feature_s = time.perf_counter() - t0
+
+    # ----- model, optimizer, resume
+    if config.model == "hydra":
+        from centaur.hydra import HydraConfig, HydraModel
+
+        model_cfg = HydraConfig(d_model=preset.d_model, num_layers=preset.num_layers, image_hw=feat_cfg.image_hw,
+                                bev_px=feat_cfg.bev_px, vocab_poses=vocab.num_poses,
+                                max_points_per_px=feat_cfg.max_points_per_px)
+        model: nn.Module = HydraModel(model_cfg)
+        model_json: dict = model_cfg.to_json()
+    else:
+        model = EgoStatusMLP()
+        model_json = {"hidden": 512}
+    model.to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=preset.lr, weight_decay=0.0)
+    identity = {"model": config.model, "model_config": model_json, "features": asdict(feat_cfg), "seed": config.seed,
+                "preset": asdict(preset), "epochs": epochs, "split": config.split,
+                "scene_filter": config.scene_filter, "data_root": str(Path(config.data_root).resolve()),
+                "vocab": config.vocab if vocab is not None else None,
+                "vocab_sha256": vocab.sha256 if vocab is not None else None,
+                "targets": str(Path(config.targets).resolve()) if config.targets else None,
+                "n_tokens": len(tokens), "navsafe_version": __version__}
+    out.mkdir(parents=True, exist_ok=True)
+    history: list[dict[str, float]] = []
+    start_epoch = 0
+    cfg_path = out / "config.json"
+    if (out / "last.pt").is_file() and cfg_path.is_file():
+        old = json.loads(cfg_path.read_text())
+        same = {k: v for k, v in old.items() if k not in ("epochs", "finished", "timing_s")}
+        now = json.loads(json.dumps({k: v for k, v in identity.items() if k != "epochs"}))
+        if same != now:
+            raise TrainError(f"{out}: holds a run with other settings; use a new --out")
+        state = load_state_dict(out / "last.pt")
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        start_epoch = int(state["epoch"])
+        history = json.loads((out / "losses.json").read_text()) if (out / "losses.json").is_file() else []
+        torch.set_rng_state(state["torch_rng"])
+        log(f"resuming {out} after epoch {start_epoch}")
+    cfg_path.write_text(json.dumps({**identity, "finished": False}, indent=2))
+
+    ds = PlannerDataset(features, tokens, targets)
+    if vocab is not None:
+        vocab_t = torch.from_numpy(np.array(vocab.poses)).to(device)
+        vocab_xy = torch.from_numpy(np.array(vocab.navsim_poses()[..., :2])).to(device)
+    t_train = time.perf_counter()
+    for epoch in range(start_epoch, epochs):
+        # the order and the query draws of an epoch depend on (seed, epoch) only: a resumed run is the same
+        rng = np.random.default_rng([config.seed, epoch])
+        order = rng.permutation(len(ds))
+        model.train()
+        sums: dict[str, float] = {}
+        steps = 0
+        t_epoch = time.perf_counter()
+        for start in range(0, len(order), preset.batch_size):
+            batch = _collate([ds[int(i)] for i in order[start : start + preset.batch_size]])
+            batch = {k: v.to(device) for k, v in batch.items()}
+            if config.model == "hydra":
+                from centaur.hydra import hydra_loss
+
+                human_xy = batch["human"][..., :2]
+                dist = torch.linalg.vector_norm(vocab_xy[None] - human_xy[:, None], dim=-1).sum(-1)  # (B, K)
+                nearest = torch.topk(-dist, NEAREST_HUMAN // 2 + 1, dim=1).indices.flatten().cpu().numpy()
+                best = torch.topk(batch["targets"][..., 6], BEST_BY_TARGET // 2 + 1, dim=1).indices.flatten().cpu().numpy()
+                idx = torch.from_numpy(select_queries(rng, vocab.size, preset.queries, nearest, best)).to(device)
+                logits = model(batch["image"], batch["bev"], batch["ego"], vocab_t[idx])
+                loss, parts = hydra_loss(logits, vocab_xy[idx], human_xy, batch["targets"][:, idx])
+            else:
+                pred = model(batch["ego"])
+                loss = torch.nn.functional.l1_loss(pred, batch["human"])
+                parts = {"l1": float(loss.detach()), "total": float(loss.detach())}
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            steps += 1
+            for k, v in parts.items():
+                sums[k] = sums.get(k, 0.0) + v
+            if progress is not None:
+                progress(min(start + preset.batch_size, len(order)), len(order),
+                         f"epoch {epoch + 1}/{epochs} loss {parts['total']:.4f}")
+        record = {"epoch": epoch + 1, **{k: v / steps for k, v in sums.items()},
+                  "seconds": time.perf_counter() - t_epoch, "steps": steps}
+        history.append(record)
+        _atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch + 1,
+                      "torch_rng": torch.get_rng_state()}, out / "last.pt")
+        _atomic_save(model.state_dict(), out / "model.pt")
+        (out / "losses.json").write_text(json.dumps(history, indent=1))
+        log(f"epoch {epoch + 1}/{epochs}: " + ", ".join(f"{k} {v:.4f}" for k, v in record.items()
+                                                        if k not in ("epoch", "steps")))
+    _plot_losses(history, out / "loss_curve.png")
+    cfg_path.write_text(json.dumps({**identity, "finished": True,
+                                    "timing_s": {"features": feature_s, "training": time.perf_counter() - t_train,
+                                                 "epochs": [h["seconds"] for h in history]}}, indent=2))
+    return out
+
+
+def _atomic_save(obj: Any, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(obj, tmp)
+    tmp.replace(path)

@@ -1,0 +1,199 @@
+"""Features, the Hydra-style planner, its training and agents (issue 9, parts 3-5)."""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from centaur.agents import EgoStatusMLPAgent, HydraAgent
+from centaur.features import FeatureConfig, build_features, lidar_bev, sensor_config
+from centaur.hydra import HEADS, HydraConfig, HydraModel, aggregate, hydra_loss
+from centaur.targets import TargetsConfig, compute_targets
+from centaur.train import TrainConfig, TrainError, load_state_dict, select_queries, train
+from navsafe.agents.base import AgentError
+from navsafe.cli import build_app
+from navsafe.data.loader import SceneLoader
+from navsafe.vocab import load_vocabulary, save_vocabulary
+from navsafe.world.generate import Preset, generate_world
+
+runner = CliRunner()
+WORLD = Preset("hydra", test_logs_per_category=0, test_ordinary_logs=1, train_logs_per_category=0,
+               train_ordinary_logs=2, camera_px=(128, 72), max_clip_s=9.0)
+
+
+def test_lidar_bev_counts_points_in_the_documented_cells():
+    cfg = FeatureConfig()  # 64 x 64 pixels of 1 m, x forward = row 0 at the front, y left = column 0
+    pts = np.zeros((6, 7), dtype=np.float32)
+    pts[:3] = np.array([[10.2, 0.0, 0.1],  # 10 m ahead on the ground: row 21, column 32, low channel
+                        [10.7, -0.3, 0.15],  # same cell (column 32 holds -1 < y <= 0)
+                        [10.5, -0.5, 1.0],  # same cell, above the 0.2 m split
+                        [-31.5, 31.5, 0.0],  # rear-left corner: row 63, column 0
+                        [40.0, 0.0, 0.0],  # out of range ahead
+                        [0.0, -40.0, 0.0],  # out of range right
+                        [5.0, 5.0, 9.0]]).T  # above the 4 m ceiling
+    bev = lidar_bev(pts, cfg)
+    assert bev.shape == (2, 64, 64) and bev.dtype == np.uint8
+    assert bev[0, 21, 32] == 2 and bev[1, 21, 32] == 1
+    assert bev[0, 63, 0] == 1
+    assert bev.sum() == 4
+    many = np.zeros((6, 20), dtype=np.float32)  # 20 points in one cell: clipped at 5
+    assert lidar_bev(many, cfg)[0, 32, 32] == 5
+
+
+def test_aggregate_follows_the_hydra_mdp_formula():
+    logits = torch.randn(2, 7, 6)
+    w = HydraConfig().weights
+    s = torch.sigmoid(logits)
+    want = (0.05 * torch.log_softmax(logits[..., 0], -1) + 0.5 * torch.log(s[..., 1]) + 0.5 * torch.log(s[..., 2])
+            + 8.0 * torch.log(5 * s[..., 4] + 2 * s[..., 5] + 5 * s[..., 3]))
+    assert torch.allclose(aggregate(logits, w), want, atol=1e-5)
+    # a trajectory predicted to collide loses against an otherwise equal one
+    logits = torch.zeros(1, 2, 6)
+    logits[0, 0, 1] = -6.0
+    assert int(aggregate(logits).argmax()) == 1
+
+
+def test_hydra_loss_imitation_prefers_the_query_nearest_the_human():
+    k = 5
+    vocab_xy = torch.zeros(k, 8, 2)
+    vocab_xy[:, :, 0] = torch.arange(k, dtype=torch.float32)[:, None] * 2.0  # offsets 0, 2, 4, ... m
+    human = torch.zeros(1, 8, 2)  # equals query 0
+    targets = torch.ones(1, k, 7)
+    good = torch.zeros(1, k, 6)
+    good[0, 0, 0] = 8.0
+    bad = torch.zeros(1, k, 6)
+    bad[0, 4, 0] = 8.0
+    assert hydra_loss(good, vocab_xy, human, targets)[1]["imitation"] < hydra_loss(bad, vocab_xy, human, targets)[1]["imitation"]
+
+
+def test_select_queries_keeps_the_required_ones_and_is_seeded():
+    rng = np.random.default_rng(0)
+    idx = select_queries(rng, 1000, 50, np.array([3, 7, 7]), np.array([999]))
+    assert len(idx) == 50 and len(set(idx)) == 50 and {3, 7, 999} <= set(idx.tolist())
+    assert np.array_equal(idx, select_queries(np.random.default_rng(0), 1000, 50, np.array([3, 7, 7]), np.array([999])))
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    """A tiny world, a 96-trajectory vocabulary, its targets, one trained hydra (tiny preset)."""
+    base = tmp_path_factory.mktemp("hydra")
+    root = base / "world"
+    generate_world(root, WORLD, seed=6, workers=1, split_filter=False)
+    v = load_vocabulary("hydra_mdp_8192").poses
+    idx = np.sort(np.random.default_rng(1).choice(len(v), 96, replace=False))
+    vocab = save_vocabulary(v[idx], base / "v96.npy")
+    compute_targets(TargetsConfig(str(root), "trainval", str(vocab), str(base / "targets"), str(base / "cache")))
+    ckpt = train(TrainConfig(model="hydra", data_root=str(root), out=str(base / "hydra"), seed=0, preset="tiny",
+                             targets=str(base / "targets"), vocab=str(vocab), features=str(base / "features")),
+                 log=lambda m: None)
+    return {"root": root, "vocab": vocab, "targets": base / "targets", "ckpt": ckpt, "base": base}
+
+
+def test_features_have_the_documented_shapes_and_frames(setup):
+    loader = SceneLoader(setup["root"], "test", sensor_config=sensor_config())
+    token = loader.tokens()[0]
+    ai = loader.agent_input(token)
+    f = build_features(ai)
+    assert f["image"].shape == (3, 64, 128) and f["image"].dtype == np.uint8
+    assert f["bev"].shape == (2, 64, 64) and f["bev"].dtype == np.uint8 and f["bev"].sum() > 0
+    assert f["ego"].shape == (8,) and f["ego"][4:].sum() == 1.0  # one-hot driving command
+    assert np.isclose(f["ego"][0], ai.current.ego_velocity_mps[0])
+
+
+def test_training_writes_a_checkpoint_that_round_trips(setup):
+    ckpt = Path(setup["ckpt"])
+    cfg = json.loads((ckpt / "config.json").read_text())
+    assert cfg["finished"] and cfg["model"] == "hydra" and (ckpt / "loss_curve.png").stat().st_size > 5000
+    agent = HydraAgent(checkpoint=str(ckpt))
+    agent.initialize()
+    again = HydraAgent(checkpoint=str(ckpt))
+    again.initialize()
+    loader = SceneLoader(setup["root"], "test", sensor_config=sensor_config())
+    ai = loader.agent_input(loader.tokens()[0])
+    f = {k: v[None] for k, v in agent.features(ai).items()}
+    a, b = agent.predict_scores(f), again.predict_scores(f)
+    assert a.shape == (1, 96, len(HEADS)) and np.array_equal(a, b)
+    assert np.isclose(a[0, :, 0].sum(), 1.0, atol=1e-5) and (a[..., 1:] > 0).all() and (a[..., 1:] < 1).all()
+    traj = agent.compute_trajectory(ai)
+    assert traj.poses.shape == (8, 3) and traj.sampling.interval_s == 0.5 and np.isfinite(traj.poses).all()
+    best = int(agent.choose(f)[0])
+    assert np.allclose(traj.poses, load_vocabulary(setup["vocab"]).navsim_poses()[best])
+
+
+def test_same_seed_same_weights_and_resume_equals_one_run(setup, tmp_path: Path):
+    common = dict(model="hydra", data_root=str(setup["root"]), seed=3, preset="tiny", targets=str(setup["targets"]),
+                  vocab=str(setup["vocab"]), features=str(setup["base"] / "features"))
+    one = train(TrainConfig(out=str(tmp_path / "one"), **common), log=lambda m: None)
+    two = train(TrainConfig(out=str(tmp_path / "two"), **common), log=lambda m: None)
+    w1, w2 = load_state_dict(one / "model.pt"), load_state_dict(two / "model.pt")
+    assert all(torch.equal(w1[k], w2[k]) for k in w1)
+    # stopped after epoch 1, then resumed: the same weights as the run that went through
+    train(TrainConfig(out=str(tmp_path / "part"), epochs=1, **common), log=lambda m: None)
+    cfg = json.loads((tmp_path / "part" / "config.json").read_text())
+    cfg["epochs"] = 3
+    (tmp_path / "part" / "config.json").write_text(json.dumps(cfg))
+    train(TrainConfig(out=str(tmp_path / "part"), epochs=3, **common), log=lambda m: None)
+    w3 = load_state_dict(tmp_path / "part" / "model.pt")
+    assert all(torch.equal(w1[k], w3[k]) for k in w1)
+    other = train(TrainConfig(out=str(tmp_path / "other"), **{**common, "seed": 4}), log=lambda m: None)
+    w4 = load_state_dict(other / "model.pt")
+    assert not all(torch.equal(w1[k], w4[k]) for k in w1)
+
+
+def test_a_tiny_model_overfits_eight_tokens(setup, tmp_path: Path):
+    ckpt = train(TrainConfig(model="hydra", data_root=str(setup["root"]), out=str(tmp_path / "fit"), seed=0,
+                             preset="tiny", epochs=40, targets=str(setup["targets"]), vocab=str(setup["vocab"]),
+                             features=str(setup["base"] / "features")), log=lambda m: None)
+    losses = json.loads((ckpt / "losses.json").read_text())
+    # the tiny preset trains on 16 tokens (the world has fewer: all of them); the loss must fall 3x
+    assert losses[-1]["total"] < losses[0]["total"] / 3, (losses[0]["total"], losses[-1]["total"])
+
+
+def test_a_checkpoint_holding_a_pickled_object_is_refused(setup, tmp_path: Path):
+    evil = tmp_path / "evil"
+    evil.mkdir()
+    (evil / "config.json").write_text((Path(setup["ckpt"]) / "config.json").read_text())
+
+    class Boom:
+        def __reduce__(self):
+            return (os.system, ("echo pwned > " + str(tmp_path / "pwned"),))
+
+    with (evil / "model.pt").open("wb") as fh:
+        pickle.dump({"w": Boom()}, fh)
+    with pytest.raises((AgentError, TrainError, ValueError), match="not a plain weights file"):
+        HydraAgent(checkpoint=str(evil)).initialize()
+    assert not (tmp_path / "pwned").exists()
+
+
+def test_agents_without_a_checkpoint_say_so_in_one_line():
+    with pytest.raises(AgentError, match="needs a checkpoint: --agent-arg checkpoint=DIR"):
+        HydraAgent().initialize()
+    with pytest.raises(AgentError, match="needs a checkpoint"):
+        EgoStatusMLPAgent().initialize()
+
+
+def test_eval_with_agent_arg_and_ego_status_mlp_through_the_cli(setup, tmp_path: Path):
+    app = build_app()
+    r = runner.invoke(app, ["centaur", "train", "--model", "ego_status_mlp", "--data-root", str(setup["root"]),
+                            "--out", str(tmp_path / "mlp"), "--preset", "tiny",
+                            "--features", str(setup["base"] / "features")])
+    assert r.exit_code == 0, r.output
+    for agent, ckpt in (("hydra", setup["ckpt"]), ("ego_status_mlp", tmp_path / "mlp")):
+        r = runner.invoke(app, ["eval", "--agent", agent, "--agent-arg", f"checkpoint={ckpt}", "--data-root",
+                                str(setup["root"]), "--out", str(tmp_path / f"run-{agent}"),
+                                "--cache", str(setup["base"] / "cache")])
+        assert r.exit_code == 0, r.output
+        man = json.loads((tmp_path / f"run-{agent}" / "manifest.json").read_text())
+        assert man["n_failed"] == 0 and man["config"]["agent_kwargs"] == {"checkpoint": str(ckpt)}
+    r = runner.invoke(app, ["eval", "--agent", "hydra", "--data-root", str(setup["root"]), "--out", str(tmp_path / "x")])
+    assert r.exit_code == 1 and "needs a checkpoint" in r.output and "Traceback" not in r.output
+    r = runner.invoke(app, ["eval", "--agent", "constant_velocity", "--agent-arg", "checkpoint", "--data-root",
+                            str(setup["root"]), "--out", str(tmp_path / "y")])
+    assert r.exit_code == 1 and "KEY=VALUE" in r.output
