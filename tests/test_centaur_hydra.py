@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 
 from centaur.agents import EgoStatusMLPAgent, HydraAgent
 from centaur.features import FeatureConfig, build_features, lidar_bev, sensor_config
-from centaur.hydra import HEADS, HydraConfig, HydraModel, aggregate, hydra_loss
+from centaur.hydra import HEADS, HydraConfig, aggregate, hydra_loss
 from centaur.targets import TargetsConfig, compute_targets
 from centaur.train import TrainConfig, TrainError, load_state_dict, select_queries, train
 from navsafe.agents.base import AgentError
