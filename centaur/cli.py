@@ -113,6 +113,50 @@ def targets_command(
                   f"{report.seconds:.0f} s{per}")
 
 
+# ------------------------------------------------------------------------------- explain
+@app.command("explain")
+@domain_errors
+def explain_command(
+    token: str = typer.Argument(..., help="The token to explain."),
+    agent: str = typer.Option("hydra", "--agent", help="A scoring agent (hydra) or module:Class."),
+    agent_args: list[str] = typer.Option([], "--agent-arg", metavar="KEY=VALUE",
+                                         help="An option for the agent (repeatable), e.g. checkpoint=models/hydra-s0."),
+    data_root: Path = DataRootOption,
+    split: str = typer.Option("test", "--split", help="Log folder under navsim_logs/ (test = navtest)."),
+    scene_filter: Path = FilterOption,
+    maps_root: Path = MapsRootOption,
+    cache: Path = typer.Option(None, "--cache", help="Metric-cache folder; default DATA_ROOT/metric_cache."),
+    out: Path = typer.Option(..., "--out", help="The picture to write (PNG)."),
+) -> None:
+    """Draw the vocabulary's predicted scores beside its true PDMS for one token (the paper's Fig. 4
+    style: score against the lateral end point), with the chosen, best and human trajectories."""
+    from centaur.explain import draw_explanation, explain_token
+    from navsafe.agents import load_agent
+    from navsafe.data.loader import resolve_data_root, resolve_maps_root
+    from navsafe.evaluate.cli import parse_agent_args
+
+    root = resolve_data_root(data_root)
+    kwargs = parse_agent_args(agent_args)
+    instance = load_agent(agent, **kwargs)
+    try:
+        instance.initialize()
+    except ValueError:  # AgentError and the like: already one line naming the agent
+        raise
+    except Exception as exc:  # noqa: BLE001 - whatever an agent raises, the user gets one line
+        raise ValueError(f"agent {agent}: initialize() raised {type(exc).__name__}: {exc}") from None
+    e = explain_token(instance, root, token, split=split, cache_dir=cache, maps_root=resolve_maps_root(maps_root, root),
+                      scene_filter=scene_filter)
+    draw_explanation(e, out)
+    s = e.summary()
+    if e.synthetic_label:
+        console.print(styled((e.synthetic_label, "bold yellow")))
+    console.print(f"{token} ({s['category']}): chosen #{s['chosen_index']} true PDMS {s['chosen_pdms']:.3f} "
+                  f"(predicted {s['chosen_predicted_pdms']:.3f}); oracle #{s['oracle_index']} {s['oracle_pdms']:.3f}; "
+                  f"human {s['human_pdms']:.3f}; {100 * s['share_of_vocab_pdms_ge_0.8']:.1f} % of the vocabulary "
+                  f"scores >= 0.8")
+    console.print(f"picture: {out}")
+
+
 # ------------------------------------------------------------------------------- train
 @app.command("train")
 @domain_errors

@@ -197,3 +197,35 @@ def test_eval_with_agent_arg_and_ego_status_mlp_through_the_cli(setup, tmp_path:
     r = runner.invoke(app, ["eval", "--agent", "constant_velocity", "--agent-arg", "checkpoint", "--data-root",
                             str(setup["root"]), "--out", str(tmp_path / "y")])
     assert r.exit_code == 1 and "KEY=VALUE" in r.output
+
+
+def test_explain_scores_the_vocabulary_as_the_targets_do_and_draws_it(setup, tmp_path: Path):
+    from centaur.explain import explain_token
+    from navsafe.pdms.api import score_trajectories
+    from navsafe.pdms.cache_store import MetricCacheStore
+
+    agent = HydraAgent(checkpoint=str(setup["ckpt"]))
+    agent.initialize()
+    loader = SceneLoader(setup["root"], "test", sensor_config=sensor_config())
+    token = loader.tokens()[0]
+    cache = tmp_path / "cache"  # empty: explain builds the token's metric cache
+    e = explain_token(agent, setup["root"], token, split="test", cache_dir=cache)
+    assert e.truth.shape == (96, 7) and e.predicted.shape == (96, 6) and e.aggregate.shape == (96,)
+    store = MetricCacheStore(cache)
+    ctx = store.load(token, store.inputs_of(loader, token)).scoring_context()
+    one = score_trajectories(np.asarray(agent.vocab.poses[5:6], dtype=np.float64), ctx, interval_s=0.1).iloc[0]
+    assert np.isclose(e.truth[5, 6], one["score"]) and np.isclose(e.truth[5, 4], one["ego_progress"])
+    f = {k: v[None] for k, v in agent.features(loader.agent_input(token)).items()}
+    assert e.chosen == int(agent.choose(f)[0]) and e.truth[e.oracle, 6] == e.truth[:, 6].max()
+    assert e.synthetic_label and e.synthetic_label.startswith("SYNTHETIC DATA")
+    r = runner.invoke(build_app(), ["centaur", "explain", token, "--agent-arg", f"checkpoint={setup['ckpt']}",
+                                    "--data-root", str(setup["root"]), "--cache", str(cache),
+                                    "--out", str(tmp_path / "x.png")])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "x.png").stat().st_size > 20000 and "oracle" in r.output
+    r = runner.invoke(build_app(), ["centaur", "explain", "nosuchtoken", "--agent-arg", f"checkpoint={setup['ckpt']}",
+                                    "--data-root", str(setup["root"]), "--out", str(tmp_path / "y.png")])
+    assert r.exit_code == 1 and "token nosuchtoken is not in split 'test'" in r.output
+    r = runner.invoke(build_app(), ["centaur", "explain", token, "--agent", "constant_velocity",
+                                    "--data-root", str(setup["root"]), "--out", str(tmp_path / "z.png")])
+    assert r.exit_code == 1 and "scores no vocabulary" in r.output
