@@ -1,0 +1,136 @@
+"""Uncertainty measures (issue 10, part 1): hand values, invariances, anchors, gradients."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from centaur.uncertainty import (
+    HALF_LN5,
+    candidate_scores,
+    cluster_entropy,
+    full_entropy,
+    kl_divergence,
+    nearest_anchor,
+    sample_candidates,
+    select_anchors,
+    semantic_entropy,
+)
+
+
+def fan(lateral_end_m: list[float], t: int = 8, length_m: float = 20.0) -> torch.Tensor:
+    """Straight-ish trajectories from the origin to (length, y_end), ``(M, T, 3)``."""
+    s = torch.linspace(1.0 / t, 1.0, t, dtype=torch.float64)
+    out = []
+    for y in lateral_end_m:
+        xy = torch.stack([length_m * s, y * s**2], dim=-1)
+        heading = torch.atan2(torch.gradient(xy[:, 1])[0], torch.gradient(xy[:, 0])[0])
+        out.append(torch.cat([xy, heading[:, None]], dim=-1))
+    return torch.stack(out)
+
+
+# offsets:            0     1     2    3     4     5     6      7     8
+FAN = fan([0.3, 12.0, 5.8, 3.0, -0.2, -4.0, -9.0, -2.1, 6.5])
+
+
+def test_anchors_are_picked_by_the_drivelm_rule():
+    a = select_anchors(FAN).tolist()
+    # sharp left 12.0 (#1); slight left closest to 6.0 -> 5.8 (#2); forward |y| smallest -> -0.2 (#4);
+    # slight right closest to -4.5 -> -4.0 (#5); sharp right -9.0 (#6)
+    assert a == [1, 2, 4, 5, 6]
+    perm = torch.tensor([3, 0, 8, 6, 1, 7, 4, 2, 5])
+    assert FAN[perm][select_anchors(FAN[perm])].equal(FAN[torch.tensor(a)])  # the same trajectories
+
+
+def test_uniform_cluster_shares_give_ln5_and_one_cluster_gives_zero():
+    anchors = select_anchors(FAN)
+    clusters = nearest_anchor(FAN, anchors)
+    assert clusters[anchors].tolist() == [0, 1, 2, 3, 4]  # each anchor is in its own cluster
+    # one unit of score per cluster, spread over its members
+    counts = torch.bincount(clusters, minlength=5).to(torch.float64)
+    uniform = (1.0 / counts[clusters])[None]
+    assert torch.allclose(cluster_entropy(uniform, FAN, anchors), torch.tensor([math.log(5)], dtype=torch.float64))
+    onehot = torch.zeros(1, len(FAN), dtype=torch.float64)
+    onehot[0, 3] = 1.0
+    assert cluster_entropy(onehot, FAN, anchors).item() == pytest.approx(0.0, abs=1e-9)
+    assert full_entropy(onehot).item() == pytest.approx(0.0, abs=1e-9)
+    assert full_entropy(torch.ones(2, 100)).tolist() == pytest.approx([math.log(100)] * 2)
+    assert HALF_LN5 == pytest.approx(0.8047, abs=1e-4)
+
+
+def test_entropies_do_not_depend_on_the_order_of_the_candidates():
+    rng = torch.Generator().manual_seed(0)
+    scores = torch.rand(3, len(FAN), generator=rng, dtype=torch.float64)
+    perm = torch.randperm(len(FAN), generator=rng)
+    anchors = select_anchors(FAN)
+    h = cluster_entropy(scores, FAN, anchors)
+    h_perm = cluster_entropy(scores[:, perm], FAN[perm], select_anchors(FAN[perm]))
+    assert torch.allclose(h, h_perm)
+    assert torch.allclose(full_entropy(scores), full_entropy(scores[:, perm]))
+    feats = torch.rand(3, len(FAN), 5, generator=rng, dtype=torch.float64)
+    assert torch.allclose(semantic_entropy(scores, feats, FAN, anchors),
+                          semantic_entropy(scores[:, perm], feats[:, perm], FAN[perm], select_anchors(FAN[perm])))
+    sub = torch.rand(2, 50, 5, generator=rng, dtype=torch.float64)
+    assert torch.allclose(kl_divergence(sub), kl_divergence(sub[:, torch.randperm(50, generator=rng)]))
+
+
+def test_semantic_entropy_clusters_in_score_space_with_a_trajectory_default():
+    anchors = select_anchors(FAN)
+    scores = torch.ones(1, len(FAN), dtype=torch.float64)
+    # every candidate's score features equal those of the forward anchor -> one cluster -> 0
+    feats = torch.full((1, len(FAN), 5), 0.5, dtype=torch.float64)
+    assert semantic_entropy(scores, feats, FAN, anchors).item() == pytest.approx(0.0, abs=1e-9)
+    # features far from every anchor's (beyond tau): the default clusters, as cluster entropy
+    far = torch.rand(1, len(FAN), 5, generator=torch.Generator().manual_seed(1), dtype=torch.float64) * 10
+    assert semantic_entropy(scores, far, FAN, anchors, tau=1e-9).item() == pytest.approx(
+        cluster_entropy(scores, FAN, anchors).item())
+
+
+def test_kl_divergence_is_zero_for_agreeing_subscores_and_positive_otherwise():
+    base = torch.rand(1, 30, 1, generator=torch.Generator().manual_seed(2), dtype=torch.float64) + 0.1
+    same = base.expand(1, 30, 5) * torch.tensor([1.0, 2.0, 0.5, 3.0, 1.0], dtype=torch.float64)  # scale only
+    assert kl_divergence(same).item() == pytest.approx(0.0, abs=1e-9)
+    differ = same.clone()
+    differ[0, :5, 2] = 1e-3
+    assert kl_divergence(differ).item() > 0.1
+
+
+def test_gradients_are_finite_and_non_zero():
+    anchors = select_anchors(FAN)
+    logits = torch.randn(2, len(FAN), 6, dtype=torch.float64, requires_grad=True)
+    scores = candidate_scores(logits, torch.arange(len(FAN)))
+    assert scores.shape == (2, len(FAN)) and torch.allclose(scores.sum(1), torch.ones(2, dtype=torch.float64))
+    for h in (cluster_entropy(scores, FAN, anchors), full_entropy(scores),
+              semantic_entropy(scores, torch.sigmoid(logits[..., 1:]), FAN, anchors),
+              kl_divergence(torch.sigmoid(logits[..., 1:]))):
+        (g,) = torch.autograd.grad(h.sum(), logits, retain_graph=True)
+        assert torch.isfinite(g).all() and g.abs().sum() > 0
+    onehot = torch.zeros(1, len(FAN), dtype=torch.float64)
+    onehot[0, 0] = 1.0
+    onehot.requires_grad_(True)
+    (g,) = torch.autograd.grad(cluster_entropy(onehot, FAN, anchors).sum(), onehot)
+    assert torch.isfinite(g).all()
+
+
+def test_scores_must_be_non_negative_and_shaped():
+    anchors = select_anchors(FAN)
+    with pytest.raises(ValueError, match="non-negative"):
+        cluster_entropy(-torch.ones(1, len(FAN)), FAN, anchors)
+    with pytest.raises(ValueError, match=r"expected \(B, M=9\)"):
+        cluster_entropy(torch.ones(len(FAN)), FAN, anchors)
+
+
+def test_candidates_are_weighted_by_average_pdms_and_seeded():
+    w = np.zeros(1000)
+    w[:200] = 1.0
+    w[200:220] = 50.0
+    idx = sample_candidates(w, m=100, seed=0)
+    assert len(set(idx.tolist())) == 100 and idx.max() < 220  # zero-weight trajectories never drawn
+    assert (idx >= 200).sum() >= 15  # the heavy ones nearly all drawn
+    assert np.array_equal(idx, sample_candidates(w, m=100, seed=0))
+    assert not np.array_equal(idx, sample_candidates(w, m=100, seed=1))
+    with pytest.raises(ValueError, match="positive average PDMS"):
+        sample_candidates(w[:250] * (np.arange(250) < 50), m=100)
