@@ -31,19 +31,75 @@ def _checkpoint(checkpoint: str | None, agent: str, model: str) -> tuple[Path, d
     return folder, cfg
 
 
+def _int(value: str | int, name: str, agent: str) -> int:
+    try:
+        return int(value)
+    except (TypeError, ValueError):
+        raise AgentError(f"agent {agent}: {name}={value!r} is not an integer") from None
+
+
+def _float(value: str | float | None, name: str, agent: str) -> float | None:
+    if value is None or value == "":
+        return None
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise AgentError(f"agent {agent}: {name}={value!r} is not a number") from None
+
+
+def _bool(value: str | bool, name: str, agent: str) -> bool:
+    if isinstance(value, bool):
+        return value
+    v = str(value).strip().lower()
+    if v in ("1", "true", "yes", "on"):
+        return True
+    if v in ("0", "false", "no", "off"):
+        return False
+    raise AgentError(f"agent {agent}: {name}={value!r}: expected true or false")
+
+
+def _vocab_average(folder: Path, targets: str | None, k: int, agent: str) -> np.ndarray | None:
+    """``(K, 7)`` each trajectory's mean train target: the checkpoint's copy, else ``targets=DIR``'s."""
+    from centaur.train import VOCAB_AVERAGE
+
+    path = folder / VOCAB_AVERAGE
+    if targets:
+        path = Path(targets) / "vocab_average.npy"
+        if not path.is_file():
+            raise AgentError(f"agent {agent}: targets={targets} holds no vocab_average.npy (a `navsafe centaur "
+                             "targets` folder)")
+    if not path.is_file():
+        return None
+    avg = np.load(path, allow_pickle=False)
+    if avg.shape != (k, 7):
+        raise AgentError(f"agent {agent}: {path} has shape {avg.shape}, expected ({k}, 7) for the checkpoint's vocabulary")
+    return avg
+
+
 class HydraAgent:
     """The Hydra-style scoring planner: scores the whole vocabulary, drives the best trajectory."""
 
     requires_scene = False
 
-    def __init__(self, checkpoint: str | None = None, device: str = "cpu", threads: str | int | None = None) -> None:
+    agent_name = "hydra"
+
+    def __init__(self, checkpoint: str | None = None, device: str = "cpu", threads: str | int | None = None,
+                 measure: str = "cluster", candidates: str | int = 100, candidate_seed: str | int = 0,
+                 targets: str | None = None, tau: str | float = 0.06) -> None:
         self.checkpoint = checkpoint
         self.device_name = device
         self.threads = int(threads) if threads else None
+        self.measure = measure
+        self.n_candidates = _int(candidates, "candidates", self.agent_name)
+        self.candidate_seed = _int(candidate_seed, "candidate_seed", self.agent_name)
+        self.targets = targets
+        self.tau = _float(tau, "tau", self.agent_name)
         self.model = None
+        self.unc = None
+        self.last_extras: dict[str, float] = {}
 
     def name(self) -> str:
-        return "hydra"
+        return self.agent_name
 
     def get_sensor_config(self) -> SensorConfig:
         from centaur.features import sensor_config
@@ -70,6 +126,18 @@ class HydraAgent:
         self.model = model.to(self.device).eval()
         self._vocab_t = torch.from_numpy(np.array(self.vocab.poses)).to(self.device)
         self._navsim = self.vocab.navsim_poses()
+        self.vocab_average = _vocab_average(folder, self.targets, self.vocab.size, self.agent_name)
+        if self.vocab_average is not None:
+            from centaur.ttt import MEASURES, UncertaintyModel
+            from centaur.uncertainty import sample_candidates
+
+            if self.measure not in MEASURES:
+                raise AgentError(f"agent {self.agent_name}: measure={self.measure!r}: expected one of {', '.join(MEASURES)}")
+            # M candidates (at most the trajectories with a positive average PDMS, for small vocabularies)
+            m = min(self.n_candidates, int((self.vocab_average[:, -1] > 0).sum()))
+            self.candidates_idx = sample_candidates(self.vocab_average[:, -1], m, self.candidate_seed)
+            self.unc = UncertaintyModel(self.model, self._vocab_t, self.candidates_idx, self.model_cfg.weights,
+                                        self.measure, self.tau)
 
     def features(self, agent_input: AgentInput) -> dict[str, np.ndarray]:
         from centaur.features import build_features
@@ -98,9 +166,20 @@ class HydraAgent:
     def compute_trajectory(self, agent_input: AgentInput, scene=None) -> Trajectory:
         if self.model is None:
             raise AgentError("agent hydra: initialize() was not called")
+        from centaur.hydra import aggregate
+
         f = self.features(agent_input)
-        best = int(self.choose({k: v[None] for k, v in f.items()})[0])
-        return Trajectory(self._navsim[best].astype(np.float32), TrajectorySampling(num_poses=8, interval_s=0.5))
+        logits = self.predict_logits({k: v[None] for k, v in f.items()})
+        best = int(aggregate(logits, self.model_cfg.weights).argmax(dim=-1)[0])
+        self.last_extras = {}
+        if self.unc is not None:  # the base planner's uncertainty, for failure identification
+            with torch.no_grad():
+                self.last_extras = {"uncertainty": float(self.unc.of_logits(logits[:, self.unc.cand_idx], logits)[0])}
+        return self.trajectory(best)
+
+    def trajectory(self, index: int) -> Trajectory:
+        """Vocabulary trajectory ``index`` as NAVSIM's 8 poses at 0.5 s."""
+        return Trajectory(self._navsim[index].astype(np.float32), TrajectorySampling(num_poses=8, interval_s=0.5))
 
 
 class EgoStatusMLPAgent:
@@ -137,3 +216,138 @@ class EgoStatusMLPAgent:
         ego = torch.from_numpy(ego_features(agent_input))[None].to(self.device)
         poses = self.model(ego)[0].cpu().numpy().astype(np.float32)
         return Trajectory(poses, TrajectorySampling(num_poses=8, interval_s=0.5))
+
+
+class CentaurAgent(HydraAgent):
+    """Centaur: the Hydra-style planner with one test-time-training step per token on its score
+    decoder, minimising Cluster Entropy over the agent input's frames (:mod:`centaur.ttt`).
+
+    Agent options (``--agent-arg``): ``checkpoint``; ``measure`` (cluster | semantic | full | kl);
+    ``frames`` (F, 1-4); ``lr`` (eta, 1e-4); ``strict``; ``selective`` (an uncertainty threshold:
+    TTT only above it); ``svd``; ``asynchronous``; ``candidates`` (M, 100) and ``candidate_seed``;
+    ``targets`` (a targets folder, if the checkpoint holds no ``vocab_average.npy``).
+    """
+
+    agent_name = "centaur"
+    default_measure = "cluster"
+
+    def __init__(self, checkpoint: str | None = None, device: str = "cpu", threads: str | int | None = None,
+                 measure: str | None = None, frames: str | int = 4, lr: str | float = 1e-4,
+                 strict: str | bool = False, selective: str | float | None = None, svd: str | bool = False,
+                 asynchronous: str | bool = False, candidates: str | int = 100, candidate_seed: str | int = 0,
+                 targets: str | None = None, tau: str | float = 0.06) -> None:
+        super().__init__(checkpoint, device, threads, measure or self.default_measure, candidates, candidate_seed,
+                         targets, tau)
+        from centaur.ttt import TTTConfig
+
+        try:
+            self.ttt_config = TTTConfig(
+                measure=self.measure, frames=_int(frames, "frames", self.agent_name),
+                lr=_float(lr, "lr", self.agent_name), strict=_bool(strict, "strict", self.agent_name),
+                selective_threshold=_float(selective, "selective", self.agent_name),
+                svd=_bool(svd, "svd", self.agent_name), asynchronous=_bool(asynchronous, "asynchronous", self.agent_name),
+                tau=self.tau)
+        except ValueError as exc:
+            raise AgentError(f"agent {self.agent_name}: {exc}") from None
+        self.planner = None
+
+    def get_sensor_config(self) -> SensorConfig:
+        return SensorConfig(cam_f0=True, lidar_pc=True)  # every history frame: TTT learns from them
+
+    def initialize(self) -> None:
+        super().initialize()
+        from centaur.ttt import TTTPlanner
+
+        if self.unc is None:
+            raise AgentError(f"agent {self.agent_name}: needs each vocabulary trajectory's average train PDMS: "
+                             f"{self.checkpoint} holds no vocab_average.npy; pass --agent-arg targets=DIR (the "
+                             "`navsafe centaur targets` folder it was trained on)")
+        self.planner = TTTPlanner(self.model, self._vocab_t, self.candidates_idx, self.model_cfg.weights,
+                                  self.ttt_config)
+
+    def frames(self, agent_input: AgentInput) -> dict[str, torch.Tensor]:
+        """Features of every frame of the input, oldest first, as ``(F0, ...)`` tensors."""
+        from centaur.features import frame_features
+
+        per = [frame_features(agent_input, i, self.features_cfg) for i in range(len(agent_input.ego_statuses))]
+        return {k: torch.as_tensor(np.stack([f[k] for f in per])).to(self.device) for k in ("image", "bev", "ego")}
+
+    def compute_trajectory(self, agent_input: AgentInput, scene=None) -> Trajectory:
+        if self.planner is None:
+            raise AgentError(f"agent {self.agent_name}: initialize() was not called")
+        result = self.planner.plan(self.frames(agent_input))
+        self.last_extras = dict(result.extras)
+        return self.trajectory(result.choice)
+
+
+class HydraSEAgent(CentaurAgent):
+    """Hydra-SE: TTT with Semantic Entropy (the paper's strongest baseline)."""
+
+    agent_name = "hydra_se"
+    default_measure = "semantic"
+
+
+class HydraTTTKLAgent(CentaurAgent):
+    """TTT with the summed pairwise KL divergence of the subscores."""
+
+    agent_name = "hydra_ttt_kl"
+    default_measure = "kl"
+
+
+class HydraTTTFullAgent(CentaurAgent):
+    """TTT with the full 100-way candidate entropy."""
+
+    agent_name = "hydra_ttt_full"
+    default_measure = "full"
+
+
+class HydraFallbackAgent(HydraAgent):
+    """The fallback layer: when the base planner's uncertainty exceeds ``threshold``, its choice is
+    replaced by the nearest (L2 over the poses) of the ``fallbacks`` (20) vocabulary trajectories
+    with the highest average train PDMS. ``threshold`` defaults to 0.5 ln 5 for the entropies; KL
+    has no meaningful default and needs one."""
+
+    agent_name = "hydra_fallback"
+
+    def __init__(self, checkpoint: str | None = None, device: str = "cpu", threads: str | int | None = None,
+                 measure: str = "cluster", threshold: str | float | None = None, fallbacks: str | int = 20,
+                 candidates: str | int = 100, candidate_seed: str | int = 0, targets: str | None = None,
+                 tau: str | float = 0.06) -> None:
+        super().__init__(checkpoint, device, threads, measure, candidates, candidate_seed, targets, tau)
+        from centaur.uncertainty import HALF_LN5
+
+        self.threshold = _float(threshold, "threshold", self.agent_name)
+        if self.threshold is None:
+            if measure == "kl":
+                raise AgentError(f"agent {self.agent_name}: measure=kl needs --agent-arg threshold=T (its scale "
+                                 "is not that of an entropy)")
+            self.threshold = HALF_LN5
+        self.n_fallbacks = _int(fallbacks, "fallbacks", self.agent_name)
+
+    def initialize(self) -> None:
+        super().initialize()
+        if self.unc is None:
+            raise AgentError(f"agent {self.agent_name}: needs each vocabulary trajectory's average train PDMS: "
+                             f"{self.checkpoint} holds no vocab_average.npy; pass --agent-arg targets=DIR")
+        self.fallback_idx = np.argsort(-self.vocab_average[:, -1], kind="stable")[: self.n_fallbacks]
+
+    def nearest_fallback(self, index: int) -> int:
+        """The fallback trajectory nearest (L2 over all poses' x, y) to vocabulary trajectory ``index``."""
+        poses = np.asarray(self.vocab.poses, dtype=np.float64)[..., :2]
+        d = np.linalg.norm((poses[self.fallback_idx] - poses[index]).reshape(len(self.fallback_idx), -1), axis=1)
+        return int(self.fallback_idx[int(np.argmin(d))])
+
+    def compute_trajectory(self, agent_input: AgentInput, scene=None) -> Trajectory:
+        from centaur.hydra import aggregate
+
+        if self.model is None:
+            raise AgentError(f"agent {self.agent_name}: initialize() was not called")
+        f = self.features(agent_input)
+        logits = self.predict_logits({k: v[None] for k, v in f.items()})
+        best = int(aggregate(logits, self.model_cfg.weights).argmax(dim=-1)[0])
+        with torch.no_grad():
+            h = float(self.unc.of_logits(logits[:, self.unc.cand_idx], logits)[0])
+        fell_back = h > self.threshold
+        choice = self.nearest_fallback(best) if fell_back else best
+        self.last_extras = {"uncertainty": h, "fallback": float(fell_back)}
+        return self.trajectory(choice)

@@ -89,20 +89,27 @@ def lidar_bev(points: np.ndarray | None, config: FeatureConfig = FeatureConfig()
     return np.minimum(out, config.max_points_per_px).astype(np.uint8)
 
 
-def ego_features(agent_input: AgentInput) -> np.ndarray:
-    """``(8,)`` float32: vx, vy [m/s], ax, ay [m/s^2] (body frame), driving command one-hot."""
-    cur = agent_input.current
+def ego_features(agent_input: AgentInput, frame: int = -1) -> np.ndarray:
+    """``(8,)`` float32: vx, vy [m/s], ax, ay [m/s^2] (body frame), driving command one-hot, of the
+    history frame ``frame`` (default the current one, the last)."""
+    cur = agent_input.ego_statuses[frame]
     return np.concatenate([cur.ego_velocity_mps, cur.ego_acceleration_mps2, cur.driving_command]).astype(np.float32)
 
 
-def build_features(agent_input: AgentInput, config: FeatureConfig = FeatureConfig()) -> dict[str, np.ndarray]:
-    """The features of one token from what an agent is given (no ``human``)."""
-    cam = agent_input.cameras[-1]["CAM_F0"]
+def frame_features(agent_input: AgentInput, frame: int, config: FeatureConfig = FeatureConfig()) -> dict[str, np.ndarray]:
+    """The features of one history frame (index into the agent input's 4 frames, 0 = oldest,
+    -1 = current), each in that frame's own ego frame: what the planner would have seen then."""
+    cam = agent_input.cameras[frame]["CAM_F0"]
     if cam.image is None:
-        raise ValueError("features: CAM_F0 of the current frame was not loaded (sensor config?)")
+        raise ValueError(f"features: CAM_F0 of history frame {frame} was not loaded (sensor config?)")
     return {"image": resize_image(cam.image, config.image_hw),
-            "bev": lidar_bev(agent_input.lidars[-1].points, config),
-            "ego": ego_features(agent_input)}
+            "bev": lidar_bev(agent_input.lidars[frame].points, config),
+            "ego": ego_features(agent_input, frame)}
+
+
+def build_features(agent_input: AgentInput, config: FeatureConfig = FeatureConfig()) -> dict[str, np.ndarray]:
+    """The features of one token from what an agent is given (no ``human``): its current frame."""
+    return frame_features(agent_input, -1, config)
 
 
 # ------------------------------------------------------------------------------ the cache

@@ -48,6 +48,8 @@ PRESETS = {
     "tiny": TrainPreset("tiny", epochs=3, batch_size=4, queries=64, lr=1e-3, d_model=32, num_layers=1, max_tokens=16),
     "mini": TrainPreset("mini", epochs=12, batch_size=16, queries=512, lr=1e-4),
 }
+#: in a hydra checkpoint folder: each vocabulary trajectory's mean train target (K, 7), copied from the targets
+VOCAB_AVERAGE = "vocab_average.npy"
 #: per step, the queried trajectories always include these many nearest the human and best by target
 NEAREST_HUMAN = 16
 BEST_BY_TARGET = 16
@@ -262,6 +264,8 @@ def train(config: TrainConfig, progress=None, log=print) -> Path:
         torch.set_rng_state(state["torch_rng"])
         log(f"resuming {out} after epoch {start_epoch}")
     cfg_path.write_text(json.dumps({**identity, "finished": False}, indent=2))
+    if targets is not None:  # the next issue's candidates and fallbacks need it at inference
+        np.save(out / VOCAB_AVERAGE, targets.average(), allow_pickle=False)
 
     ds = PlannerDataset(features, tokens, targets)
     if vocab is not None:

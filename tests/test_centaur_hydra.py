@@ -229,3 +229,51 @@ def test_explain_scores_the_vocabulary_as_the_targets_do_and_draws_it(setup, tmp
     r = runner.invoke(build_app(), ["centaur", "explain", token, "--agent", "constant_velocity",
                                     "--data-root", str(setup["root"]), "--out", str(tmp_path / "z.png")])
     assert r.exit_code == 1 and "scores no vocabulary" in r.output
+
+
+def test_the_fallback_layer_picks_the_nearest_of_the_best_twenty(setup):
+    from centaur.agents import HydraFallbackAgent
+
+    agent = HydraFallbackAgent(checkpoint=str(setup["ckpt"]), candidates=40, threshold=-1.0)  # always falls back
+    agent.initialize()
+    avg = np.load(Path(setup["ckpt"]) / "vocab_average.npy")
+    assert set(agent.fallback_idx.tolist()) == set(np.argsort(-avg[:, -1])[:20].tolist())
+    poses = np.asarray(agent.vocab.poses, dtype=np.float64)[..., :2]
+    for i in (0, 17, 95):
+        d = [np.linalg.norm(poses[j] - poses[i]) for j in agent.fallback_idx]
+        assert agent.nearest_fallback(i) == agent.fallback_idx[int(np.argmin(d))]
+    loader = SceneLoader(setup["root"], "test", sensor_config=sensor_config())
+    ai = loader.agent_input(loader.tokens()[0])
+    traj = agent.compute_trajectory(ai)
+    assert agent.last_extras["fallback"] == 1.0
+    fallback_poses = load_vocabulary(setup["vocab"]).navsim_poses()[agent.fallback_idx]
+    assert any(np.allclose(traj.poses, p) for p in fallback_poses)
+    with pytest.raises(AgentError, match="measure=kl needs --agent-arg threshold"):
+        HydraFallbackAgent(checkpoint=str(setup["ckpt"]), measure="kl")
+
+
+def test_centaur_and_the_ttt_agents_run_in_eval_and_record_their_uncertainty(setup, tmp_path: Path):
+    import pandas as pd
+
+    app = build_app()
+    runs = {}
+    for agent, extra in (("hydra", []), ("centaur", []), ("hydra_se", []), ("hydra_fallback", []),
+                         ("centaur", ["lr=0"])):
+        out = tmp_path / f"run-{agent}-{len(extra)}"
+        args = ["eval", "--agent", agent, "--agent-arg", f"checkpoint={setup['ckpt']}", "--agent-arg", "candidates=40",
+                "--data-root", str(setup["root"]), "--out", str(out), "--cache", str(setup["base"] / "cache")]
+        for e in extra:
+            args += ["--agent-arg", e]
+        r = runner.invoke(app, args)
+        assert r.exit_code == 0, r.output
+        runs[(agent, len(extra))] = pd.read_parquet(out / "results.parquet")
+    for key, df in runs.items():
+        assert df["agent_uncertainty"].between(0, np.log(5) + 1e-9).all(), key
+    assert runs[("centaur", 0)]["agent_ttt_step"].eq(1.0).all()
+    # eta = 0: exactly the base planner's scores, token by token
+    base, zero = runs[("hydra", 0)].set_index("token"), runs[("centaur", 1)].set_index("token")
+    assert np.allclose(base["pdms"], zero.loc[base.index, "pdms"])
+    assert np.allclose(base["agent_uncertainty"], zero.loc[base.index, "agent_uncertainty"], atol=1e-6)
+    r = runner.invoke(app, ["eval", "--agent", "centaur", "--agent-arg", f"checkpoint={setup['ckpt']}",
+                            "--agent-arg", "strict=maybe", "--data-root", str(setup["root"]), "--out", str(tmp_path / "z")])
+    assert r.exit_code == 1 and "strict='maybe': expected true or false" in r.output

@@ -116,15 +116,24 @@ class Journal:
         self._ends_clean = True
 
 
+#: prefix of the per-token columns an agent adds (its ``last_extras``, e.g. ``agent_uncertainty``)
+AGENT_COLUMN_PREFIX = "agent_"
+
+
 def rows_to_table(rows: Iterable[Mapping[str, Any]]) -> pa.Table:
-    cols: dict[str, list[Any]] = {f.name: [] for f in RESULT_SCHEMA}
+    """The rows as a table of :data:`RESULT_SCHEMA`, plus one float64 column for every
+    ``agent_*`` key any row has (NaN where a row lacks it), sorted by name."""
+    rows = list(rows)
+    extra = sorted({k for row in rows for k in row if k.startswith(AGENT_COLUMN_PREFIX)})
+    schema = pa.schema(list(RESULT_SCHEMA) + [pa.field(name, pa.float64()) for name in extra])
+    cols: dict[str, list[Any]] = {f.name: [] for f in schema}
     for row in rows:
         for name in cols:
             v = row.get(name)
-            if v is None and RESULT_SCHEMA.field(name).type == pa.float64():
+            if v is None and schema.field(name).type == pa.float64():
                 v = math.nan
             cols[name].append(v)
-    return pa.table(cols, schema=RESULT_SCHEMA)
+    return pa.table(cols, schema=schema)
 
 
 def write_table(path: Path, table: pa.Table) -> Path:

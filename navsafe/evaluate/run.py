@@ -150,7 +150,23 @@ def _evaluate_token(token: str) -> dict[str, Any]:
            "pdms": float(scores["score"]), "progress_raw_m": float(scores.get("progress_raw_m", math.nan))}
     for name in SUBSCORES:
         row[name] = float(scores[name])
+    row.update(agent_extras(agent))
     return row
+
+
+def agent_extras(agent: Any) -> dict[str, float]:
+    """What the agent said about its last answer (its optional ``last_extras`` mapping of name to
+    number, e.g. its uncertainty), as ``agent_<name>`` columns of the results."""
+    extras = getattr(agent, "last_extras", None)
+    if not isinstance(extras, dict):
+        return {}
+    out = {}
+    for key, value in extras.items():
+        try:
+            out[f"agent_{key}"] = float(value)
+        except (TypeError, ValueError):
+            continue  # a non-number is not a column
+    return out
 
 
 # --------------------------------------------------------------------------------- the run

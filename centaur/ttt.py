@@ -1,0 +1,233 @@
+"""Test-time training of the score decoder (seed paper Sec. 3.2, supp. Table 6).
+
+For one token, with the F frames of its agent input (NAVSIM gives 4: three history frames and the
+current one, last), each frame's features in its own ego frame:
+
+1. the uncertainty ``H_f`` of every frame (a measure of :mod:`centaur.uncertainty` on the M
+   candidates' scores), with the perception frozen (its output does not depend on the step);
+2. the gradient of ``H_f`` with respect to the score decoder's parameters only, averaged over the
+   frames (or combined by SVD, ``svd``);
+3. one step ``theta_i = theta - eta * grad`` (eta = 1e-4, the paper's), then the current frame is
+   planned with ``theta_i`` over the whole vocabulary;
+4. ``theta`` is restored, so no token's result depends on the tokens before it.
+
+Options: ``frames`` (F, the last F frames of the input); ``strict`` (gradients only from frames
+before the current one: at most 3 of NAVSIM's 4, as the deployment paragraph describes, the
+current frame's sensors are only used to plan); ``selective_threshold`` (TTT only when the current
+frame's uncertainty under ``theta`` exceeds it, supp. Table 6's last row); ``svd`` (TTT*: the
+history gradients combined by their first singular direction instead of their mean);
+``asynchronous`` (with ``strict``: the history gradients are computed in a background thread while
+the perception of the current frame runs).
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+MEASURES = ("cluster", "semantic", "full", "kl")
+
+
+@dataclass(frozen=True)
+class TTTConfig:
+    """Options of one TTT planner (see the module)."""
+
+    measure: str = "cluster"
+    frames: int = 4
+    lr: float = 1e-4
+    strict: bool = False
+    selective_threshold: float | None = None
+    svd: bool = False
+    asynchronous: bool = False
+    tau: float = 0.06
+
+    def __post_init__(self) -> None:
+        if self.measure not in MEASURES:
+            raise ValueError(f"uncertainty measure {self.measure!r}: expected one of {', '.join(MEASURES)}")
+        if not 1 <= self.frames <= 4:
+            raise ValueError(f"frames: expected 1..4 (NAVSIM gives 4 frames), got {self.frames}")
+        if self.lr < 0:
+            raise ValueError(f"lr: must be >= 0, got {self.lr}")
+        if self.asynchronous and not self.strict:
+            raise ValueError("asynchronous TTT needs strict=True (the current frame cannot feed its own step)")
+
+
+@dataclass
+class TTTResult:
+    """One token's plan: the chosen vocabulary index and what TTT did."""
+
+    choice: int
+    base_choice: int
+    uncertainty: float  # the current frame's, under theta (before the step)
+    uncertainty_after: float  # the current frame's, under theta_i (nan when no step was taken)
+    stepped: bool
+    extras: dict[str, float] = field(default_factory=dict)
+
+
+class UncertaintyModel:
+    """A Hydra model, its vocabulary and candidates: the uncertainty of a batch of frames."""
+
+    def __init__(self, model: Any, vocab: torch.Tensor, candidates_idx: np.ndarray, weights: dict,
+                 measure: str = "cluster", tau: float = 0.06) -> None:
+        from centaur.uncertainty import select_anchors
+
+        self.model = model
+        self.vocab = vocab
+        self.cand_idx = torch.as_tensor(np.asarray(candidates_idx), dtype=torch.long)
+        self.candidates = vocab[self.cand_idx].to(torch.float64)
+        self.anchors = select_anchors(self.candidates)
+        self.weights = weights
+        self.measure = measure
+        self.tau = tau
+
+    def scene(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        with torch.no_grad():
+            return self.model.perception(batch["image"], batch["bev"], batch["ego"])
+
+    def of_logits(self, cand_logits: torch.Tensor, full_logits: torch.Tensor | None = None) -> torch.Tensor:
+        """``(B,)`` the measure from the candidates' logits ``(B, M, 6)`` (KL needs all K: ``full_logits``)."""
+        from centaur.hydra import aggregate
+        from centaur.uncertainty import cluster_entropy, full_entropy, kl_divergence, semantic_entropy
+
+        if self.measure == "kl":
+            return kl_divergence(torch.sigmoid((full_logits if full_logits is not None else cand_logits)[..., 1:]))
+        scores = torch.softmax(aggregate(cand_logits, self.weights).to(torch.float64), dim=1)
+        if self.measure == "cluster":
+            return cluster_entropy(scores, self.candidates, self.anchors)
+        if self.measure == "full":
+            return full_entropy(scores)
+        return semantic_entropy(scores, torch.sigmoid(cand_logits[..., 1:]).to(torch.float64), self.candidates,
+                                self.anchors, tau=self.tau)
+
+    def __call__(self, scene: torch.Tensor, ego: torch.Tensor) -> torch.Tensor:
+        """``(B,)`` uncertainty of frames with scene tokens ``(B, S, d)`` and ego status ``(B, 8)``;
+        differentiable in the decoder's parameters."""
+        if self.measure == "kl":
+            full = self.model.decoder(scene, self.vocab, ego)
+            return self.of_logits(full[:, self.cand_idx], full)
+        return self.of_logits(self.model.decoder(scene, self.vocab[self.cand_idx], ego))
+
+
+def _decoder_params(model: Any) -> list[torch.nn.Parameter]:
+    return [p for p in model.decoder.parameters() if p.requires_grad]
+
+
+def _frame_gradients(unc: UncertaintyModel, scene: torch.Tensor, ego: torch.Tensor, per_frame: bool) -> list[list[torch.Tensor]]:
+    """Gradients of the frames' uncertainty w.r.t. the decoder: one list (the mean over the frames),
+    or one list per frame (``per_frame``, for SVD)."""
+    params = _decoder_params(unc.model)
+    h = unc(scene, ego)
+    if not per_frame:
+        return [list(torch.autograd.grad(h.mean(), params, allow_unused=True))]
+    return [list(torch.autograd.grad(h[f], params, retain_graph=f < len(h) - 1, allow_unused=True))
+            for f in range(len(h))]
+
+
+def combine_svd(grads: list[list[torch.Tensor]]) -> list[torch.Tensor]:
+    """TTT*: the F flattened gradients' first right-singular direction ``v``, oriented along their
+    mean ``g`` and scaled to the mean's projection on it: ``(g . v) v``."""
+    flat = torch.stack([torch.cat([(x if x is not None else torch.zeros(0)).reshape(-1) for x in g]) for g in grads])
+    mean = flat.mean(dim=0)
+    if len(flat) == 1:
+        combined = mean
+    else:
+        _, _, vh = torch.linalg.svd(flat.to(torch.float64), full_matrices=False)
+        v = vh[0].to(flat.dtype)
+        combined = (mean @ v) * v
+    out, start = [], 0
+    for x in grads[0]:
+        n = 0 if x is None else x.numel()
+        out.append(None if x is None else combined[start:start + n].reshape(x.shape))
+        start += n
+    return out
+
+
+class TTTPlanner:
+    """Plans a token with one TTT step on the score decoder (see the module)."""
+
+    def __init__(self, model: Any, vocab: torch.Tensor, candidates_idx: np.ndarray, weights: dict,
+                 config: TTTConfig = TTTConfig()) -> None:
+        self.model = model
+        self.config = config
+        self.vocab = vocab
+        self.weights = weights
+        self.unc = UncertaintyModel(model, vocab, candidates_idx, weights, config.measure, config.tau)
+        for p in model.perception.parameters():
+            p.requires_grad_(False)
+
+    def _choose(self, scene: torch.Tensor, ego: torch.Tensor) -> int:
+        from centaur.hydra import aggregate
+
+        with torch.no_grad():
+            return int(aggregate(self.model.decoder(scene, self.vocab, ego), self.weights).argmax(dim=-1)[0])
+
+    def plan(self, frames: dict[str, torch.Tensor], keep_step: bool = False) -> TTTResult:
+        """``frames``: features of the agent input's frames, oldest first, current last
+        (``image`` ``(F0, 3, H, W)``, ``bev``, ``ego`` ``(F0, 8)``). ``keep_step`` leaves
+        ``theta_i`` in the model instead of restoring ``theta`` (for inspection and tests)."""
+        cfg = self.config
+        n = frames["ego"].shape[0]
+        cur = {k: v[n - 1:n] for k, v in frames.items()}
+        if cfg.strict:
+            hist = slice(max(0, n - 1 - cfg.frames), n - 1)
+        else:
+            hist = slice(max(0, n - cfg.frames), n)
+        hist_batch = {k: v[hist] for k, v in frames.items()}
+        grads: list[list[torch.Tensor]] | None = None
+        error: list[BaseException] = []
+
+        def history_gradients() -> None:
+            nonlocal grads
+            try:
+                if hist_batch["ego"].shape[0]:
+                    scene_h = self.unc.scene(hist_batch)
+                    grads = _frame_gradients(self.unc, scene_h, hist_batch["ego"], per_frame=cfg.svd)
+            except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
+                error.append(exc)
+
+        worker = None
+        if cfg.asynchronous:
+            worker = threading.Thread(target=history_gradients, daemon=True)
+            worker.start()
+        scene_c = self.unc.scene(cur)
+        with torch.no_grad():
+            h_before = float(self.unc(scene_c, cur["ego"])[0])
+        base = self._choose(scene_c, cur["ego"])
+        if cfg.selective_threshold is not None and h_before <= cfg.selective_threshold:
+            if worker is not None:
+                worker.join()
+            return TTTResult(base, base, h_before, float("nan"), False, self._extras(h_before, float("nan"), False))
+        if worker is None:
+            history_gradients()
+        else:
+            worker.join()
+        if error:
+            raise error[0]
+        if grads is None or cfg.lr == 0.0:
+            return TTTResult(base, base, h_before, float("nan"), False, self._extras(h_before, float("nan"), False))
+        step = combine_svd(grads) if cfg.svd else grads[0]
+        params = _decoder_params(self.model)
+        saved = [p.detach().clone() for p in params]
+        try:
+            with torch.no_grad():
+                for p, g in zip(params, step):
+                    if g is not None:
+                        p.sub_(cfg.lr * g)
+            choice = self._choose(scene_c, cur["ego"])
+            with torch.no_grad():
+                h_after = float(self.unc(scene_c, cur["ego"])[0])
+        finally:
+            if not keep_step:
+                with torch.no_grad():
+                    for p, s in zip(params, saved):
+                        p.copy_(s)
+        return TTTResult(choice, base, h_before, h_after, True, self._extras(h_before, h_after, True, base != choice))
+
+    @staticmethod
+    def _extras(h: float, h_after: float, stepped: bool, changed: bool = False) -> dict[str, float]:
+        return {"uncertainty": h, "uncertainty_after_ttt": h_after, "ttt_step": float(stepped),
+                "ttt_changed_choice": float(changed)}

@@ -1,0 +1,136 @@
+"""Test-time training and the fallback layer (issue 10, part 2) on a small random model."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+from centaur.hydra import HydraConfig, HydraModel, aggregate
+from centaur.ttt import TTTConfig, TTTPlanner, combine_svd
+from navsafe.vocab import load_vocabulary
+
+CFG = HydraConfig(d_model=32, num_layers=1, num_heads=2)
+K = 256
+
+
+@pytest.fixture(scope="module")
+def parts():
+    torch.manual_seed(0)
+    model = HydraModel(CFG).eval()
+    v = load_vocabulary("hydra_mdp_8192").poses
+    idx = np.sort(np.random.default_rng(0).choice(len(v), K, replace=False))
+    vocab = torch.from_numpy(np.array(v[idx], dtype=np.float32))
+    cand = np.sort(np.random.default_rng(1).choice(K, 40, replace=False))
+    g = torch.Generator().manual_seed(3)
+
+    def frames(seed: int) -> dict[str, torch.Tensor]:
+        g.manual_seed(seed)
+        return {"image": torch.randint(0, 255, (4, 3, 64, 128), generator=g, dtype=torch.uint8),
+                "bev": torch.randint(0, 5, (4, 2, 64, 64), generator=g, dtype=torch.uint8),
+                "ego": torch.randn(4, 8, generator=g)}
+
+    return model, vocab, cand, frames
+
+
+def planner(parts, **kw) -> TTTPlanner:
+    model, vocab, cand, _ = parts
+    return TTTPlanner(copy.deepcopy(model), vocab, cand, CFG.weights, TTTConfig(**kw))
+
+
+def _state(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in module.state_dict().items()}
+
+
+def test_the_step_moves_the_decoder_only(parts):
+    p = planner(parts, lr=1e-2)
+    perception, decoder = _state(p.model.perception), _state(p.model.decoder)
+    result = p.plan(parts[3](0), keep_step=True)
+    assert result.stepped
+    assert all(torch.equal(perception[k], v) for k, v in p.model.perception.state_dict().items())
+    assert any(not torch.equal(decoder[k], v) for k, v in p.model.decoder.state_dict().items())
+    # and without keep_step theta is restored exactly
+    p2 = planner(parts, lr=1e-2)
+    before = _state(p2.model)
+    p2.plan(parts[3](0))
+    assert all(torch.equal(before[k], v) for k, v in p2.model.state_dict().items())
+
+
+def test_eta_zero_is_exactly_the_base_planner(parts):
+    model, vocab, _, frames = parts
+    p = planner(parts, lr=0.0)
+    for seed in range(4):
+        f = frames(seed)
+        with torch.no_grad():
+            cur = {k: v[3:4] for k, v in f.items()}
+            want = int(aggregate(model(cur["image"], cur["bev"], cur["ego"], vocab), CFG.weights).argmax())
+        r = p.plan(f)
+        assert r.choice == r.base_choice == want and not r.stepped
+
+
+def test_results_do_not_depend_on_token_order(parts):
+    tokens = [parts[3](s) for s in range(4)]
+    a = planner(parts, lr=5e-2)
+    forward = [a.plan(t) for t in tokens]
+    b = planner(parts, lr=5e-2)
+    backward = [b.plan(t) for t in reversed(tokens)][::-1]
+    assert [r.choice for r in forward] == [r.choice for r in backward]
+    assert [r.uncertainty_after for r in forward] == [r.uncertainty_after for r in backward]
+    assert any(r.uncertainty_after != r.uncertainty for r in forward)  # the step did something
+
+
+def test_strict_never_uses_the_current_frame_for_the_step(parts):
+    f = parts[3](5)
+    g = {k: v.clone() for k, v in f.items()}
+    g["image"][3] = 255 - g["image"][3]
+    g["bev"][3] = 0
+    g["ego"][3] = -g["ego"][3]
+    steps = []
+    for frames in (f, g):
+        p = planner(parts, lr=1e-2, strict=True)
+        p.plan(frames, keep_step=True)
+        steps.append(_state(p.model.decoder))
+    assert all(torch.equal(steps[0][k], steps[1][k]) for k in steps[0])
+    # without strict the current frame feeds the step
+    loose = []
+    for frames in (f, g):
+        p = planner(parts, lr=1e-2)
+        p.plan(frames, keep_step=True)
+        loose.append(_state(p.model.decoder))
+    assert any(not torch.equal(loose[0][k], loose[1][k]) for k in loose[0])
+
+
+def test_asynchronous_gives_the_synchronous_result(parts):
+    for seed in range(3):
+        f = parts[3](seed)
+        sync = planner(parts, lr=5e-2, strict=True).plan(f)
+        asyn = planner(parts, lr=5e-2, strict=True, asynchronous=True).plan(f)
+        assert (sync.choice, sync.uncertainty, sync.uncertainty_after) == (asyn.choice, asyn.uncertainty,
+                                                                           asyn.uncertainty_after)
+    with pytest.raises(ValueError, match="needs strict"):
+        TTTConfig(asynchronous=True)
+
+
+def test_selective_skips_confident_frames(parts):
+    f = parts[3](1)
+    r = planner(parts, lr=1e-2, selective_threshold=10.0).plan(f)  # above any 5-way entropy
+    assert not r.stepped and r.choice == r.base_choice
+    r = planner(parts, lr=1e-2, selective_threshold=-1.0).plan(f)
+    assert r.stepped
+
+
+def test_svd_of_identical_gradients_is_their_mean():
+    g = [torch.tensor([1.0, -2.0]), torch.tensor([[0.5]])]
+    out = combine_svd([g, [x.clone() for x in g], [x.clone() for x in g]])
+    assert torch.allclose(out[0], g[0], atol=1e-6) and torch.allclose(out[1], g[1], atol=1e-6)
+    # opposite halves cancel in the mean and so in the SVD combination
+    out = combine_svd([[torch.tensor([1.0, 0.0])], [torch.tensor([-1.0, 0.0])]])
+    assert torch.allclose(out[0], torch.zeros(2), atol=1e-6)
+
+
+@pytest.mark.parametrize("measure", ["semantic", "full", "kl"])
+def test_every_measure_trains(parts, measure):
+    r = planner(parts, lr=5e-2, measure=measure).plan(parts[3](2))
+    assert r.stepped and np.isfinite(r.uncertainty) and np.isfinite(r.uncertainty_after)
