@@ -171,11 +171,23 @@ class HydraAgent:
         f = self.features(agent_input)
         logits = self.predict_logits({k: v[None] for k, v in f.items()})
         best = int(aggregate(logits, self.model_cfg.weights).argmax(dim=-1)[0])
-        self.last_extras = {}
-        if self.unc is not None:  # the base planner's uncertainty, for failure identification
-            with torch.no_grad():
-                self.last_extras = {"uncertainty": float(self.unc.of_logits(logits[:, self.unc.cand_idx], logits)[0])}
+        self.last_extras = self.uncertainties(logits)
         return self.trajectory(best)
+
+    @torch.no_grad()
+    def uncertainties(self, logits: torch.Tensor) -> dict[str, float]:
+        """The base planner's uncertainty for failure identification, from one token's logits
+        ``(1, K, 6)``: ``uncertainty`` (the agent's ``measure``) and ``uncertainty_<m>`` for every
+        measure (all four come from the same forward pass, so one run serves every row of the
+        paper's Table 3). Empty without the vocabulary average (no candidates)."""
+        if self.unc is None:
+            return {}
+        from centaur.ttt import MEASURES
+
+        cand = logits[:, self.unc.cand_idx]
+        out = {f"uncertainty_{m}": float(self.unc.of_logits(cand, logits, m)[0]) for m in MEASURES}
+        out["uncertainty"] = out[f"uncertainty_{self.unc.measure}"]
+        return out
 
     def trajectory(self, index: int) -> Trajectory:
         """Vocabulary trajectory ``index`` as NAVSIM's 8 poses at 0.5 s."""

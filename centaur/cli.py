@@ -188,3 +188,19 @@ def train_command(
     with progress_bars("features + training") as (progress,):
         folder = train(config, progress=progress, log=lambda m: console.print(m))
     console.print(f"checkpoint: {folder} (model.pt, config.json, loss_curve.png)")
+
+
+# ------------------------------------------------------------------------------- failures
+@app.command("failures")
+@domain_errors
+def failures_command(
+    run: Path = typer.Option(..., "--run", help="A `navsafe eval` run of the base planner (hydra) with uncertainty columns."),
+    out: Path = typer.Option(..., "--out", help="Folder for failures.md, failures.csv, roc.png, uncertainty_hist.png."),
+) -> None:
+    """Failure identification (the paper's Table 3): TPR and accuracy of each uncertainty measure
+    at the paper's thresholds, Select All / None, ROC curves and AUROC."""
+    from centaur.failures import analyse_run, to_markdown
+
+    table, paths = analyse_run(run, out)
+    console.print(to_markdown(table))
+    console.print("wrote: " + ", ".join(str(p) for p in paths))

@@ -88,17 +88,20 @@ class UncertaintyModel:
         with torch.no_grad():
             return self.model.perception(batch["image"], batch["bev"], batch["ego"])
 
-    def of_logits(self, cand_logits: torch.Tensor, full_logits: torch.Tensor | None = None) -> torch.Tensor:
-        """``(B,)`` the measure from the candidates' logits ``(B, M, 6)`` (KL needs all K: ``full_logits``)."""
+    def of_logits(self, cand_logits: torch.Tensor, full_logits: torch.Tensor | None = None,
+                  measure: str | None = None) -> torch.Tensor:
+        """``(B,)`` the measure (default this model's) from the candidates' logits ``(B, M, 6)``
+        (KL needs all K: ``full_logits``)."""
         from centaur.hydra import aggregate
         from centaur.uncertainty import cluster_entropy, full_entropy, kl_divergence, semantic_entropy
 
-        if self.measure == "kl":
+        measure = measure or self.measure
+        if measure == "kl":
             return kl_divergence(torch.sigmoid((full_logits if full_logits is not None else cand_logits)[..., 1:]))
         scores = torch.softmax(aggregate(cand_logits, self.weights).to(torch.float64), dim=1)
-        if self.measure == "cluster":
+        if measure == "cluster":
             return cluster_entropy(scores, self.candidates, self.anchors)
-        if self.measure == "full":
+        if measure == "full":
             return full_entropy(scores)
         return semantic_entropy(scores, torch.sigmoid(cand_logits[..., 1:]).to(torch.float64), self.candidates,
                                 self.anchors, tau=self.tau)

@@ -134,3 +134,28 @@ def test_candidates_are_weighted_by_average_pdms_and_seeded():
     assert not np.array_equal(idx, sample_candidates(w, m=100, seed=1))
     with pytest.raises(ValueError, match="positive average PDMS"):
         sample_candidates(w[:250] * (np.arange(250) < 50), m=100)
+
+
+def test_failure_table_counts_tpr_accuracy_and_auroc_by_hand(tmp_path):
+    import pandas as pd
+
+    from centaur.failures import _auroc, draw_failures, failure_table, roc_curve
+
+    # 6 tokens, 2 failures (PDMS 0); cluster entropy flags tokens 0, 1, 2 (> 0.8): both failures + 1 success
+    df = pd.DataFrame({"token": list("abcdef"), "valid": True, "pdms": [0.0, 0.0, 0.9, 0.8, 1.0, 0.7],
+                       "agent_uncertainty_cluster": [1.2, 0.9, 1.0, 0.1, 0.2, 0.3],
+                       "agent_uncertainty_kl": [5.0, 1.0, 4.0, 3.0, 2.0, 0.5]})
+    t = failure_table(df).set_index("method")
+    assert t.loc["Select None", "accuracy"] == pytest.approx(100 * 4 / 6)
+    assert t.loc["Select All", "accuracy"] == pytest.approx(100 * 2 / 6)
+    c = t.loc["Cluster Entropy"]
+    assert c["TPR"] == 100.0 and c["accuracy"] == pytest.approx(100 * 5 / 6) and c["flagged"] == 50.0
+    # AUROC: failure scores 1.2, 0.9 vs successes 1.0, 0.1, 0.2, 0.3 -> 7 of 8 pairs ordered
+    assert c["AUROC"] == pytest.approx(100 * 7 / 8)
+    k = t.loc["KL Divergence"]
+    assert k["flagged"] == pytest.approx(50.0)  # matched to cluster entropy's flag rate
+    assert _auroc(np.array([1.0, 1.0]), np.array([True, False])) == 0.5  # a tie counts half
+    fpr, tpr = roc_curve(np.array([3.0, 2.0, 1.0]), np.array([True, False, True]))
+    assert fpr.tolist() == [0.0, 0.0, 1.0, 1.0] and tpr.tolist() == [0.0, 0.5, 0.5, 1.0]
+    paths = draw_failures(df, tmp_path)
+    assert all(p.stat().st_size > 5000 for p in paths)

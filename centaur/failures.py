@@ -1,0 +1,175 @@
+"""Failure identification from a planner's uncertainty (seed paper Table 3, supp. Table 8).
+
+A *failure* is a token where the base planner scores PDMS 0. An uncertainty above a threshold
+flags a token as a possible failure; per measure: the true-positive rate (flagged failures /
+failures) and the accuracy (right flags and right non-flags / tokens) at the paper's threshold
+(0.5 ln 5 for the 5-way entropies; the full 100-way entropy is reported at 0.8 too, as the paper
+does), with the "Select All" and "Select None" rows, and beyond the paper the ROC curve and the
+AUROC of each measure (threshold-free). KL has no threshold that transfers between models and
+datasets (the paper's 1500 is for its model): it is reported at the threshold that flags as many
+tokens as Cluster Entropy does at 0.5 ln 5 (no failure label is used to pick it), and by AUROC.
+
+Input: a ``navsafe eval`` run of the base planner (``hydra``) whose results hold
+``agent_uncertainty_<measure>`` columns (the agent records all four when its checkpoint has the
+vocabulary average).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+MEASURE_NAMES = {"kl": "KL Divergence", "full": "Full Entropy", "semantic": "Semantic Entropy",
+                 "cluster": "Cluster Entropy"}
+PAPER_THRESHOLDS = {"full": 0.8, "semantic": 0.8, "cluster": 0.8}
+
+
+class FailureError(ValueError):
+    """A run that cannot be analysed (no uncertainty columns, no tokens); the message says which."""
+
+
+def _auroc(score: np.ndarray, positive: np.ndarray) -> float:
+    """Area under the ROC curve (Mann-Whitney, ties counted half); nan without both classes."""
+    pos, neg = score[positive], score[~positive]
+    if len(pos) == 0 or len(neg) == 0:
+        return float("nan")
+    order = np.argsort(np.concatenate([pos, neg]), kind="stable")
+    ranks = np.empty(len(order), dtype=np.float64)
+    allv = np.concatenate([pos, neg])[order]
+    # average ranks for ties
+    _, start, counts = np.unique(allv, return_index=True, return_counts=True)
+    avg = start + (counts - 1) / 2.0 + 1.0
+    ranks[order] = np.repeat(avg, counts)
+    return float((ranks[: len(pos)].sum() - len(pos) * (len(pos) + 1) / 2.0) / (len(pos) * len(neg)))
+
+
+def roc_curve(score: np.ndarray, positive: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(fpr, tpr)`` over every threshold (flag when ``score > t``), from (0, 0) to (1, 1)."""
+    order = np.argsort(-score, kind="stable")
+    s, p = score[order], positive[order]
+    distinct = np.r_[np.flatnonzero(np.diff(s)), len(s) - 1]
+    tp = np.cumsum(p)[distinct]
+    fp = np.cumsum(~p)[distinct]
+    tpr = np.r_[0.0, tp / max(1, p.sum())]
+    fpr = np.r_[0.0, fp / max(1, (~p).sum())]
+    return fpr, tpr
+
+
+def failure_table(results: pd.DataFrame) -> pd.DataFrame:
+    """The Table 3 rows for a run: ``method, threshold, TPR, accuracy, flagged, AUROC`` (percent)."""
+    cols = {m: f"agent_uncertainty_{m}" for m in MEASURE_NAMES if f"agent_uncertainty_{m}" in results}
+    if not cols:
+        raise FailureError("the run's results hold no agent_uncertainty_<measure> columns: evaluate the base "
+                           "planner with a checkpoint that has vocab_average.npy (or --agent-arg targets=DIR)")
+    df = results[results["valid"]].copy() if "valid" in results else results.copy()
+    if df.empty:
+        raise FailureError("the run holds no valid tokens")
+    failure = (df["pdms"].to_numpy() == 0.0)
+    n = len(df)
+    rows = [
+        {"method": "Select None", "threshold": np.nan, "TPR": 0.0, "accuracy": 100.0 * (~failure).mean(),
+         "flagged": 0.0, "AUROC": np.nan},
+        {"method": "Select All", "threshold": np.nan, "TPR": 100.0 if failure.any() else np.nan,
+         "accuracy": 100.0 * failure.mean(), "flagged": 100.0, "AUROC": np.nan},
+    ]
+    cluster_rate = None
+    if "cluster" in cols:
+        cluster_rate = float((df[cols["cluster"]].to_numpy() > PAPER_THRESHOLDS["cluster"]).mean())
+    for m in ("kl", "full", "semantic", "cluster"):
+        if m not in cols:
+            continue
+        u = df[cols[m]].to_numpy(dtype=np.float64)
+        if m == "kl":
+            if cluster_rate is None:
+                t = float(np.quantile(u, 0.5))
+            else:
+                t = float(np.quantile(u, 1.0 - cluster_rate)) if cluster_rate > 0 else float(u.max())
+        else:
+            t = PAPER_THRESHOLDS[m]
+        flag = u > t
+        rows.append({"method": MEASURE_NAMES[m], "threshold": t,
+                     "TPR": 100.0 * (flag & failure).sum() / failure.sum() if failure.any() else np.nan,
+                     "accuracy": 100.0 * ((flag == failure).sum() / n), "flagged": 100.0 * flag.mean(),
+                     "AUROC": 100.0 * _auroc(u, failure)})
+    table = pd.DataFrame(rows)
+    table.attrs.update(n_tokens=n, n_failures=int(failure.sum()))
+    return table
+
+
+def to_markdown(table: pd.DataFrame, label: str | None = None) -> str:
+    lines = []
+    if label:
+        lines.append(f"_{label}_\n")
+    lines.append(f"Failures (PDMS 0) among {table.attrs.get('n_tokens')} tokens: {table.attrs.get('n_failures')}. "
+                 "TPR, accuracy, share flagged and AUROC in percent; KL's threshold flags as many tokens as "
+                 "Cluster Entropy at 0.5 ln 5.\n")
+    lines.append("| method | threshold | TPR | accuracy | flagged | AUROC |")
+    lines.append("|---|---|---|---|---|---|")
+    for _, r in table.iterrows():
+        def f(v, d=1):
+            return "-" if pd.isna(v) else f"{v:.{d}f}"
+        lines.append(f"| {r['method']} | {f(r['threshold'], 3)} | {f(r['TPR'])} | {f(r['accuracy'])} | "
+                     f"{f(r['flagged'])} | {f(r['AUROC'])} |")
+    return "\n".join(lines) + "\n"
+
+
+def draw_failures(results: pd.DataFrame, out_dir: str | Path, label: str | None = None) -> list[Path]:
+    """``roc.png`` (ROC per measure) and ``uncertainty_hist.png`` (failures vs successes per measure)."""
+    from centaur.plots import _figure
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    df = results[results["valid"]] if "valid" in results else results
+    failure = df["pdms"].to_numpy() == 0.0
+    measures = [m for m in ("cluster", "semantic", "full", "kl") if f"agent_uncertainty_{m}" in df]
+    plt, fig = _figure(5.5, 5.0)
+    ax = fig.add_subplot(1, 1, 1)
+    for m in measures:
+        u = df[f"agent_uncertainty_{m}"].to_numpy(dtype=np.float64)
+        fpr, tpr = roc_curve(u, failure)
+        ax.plot(fpr, tpr, label=f"{MEASURE_NAMES[m]} (AUROC {100 * _auroc(u, failure):.1f})")
+    ax.plot([0, 1], [0, 1], color="grey", linestyle=":", linewidth=0.8)
+    ax.set_xlabel("false-positive rate")
+    ax.set_ylabel("true-positive rate (failures flagged)")
+    ax.set_title((label + "\n" if label else "") + f"failure identification: {failure.sum()} failures / {len(df)}",
+                 fontsize=8)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    roc = out_dir / "roc.png"
+    fig.savefig(roc)
+    plt.close(fig)
+    plt, fig = _figure(4.0 * max(1, len(measures)), 3.6)
+    for i, m in enumerate(measures):
+        ax = fig.add_subplot(1, len(measures), i + 1)
+        u = df[f"agent_uncertainty_{m}"].to_numpy(dtype=np.float64)
+        bins = np.linspace(u.min(), u.max() + 1e-9, 30)
+        ax.hist(u[~failure], bins=bins, alpha=0.6, density=True, label=f"successes ({(~failure).sum()})")
+        ax.hist(u[failure], bins=bins, alpha=0.6, density=True, label=f"failures ({failure.sum()})")
+        if m in PAPER_THRESHOLDS:
+            ax.axvline(PAPER_THRESHOLDS[m], color="black", linestyle="--", linewidth=0.8, label="0.8 = 0.5 ln 5")
+        ax.set_xlabel(MEASURE_NAMES[m])
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    hist = out_dir / "uncertainty_hist.png"
+    fig.savefig(hist)
+    plt.close(fig)
+    return [roc, hist]
+
+
+def analyse_run(run_dir: str | Path, out_dir: str | Path) -> tuple[pd.DataFrame, list[Path]]:
+    """Table 3 for the run in ``run_dir``: writes ``failures.md``, ``failures.csv`` and the pictures."""
+    import json
+
+    from navsafe.evaluate.results import MANIFEST, read_results
+
+    results = read_results(run_dir)
+    manifest = Path(run_dir) / MANIFEST
+    label = json.loads(manifest.read_text()).get("data_label") if manifest.is_file() else None
+    table = failure_table(results)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "failures.md").write_text(to_markdown(table, label))
+    table.to_csv(out_dir / "failures.csv", index=False)
+    return table, [out_dir / "failures.md", out_dir / "failures.csv", *draw_failures(results, out_dir, label)]
