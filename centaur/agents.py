@@ -7,6 +7,7 @@ A checkpoint folder is what ``navsafe centaur train`` writes: ``config.json`` + 
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -168,10 +169,12 @@ class HydraAgent:
             raise AgentError("agent hydra: initialize() was not called")
         from centaur.hydra import aggregate
 
+        t0 = time.perf_counter()
         f = self.features(agent_input)
         logits = self.predict_logits({k: v[None] for k, v in f.items()})
         best = int(aggregate(logits, self.model_cfg.weights).argmax(dim=-1)[0])
-        self.last_extras = self.uncertainties(logits)
+        latency_ms = 1000.0 * (time.perf_counter() - t0)  # features + forward + choice
+        self.last_extras = {**self.uncertainties(logits), "latency_ms": latency_ms}
         return self.trajectory(best)
 
     @torch.no_grad()
@@ -278,17 +281,26 @@ class CentaurAgent(HydraAgent):
                                   self.ttt_config)
 
     def frames(self, agent_input: AgentInput) -> dict[str, torch.Tensor]:
-        """Features of every frame of the input, oldest first, as ``(F0, ...)`` tensors."""
+        """Features of every frame of the input, oldest first, as ``(F0, ...)`` tensors. Sets
+        ``history_features_ms``: the time spent on the frames before the current one (a deployed
+        planner computed those at their own time steps, so its latency is without it)."""
         from centaur.features import frame_features
 
-        per = [frame_features(agent_input, i, self.features_cfg) for i in range(len(agent_input.ego_statuses))]
+        n = len(agent_input.ego_statuses)
+        t0 = time.perf_counter()
+        per = [frame_features(agent_input, i, self.features_cfg) for i in range(n - 1)]
+        self.history_features_ms = 1000.0 * (time.perf_counter() - t0)
+        per.append(frame_features(agent_input, n - 1, self.features_cfg))
         return {k: torch.as_tensor(np.stack([f[k] for f in per])).to(self.device) for k in ("image", "bev", "ego")}
 
     def compute_trajectory(self, agent_input: AgentInput, scene=None) -> Trajectory:
         if self.planner is None:
             raise AgentError(f"agent {self.agent_name}: initialize() was not called")
+        t0 = time.perf_counter()
         result = self.planner.plan(self.frames(agent_input))
-        self.last_extras = dict(result.extras)
+        total_ms = 1000.0 * (time.perf_counter() - t0)
+        self.last_extras = {**result.extras, "latency_ms": total_ms - self.history_features_ms,
+                            "history_features_ms": self.history_features_ms}
         return self.trajectory(result.choice)
 
 
@@ -354,6 +366,7 @@ class HydraFallbackAgent(HydraAgent):
 
         if self.model is None:
             raise AgentError(f"agent {self.agent_name}: initialize() was not called")
+        t0 = time.perf_counter()
         f = self.features(agent_input)
         logits = self.predict_logits({k: v[None] for k, v in f.items()})
         best = int(aggregate(logits, self.model_cfg.weights).argmax(dim=-1)[0])
@@ -361,5 +374,6 @@ class HydraFallbackAgent(HydraAgent):
             h = float(self.unc.of_logits(logits[:, self.unc.cand_idx], logits)[0])
         fell_back = h > self.threshold
         choice = self.nearest_fallback(best) if fell_back else best
-        self.last_extras = {"uncertainty": h, "fallback": float(fell_back)}
+        self.last_extras = {"uncertainty": h, "fallback": float(fell_back),
+                            "latency_ms": 1000.0 * (time.perf_counter() - t0)}
         return self.trajectory(choice)

@@ -204,3 +204,30 @@ def failures_command(
     table, paths = analyse_run(run, out)
     console.print(to_markdown(table))
     console.print("wrote: " + ", ".join(str(p) for p in paths))
+
+
+# ------------------------------------------------------------------------------- reproduce
+@app.command("reproduce")
+@domain_errors
+def reproduce_command(
+    data_root: Path = DataRootOption,
+    out: Path = typer.Option(..., "--out", help="Report folder (tables.md, runs/, models/, targets/)."),
+    seeds: int = typer.Option(1, "--seeds", min=1, max=3, help="Training seeds: 1 or 3 (0, 1, 2)."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Worker processes (targets, features, evaluation)."),
+    targets: Path = typer.Option(None, "--targets", help="An existing targets folder of the train split."),
+    models: Path = typer.Option(None, "--models", help="A folder holding hydra-s<seed>/ and ego-s<seed>/ to reuse."),
+    preset: str = typer.Option("mini", "--preset", help="Training preset: tiny (tests) | mini."),
+    supplementary: bool = typer.Option(True, "--supplementary/--no-supplementary",
+                                       help="Also supp. Table 6 (frames, SVD, selective, asynchronous)."),
+) -> None:
+    """Reproduce the paper's scoring-planner tables (1-4, supp. 6) on a world: trains what is
+    missing, evaluates every row (resumable), writes Markdown beside the paper's numbers."""
+    from centaur.reproduce import ReproduceConfig, reproduce
+    from navsafe.data.loader import resolve_data_root
+
+    cfg = ReproduceConfig(data_root=str(resolve_data_root(data_root)), out=str(out), seeds=tuple(range(seeds)),
+                          workers=workers, targets=str(targets) if targets else None,
+                          models=str(models) if models else None, preset=preset, supplementary=supplementary)
+    path = reproduce(cfg, log=lambda m: console.print(m))
+    console.print(path.read_text())
+    console.print(f"report: {path}")

@@ -277,3 +277,24 @@ def test_centaur_and_the_ttt_agents_run_in_eval_and_record_their_uncertainty(set
     r = runner.invoke(app, ["eval", "--agent", "centaur", "--agent-arg", f"checkpoint={setup['ckpt']}",
                             "--agent-arg", "strict=maybe", "--data-root", str(setup["root"]), "--out", str(tmp_path / "z")])
     assert r.exit_code == 1 and "strict='maybe': expected true or false" in r.output
+
+
+def test_reproduce_writes_every_table_on_a_tiny_world(setup, tmp_path: Path):
+    from centaur.reproduce import ReproduceConfig, reproduce
+
+    models = tmp_path / "models"
+    models.mkdir()
+    import shutil
+
+    shutil.copytree(setup["ckpt"], models / "hydra-s0")
+    cfg = ReproduceConfig(data_root=str(setup["root"]), out=str(tmp_path / "rep"), seeds=(0,),
+                          targets=str(setup["targets"]), models=str(models), preset="tiny", train_sample=4,
+                          bootstrap=50)
+    # the tiny vocabulary has 96 trajectories: candidates default to at most those with a positive average
+    path = reproduce(cfg, log=lambda m: None)
+    text = path.read_text()
+    for part in ("## Table 1", "## Table 2", "## Table 3", "## Table 4", "## Supp. Table 6", "Centaur (TTT, Cluster",
+                 "Num. scenarios (paper)", "SYNTHETIC DATA"):
+        assert part in text, part
+    assert (tmp_path / "rep" / "roc.png").is_file() and (models / "ego-s0" / "model.pt").is_file()
+    assert json.loads((tmp_path / "rep" / "kl_threshold.json").read_text())["threshold"] >= 0

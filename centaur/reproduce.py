@@ -1,0 +1,378 @@
+"""``navsafe centaur reproduce``: the seed paper's scoring-planner tables on one world.
+
+Trains what is missing (targets, Hydra per seed, the Ego Status MLP), evaluates every row through
+``navsafe eval`` (resumable run folders under ``OUT/runs/``), and writes ``OUT/tables.md`` and one
+CSV per table: Table 1 (navtest ablation: base, fallback x 4 uncertainties, TTT x 4, human), Table 2
+(mean +- std over seeds), Table 3 (failure identification), Table 4 (per navsafe category, with
+the Num. Scenarios row), supp. Table 6 (F = 1..4, SVD, selective, asynchronous, latency). Beside
+each of our numbers: the paper's, from real navtest on A100s, labelled as the paper's.
+
+Thresholds are never set on the test split: the fallback layer and failure identification use the
+paper's 0.8 = 0.5 ln 5 for the entropies; KL's threshold is the one that flags, on a sample of the
+*train* split, as many tokens as Cluster Entropy does there at 0.8 (no label involved).
+Differences to the base planner carry paired bootstrap 95 % intervals over the test tokens.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from navsafe.evaluate.results import SUBSCORES
+
+COLS = ("NC", "DAC", "EP", "C", "TTC", "PDMS")  # the paper's column order
+RESULT_COL = {"NC": "no_at_fault_collisions", "DAC": "drivable_area_compliance", "EP": "ego_progress",
+              "C": "comfort", "TTC": "time_to_collision_within_bound", "PDMS": "pdms"}
+CATEGORY_CODES = {"Roundabout": "RDBT", "Yellow light": "YLLT", "Exit ramp": "EXR", "Unprotected left": "UNPL",
+                  "Enter ramp": "ENR", "Uncommon traffic sign": "UNTS", "Overtaking with lane change": "OTLC",
+                  "No lane area": "NLA", "Bad weather": "BWTH", "Yielding": "YLD"}
+
+#: the paper's numbers (real navtest / navsafe, Hydra-MDP V2-99 + ResNet-34 on 8 A100s)
+PAPER_T1 = {
+    "Hydra (base)": (98.4, 97.8, 86.5, 100.0, 93.9, 90.3),
+    "Fallback, KL Divergence": (99.1, 99.2, 9.6, 100.0, 96.7, 63.1),
+    "Fallback, Full Entropy": (99.6, 99.4, 13.2, 100.0, 99.1, 65.9),
+    "Fallback, Semantic Entropy": (99.7, 99.5, 10.4, 100.0, 98.9, 65.3),
+    "Fallback, Cluster Entropy": (99.7, 99.5, 8.2, 100.0, 99.3, 64.2),
+    "TTT, KL Divergence": (98.9, 98.1, 86.0, 100.0, 94.4, 91.5),
+    "TTT, Full Entropy": (99.3, 98.5, 85.7, 100.0, 97.1, 91.8),
+    "Hydra-SE (TTT, Semantic Entropy)": (99.2, 98.5, 85.7, 100.0, 97.1, 91.8),
+    "Centaur (TTT, Cluster Entropy)": (99.5, 98.9, 85.9, 100.0, 98.0, 92.6),
+    "Human": (100.0, 100.0, 87.5, 99.9, 100.0, 94.8),
+}
+PAPER_T2 = {"Centaur (TTT, Cluster Entropy)": "92.10 +- 0.33", "Hydra-SE (TTT, Semantic Entropy)": "91.87 +- 0.19",
+            "Hydra (base)": "91.26 (ensemble, one run)", "Ego Status MLP": "66.40 +- 0.94"}
+PAPER_T3 = {"KL Divergence": (1500, 41.3, 68.3), "Full Entropy": (0.8, 61.7, 70.4),
+            "Semantic Entropy": (0.8, 62.5, 72.2), "Cluster Entropy": (0.8, 62.8, 73.6),
+            "Select All": (None, 100.0, 15.6), "Select None": (None, 0.0, 84.4)}
+PAPER_T4_COUNTS = (7, 23, 45, 28, 51, 12, 8, 5, 39, 11, 229)
+PAPER_T4 = {  # RDBT YLLT EXR UNPL ENR UNTS OTLC NLA BWTH YLD Overall
+    "Constant velocity": (0.0, 3.8, 3.6, 0.0, 2.9, 7.4, 0.0, 6.4, 6.3, 3.8, 3.41),
+    "Ego Status MLP": (28.9, 22.7, 26.0, 8.9, 37.7, 28.0, 35.0, 8.8, 33.4, 22.1, 24.10),
+    "Hydra (base)": (32.6, 34.3, 37.7, 64.9, 65.5, 59.6, 43.3, 38.1, 35.7, 71.6, 56.47),
+    "Hydra-SE (TTT, Semantic Entropy)": (62.2, 53.9, 50.5, 57.8, 72.0, 65.6, 74.0, 57.6, 64.4, 84.6, 62.84),
+    "Centaur (TTT, Cluster Entropy)": (76.5, 65.0, 61.4, 73.6, 75.0, 85.2, 83.6, 79.8, 60.2, 59.3, 74.14),
+    "Human": (96.4, 97.6, 95.2, 94.3, 97.2, 95.8, 94.1, 93.7, 90.7, 91.5, 94.65),
+}
+PAPER_T6 = {  # PDMS, amortised latency ms (A100); Hydra-SE^f = semantic entropy with f frames
+    "Hydra (base)": (90.3, 243.9), "Fallback, KL Divergence": (63.1, 263.2), "TTT, KL Divergence": (91.5, 357.1),
+    "Hydra-SE (TTT, Semantic Entropy)": (91.8, 312.5), "Fallback, Semantic Entropy": (65.3, 256.4),
+}
+#: the paper's supp. Table 6 varies Hydra-SE; we vary Centaur (PDMS of Hydra-SE^f and its selective row)
+PAPER_T6_VARIANTS = {"Centaur, F=3": "Hydra-SE^3: 91.5", "Centaur, F=2": "Hydra-SE^2: 91.3",
+                     "Centaur, F=1": "Hydra-SE^1: 91.4", "Centaur, selective": "Hydra-SE^4 selective: 91.3, 279.6 ms"}
+MEASURE_ROWS = (("kl", "KL Divergence", "hydra_ttt_kl"), ("full", "Full Entropy", "hydra_ttt_full"),
+                ("semantic", "Semantic Entropy", "hydra_se"), ("cluster", "Cluster Entropy", "centaur"))
+
+
+@dataclass(frozen=True)
+class ReproduceConfig:
+    data_root: str
+    out: str
+    seeds: tuple[int, ...] = (0,)
+    workers: int = 1
+    targets: str | None = None  # an existing targets folder of the train split (else OUT/targets)
+    models: str | None = None  # a folder with hydra-s<seed>/ and ego-s<seed>/ (else OUT/models)
+    preset: str = "mini"
+    supplementary: bool = True
+    train_sample: int = 300  # train tokens for KL's threshold
+    bootstrap: int = 2000
+
+
+@dataclass(frozen=True)
+class Row:
+    name: str
+    agent: str
+    kwargs: dict
+    seed: int | None  # None: no model (human, constant velocity)
+
+    @property
+    def folder(self) -> str:
+        slug = self.name.lower().replace(" ", "_").replace(",", "").replace("(", "").replace(")", "").replace("=", "")
+        return f"{slug}-s{self.seed}" if self.seed is not None else slug
+
+
+def _filters(root: Path) -> tuple[str | None, str | None]:
+    sf = root / "scene_filters"
+    test, train = sf / "navtest.yaml", sf / "navtrain.yaml"
+    return (str(test) if test.is_file() else None, str(train) if train.is_file() else None)
+
+
+def _ensure_models(cfg: ReproduceConfig, log: Callable[[str], None]) -> tuple[Path, dict[int, Path], dict[int, Path]]:
+    from centaur.targets import TargetsConfig, compute_targets
+    from centaur.train import TrainConfig, train
+    from navsafe.evaluate.run import default_cache_dir
+
+    root = Path(cfg.data_root)
+    out = Path(cfg.out)
+    _, train_filter = _filters(root)
+    targets = Path(cfg.targets) if cfg.targets else out / "targets"
+    if not (targets / "manifest.json").is_file():
+        log(f"targets -> {targets}")
+        compute_targets(TargetsConfig(str(root), "trainval", "hydra_mdp_8192", str(targets),
+                                      str(default_cache_dir(root, out)), train_filter), workers=cfg.workers)
+    models = Path(cfg.models) if cfg.models else out / "models"
+    hydra, ego = {}, {}
+    for s in cfg.seeds:
+        for kind, store in (("hydra", hydra), ("ego_status_mlp", ego)):
+            folder = models / (f"hydra-s{s}" if kind == "hydra" else f"ego-s{s}")
+            cfg_path = folder / "config.json"
+            if not (cfg_path.is_file() and json.loads(cfg_path.read_text()).get("finished")):
+                log(f"training {kind} seed {s} -> {folder}")
+                train(TrainConfig(model=kind, data_root=str(root), out=str(folder), seed=s, preset=cfg.preset,
+                                  scene_filter=train_filter, targets=str(targets) if kind == "hydra" else None,
+                                  epochs=None if kind == "hydra" else 30, workers=cfg.workers), log=log)
+            if kind == "hydra" and not (folder / "vocab_average.npy").is_file():  # trained before it was copied
+                np.save(folder / "vocab_average.npy", np.load(targets / "vocab_average.npy"), allow_pickle=False)
+            store[s] = folder
+    return targets, hydra, ego
+
+
+def rows_for(cfg: ReproduceConfig, hydra: dict[int, Path], ego: dict[int, Path], kl_threshold: float) -> list[Row]:
+    rows = [Row("Human", "human", {}, None), Row("Constant velocity", "constant_velocity", {}, None),
+            Row("PDM-Closed (privileged)", "pdm_closed", {}, None)]
+    for s in cfg.seeds:
+        ck = {"checkpoint": str(hydra[s]), "threads": "1"}
+        rows.append(Row("Hydra (base)", "hydra", ck, s))
+        rows.append(Row("Ego Status MLP", "ego_status_mlp", {"checkpoint": str(ego[s])}, s))
+        for m, name, agent in MEASURE_ROWS:
+            th = {"threshold": f"{kl_threshold:.6g}"} if m == "kl" else {}
+            rows.append(Row(f"Fallback, {name}", "hydra_fallback", {**ck, "measure": m, **th}, s))
+            label = {"semantic": "Hydra-SE (TTT, Semantic Entropy)", "cluster": "Centaur (TTT, Cluster Entropy)"}
+            rows.append(Row(label.get(m, f"TTT, {name}"), agent, ck, s))
+    if cfg.supplementary:
+        s = cfg.seeds[0]
+        ck = {"checkpoint": str(hydra[s]), "threads": "1"}
+        for f in (1, 2, 3):
+            rows.append(Row(f"Centaur, F={f}", "centaur", {**ck, "frames": str(f)}, s))
+        rows.append(Row("Centaur, selective", "centaur", {**ck, "selective": "0.8"}, s))
+        rows.append(Row("Centaur, SVD (TTT*)", "centaur", {**ck, "svd": "true"}, s))
+        rows.append(Row("Centaur, strict", "centaur", {**ck, "strict": "true"}, s))
+        rows.append(Row("Centaur, strict, asynchronous", "centaur", {**ck, "strict": "true", "asynchronous": "true"}, s))
+    return rows
+
+
+def kl_threshold_from_train(cfg: ReproduceConfig, hydra_s0: Path, log: Callable[[str], None]) -> float:
+    """KL's threshold: on a fixed sample of train tokens, the KL quantile that flags as many tokens
+    as Cluster Entropy flags there at 0.8."""
+    from navsafe.data.scene_filter import read_scene_filter, write_scene_filter
+    from navsafe.evaluate.run import EvalConfig, evaluate
+
+    root, out = Path(cfg.data_root), Path(cfg.out)
+    _, train_filter = _filters(root)
+    base = read_scene_filter(train_filter) if train_filter else None
+    from navsafe.data.loader import SceneLoader
+
+    tokens = SceneLoader(root, "trainval", base).tokens()
+    pick = sorted(np.random.default_rng(0).choice(tokens, min(cfg.train_sample, len(tokens)), replace=False).tolist())
+    sample_filter = out / "train_sample.yaml"
+    write_scene_filter(sample_filter, dataclasses.replace(base, tokens=tuple(pick)) if base else
+                       dataclasses.replace(read_scene_filter(root / "scene_filters" / "navtrain_all.yaml"),
+                                           tokens=tuple(pick)))
+    log(f"KL threshold: hydra on {len(pick)} train tokens")
+    res = evaluate(EvalConfig("hydra", str(root), "trainval", str(sample_filter),
+                              agent_kwargs={"checkpoint": str(hydra_s0), "threads": "1"}),
+                   out / "runs" / "train_sample_hydra", workers=cfg.workers).results
+    rate = float((res["agent_uncertainty_cluster"] > 0.8).mean())
+    kl = res["agent_uncertainty_kl"].to_numpy()
+    return float(np.quantile(kl, 1.0 - rate)) if rate > 0 else float(kl.max())
+
+
+def _bootstrap_diff(a: np.ndarray, b: np.ndarray, n: int, seed: int = 0) -> tuple[float, float, float]:
+    """Mean of ``a - b`` (paired, same tokens) and its percentile 95 % interval."""
+    d = a - b
+    rng = np.random.default_rng(seed)
+    means = d[rng.integers(0, len(d), size=(n, len(d)))].mean(axis=1)
+    return float(d.mean()), float(np.quantile(means, 0.025)), float(np.quantile(means, 0.975))
+
+
+def _scores(df: pd.DataFrame) -> pd.DataFrame:
+    """Invalid tokens score 0 on every column (navsafe's convention)."""
+    df = df.set_index("token").sort_index()
+    cols = list(SUBSCORES) + ["pdms"]
+    df.loc[~df["valid"], cols] = 0.0
+    return df
+
+
+def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print) -> Path:
+    from navsafe.evaluate.run import EvalConfig, evaluate, world_categories
+    from navsafe.world.labels import synthetic_label
+
+    t_start = time.perf_counter()
+    root, out = Path(cfg.data_root), Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    test_filter, _ = _filters(root)
+    _, hydra, ego = _ensure_models(cfg, log)
+    kl_path = out / "kl_threshold.json"
+    if kl_path.is_file():
+        kl_t = json.loads(kl_path.read_text())["threshold"]
+    else:
+        kl_t = kl_threshold_from_train(cfg, hydra[cfg.seeds[0]], log)
+        kl_path.write_text(json.dumps({"threshold": kl_t, "rule": "KL quantile matching Cluster Entropy's flag rate "
+                                       "at 0.8 on a sample of train tokens"}))
+    rows = rows_for(cfg, hydra, ego, kl_t)
+    categories = world_categories(root)
+    results: dict[str, dict[int | None, pd.DataFrame]] = {}
+    timings: dict[str, float] = {}
+    for i, row in enumerate(rows):
+        log(f"[{i + 1}/{len(rows)}] {row.name} (seed {row.seed}) -> runs/{row.folder}")
+        t0 = time.perf_counter()
+        res = evaluate(EvalConfig(row.agent, str(root), "test", test_filter, agent_kwargs=row.kwargs),
+                       out / "runs" / row.folder, workers=cfg.workers, categories=categories).results
+        timings[row.folder] = time.perf_counter() - t0
+        results.setdefault(row.name, {})[row.seed] = _scores(res)
+    label = synthetic_label(root)
+    text = [f"# Centaur reproduced on {'the embedded world' if label else root}\n"]
+    if label:
+        text.append(f"_{label}_\n")
+    text.append(f"Seeds {', '.join(map(str, cfg.seeds))}; {len(next(iter(results['Human'].values())))} filtered test "
+                f"tokens; our numbers in percent, the paper's (real navtest / navsafe, A100s) in the `paper` columns.\n")
+    text += _table1(results, cfg)
+    text += _table2(results, cfg)
+    text += _table3(results, cfg, kl_t, out)
+    text += _table4(results, cfg, categories)
+    if cfg.supplementary:
+        text += _table6(results, cfg)
+    text.append(f"\nWall time of this reproduce call: {time.perf_counter() - t_start:.0f} s "
+                f"(evaluations: {sum(timings.values()):.0f} s; runs already finished are read back).\n")
+    (out / "tables.md").write_text("\n".join(text))
+    json.dump({"eval_seconds": timings, "kl_threshold": kl_t}, (out / "timings.json").open("w"), indent=1)
+    return out / "tables.md"
+
+
+def _mean_row(per_seed: dict[int | None, pd.DataFrame]) -> tuple[np.ndarray, np.ndarray]:
+    vals = np.array([[df[RESULT_COL[c]].mean() * 100 for c in COLS] for df in per_seed.values()])
+    return vals.mean(axis=0), vals.std(axis=0, ddof=1) if len(vals) > 1 else np.full(len(COLS), np.nan)
+
+
+def _table1(results, cfg) -> list[str]:
+    base = results["Hydra (base)"]
+    lines = ["\n## Table 1: deployment strategies and uncertainty measures (filtered navtest)\n",
+             "| row | " + " | ".join(COLS) + " | PDMS - base [95 % CI] | paper PDMS | paper EP |",
+             "|---" * (len(COLS) + 4) + "|"]
+    order = ["Hydra (base)"] + [f"Fallback, {n}" for _, n, _ in MEASURE_ROWS] + \
+            ["TTT, KL Divergence", "TTT, Full Entropy", "Hydra-SE (TTT, Semantic Entropy)",
+             "Centaur (TTT, Cluster Entropy)", "Human"]
+    for name in order:
+        if name not in results:
+            continue
+        mean, _ = _mean_row(results[name])
+        if name in ("Hydra (base)", "Human"):
+            ci = "-"
+        else:
+            s0 = cfg.seeds[0]
+            d, lo, hi = _bootstrap_diff(results[name][s0]["pdms"].to_numpy(), base[s0]["pdms"].to_numpy(),
+                                        cfg.bootstrap)
+            ci = f"{100 * d:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}] (seed {s0})"
+        paper = PAPER_T1.get(name)
+        lines.append(f"| {name} | " + " | ".join(f"{v:.1f}" for v in mean) + f" | {ci} | "
+                     f"{'-' if paper is None else paper[5]} | {'-' if paper is None else paper[2]} |")
+    return lines
+
+
+def _table2(results, cfg) -> list[str]:
+    lines = [f"\n## Table 2: mean +- std over seeds ({len(cfg.seeds)})\n",
+             "| row | " + " | ".join(COLS) + " | paper PDMS |", "|---" * (len(COLS) + 2) + "|"]
+    for name in ("Centaur (TTT, Cluster Entropy)", "Hydra-SE (TTT, Semantic Entropy)", "Hydra (base)", "Ego Status MLP"):
+        if name not in results:
+            continue
+        mean, std = _mean_row(results[name])
+        cells = [f"{m:.2f}" + ("" if np.isnan(s) else f" +- {s:.2f}") for m, s in zip(mean, std)]
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {PAPER_T2.get(name, '-')} |")
+    if len(cfg.seeds) < 2:
+        lines.append("\nOne seed: no std (run with `--seeds 3`).")
+    return lines
+
+
+def _table3(results, cfg, kl_t, out: Path) -> list[str]:
+    from centaur.failures import draw_failures, failure_table
+
+    base = results["Hydra (base)"][cfg.seeds[0]].reset_index()
+    table = failure_table(base)
+    # KL at the train-derived threshold instead of failure_table's matched rate on this split
+    kl = base["agent_uncertainty_kl"].to_numpy()
+    fail = base["pdms"].to_numpy() == 0.0
+    flag = kl > kl_t
+    i = table.index[table["method"] == "KL Divergence"]
+    if len(i):
+        table.loc[i, ["threshold", "TPR", "accuracy", "flagged"]] = [
+            kl_t, 100.0 * (flag & fail).sum() / max(1, fail.sum()), 100.0 * (flag == fail).mean(), 100.0 * flag.mean()]
+    draw_failures(base, out, None)
+    lines = [f"\n## Table 3: failure identification (base planner, seed {cfg.seeds[0]}; failures = PDMS 0: "
+             f"{int(fail.sum())} of {len(base)})\n",
+             "| uncertainty | threshold | TPR | accuracy | flagged | AUROC | paper threshold | paper TPR | paper acc. |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for _, r in table.iterrows():
+        p = PAPER_T3.get(r["method"], (None, None, None))
+
+        def f(v, d=1):
+            return "-" if v is None or pd.isna(v) else f"{v:.{d}f}"
+        lines.append(f"| {r['method']} | {f(r['threshold'], 3)} | {f(r['TPR'])} | {f(r['accuracy'])} | "
+                     f"{f(r['flagged'])} | {f(r['AUROC'])} | {f(p[0], 1)} | {f(p[1])} | {f(p[2])} |")
+    lines.append("\n![ROC](roc.png) ![uncertainty histograms](uncertainty_hist.png)")
+    return lines
+
+
+def _table4(results, cfg, categories) -> list[str]:
+    cats = list(CATEGORY_CODES)
+    cat_of = pd.Series(categories or {})
+    lines = ["\n## Table 4: navsafe categories (PDMS; Overall = the category tokens)\n",
+             "| row | " + " | ".join(CATEGORY_CODES[c] for c in cats) + " | Overall | ordinary |",
+             "|---" * (len(cats) + 3) + "|"]
+    any_df = next(iter(results["Human"].values()))
+    cat = cat_of.reindex(any_df.index).fillna("ordinary")
+    lines.append("| Num. scenarios (ours) | " + " | ".join(str(int((cat == c).sum())) for c in cats)
+                 + f" | {int(cat.isin(cats).sum())} | {int((cat == 'ordinary').sum())} |")
+    lines.append("| Num. scenarios (paper) | " + " | ".join(map(str, PAPER_T4_COUNTS)) + " | - |")
+    for name in ("Constant velocity", "Ego Status MLP", "Hydra (base)", "Hydra-SE (TTT, Semantic Entropy)",
+                 "Centaur (TTT, Cluster Entropy)", "PDM-Closed (privileged)", "Human"):
+        if name not in results:
+            continue
+        per_seed = []
+        for df in results[name].values():
+            c = cat_of.reindex(df.index).fillna("ordinary")
+            per_seed.append([df["pdms"][c == k].mean() * 100 for k in cats] + [df["pdms"][c.isin(cats)].mean() * 100,
+                                                                            df["pdms"][c == "ordinary"].mean() * 100])
+        v = np.array(per_seed)
+        m = v.mean(axis=0)
+        cells = ["-" if np.isnan(x) else f"{x:.1f}" for x in m]
+        if len(v) > 1:
+            s = v.std(axis=0, ddof=1)
+            cells = ["-" if np.isnan(x) else f"{x:.1f} +- {y:.1f}" for x, y in zip(m, s)]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        if name in PAPER_T4:
+            lines.append(f"| _{name}, paper_ | " + " | ".join(f"_{x}_" for x in PAPER_T4[name]) + " | - |")
+    return lines
+
+
+def _table6(results, cfg) -> list[str]:
+    s = cfg.seeds[0]
+    lines = ["\n## Supp. Table 6: frames, SVD, selective, asynchronous; latency on this CPU (1 torch thread)\n",
+             "| row | " + " | ".join(COLS) + " | latency ms (median) | x base | TTT steps % | paper PDMS | paper latency ms |",
+             "|---" * (len(COLS) + 6) + "|"]
+    base_lat = None
+    for name, per_seed in results.items():
+        if s not in per_seed or name in ("Human", "Constant velocity", "PDM-Closed (privileged)", "Ego Status MLP"):
+            continue
+        df = per_seed[s]
+        mean = [df[RESULT_COL[c]].mean() * 100 for c in COLS]
+        lat = float(df["agent_latency_ms"].median()) if "agent_latency_ms" in df else float("nan")
+        if name == "Hydra (base)":
+            base_lat = lat
+        steps = 100.0 * df["agent_ttt_step"].mean() if "agent_ttt_step" in df else float("nan")
+        p = PAPER_T6.get(name, (PAPER_T6_VARIANTS.get(name), None))
+        ratio = lat / base_lat if base_lat else float("nan")
+        lines.append(f"| {name} | " + " | ".join(f"{v:.1f}" for v in mean) + f" | {lat:.1f} | {ratio:.2f} | "
+                     f"{'-' if np.isnan(steps) else f'{steps:.0f}'} | {p[0] if p[0] is not None else '-'} | "
+                     f"{p[1] if p[1] is not None else '-'} |")
+    lines.append("\nLatency: the agent's own time per token (features of the current frame, forward, uncertainty, "
+                 "TTT step), without decoding the history frames' sensors, which a deployed planner did at their own "
+                 "time steps (recorded apart as agent_history_features_ms).")
+    return lines
