@@ -189,3 +189,105 @@ def draw_explanation(e: Explanation, out: str | Path) -> Path:
     fig.savefig(out)
     plt.close(fig)
     return out
+
+
+# ----------------------------------------------------------------------------- TTT's effect (Fig. 4)
+@dataclass(frozen=True)
+class TTTEffect:
+    """One token's candidate scores before and after Centaur's TTT step.
+
+    Attributes:
+        token: the token.
+        candidates: ``(M, P, 3)`` the candidate trajectories (ego frame).
+        clusters: ``(M,)`` each candidate's anchor cluster (0 sharp left .. 4 sharp right).
+        before, after: ``(M,)`` predicted PDMS of the candidates (heads) under theta and theta_i.
+        chosen_before, chosen_after: ``(P, 3)`` the planner's choice over the whole vocabulary.
+        score_chosen_before, score_chosen_after: their predicted PDMS.
+        uncertainty_before, uncertainty_after: the current frame's Cluster Entropy.
+    """
+
+    token: str
+    candidates: np.ndarray
+    clusters: np.ndarray
+    before: np.ndarray
+    after: np.ndarray
+    chosen_before: np.ndarray
+    chosen_after: np.ndarray
+    score_chosen_before: float
+    score_chosen_after: float
+    uncertainty_before: float
+    uncertainty_after: float
+
+
+def ttt_effect(agent: Any, agent_input: Any, token: str) -> TTTEffect:
+    """Run ``agent`` (an initialised :class:`centaur.agents.CentaurAgent`) on one token, keeping
+    theta_i to read the scores after the step, then restore theta."""
+    import torch
+
+    from centaur.hydra import aggregate
+    from centaur.uncertainty import nearest_anchor
+
+    planner = agent.planner
+    frames = agent.frames(agent_input)
+    n = frames["ego"].shape[0]
+    cur = {k: v[n - 1:n] for k, v in frames.items()}
+    params = [p for p in agent.model.decoder.parameters()]
+    saved = [p.detach().clone() for p in params]
+
+    def read() -> tuple[np.ndarray, np.ndarray, int, float]:
+        with torch.no_grad():
+            scene = agent.model.perception(cur["image"], cur["bev"], cur["ego"])
+            logits = agent.model.decoder(scene, agent._vocab_t, cur["ego"])
+            p = torch.sigmoid(logits[0, :, 1:]).double()
+            pdms = (p[:, 0] * p[:, 1] * (5 * p[:, 3] + 2 * p[:, 4] + 5 * p[:, 2]) / 12.0).cpu().numpy()
+            best = int(aggregate(logits, agent.model_cfg.weights).argmax(dim=-1)[0])
+            h = float(planner.unc(scene, cur["ego"])[0])
+        return pdms, logits, best, h
+
+    try:
+        pd_before, _, best_before, h_before = read()
+        planner.plan(frames, keep_step=True)
+        pd_after, _, best_after, h_after = read()
+    finally:
+        with torch.no_grad():
+            for p, s in zip(params, saved):
+                p.copy_(s)
+    idx = planner.unc.cand_idx.numpy()
+    poses = np.asarray(agent.vocab.poses, dtype=np.float64)
+    clusters = nearest_anchor(planner.unc.candidates, planner.unc.anchors).numpy()
+    return TTTEffect(token, poses[idx], clusters, pd_before[idx], pd_after[idx], poses[best_before], poses[best_after],
+                     float(pd_before[best_before]), float(pd_after[best_after]), h_before, h_after)
+
+
+def draw_ttt_effect(e: TTTEffect, out: str | Path, note: str = "") -> Path:
+    """The paper's Fig. 4: candidate scores against lateral end point, before and after TTT,
+    coloured by cluster, the chosen trajectory starred."""
+    from centaur.plots import _figure
+    from centaur.uncertainty import ANCHORS
+
+    colours = ["#d62728", "#ff7f0e", "#2ca02c", "#1f77b4", "#9467bd"]
+    lateral = e.candidates[:, -1, 1]
+    plt, fig = _figure(10.0, 4.2)
+    panels = ((e.before, e.chosen_before, e.score_chosen_before, e.uncertainty_before, "before TTT (Hydra)"),
+              (e.after, e.chosen_after, e.score_chosen_after, e.uncertainty_after, "after TTT (Centaur)"))
+    for i, (score, chosen, s_chosen, h, title) in enumerate(panels):
+        ax = fig.add_subplot(1, 2, i + 1)
+        for c in range(5):
+            m = e.clusters == c
+            ax.scatter(lateral[m], score[m], s=18, color=colours[c], label=ANCHORS[c], alpha=0.8)
+        ax.scatter([chosen[-1, 1]], [s_chosen], marker="*", s=260, color="gold", edgecolors="black", zorder=5,
+                   label="chosen")
+        ax.invert_xaxis()
+        ax.set_ylim(-0.03, 1.03)
+        ax.set_xlabel("lateral end point y [m] (left +)")
+        ax.set_ylabel("predicted PDMS")
+        ax.set_title(f"{title}: cluster entropy {h:.3f}", fontsize=9)
+        if i == 0:
+            ax.legend(fontsize=7, loc="lower left")
+    fig.suptitle(f"token {e.token}" + (f" | {note}" if note else ""), fontsize=9)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out

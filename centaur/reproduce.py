@@ -240,6 +240,7 @@ def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print) -> Path:
     text += _table4(results, cfg, categories)
     if cfg.supplementary:
         text += _table6(results, cfg)
+    text += _figures(cfg, results, out, hydra[cfg.seeds[0]], test_filter)
     text.append(f"\nWall time of this reproduce call: {time.perf_counter() - t_start:.0f} s "
                 f"(evaluations: {sum(timings.values()):.0f} s; runs already finished are read back).\n")
     (out / "tables.md").write_text("\n".join(text))
@@ -375,4 +376,35 @@ def _table6(results, cfg) -> list[str]:
     lines.append("\nLatency: the agent's own time per token (features of the current frame, forward, uncertainty, "
                  "TTT step), without decoding the history frames' sensors, which a deployed planner did at their own "
                  "time steps (recorded apart as agent_history_features_ms).")
+    return lines
+
+
+def _figures(cfg, results, out: Path, checkpoint: Path, test_filter: str | None, n: int = 3) -> list[str]:
+    """Fig. 4 for the tokens where TTT changed the choice and the PDMS most (seed 0)."""
+    from centaur.agents import CentaurAgent
+    from centaur.explain import draw_ttt_effect, ttt_effect
+    from navsafe.data.loader import SceneLoader
+    from navsafe.data.scene_filter import read_scene_filter
+
+    s0 = cfg.seeds[0]
+    cen, base = results["Centaur (TTT, Cluster Entropy)"][s0], results["Hydra (base)"][s0]
+    delta = (cen["pdms"] - base["pdms"].reindex(cen.index)).abs()
+    changed = cen.get("agent_ttt_changed_choice", pd.Series(0.0, index=cen.index)) == 1.0
+    pick = delta[changed].sort_values(ascending=False).index[:n].tolist()
+    lines = [f"\n## Fig. 4 style: where TTT changed the choice most (seed {s0})\n",
+             f"TTT changed the chosen trajectory on {int(changed.sum())} of {len(cen)} tokens; PDMS went up on "
+             f"{int(((cen['pdms'] - base['pdms'].reindex(cen.index)) > 0).sum())} and down on "
+             f"{int(((cen['pdms'] - base['pdms'].reindex(cen.index)) < 0).sum())}.\n"]
+    if not pick:
+        return lines
+    agent = CentaurAgent(checkpoint=str(checkpoint), threads="1")
+    agent.initialize()
+    loader = SceneLoader(cfg.data_root, "test", read_scene_filter(test_filter) if test_filter else None,
+                         sensor_config=agent.get_sensor_config())
+    for token in pick:
+        e = ttt_effect(agent, loader.agent_input(token), token)
+        name = f"fig4_{token}.png"
+        draw_ttt_effect(e, out / name, note=f"PDMS {base.loc[token, 'pdms']:.2f} (Hydra) -> {cen.loc[token, 'pdms']:.2f} "
+                                           "(Centaur)")
+        lines.append(f"![{token}]({name})")
     return lines

@@ -298,3 +298,19 @@ def test_reproduce_writes_every_table_on_a_tiny_world(setup, tmp_path: Path):
         assert part in text, part
     assert (tmp_path / "rep" / "roc.png").is_file() and (models / "ego-s0" / "model.pt").is_file()
     assert json.loads((tmp_path / "rep" / "kl_threshold.json").read_text())["threshold"] >= 0
+
+
+def test_ttt_effect_reads_scores_before_and_after_the_step_and_restores_theta(setup, tmp_path: Path):
+    from centaur.agents import CentaurAgent
+    from centaur.explain import draw_ttt_effect, ttt_effect
+
+    agent = CentaurAgent(checkpoint=str(setup["ckpt"]), candidates=40, lr=1.0)
+    agent.initialize()
+    before = {k: v.clone() for k, v in agent.model.state_dict().items()}
+    loader = SceneLoader(setup["root"], "test", sensor_config=agent.get_sensor_config())
+    token = loader.tokens()[0]
+    e = ttt_effect(agent, loader.agent_input(token), token)
+    assert e.before.shape == e.after.shape == (40,) and not np.allclose(e.before, e.after)
+    assert e.uncertainty_after < e.uncertainty_before  # a large step down the entropy's gradient
+    assert all(torch.equal(before[k], v) for k, v in agent.model.state_dict().items())
+    assert draw_ttt_effect(e, tmp_path / "f.png").stat().st_size > 20000
