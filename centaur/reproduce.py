@@ -95,7 +95,9 @@ class Row:
 
     @property
     def folder(self) -> str:
-        slug = self.name.lower().replace(" ", "_").replace(",", "").replace("(", "").replace(")", "").replace("=", "")
+        import re
+
+        slug = re.sub(r"[^a-z0-9_=-]+", "", self.name.lower().replace(" ", "_")).replace("=", "")
         return f"{slug}-s{self.seed}" if self.seed is not None else slug
 
 
