@@ -173,3 +173,25 @@ def analyse_run(run_dir: str | Path, out_dir: str | Path) -> tuple[pd.DataFrame,
     (out_dir / "failures.md").write_text(to_markdown(table, label))
     table.to_csv(out_dir / "failures.csv", index=False)
     return table, [out_dir / "failures.md", out_dir / "failures.csv", *draw_failures(results, out_dir, label)]
+
+
+#: supp. Table 8's thresholds for the 5-way entropies
+SWEEP = (0.2, 0.5, 0.8, 1.1, 1.4)
+
+
+def threshold_sweep(results: pd.DataFrame, thresholds: tuple[float, ...] = SWEEP) -> pd.DataFrame:
+    """Supp. Table 8: TPR, accuracy and share flagged of each 5-way entropy at several thresholds."""
+    df = results[results["valid"]] if "valid" in results else results
+    failure = df["pdms"].to_numpy() == 0.0
+    rows = []
+    for m in ("semantic", "cluster"):
+        col = f"agent_uncertainty_{m}"
+        if col not in df:
+            continue
+        u = df[col].to_numpy(dtype=np.float64)
+        for t in thresholds:
+            flag = u > t
+            rows.append({"method": MEASURE_NAMES[m], "threshold": t,
+                         "TPR": 100.0 * (flag & failure).sum() / failure.sum() if failure.any() else np.nan,
+                         "accuracy": 100.0 * (flag == failure).mean(), "flagged": 100.0 * flag.mean()})
+    return pd.DataFrame(rows)

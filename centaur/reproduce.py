@@ -295,7 +295,7 @@ def _table2(results, cfg) -> list[str]:
 
 
 def _table3(results, cfg, kl_t, out: Path) -> list[str]:
-    from centaur.failures import draw_failures, failure_table
+    from centaur.failures import draw_failures, failure_table, threshold_sweep
 
     base = results["Hydra (base)"][cfg.seeds[0]].reset_index()
     table = failure_table(base)
@@ -319,6 +319,15 @@ def _table3(results, cfg, kl_t, out: Path) -> list[str]:
             return "-" if v is None or pd.isna(v) else f"{v:.{d}f}"
         lines.append(f"| {r['method']} | {f(r['threshold'], 3)} | {f(r['TPR'])} | {f(r['accuracy'])} | "
                      f"{f(r['flagged'])} | {f(r['AUROC'])} | {f(p[0], 1)} | {f(p[1])} | {f(p[2])} |")
+    paper8 = {("Semantic Entropy", 0.2): (75.2, 61.9), ("Semantic Entropy", 0.5): (73.3, 62.4),
+              ("Semantic Entropy", 0.8): (62.5, 72.2), ("Semantic Entropy", 1.1): (41.7, 73.2),
+              ("Semantic Entropy", 1.4): (10.9, 82.5)}
+    lines += ["\n### Supp. Table 8: thresholds\n", "| uncertainty | threshold | TPR | accuracy | flagged | paper TPR | "
+              "paper acc. |", "|---|---|---|---|---|---|---|"]
+    for _, r in threshold_sweep(base).iterrows():
+        p = paper8.get((r["method"], r["threshold"]), ("-", "-"))
+        lines.append(f"| {r['method']} | {r['threshold']:.1f} | {r['TPR']:.1f} | {r['accuracy']:.1f} | "
+                     f"{r['flagged']:.1f} | {p[0]} | {p[1]} |")
     lines.append("\n![ROC](roc.png) ![uncertainty histograms](uncertainty_hist.png)")
     return lines
 

@@ -159,3 +159,16 @@ def test_failure_table_counts_tpr_accuracy_and_auroc_by_hand(tmp_path):
     assert fpr.tolist() == [0.0, 0.0, 1.0, 1.0] and tpr.tolist() == [0.0, 0.5, 0.5, 1.0]
     paths = draw_failures(df, tmp_path)
     assert all(p.stat().st_size > 5000 for p in paths)
+
+
+def test_threshold_sweep_counts_flags_at_each_threshold():
+    import pandas as pd
+
+    from centaur.failures import threshold_sweep
+
+    df = pd.DataFrame({"token": list("abcd"), "valid": True, "pdms": [0.0, 0.5, 0.0, 1.0],
+                       "agent_uncertainty_cluster": [1.3, 0.6, 0.3, 0.1]})
+    t = threshold_sweep(df, (0.2, 0.5, 1.2)).set_index("threshold")
+    assert t.loc[0.2, "flagged"] == 75.0 and t.loc[0.2, "TPR"] == 100.0 and t.loc[0.2, "accuracy"] == 75.0
+    assert t.loc[0.5, "TPR"] == 50.0 and t.loc[0.5, "accuracy"] == 50.0
+    assert t.loc[1.2, "flagged"] == 25.0 and t.loc[1.2, "accuracy"] == 75.0
