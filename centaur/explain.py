@@ -137,7 +137,7 @@ def draw_explanation(e: Explanation, out: str | Path) -> Path:
     in the ego frame coloured by predicted PDMS, with chosen / oracle / human marked."""
     from matplotlib.collections import LineCollection
 
-    from centaur.plots import _figure
+    from centaur.plots import _figure, save_figure
 
     lateral = e.vocab_poses[:, -1, 1]
     pred, true = e.predicted_pdms, e.truth[:, 6]
@@ -183,12 +183,7 @@ def draw_explanation(e: Explanation, out: str | Path) -> Path:
         head = f"{e.synthetic_label} | " + head
     fig.suptitle(f"{head}\nchosen: true PDMS {true[c]:.3f} (predicted {pred[c]:.3f}); oracle {true[o]:.3f}; "
                  f"human {e.human_pdms:.3f}", fontsize=10)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return save_figure(plt, fig, out)
 
 
 # ----------------------------------------------------------------------------- TTT's effect (Fig. 4)
@@ -262,7 +257,7 @@ def ttt_effect(agent: Any, agent_input: Any, token: str) -> TTTEffect:
 def draw_ttt_effect(e: TTTEffect, out: str | Path, note: str = "") -> Path:
     """The paper's Fig. 4: candidate scores against lateral end point, before and after TTT,
     coloured by cluster, the chosen trajectory starred."""
-    from centaur.plots import _figure
+    from centaur.plots import _figure, save_figure
     from centaur.uncertainty import ANCHORS
 
     colours = ["#d62728", "#ff7f0e", "#2ca02c", "#1f77b4", "#9467bd"]
@@ -285,9 +280,4 @@ def draw_ttt_effect(e: TTTEffect, out: str | Path, note: str = "") -> Path:
         if i == 0:
             ax.legend(fontsize=7, loc="lower left")
     fig.suptitle(f"token {e.token}" + (f" | {note}" if note else ""), fontsize=9)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return save_figure(plt, fig, out)

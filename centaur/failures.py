@@ -117,7 +117,7 @@ def to_markdown(table: pd.DataFrame, label: str | None = None) -> str:
 
 def draw_failures(results: pd.DataFrame, out_dir: str | Path, label: str | None = None) -> list[Path]:
     """``roc.png`` (ROC per measure) and ``uncertainty_hist.png`` (failures vs successes per measure)."""
-    from centaur.plots import _figure
+    from centaur.plots import _figure, save_figure
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -136,10 +136,7 @@ def draw_failures(results: pd.DataFrame, out_dir: str | Path, label: str | None 
     ax.set_title((label + "\n" if label else "") + f"failure identification: {failure.sum()} failures / {len(df)}",
                  fontsize=8)
     ax.legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
-    roc = out_dir / "roc.png"
-    fig.savefig(roc)
-    plt.close(fig)
+    roc = save_figure(plt, fig, out_dir / "roc.png")
     plt, fig = _figure(4.0 * max(1, len(measures)), 3.6)
     for i, m in enumerate(measures):
         ax = fig.add_subplot(1, len(measures), i + 1)
@@ -151,10 +148,7 @@ def draw_failures(results: pd.DataFrame, out_dir: str | Path, label: str | None 
             ax.axvline(PAPER_THRESHOLDS[m], color="black", linestyle="--", linewidth=0.8, label="0.8 = 0.5 ln 5")
         ax.set_xlabel(MEASURE_NAMES[m])
         ax.legend(fontsize=6)
-    fig.tight_layout()
-    hist = out_dir / "uncertainty_hist.png"
-    fig.savefig(hist)
-    plt.close(fig)
+    hist = save_figure(plt, fig, out_dir / "uncertainty_hist.png")
     return [roc, hist]
 
 

@@ -16,6 +16,16 @@ def _figure(width_in: float, height_in: float):
     return plt, plt.figure(figsize=(width_in, height_in), dpi=120)
 
 
+def save_figure(plt, fig, out: str | Path) -> Path:
+    """Lay out, write (creating the folder) and close ``fig``; returns the path."""
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
 def draw_vocabulary(vocab, out: str | Path, max_lines: int = 8192, values: np.ndarray | None = None,
                     title: str | None = None) -> Path:
     """The vocabulary's trajectories in the ego frame (x forward = up, y left = left), thin lines;
@@ -42,9 +52,4 @@ def draw_vocabulary(vocab, out: str | Path, max_lines: int = 8192, values: np.nd
     fig.colorbar(lc, ax=ax, shrink=0.7, label="value" if values is not None else "lateral end point y [m] (left +)")
     ax.set_title(title or f"{vocab.name}: {k} trajectories, {vocab.num_poses} poses at {vocab.interval_s:g} s"
                  + (f" ({len(idx)} drawn)" if len(idx) < k else ""), fontsize=9)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return save_figure(plt, fig, out)

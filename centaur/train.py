@@ -152,6 +152,8 @@ def _plot_losses(history: list[dict[str, float]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from centaur.plots import save_figure
+
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
     epochs = [h["epoch"] for h in history]
     for key in [k for k in history[0] if k not in ("epoch", "seconds", "steps")]:
@@ -161,9 +163,7 @@ def _plot_losses(history: list[dict[str, float]], path: Path) -> None:
     ax.set_yscale("log")
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save_figure(plt, fig, path)
 
 
 def load_state_dict(path: Path) -> dict:
