@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from navsafe.render.figures import save_figure
+
 
 def _figure(width_in: float, height_in: float):
     import matplotlib
@@ -14,16 +16,6 @@ def _figure(width_in: float, height_in: float):
     import matplotlib.pyplot as plt
 
     return plt, plt.figure(figsize=(width_in, height_in), dpi=120)
-
-
-def save_figure(plt, fig, out: str | Path) -> Path:
-    """Lay out, write (creating the folder) and close ``fig``; returns the path."""
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
 
 
 def draw_vocabulary(vocab, out: str | Path, max_lines: int = 8192, values: np.ndarray | None = None,

@@ -16,6 +16,7 @@ import numpy as np
 
 from navsafe.data.scene import Scene
 from navsafe.geometry import global_to_ego
+from navsafe.render.figures import save_figure
 
 CLASS_COLOURS: dict[str, str] = {
     "vehicle": "#1f77b4", "pedestrian": "#d62728", "bicycle": "#9467bd", "traffic_cone": "#ff7f0e",
@@ -87,14 +88,7 @@ def render_scene(scene: Scene, out: str | Path, radius_m: float = 45.0, syntheti
         axes[0, 1].axis("off")
     if synthetic_note:
         fig.suptitle(synthetic_note, color="#b35900", fontsize=10, fontweight="bold")
-        fig.tight_layout(rect=(0, 0, 1, 0.95))
-    else:
-        fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return save_figure(plt, fig, out, rect=(0, 0, 1, 0.95) if synthetic_note else None)
 
 
 def _draw_map(ax, scene: Scene, origin: np.ndarray, radius_m: float, MplPolygon) -> None:
