@@ -299,8 +299,11 @@ class CentaurAgent(HydraAgent):
         t0 = time.perf_counter()
         result = self.planner.plan(self.frames(agent_input))
         total_ms = 1000.0 * (time.perf_counter() - t0)
-        self.last_extras = {**result.extras, "latency_ms": total_ms - self.history_features_ms,
-                            "history_features_ms": self.history_features_ms}
+        # latency: the current frame's features, TTT and the plan; not the history frames' sensor
+        # decoding (done at their own time steps when deployed) nor the record-only diagnostics
+        self.last_extras = {**result.extras, "history_features_ms": self.history_features_ms,
+                            "latency_ms": total_ms - self.history_features_ms
+                            - result.extras.get("ttt_diagnostic_ms", 0.0)}
         return self.trajectory(result.choice)
 
 

@@ -23,6 +23,7 @@ the perception of the current frame runs).
 from __future__ import annotations
 
 import threading
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -182,15 +183,26 @@ class TTTPlanner:
         hist_batch = {k: v[hist] for k, v in frames.items()}
         grads: list[list[torch.Tensor]] | None = None
         error: list[BaseException] = []
+        timing = {"history_ms": 0.0, "wait_ms": 0.0}
 
         def history_gradients() -> None:
             nonlocal grads
+            t0 = time.perf_counter()
             try:
                 if hist_batch["ego"].shape[0]:
                     scene_h = self.unc.scene(hist_batch)
                     grads = _frame_gradients(self.unc, scene_h, hist_batch["ego"], per_frame=cfg.svd)
             except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
                 error.append(exc)
+            timing["history_ms"] = 1000.0 * (time.perf_counter() - t0)
+
+        def wait_for_history() -> None:
+            t0 = time.perf_counter()
+            if worker is None:
+                history_gradients()
+            else:
+                worker.join()
+            timing["wait_ms"] = 1000.0 * (time.perf_counter() - t0)
 
         worker = None
         if cfg.asynchronous:
@@ -198,21 +210,23 @@ class TTTPlanner:
             worker.start()
         scene_c = self.unc.scene(cur)
         with torch.no_grad():
-            h_before = float(self.unc(scene_c, cur["ego"])[0])
-        base = self._choose(scene_c, cur["ego"])
+            h_before = float(self.unc(scene_c, cur["ego"])[0])  # the recorded uncertainty (and selective's test)
         if cfg.selective_threshold is not None and h_before <= cfg.selective_threshold:
             if worker is not None:
                 worker.join()
-            return TTTResult(base, base, h_before, float("nan"), False, self._extras(h_before, float("nan"), False))
-        if worker is None:
-            history_gradients()
-        else:
-            worker.join()
+            base = self._choose(scene_c, cur["ego"])
+            return TTTResult(base, base, h_before, float("nan"), False,
+                             self._extras(h_before, float("nan"), False, timing=timing))
+        wait_for_history()
         if error:
             raise error[0]
         if grads is None or cfg.lr == 0.0:
-            return TTTResult(base, base, h_before, float("nan"), False, self._extras(h_before, float("nan"), False))
+            base = self._choose(scene_c, cur["ego"])
+            return TTTResult(base, base, h_before, float("nan"), False,
+                             self._extras(h_before, float("nan"), False, timing=timing))
         step = combine_svd(grads) if cfg.svd else grads[0]
+        # the choice under theta is only recorded; with keep_step theta is not restored, so take it first
+        base = self._choose(scene_c, cur["ego"]) if keep_step else None
         params = _decoder_params(self.model)
         saved = [p.detach().clone() for p in params]
         try:
@@ -220,7 +234,8 @@ class TTTPlanner:
                 for p, g in zip(params, step):
                     if g is not None:
                         p.sub_(cfg.lr * g)
-            choice = self._choose(scene_c, cur["ego"])
+            choice = self._choose(scene_c, cur["ego"])  # the plan: complete here
+            t_diag = time.perf_counter()
             with torch.no_grad():
                 h_after = float(self.unc(scene_c, cur["ego"])[0])
         finally:
@@ -228,9 +243,22 @@ class TTTPlanner:
                 with torch.no_grad():
                     for p, s in zip(params, saved):
                         p.copy_(s)
-        return TTTResult(choice, base, h_before, h_after, True, self._extras(h_before, h_after, True, base != choice))
+        if base is None:
+            base = self._choose(scene_c, cur["ego"])  # recorded only: did TTT change the choice?
+        timing["diagnostic_ms"] = 1000.0 * (time.perf_counter() - t_diag)
+        return TTTResult(choice, base, h_before, h_after, True,
+                         self._extras(h_before, h_after, True, base != choice, timing))
 
     @staticmethod
-    def _extras(h: float, h_after: float, stepped: bool, changed: bool = False) -> dict[str, float]:
+    def _extras(h: float, h_after: float, stepped: bool, changed: bool = False,
+                timing: dict[str, float] | None = None) -> dict[str, float]:
+        """Per-token record. ``ttt_history_ms``: computing the history frames' gradients (in the
+        background thread when asynchronous); ``ttt_wait_ms``: how long planning the current frame
+        waited for them (synchronous: all of it). With ``strict`` those gradients need only past
+        frames, so a deployed planner computes them between frames: its latency is the token's
+        minus ``ttt_wait_ms`` (the amortised latency). ``ttt_diagnostic_ms``: the work done only for
+        the record after the plan was made (the choice under theta, the uncertainty under theta_i)."""
+        timing = timing or {}
         return {"uncertainty": h, "uncertainty_after_ttt": h_after, "ttt_step": float(stepped),
-                "ttt_changed_choice": float(changed)}
+                "ttt_changed_choice": float(changed), "ttt_history_ms": timing.get("history_ms", 0.0),
+                "ttt_wait_ms": timing.get("wait_ms", 0.0), "ttt_diagnostic_ms": timing.get("diagnostic_ms", 0.0)}

@@ -109,8 +109,21 @@ def test_asynchronous_gives_the_synchronous_result(parts):
         asyn = planner(parts, lr=5e-2, strict=True, asynchronous=True).plan(f)
         assert (sync.choice, sync.uncertainty, sync.uncertainty_after) == (asyn.choice, asyn.uncertainty,
                                                                            asyn.uncertainty_after)
+        # the timings add up: the synchronous plan waits for all of the history work, and the
+        # record-only work (choice under theta, uncertainty under theta_i) is timed apart
+        assert sync.extras["ttt_wait_ms"] >= sync.extras["ttt_history_ms"] > 0
+        assert asyn.extras["ttt_history_ms"] > 0 and sync.extras["ttt_diagnostic_ms"] > 0
     with pytest.raises(ValueError, match="needs strict"):
         TTTConfig(asynchronous=True)
+
+
+def test_keep_step_records_the_choice_under_theta(parts):
+    """The base choice is taken under theta also when theta_i stays in the model."""
+    f = parts[3](0)
+    kept = planner(parts, lr=5e-1).plan(f, keep_step=True)
+    restored = planner(parts, lr=5e-1).plan(f)
+    assert kept.choice != kept.base_choice  # the step changes the choice here, so the check can fail
+    assert (kept.choice, kept.base_choice) == (restored.choice, restored.base_choice)
 
 
 def test_selective_skips_confident_frames(parts):
