@@ -5,6 +5,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 from typer.testing import CliRunner
@@ -88,6 +89,19 @@ def test_resumed_run_loses_nothing_and_ends_equal(sample: Path, tmp_path: Path):
     resumed = evaluate(cfg, part, backend="sequential")
     assert resumed.manifest["n_resumed"] == 2
     pd.testing.assert_frame_equal(resumed.results, full)
+    # every valid token's trajectory is kept, the same after the resume: the human's own poses here
+    from navsafe.data.loader import SceneLoader
+    from navsafe.evaluate.results import read_trajectories
+
+    kept = read_trajectories(part)
+    assert set(kept) == set(full.loc[full["valid"], "token"])
+    loader = SceneLoader(sample, "test")
+    human = evaluate(EvalConfig(agent="human", data_root=str(sample),
+                                scene_filter=str(sample / "scene_filter" / "realformat_sample.yaml")),
+                     tmp_path / "human", backend="sequential")
+    for token, poses in read_trajectories(human.run_dir).items():
+        np.testing.assert_allclose(poses, loader.human_trajectory(token).poses, atol=1e-12)
+    assert poses.shape == (8, 3)
     # another configuration refuses to resume into the same folder
     other = EvalConfig(agent="human", data_root=str(sample),
                        scene_filter=str(sample / "scene_filter" / "realformat_sample.yaml"))

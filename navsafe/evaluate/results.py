@@ -4,6 +4,7 @@ Layout of a run folder (``--out runs/NAME``)::
 
     journal.jsonl      one JSON object per finished token, appended and flushed at once
     results.parquet    the per-token table (schema :data:`RESULT_SCHEMA`), written at the end
+    trajectories.parquet  token, poses: each valid token's trajectory as the agent gave it
     manifest.json      package version, git hash, config hash, filter, counts, data label
 
 A killed run keeps every journal line it flushed; restarted with the same configuration it skips
@@ -44,6 +45,9 @@ RESULT_SCHEMA = pa.schema(
 JOURNAL = "journal.jsonl"
 RESULTS = "results.parquet"
 MANIFEST = "manifest.json"
+TRAJECTORIES = "trajectories.parquet"
+#: The journal row key holding a valid row's poses (not a results column).
+POSES_KEY = "poses"
 
 
 class RunFolderError(ValueError):
@@ -134,6 +138,30 @@ def rows_to_table(rows: Iterable[Mapping[str, Any]]) -> pa.Table:
                 v = math.nan
             cols[name].append(v)
     return pa.table(cols, schema=schema)
+
+
+def trajectories_table(rows: Iterable[Mapping[str, Any]]) -> pa.Table:
+    """``token, poses``: each valid row's trajectory as the agent gave it, ``poses`` a list of
+    ``[x, y, heading]`` (rear axle, ego frame at the current frame, 0.5 s apart); rows without one
+    (invalid, or journaled by a navsafe that did not keep them) are left out."""
+    tokens, poses = [], []
+    for row in rows:
+        if row.get(POSES_KEY) is not None:
+            tokens.append(row["token"])
+            poses.append(row[POSES_KEY])
+    return pa.table({"token": pa.array(tokens, pa.string()),
+                     "poses": pa.array(poses, pa.list_(pa.list_(pa.float64(), 3)))})
+
+
+def read_trajectories(run_dir: str | Path) -> dict[str, Any]:
+    """``token -> (K, 3) float64`` poses of a finished run ({} for runs without ``trajectories.parquet``)."""
+    import numpy as np
+
+    path = Path(run_dir) / TRAJECTORIES
+    if not path.exists():
+        return {}
+    table = pq.read_table(path).to_pydict()
+    return {t: np.asarray(p, dtype=np.float64) for t, p in zip(table["token"], table["poses"])}
 
 
 def write_table(path: Path, table: pa.Table) -> Path:

@@ -29,13 +29,16 @@ from navsafe import __version__
 from navsafe.evaluate.results import (
     JOURNAL,
     MANIFEST,
+    POSES_KEY,
     RESULTS,
     SUBSCORES,
+    TRAJECTORIES,
     Journal,
     git_hash,
     invalid_row,
     rows_to_table,
     stable_hash,
+    trajectories_table,
     write_json,
     write_table,
 )
@@ -151,6 +154,7 @@ def _evaluate_token(token: str) -> dict[str, Any]:
     for name in SUBSCORES:
         row[name] = float(scores[name])
     row.update(agent_extras(agent))
+    row[POSES_KEY] = poses.tolist()
     return row
 
 
@@ -205,7 +209,7 @@ def evaluate(config: EvalConfig, out_dir: str | Path, workers: int = 1, backend:
     identity = config.identity()
     config_hash = stable_hash(identity)
     if overwrite:
-        for name in (JOURNAL, RESULTS, MANIFEST):
+        for name in (JOURNAL, RESULTS, MANIFEST, TRAJECTORIES):
             (out / name).unlink(missing_ok=True)
     journal = Journal(out / JOURNAL, config_hash)
     done = journal.load()
@@ -257,6 +261,7 @@ def evaluate(config: EvalConfig, out_dir: str | Path, workers: int = 1, backend:
     rows = [done[t] for t in tokens]
     table = rows_to_table(rows)
     write_table(out / RESULTS, table)
+    write_table(out / TRAJECTORIES, trajectories_table(rows))
     results = pq.read_table(out / RESULTS).to_pandas()
     label = synthetic_label(config.data_root)
     manifest = {
