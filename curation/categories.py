@@ -16,7 +16,6 @@ from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
 
-import pandas as pd
 import yaml
 
 #: The code of "not safety-critical".
@@ -65,8 +64,11 @@ def builtin_categories() -> tuple[Category, ...]:
 
 
 @lru_cache(maxsize=1)
-def nhtsa_table() -> pd.DataFrame:
-    """The 37 pre-crash scenarios: ``number, name, group, annual_crashes_2004_ges, share_percent_2004_ges``."""
+def nhtsa_table():
+    """The 37 pre-crash scenarios (a pandas DataFrame): ``number, name, group,
+    annual_crashes_2004_ges, share_percent_2004_ges``."""
+    import pandas as pd
+
     with resources.files("curation").joinpath("resources/nhtsa/precrash_typology.csv").open() as f:
         table = pd.read_csv(f)
     table["number"] = table["number"].astype(int)

@@ -68,14 +68,21 @@ def tsne_perplexity(n: int) -> float:
 
 
 def tsne_2d(embeddings: np.ndarray, seed: int) -> np.ndarray:
-    """``(N, 2)`` float64 t-SNE map (scikit-learn, PCA init, seeded; perplexity :func:`tsne_perplexity`)."""
+    """``(N, 2)`` float64 t-SNE map (scikit-learn, PCA init, seeded; perplexity :func:`tsne_perplexity`).
+
+    OpenMP is held to half the cores: scikit-learn's Barnes-Hut gradient with every core's thread
+    on a machine that is busy anyway ran 30x slower (17 s instead of 0.5 s for 73 points, 2 cores)."""
+    import os
+
     from sklearn.manifold import TSNE
+    from threadpoolctl import threadpool_limits
 
     x = np.asarray(embeddings, dtype=np.float64)
     if len(x) < 2:
         return np.zeros((len(x), 2))
-    return TSNE(n_components=2, perplexity=max(tsne_perplexity(len(x)), 1e-3), init="pca", learning_rate="auto",
-                random_state=seed).fit_transform(x).astype(np.float64)
+    with threadpool_limits(limits=max(1, (os.cpu_count() or 2) // 2), user_api="openmp"):
+        return TSNE(n_components=2, perplexity=max(tsne_perplexity(len(x)), 1e-3), init="pca",
+                    learning_rate="auto", random_state=seed).fit_transform(x).astype(np.float64)
 
 
 def distance_percentile(distance: np.ndarray) -> np.ndarray:

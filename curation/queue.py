@@ -141,16 +141,19 @@ class LabelQueue:
             head = f.read(16)
         if head != b"SQLite format 3\x00":
             raise QueueError(f"{path}: not a label queue (not an SQLite database)")
-        conn = _connect(path)
+        # identify the file read-only first: nothing (not even the journal mode) changes in a file
+        # that turns out not to be a queue
+        probe = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True, timeout=30.0)
         try:
-            tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
-            app = conn.execute("SELECT value FROM meta WHERE key = 'app'").fetchone() if "meta" in tables else None
+            tables = {r[0] for r in probe.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+            app = probe.execute("SELECT value FROM meta WHERE key = 'app'").fetchone() if "meta" in tables else None
         except sqlite3.DatabaseError as exc:
-            conn.close()
             raise QueueError(f"{path}: not a label queue (corrupt SQLite file: {exc})") from None
+        finally:
+            probe.close()
         if app is None or app[0] != APP_ID:
-            conn.close()
             raise QueueError(f"{path}: not a label queue (an SQLite database of something else)")
+        conn = _connect(path)
         queue = cls(path, conn, clock)
         queue._migrate()
         return queue
@@ -310,7 +313,7 @@ class LabelQueue:
             raise QueueError(f"token {token}: not in the queue {self.path}")
         return _item(row)
 
-    def submit(self, token: str, curator: str, category: str) -> Item:
+    def submit(self, token: str, curator: str, category: str, note: str | None = None) -> Item:
         """Label ``token`` with ``category`` (a code). Allowed for the item's claimant (also after the
         lease ran out, unless someone else claimed it since) and for a pending item; committed when
         this returns."""
@@ -326,7 +329,7 @@ class LabelQueue:
                                  "the labeller can `undo` it while it is not verified")
             conn.execute("UPDATE items SET state = ?, curator = NULL, lease_expires = NULL, label = ?, labeller = ?, "
                          "labelled_at = ? WHERE token = ?", (LABELLED, cat.code, curator, self._clock(), token))
-            self._audit(token, curator, "label", it.state, LABELLED, it.label, cat.code)
+            self._audit(token, curator, "label", it.state, LABELLED, it.label, cat.code, detail=note)
         return self.item(token)
 
     def skip(self, token: str, curator: str, reason: str) -> None:
@@ -416,7 +419,7 @@ class LabelQueue:
                 self._audit(row[0], curator, "claim_verification", LABELLED, CHECKING)
         return [self.item(row[0]) for row in held + fresh]
 
-    def verify(self, token: str, curator: str, category: str) -> Item:
+    def verify(self, token: str, curator: str, category: str, note: str | None = None) -> Item:
         """The second curator's category for a labelled item: the same as the first label confirms
         it (``verified``), another disputes it (``disputed``, both kept)."""
         _check_curator(curator)
@@ -432,7 +435,7 @@ class LabelQueue:
             verdict = VERIFIED if cat.code == it.label else DISPUTED
             conn.execute("UPDATE items SET state = ?, verifier = ?, verdict = ?, verify_label = ?, verified_at = ?, "
                          "lease_expires = NULL WHERE token = ?", (verdict, curator, verdict, cat.code, self._clock(), token))
-            self._audit(token, curator, "verify", it.state, verdict, it.label, cat.code)
+            self._audit(token, curator, "verify", it.state, verdict, it.label, cat.code, detail=note)
         return self.item(token)
 
     def _locked_item(self, conn: sqlite3.Connection, token: str) -> Item:

@@ -10,6 +10,7 @@ centerline and a scale bar.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -53,8 +54,14 @@ def _box_corners(x, y, length, width, yaw) -> np.ndarray:
 
 
 def render_scene(scene: Scene, out: str | Path, radius_m: float = 45.0, synthetic_note: str | None = None,
-                 dpi: int = 110) -> Path:
-    """Write a PNG of ``scene`` around the current ego pose; returns the path."""
+                 dpi: int = 110, trajectories: Mapping[str, tuple[np.ndarray, str]] | None = None,
+                 title: str | None = None) -> Path:
+    """Write a PNG of ``scene`` around the current ego pose; returns the path.
+
+    ``trajectories``: extra trajectories to draw on the BEV panel, ``name -> (poses, colour)`` with
+    ``poses: (K, 3) [x forward, y left, heading]`` in the current ego frame (rear axle), each from the
+    ego's position and named in the legend. ``title``: the BEV panel's title instead of
+    ``token · log · map``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -72,6 +79,8 @@ def render_scene(scene: Scene, out: str | Path, radius_m: float = 45.0, syntheti
         _draw_map(ax, scene, origin, radius_m, MplPolygon)
     _draw_agents(ax, frame, MplPolygon)
     _draw_ego(ax, scene, MplPolygon)
+    for name, (poses, colour) in (trajectories or {}).items():
+        _draw_trajectory(ax, name, poses, colour)
     lim = radius_m
     ax.set_xlim(-lim, lim)
     ax.set_ylim(-lim * 0.6, lim * 1.4)
@@ -79,7 +88,8 @@ def render_scene(scene: Scene, out: str | Path, radius_m: float = 45.0, syntheti
     ax.set_xticks([])
     ax.set_yticks([])
     _scale_bar(ax, lim)
-    title = f"{scene.token}  ·  {scene.metadata.log_name}  ·  {scene.metadata.map_name}"
+    if title is None:
+        title = f"{scene.token}  ·  {scene.metadata.log_name}  ·  {scene.metadata.map_name}"
     ax.set_title(title, fontsize=9)
     ax.legend(loc="upper left", fontsize=7, framealpha=0.85)
     if image is not None:
@@ -185,6 +195,15 @@ def _draw_ego(ax, scene: Scene, MplPolygon) -> None:
         future = scene.get_future_trajectory(n_future).poses[:, :2]
         fut = _page(np.vstack([[0.0, 0.0], future]))
         ax.plot(fut[:, 0], fut[:, 1], "o-", color="#e65100", ms=3, lw=1.5, zorder=8, label="human future")
+
+
+def _draw_trajectory(ax, name: str, poses: np.ndarray, colour: str) -> None:
+    """``poses: (K, 3)`` ego frame, drawn from the ego's position (the origin) with a legend entry."""
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.ndim != 2 or poses.shape[1] < 2:
+        raise ValueError(f"render_scene: trajectory {name!r}: expected (K, 3) poses, got shape {poses.shape}")
+    xy = _page(np.vstack([[0.0, 0.0], poses[:, :2]]))
+    ax.plot(xy[:, 0], xy[:, 1], "o-", color=colour, ms=3.5, lw=2.0, zorder=9, label=name)
 
 
 def _scale_bar(ax, lim: float) -> None:
