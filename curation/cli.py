@@ -55,6 +55,7 @@ def rank_command(
     split: str = typer.Option(None, "--split", help="Split to rank by difficulty alone (default: the runs')."),
     vocab: str = typer.Option("hydra_mdp_8192", "--vocab", help="Vocabulary of the difficulty."),
     workers: int = typer.Option(1, "--workers", min=1, help="Processes scoring the difficulty."),
+    cache: Path = typer.Option(None, "--cache", help="Metric cache folder (default: the runs', else eval's default)."),
 ) -> None:
     """Rank clips and frames weakest first by the runs' mean PDMS and/or the vocabulary difficulty."""
     from navsafe.data.loader import SceneLoader, resolve_data_root
@@ -79,7 +80,8 @@ def rank_command(
             logs = {t: loader.log_of(t) for t in tokens}
         with progress_bar("vocabulary difficulty") as bar:
             diff = vocabulary_difficulty(root, the_split, tokens, out / DIFFICULTY, vocab=vocab, workers=workers,
-                                         progress=bar)
+                                         progress=bar, metric_cache=cache or next(
+                                             (i.metric_cache for i in infos if i.metric_cache), None))
     label = synthetic_label(root) if root is not None else None
     ranking = rank(infos, diff, weight, split=the_split,
                    data_label=label or (infos[0].data_label if infos else "real (not synthetic)"), logs=logs)

@@ -12,7 +12,6 @@ from __future__ import annotations
 import base64
 import os
 import shutil
-import sqlite3
 import string
 import subprocess
 import sys
@@ -25,7 +24,7 @@ from rich.table import Table
 
 from curation.categories import NONE_CODE, Category, category_from_nhtsa, search_nhtsa
 from curation.picture import Picture, Prefetcher
-from curation.queue import APP_ID, CHECKING, CLAIMED, LabelQueue, QueueError
+from curation.queue import CHECKING, CLAIMED, LabelQueue, QueueError
 from navsafe.clikit import DataRootOption, console, domain_errors, one_line, styled
 
 #: Command keys; every other key of :data:`CATEGORY_KEYS` chooses a category.
@@ -49,7 +48,12 @@ def category_keys(categories: list[Category]) -> dict[str, Category]:
 # ----------------------------------------------------------------------------------------- input
 class KeyReader:
     """Keys and lines from ``stream`` (default stdin): single keys without Enter on a terminal, one
-    key per line otherwise. ``None`` means end of input."""
+    key per line otherwise. ``None`` means end of input.
+
+    Use it as a context manager: on a terminal it holds cbreak mode (no Enter, no echo; Ctrl-C
+    still interrupts and output keeps its line ends) from entry to exit, whatever ends the block,
+    so no key typed ahead is lost between two reads; a line (a skip reason) is read in the
+    terminal's own mode, echoed."""
 
     def __init__(self, stream=None) -> None:
         self.stream = stream if stream is not None else sys.stdin
@@ -58,6 +62,24 @@ class KeyReader:
         except (AttributeError, ValueError):
             self.is_tty = False
         self._pending = ""  # typed ahead on a terminal: read with a key, not yet used
+        self._saved: list | None = None
+
+    def __enter__(self) -> KeyReader:
+        if self.is_tty:
+            import termios
+            import tty
+
+            fd = self.stream.fileno()
+            self._saved = termios.tcgetattr(fd)
+            tty.setcbreak(fd, termios.TCSANOW)  # TCSANOW: what was typed already is kept, not flushed
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._saved is not None:
+            import termios
+
+            termios.tcsetattr(self.stream.fileno(), termios.TCSADRAIN, self._saved)
+            self._saved = None
 
     def key(self) -> str | None:
         if not self.is_tty:
@@ -69,16 +91,7 @@ class KeyReader:
                 if key:
                     return key.lower() if len(key) == 1 else key
         if not self._pending:
-            import termios
-            import tty
-
-            fd = self.stream.fileno()
-            saved = termios.tcgetattr(fd)
-            try:
-                tty.setcbreak(fd)  # no Enter, no echo; Ctrl-C still interrupts, output still gets \r\n
-                data = os.read(fd, 64)
-            finally:
-                termios.tcsetattr(fd, termios.TCSADRAIN, saved)
+            data = os.read(self.stream.fileno(), 64)
             if not data:
                 return None
             text = data.decode(errors="replace")
@@ -93,15 +106,24 @@ class KeyReader:
         if not self.is_tty:
             line = self.stream.readline()
             return None if not line else line.rstrip("\r\n")
-        buf = self._pending
+        import termios
+        import tty
+
         fd = self.stream.fileno()
-        while "\n" not in buf:
-            data = os.read(fd, 4096)  # canonical mode: the terminal hands over whole lines, echoed
-            if not data:
-                if not buf:
-                    return None
-                break
-            buf += data.decode(errors="replace")
+        buf = self._pending
+        if self._saved is not None:
+            termios.tcsetattr(fd, termios.TCSANOW, self._saved)  # the terminal's line mode, echoed
+        try:
+            while "\n" not in buf:
+                data = os.read(fd, 4096)  # the terminal hands over whole lines
+                if not data:
+                    if not buf:
+                        return None
+                    break
+                buf += data.decode(errors="replace")
+        finally:
+            if self._saved is not None:
+                tty.setcbreak(fd, termios.TCSANOW)
         line, _, self._pending = buf.partition("\n")
         return line.rstrip("\r")
 
@@ -148,29 +170,6 @@ def _fmt(value: object) -> str:
 
 def _say(*parts: str | tuple[str, str]) -> None:
     console.print(styled(*parts), soft_wrap=True)
-
-
-def _refuse_foreign(path: Path) -> None:
-    """Refuse a file that is no label queue before :meth:`LabelQueue.open` touches it: opening sets
-    WAL mode, which rewrites the header of any SQLite file; this look is read-only."""
-    if not path.is_file():
-        return  # LabelQueue.open says what to do
-    with open(path, "rb") as f:
-        if f.read(16) != b"SQLite format 3\x00":
-            return  # refused by LabelQueue.open without a write
-    try:
-        conn = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True)
-    except sqlite3.Error as exc:
-        raise QueueError(f"{path}: not a label queue (cannot open it read-only: {exc})") from None
-    try:
-        tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
-        app = conn.execute("SELECT value FROM meta WHERE key = 'app'").fetchone() if "meta" in tables else None
-    except sqlite3.DatabaseError as exc:
-        raise QueueError(f"{path}: not a label queue (corrupt SQLite file: {exc})") from None
-    finally:
-        conn.close()
-    if app is None or app[0] != APP_ID:
-        raise QueueError(f"{path}: not a label queue (an SQLite database of something else)")
 
 
 # --------------------------------------------------------------------------------------- session
@@ -448,24 +447,14 @@ def label_command(
 ) -> None:
     """Label queued frames with one key each, or give second opinions with --verify.
 
-    Each screen shows one frame of the queue: its clip and token, the planner's PDMS and subscores,
-    the clip's PDMS, the difficulty, and a picture (BEV beside the front camera, the human
-    trajectory in green and the planner's in red), shown inline on iTerm2 / WezTerm / kitty /
-    Ghostty, else as a path. Pictures need the data root (--data-root or $OPENSCENE_DATA_ROOT);
-    without one the screen says there is none. The next frame's picture is drawn while you look.
+    Each screen shows one frame of the queue: its clip and token, the planner's PDMS and subscores, the clip's PDMS, the difficulty, and a picture (BEV beside the front camera, the human trajectory in green and the planner's in red), shown inline on iTerm2 / WezTerm / kitty / Ghostty, else as a path. Pictures need the data root (--data-root or $OPENSCENE_DATA_ROOT); without one the screen says there is none. The next frame's picture is drawn while you look.
 
-    Keys: 1-9 and 0 choose the first ten categories, the letters other than s u n p q the rest,
-    none included. s skips (asks a reason), u takes back your last label or verdict and shows that
-    frame again, n makes a new category from the NHTSA pre-crash typology (search, pick, code) and
-    labels the frame with it, p opens the picture, q quits. Every answer is committed at once;
-    whatever way the session ends, the frames you hold are given back to the queue.
+    Keys: 1-9 and 0 choose the first ten categories, the letters other than s u n p q the rest, none included. s skips (asks a reason), u takes back your last label or verdict and shows that frame again, n makes a new category from the NHTSA pre-crash typology (search, pick, code) and labels the frame with it, p opens the picture, q quits. Every answer is committed at once; whatever way the session ends, the frames you hold are given back to the queue.
 
-    With --verify the first curator's label is not shown (it would anchor yours): your category
-    confirms the label (verified) or disputes it (disputed, both kept).
+    With --verify the first curator's label is not shown (it would anchor yours): your category confirms the label (verified) or disputes it (disputed, both kept).
 
     On a terminal keys need no Enter; piped in, one key per line.
     """
-    _refuse_foreign(db)
     queue = LabelQueue.open(db)
     prefetcher = None
     try:
@@ -473,9 +462,11 @@ def label_command(
         reason = "no data root (pass --data-root or set OPENSCENE_DATA_ROOT)"
         if root:
             prefetcher = _prefetcher(queue, Path(root), pictures if pictures is not None else db.parent / "pictures")
-        session = LabelSession(queue, curator, verify, lease_s, KeyReader(), prefetcher, reason, open_viewer)
+        keys = KeyReader()
+        session = LabelSession(queue, curator, verify, lease_s, keys, prefetcher, reason, open_viewer)
         try:
-            session.run()
+            with keys:
+                session.run()
         except KeyboardInterrupt:
             _say("interrupted")
             raise typer.Exit(130) from None

@@ -50,6 +50,7 @@ class RunInfo:
     data_label: str
     results: pd.DataFrame  # token-indexed, invalid rows as 0
     poses: dict[str, np.ndarray]
+    metric_cache: Path | None = None  # where the run's metric caches are
 
 
 def read_run(path: str | Path) -> RunInfo:
@@ -75,7 +76,8 @@ def read_run(path: str | Path) -> RunInfo:
     cols = ["pdms", *SUBSCORES]
     df.loc[~df["valid"].astype(bool), cols] = 0.0
     return RunInfo(path, str(manifest["agent"]), str(manifest["split"]), str(manifest.get("data_label", "?")),
-                   df[["log_name", *cols]], read_trajectories(path))
+                   df[["log_name", *cols]], read_trajectories(path),
+                   Path(manifest["metric_cache"]) if manifest.get("metric_cache") else None)
 
 
 # ------------------------------------------------------------------------- difficulty
@@ -106,9 +108,11 @@ def _difficulty_of(task: tuple[str, str]) -> tuple[str, float, str | None]:
 
 
 def vocabulary_difficulty(data_root: str | Path, split: str, tokens: list[str], cache_file: Path,
-                          vocab: str = "hydra_mdp_8192", workers: int = 1, progress=None) -> pd.Series:
+                          vocab: str = "hydra_mdp_8192", workers: int = 1, progress=None,
+                          metric_cache: Path | None = None) -> pd.Series:
     """``token -> share of the vocabulary with PDMS >= 0.8``, from the cache file where it holds a
-    value for the same inputs, vocabulary and PDMS config, else scored now (and added to it)."""
+    value for the same inputs, vocabulary and PDMS config, else scored now (and added to it).
+    ``metric_cache``: the metric cache folder (default: where ``navsafe eval`` keeps it)."""
     import pyarrow as pa
 
     from navsafe.data.loader import SceneLoader
@@ -119,7 +123,7 @@ def vocabulary_difficulty(data_root: str | Path, split: str, tokens: list[str], 
     from navsafe.vocab import load_vocabulary
 
     loader = SceneLoader(data_root, split)
-    cache_dir = default_cache_dir(data_root, cache_file.parent)
+    cache_dir = metric_cache or default_cache_dir(data_root, cache_file.parent)
     store = MetricCacheStore(cache_dir)
     sha = load_vocabulary(vocab).sha256
     unknown = [t for t in tokens if t not in loader]

@@ -73,8 +73,9 @@ def queue_from_ranking(db: Path, ranking: Path, top: int, target: int | None = N
     label = str(manifest.get("data_label", "?"))
     queue = LabelQueue.open(db) if Path(db).exists() else LabelQueue.create(db, split, label, target)
     if queue.split != split:
+        theirs = queue.split
         queue.close()
-        raise QueueError(f"{db} queues frames of split '{queue.split}'; {ranking} ranks split '{split}'")
+        raise QueueError(f"{db} queues frames of split '{theirs}'; {ranking} ranks split '{split}'")
     held = {it.token for it in queue.items()}
     fresh = frames[~frames["token"].isin(held)].head(top)
     rows = [{k: _plain(v) for k, v in r.items()} for r in _rows(fresh)]

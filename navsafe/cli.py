@@ -102,3 +102,7 @@ def build_app(extra: dict[str, str] | None = None, strict: bool = False) -> type
 
 def main() -> None:  # console-script entry point
     build_app()(prog_name="navsafe")
+
+
+if __name__ == "__main__":
+    main()

@@ -6,12 +6,10 @@ import base64
 import dataclasses
 import hashlib
 import os
-import pty
 import re
 import select
 import sqlite3
 import sys
-import termios
 import time
 from pathlib import Path
 
@@ -24,6 +22,9 @@ from curation.categories import search_nhtsa
 from curation.label_cli import inline_image_sequence, label_command
 from curation.picture import item_picture, picture_title
 from curation.queue import LabelQueue
+
+pty = pytest.importorskip("pty")  # POSIX terminals only
+termios = pytest.importorskip("termios")
 
 #: ``navsafe label`` as the root CLI will have it (``python -m navsafe.cli`` has no ``__main__`` hook,
 #: and the entry points may not be reinstalled yet): the root app with the command added.
