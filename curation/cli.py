@@ -58,10 +58,9 @@ def rank_command(
     cache: Path = typer.Option(None, "--cache", help="Metric cache folder (default: the runs', else eval's default)."),
 ) -> None:
     """Rank clips and frames weakest first by the runs' mean PDMS and/or the vocabulary difficulty."""
+    from curation.rank import DIFFICULTY, category_recall, rank, read_run, vocabulary_difficulty, write_ranking
     from navsafe.data.loader import SceneLoader, resolve_data_root
     from navsafe.world.labels import synthetic_label
-
-    from curation.rank import DIFFICULTY, category_recall, rank, read_run, vocabulary_difficulty, write_ranking
 
     t0 = time.perf_counter()
     infos = [read_run(r) for r in (runs or [])]
@@ -258,9 +257,8 @@ def simulate_command(db: Path = DbOption, data_root: Path = DataRootOption,
                      seed: int = typer.Option(0, "--seed"),
                      verify: bool = typer.Option(True, "--verify/--no-verify")) -> None:
     """Label the pending items from the embedded world's ground truth (SIMULATED curators)."""
-    from navsafe.data.loader import resolve_data_root
-
     from curation.workflow import simulate
+    from navsafe.data.loader import resolve_data_root
 
     root = resolve_data_root(data_root)
     with progress_bar("simulated labelling") as bar:

@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from curation.queue import LABELLED, PENDING, LabelQueue, QueueError
 from curation.rank import category_recall, rank, read_run
-from curation.workflow import cycle, export_split, import_labels, queue_from_ranking, world_truth
+from curation.workflow import cycle, import_labels, queue_from_ranking, world_truth
 from navsafe.cli import build_app
 from navsafe.data.scene_filter import read_scene_filter
 from navsafe.evaluate.categories import read_category_map
@@ -72,10 +72,10 @@ def test_rank_orders_clips_weakest_first_and_means_the_runs(world):
 
 
 def test_difficulty_is_the_share_of_the_vocabulary_reaching_0_8_and_is_cached(world, tmp_path):
-    from navsafe.data.loader import SceneLoader
-    from navsafe.pdms.cache_store import MetricCacheStore
-    from navsafe.pdms.api import score_trajectories
     from curation.rank import vocabulary_difficulty
+    from navsafe.data.loader import SceneLoader
+    from navsafe.pdms.api import score_trajectories
+    from navsafe.pdms.cache_store import MetricCacheStore
 
     v = load_vocabulary("hydra_mdp_8192").poses
     small = save_vocabulary(v[np.sort(np.random.default_rng(0).choice(len(v), 64, replace=False))], tmp_path / "v64.npy")
