@@ -45,6 +45,7 @@ def _label_line(data_label: str) -> None:
 @app.command("rank")
 @domain_errors
 def rank_command(
+    more_runs: list[Path] = typer.Argument(None, metavar="[RUNS]...", help="More run folders (--runs A B C works)."),
     data_root: Path = DataRootOption,
     runs: list[Path] = typer.Option(None, "--runs", help="Finished `navsafe eval` run folders (one split); repeat "
                                     "or list them: --runs runs/A runs/B."),
@@ -63,7 +64,8 @@ def rank_command(
     from navsafe.world.labels import synthetic_label
 
     t0 = time.perf_counter()
-    infos = [read_run(r) for r in (runs or [])]
+    runs = [*(runs or []), *(more_runs or [])]
+    infos = [read_run(r) for r in runs]
     root = resolve_data_root(data_root) if (difficulty or data_root is not None) else None
     the_split = infos[0].split if infos else split
     if difficulty and the_split is None:
