@@ -204,3 +204,32 @@ def test_nhtsa_search_cli():
     res = cli("curate", "nhtsa", "search", "left turn across oncoming traffic", "--top", "2")
     assert res.exit_code == 0
     assert {int(line.split()[0]) for line in res.output.strip().splitlines()} == {27, 29}
+
+
+def test_repopulate_moves_the_nearest_frames_in_clip_space_to_the_front(world, tmp_path):
+    from curation.clip_embed import read_embeddings
+    from curation.rank import write_ranking
+
+    emb_dir = tmp_path / "emb"
+    res = cli("curate", "embed", "--data-root", str(world["root"]), "--model", "navsafe-tiny-test", "--pretrained",
+              "random", "--out", str(emb_dir), "--cache", str(tmp_path / "clip_cache"))
+    assert res.exit_code == 0, res.output
+    cur = tmp_path / "cur"
+    write_ranking(rank([read_run(world["runs"]["human"])]), cur, {}, 0.0)
+    q, _ = queue_from_ranking(cur / "queue.db", cur / "ranking.parquet", 8)  # the rest of the split is not queued
+    seed = q.claim("alice", 1)[0].token
+    q.submit(seed, "alice", "UNPL")
+    q.close()
+    res = cli("curate", "repopulate", "--db", str(cur / "queue.db"), "--embeddings", str(emb_dir), "--category",
+              "UNPL", "--n", "4")
+    assert res.exit_code == 0, res.output
+    emb, x, _ = read_embeddings(emb_dir)
+    tokens = list(emb["token"])
+    dist = 1.0 - x @ x[tokens.index(seed)]
+    nearest = [tokens[i] for i in np.argsort(dist, kind="stable") if tokens[i] != seed][:4]
+    with LabelQueue.open(cur / "queue.db") as q:
+        front = [it.token for it in q.claim("bob", 4)]
+    assert front == nearest  # queued first (added if they were not queued), nearest first
+    res = cli("curate", "repopulate", "--db", str(cur / "queue.db"), "--embeddings", str(emb_dir), "--category",
+              "RDBT", "--n", "4")
+    assert res.exit_code == 1 and "no labelled token" in res.output
