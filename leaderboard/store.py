@@ -1,0 +1,183 @@
+"""Putting submissions on a board: scoring them on the board's split and keeping the entry.
+
+A board is a folder (layout: :mod:`leaderboard.board`). Its split is a scene filter over a data
+root (the embedded world's filtered navtest by default), fixed when the board is made; its
+*split hash* is the sha256 of the sorted token list. Every entry records the split hash and the
+scorer's config hash it was scored with. When a submission arrives and either has changed (other
+data, another filter, a new PDMS version), the old entries are marked stale, not mixed in.
+
+Submitting the same file (same sha256) under the same name and seed again does nothing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from leaderboard.board import BOARD_FILE, CATEGORIES_FILE, ENTRIES, ENTRY_FILE, BoardError
+
+
+@dataclass(frozen=True)
+class SubmitResult:
+    folder: Path
+    name: str
+    seed: int
+    skipped: bool  # the same submission was on the board already
+    pdms: float | None
+    missing_tokens: int
+    marked_stale: int
+
+
+def _sha256_bytes(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def split_tokens(data_root: Path, scene_filter: Path | None, split: str = "test") -> list[str]:
+    from navsafe.data.loader import SceneLoader
+    from navsafe.data.scene_filter import read_scene_filter
+
+    sf = read_scene_filter(scene_filter) if scene_filter else None
+    return SceneLoader(data_root, split, sf).tokens()
+
+
+def default_filter(data_root: Path) -> Path | None:
+    """The embedded world's filtered navtest, where there is one."""
+    candidate = Path(data_root) / "scene_filters" / "navtest.yaml"
+    return candidate if candidate.is_file() else None
+
+
+def board_info(data_root: Path, scene_filter: Path | None, categories: Path | None, name: str) -> tuple[dict, dict]:
+    """What a board of this split is: its board.json content and token -> category map."""
+    from navsafe import __version__
+    from navsafe.evaluate.categories import read_category_map
+    from navsafe.evaluate.run import world_categories
+    from navsafe.pdms.config import DEFAULT_CONFIG
+    from navsafe.world.labels import synthetic_label
+
+    tokens = split_tokens(data_root, scene_filter)
+    if not tokens:
+        raise BoardError(f"the split of {data_root} with filter {scene_filter} holds no token")
+    cats = read_category_map(categories) if categories else (world_categories(data_root) or {})
+    cats = {t: cats.get(t, "ordinary") for t in tokens}
+    cat_bytes = "\n".join(f"{t},{c}" for t, c in sorted(cats.items())).encode()
+    info = {
+        "name": name, "data_root": str(Path(data_root).resolve()), "split": "test",
+        "scene_filter": str(Path(scene_filter).resolve()) if scene_filter else None,
+        "scene_filter_sha256": _sha256_bytes(Path(scene_filter).read_bytes()) if scene_filter else None,
+        "split_hash": _sha256_bytes("\n".join(sorted(tokens)).encode()), "n_tokens": len(tokens),
+        "categories_sha256": _sha256_bytes(cat_bytes), "pdms_config": DEFAULT_CONFIG.config_hash(),
+        "navsafe_version": __version__, "synthetic_label": synthetic_label(data_root),
+        "categories_source": str(categories) if categories else "the world's manifest" if cats else None,
+    }
+    return info, cats
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    tmp.replace(path)
+
+
+def open_board(board: Path, data_root: Path, scene_filter: Path | None, categories: Path | None
+               ) -> tuple[dict, int]:
+    """Create the board, or check it against this split: a changed split or scorer marks every
+    entry scored on the old one stale. Returns the board info and how many entries went stale."""
+    import pandas as pd
+
+    board.mkdir(parents=True, exist_ok=True)
+    info, cats = board_info(data_root, scene_filter, categories, board.name)
+    old = json.loads((board / BOARD_FILE).read_text()) if (board / BOARD_FILE).is_file() else None
+    stale = 0
+    if old is not None:
+        changed = [k for k in ("split_hash", "pdms_config", "categories_sha256") if old.get(k) != info.get(k)]
+        if changed:
+            for entry_file in (board / ENTRIES).glob(f"*/seed-*/{ENTRY_FILE}"):
+                entry = json.loads(entry_file.read_text())
+                reasons = [k for k in ("split_hash", "pdms_config") if entry.get(k) != info.get(k)]
+                if reasons and not entry.get("stale"):
+                    entry["stale"] = True
+                    entry["stale_reason"] = f"scored with another {' and '.join(reasons)} than the board's now"
+                    _write_json(entry_file, entry)
+                    stale += 1
+    _write_json(board / BOARD_FILE, info)
+    pd.DataFrame({"token": list(cats), "category": list(cats.values())}).to_csv(board / CATEGORIES_FILE, index=False)
+    return info, stale
+
+
+def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Path | None = None,
+           file: Path | None = None, agent: str | None = None, agent_kwargs: dict[str, str] | None = None,
+           categories: Path | None = None, allow_partial: bool = False, workers: int = 1,
+           progress: Callable[[int, int, str], None] | None = None) -> list[SubmitResult]:
+    """Score a submission (a file, or an agent run locally) on the board's split and keep it.
+
+    A NAVSIM pickle with several predictions gives one entry seed per prediction (``seed``,
+    ``seed + 1``, ...). Invalid files are refused before anything is stored (one line naming the
+    token and field)."""
+    from navsafe.evaluate.run import EvalConfig, evaluate
+
+    if (file is None) == (agent is None):
+        raise BoardError("submit: give a FILE or --agent, not both")
+    if not name or "/" in name or name.startswith("."):
+        raise BoardError(f"--name {name!r}: give a plain name (no '/')")
+    scene_filter = scene_filter or default_filter(data_root)
+    info, marked = open_board(board, data_root, scene_filter, categories)
+    jobs: list[tuple[int, dict[str, Any], str, dict[str, str]]] = []  # seed, entry fields, agent, kwargs
+    if file is not None:
+        from leaderboard.submission import load_and_validate
+
+        subs, report = load_and_validate(file, data_root, "test", scene_filter, allow_partial)
+        sha = _sha256_bytes(Path(file).read_bytes())
+        for i, sub in enumerate(subs):
+            missing = sorted(set(_tokens(board)) - set(sub.poses)) if allow_partial else []
+            jobs.append((seed + i, {"kind": sub.format, "source": str(Path(file).resolve()), "submission_sha256": sha,
+                                    "metadata": sub.metadata, "missing_tokens": missing, "prediction": i},
+                         "leaderboard.replay:ReplayAgent", {"file": str(Path(file).resolve()), "prediction": str(i)}))
+    else:
+        kwargs = dict(agent_kwargs or {})
+        sha = _sha256_bytes(json.dumps({"agent": agent, "kwargs": kwargs}, sort_keys=True).encode())
+        jobs.append((seed, {"kind": "agent", "source": agent, "agent_kwargs": kwargs, "submission_sha256": sha,
+                            "missing_tokens": []}, agent, kwargs))
+    results = []
+    cats = _categories(board)
+    for s, fields, agent_name, kwargs in jobs:
+        folder = board / ENTRIES / name / f"seed-{s}"
+        entry_path = folder / ENTRY_FILE
+        if entry_path.is_file():
+            old = json.loads(entry_path.read_text())
+            if (old.get("submission_sha256") == fields["submission_sha256"] and not old.get("stale")
+                    and old.get("split_hash") == info["split_hash"]):
+                results.append(SubmitResult(folder, name, s, True, old.get("pdms"), len(old.get("missing_tokens", [])),
+                                            marked))
+                continue
+            shutil.rmtree(folder)  # another submission for this name and seed replaces it
+        elif folder.exists():
+            shutil.rmtree(folder)  # a crashed earlier attempt: start clean
+        t0 = time.time()
+        res = evaluate(EvalConfig(agent_name, str(data_root), "test", str(scene_filter) if scene_filter else None,
+                                  agent_kwargs=kwargs), folder, workers=workers, categories=cats, progress=progress)
+        pdms = float(res.results["pdms"].fillna(0.0).mean())
+        entry = {"name": name, "seed": s, **fields, "split_hash": info["split_hash"], "pdms_config": info["pdms_config"],
+                 "navsafe_version": info["navsafe_version"], "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                 "stale": False, "stale_reason": None, "pdms": pdms, "seconds": time.time() - t0}
+        _write_json(entry_path, entry)  # last: a folder without entry.json is not on the board
+        results.append(SubmitResult(folder, name, s, False, pdms, len(fields["missing_tokens"]), marked))
+    return results
+
+
+def _tokens(board: Path) -> list[str]:
+    import pandas as pd
+
+    return list(pd.read_csv(board / CATEGORIES_FILE, dtype=str)["token"])
+
+
+def _categories(board: Path) -> dict[str, str]:
+    import pandas as pd
+
+    frame = pd.read_csv(board / CATEGORIES_FILE, dtype=str)
+    return dict(zip(frame["token"], frame["category"]))
