@@ -367,8 +367,9 @@ def _table4(results, cfg, categories) -> list[str]:
 def _table6(results, cfg) -> list[str]:
     s = cfg.seeds[0]
     lines = ["\n## Supp. Table 6: frames, SVD, selective, asynchronous; latency on this CPU (1 torch thread)\n",
-             "| row | " + " | ".join(COLS) + " | latency ms (median) | x base | TTT steps % | paper PDMS | paper latency ms |",
-             "|---" * (len(COLS) + 6) + "|"]
+             "| row | " + " | ".join(COLS) + " | latency ms (median) | x base | amortised ms (strict) | x base | "
+             "TTT steps % | paper PDMS | paper latency ms (amortised) |",
+             "|---" * (len(COLS) + 8) + "|"]
     base_lat = None
     for name, per_seed in results.items():
         if s not in per_seed or name in ("Human", "Constant velocity", "PDM-Closed (privileged)", "Ego Status MLP"):
@@ -381,12 +382,23 @@ def _table6(results, cfg) -> list[str]:
         steps = 100.0 * df["agent_ttt_step"].mean() if "agent_ttt_step" in df else float("nan")
         p = PAPER_T6.get(name, (PAPER_T6_VARIANTS.get(name), None))
         ratio = lat / base_lat if base_lat else float("nan")
+        amort = "-"
+        amort_ratio = "-"
+        if "strict" in name and "agent_ttt_wait_ms" in df and df["agent_ttt_wait_ms"].notna().any():
+            a = float((df["agent_latency_ms"] - df["agent_ttt_wait_ms"].fillna(0.0)).median())
+            amort, amort_ratio = f"{a:.1f}", f"{a / base_lat:.2f}" if base_lat else "-"
         lines.append(f"| {name} | " + " | ".join(f"{v:.1f}" for v in mean) + f" | {lat:.1f} | {ratio:.2f} | "
+                     f"{amort} | {amort_ratio} | "
                      f"{'-' if np.isnan(steps) else f'{steps:.0f}'} | {p[0] if p[0] is not None else '-'} | "
                      f"{p[1] if p[1] is not None else '-'} |")
     lines.append("\nLatency: the agent's own time per token (features of the current frame, forward, uncertainty, "
                  "TTT step), without decoding the history frames' sensors, which a deployed planner did at their own "
-                 "time steps (recorded apart as agent_history_features_ms).")
+                 "time steps (recorded apart as agent_history_features_ms), nor the record-only work after the plan "
+                 "(agent_ttt_diagnostic_ms). Amortised (strict rows only, as the paper's): minus the time the current "
+                 "frame waited for the history frames' gradients (agent_ttt_wait_ms), which need only past frames and "
+                 "so are computed between frames when deployed. The rows vary Centaur (Cluster Entropy), where the "
+                 "paper varies Hydra-SE: with tau = 0.06 Semantic Entropy equals Cluster Entropy on nearly every token "
+                 "of this model (see the fallback rows).")
     return lines
 
 
