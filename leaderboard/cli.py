@@ -39,10 +39,9 @@ def validate_command(
     allow_partial: bool = typer.Option(False, "--allow-partial", help="Accept missing tokens (they score 0)."),
 ) -> None:
     """Check a submission against the board's split: exit 0 with a summary, or 1 with the reason."""
-    from navsafe.data.loader import resolve_data_root
-
     from leaderboard.store import default_filter
     from leaderboard.submission import load_and_validate
+    from navsafe.data.loader import resolve_data_root
 
     root = resolve_data_root(data_root)
     subs, report = load_and_validate(file, root, "test", scene_filter or default_filter(root), allow_partial)
@@ -52,9 +51,10 @@ def validate_command(
 @app.command("submit")
 @domain_errors
 def submit_command(
-    file: Path = typer.Argument(None, help="A submission file (or use --agent)."),
+    file: Path = typer.Argument(None, help="A submission file (or use --agent or --run)."),
     agent: str = typer.Option(None, "--agent", help="An agent (registered name or module:Class), run here."),
     agent_arg: list[str] = typer.Option(None, "--agent-arg", help="KEY=VALUE for the agent (repeat)."),
+    run: Path = typer.Option(None, "--run", help="A finished `navsafe eval` run of exactly the board's split."),
     board: Path = BoardOption,
     name: str = typer.Option(..., "--name", help="The entry's name on the board (seeds of one planner share it)."),
     seed: int = typer.Option(0, "--seed", min=0, help="Which seed of the planner this is."),
@@ -65,14 +65,13 @@ def submit_command(
     workers: int = typer.Option(1, "--workers", min=1),
 ) -> None:
     """Score a submission on the board's split and add it (re-submitting the same file does nothing)."""
-    from navsafe.data.loader import resolve_data_root
-
     from leaderboard.store import submit
+    from navsafe.data.loader import resolve_data_root
 
     root = resolve_data_root(data_root)
     with progress_bar(f"scoring {name}") as bar:
         results = submit(board, name, seed, root, scene_filter, file, agent, _agent_kwargs(agent_arg), categories,
-                         allow_partial, workers, progress=bar)
+                         allow_partial, workers, progress=bar, run=run)
     for r in results:
         if r.marked_stale:
             console.print(styled(("stale: ", "bold yellow"), f"{r.marked_stale} earlier entries were scored on another "

@@ -113,16 +113,17 @@ def open_board(board: Path, data_root: Path, scene_filter: Path | None, categori
 def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Path | None = None,
            file: Path | None = None, agent: str | None = None, agent_kwargs: dict[str, str] | None = None,
            categories: Path | None = None, allow_partial: bool = False, workers: int = 1,
-           progress: Callable[[int, int, str], None] | None = None) -> list[SubmitResult]:
-    """Score a submission (a file, or an agent run locally) on the board's split and keep it.
+           progress: Callable[[int, int, str], None] | None = None, run: Path | None = None) -> list[SubmitResult]:
+    """Score a submission (a file, or an agent run locally) on the board's split and keep it;
+    or (``run``) take a finished ``navsafe eval`` run of exactly the board's split and scorer as it is.
 
     A NAVSIM pickle with several predictions gives one entry seed per prediction (``seed``,
     ``seed + 1``, ...). Invalid files are refused before anything is stored (one line naming the
     token and field)."""
     from navsafe.evaluate.run import EvalConfig, evaluate
 
-    if (file is None) == (agent is None):
-        raise BoardError("submit: give a FILE or --agent, not both")
+    if sum(x is not None for x in (file, agent, run)) != 1:
+        raise BoardError("submit: give exactly one of FILE, --agent, --run")
     if not name or "/" in name or name.startswith("."):
         raise BoardError(f"--name {name!r}: give a plain name (no '/')")
     scene_filter = scene_filter or default_filter(data_root)
@@ -143,6 +144,8 @@ def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Pat
         sha = _sha256_bytes(json.dumps({"agent": agent, "kwargs": kwargs}, sort_keys=True).encode())
         jobs.append((seed, {"kind": "agent", "source": agent, "agent_kwargs": kwargs, "submission_sha256": sha,
                             "missing_tokens": []}, agent, kwargs))
+    if run is not None:
+        return [_take_run(board, name, seed, Path(run), info, marked)]
     results = []
     cats = _categories(board)
     for s, fields, agent_name, kwargs in jobs:
@@ -168,6 +171,45 @@ def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Pat
         _write_json(entry_path, entry)  # last: a folder without entry.json is not on the board
         results.append(SubmitResult(folder, name, s, False, pdms, len(fields["missing_tokens"]), marked))
     return results
+
+
+def _take_run(board: Path, name: str, seed: int, run: Path, info: dict, marked: int) -> SubmitResult:
+    """An existing eval run as an entry: refused unless it scored exactly the board's tokens with
+    the board's scorer config."""
+    import pandas as pd
+
+    manifest_path, results_path = run / "manifest.json", run / "results.parquet"
+    if not manifest_path.is_file() or not results_path.is_file():
+        raise BoardError(f"--run {run}: not a finished eval run (needs manifest.json and results.parquet)")
+    manifest = json.loads(manifest_path.read_text())
+    tokens = sorted(pd.read_parquet(results_path, columns=["token"])["token"])
+    split_hash = _sha256_bytes("\n".join(tokens).encode())
+    if split_hash != info["split_hash"]:
+        raise BoardError(f"--run {run}: scored {len(tokens)} tokens, not the board's {info['n_tokens']} (another split "
+                         "or filter); submit the agent instead")
+    if manifest.get("config", {}).get("pdms_config") != info["pdms_config"]:
+        raise BoardError(f"--run {run}: scored with another PDMS config than the board's; submit the agent instead")
+    sha = _sha256_bytes(results_path.read_bytes())
+    folder = board / ENTRIES / name / f"seed-{seed}"
+    entry_path = folder / ENTRY_FILE
+    if entry_path.is_file():
+        old = json.loads(entry_path.read_text())
+        if old.get("submission_sha256") == sha and not old.get("stale"):
+            return SubmitResult(folder, name, seed, True, old.get("pdms"), 0, marked)
+    if folder.exists():
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True)
+    for f in ("results.parquet", "manifest.json", "trajectories.parquet", "categories.md", "categories.csv"):
+        if (run / f).is_file():
+            shutil.copy2(run / f, folder / f)
+    pdms = float(pd.read_parquet(results_path)["pdms"].fillna(0.0).mean())
+    entry = {"name": name, "seed": seed, "kind": "eval_run", "source": str(run.resolve()),
+             "agent": manifest.get("agent"), "agent_kwargs": manifest.get("config", {}).get("agent_kwargs"),
+             "submission_sha256": sha, "missing_tokens": [], "split_hash": info["split_hash"],
+             "pdms_config": info["pdms_config"], "navsafe_version": info["navsafe_version"],
+             "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "stale": False, "stale_reason": None, "pdms": pdms}
+    _write_json(entry_path, entry)
+    return SubmitResult(folder, name, seed, False, pdms, 0, marked)
 
 
 def _tokens(board: Path) -> list[str]:
