@@ -84,14 +84,13 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
     tmp.replace(path)
 
 
-def open_board(board: Path, data_root: Path, scene_filter: Path | None, categories: Path | None
-               ) -> tuple[dict, int]:
-    """Create the board, or check it against this split: a changed split or scorer marks every
-    entry scored on the old one stale. Returns the board info and how many entries went stale."""
+def commit_board(board: Path, info: dict, cats: dict[str, str]) -> int:
+    """Write the board's info (creating the board), after checking it against the one on disk: a
+    changed split or scorer marks every entry scored on the old one stale. Returns how many
+    entries went stale. Called only once a submission has passed its checks."""
     import pandas as pd
 
     board.mkdir(parents=True, exist_ok=True)
-    info, cats = board_info(data_root, scene_filter, categories, board.name)
     old = json.loads((board / BOARD_FILE).read_text()) if (board / BOARD_FILE).is_file() else None
     stale = 0
     if old is not None:
@@ -107,7 +106,7 @@ def open_board(board: Path, data_root: Path, scene_filter: Path | None, categori
                     stale += 1
     _write_json(board / BOARD_FILE, info)
     pd.DataFrame({"token": list(cats), "category": list(cats.values())}).to_csv(board / CATEGORIES_FILE, index=False)
-    return info, stale
+    return stale
 
 
 def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Path | None = None,
@@ -127,7 +126,11 @@ def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Pat
     if not name or "/" in name or name.startswith("."):
         raise BoardError(f"--name {name!r}: give a plain name (no '/')")
     scene_filter = scene_filter or default_filter(data_root)
-    info, marked = open_board(board, data_root, scene_filter, categories)
+    info, cats = board_info(data_root, scene_filter, categories, board.name)
+    if run is not None:
+        _check_run(Path(run), info)
+        marked = commit_board(board, info, cats)
+        return [_take_run(board, name, seed, Path(run), info, marked)]
     jobs: list[tuple[int, dict[str, Any], str, dict[str, str]]] = []  # seed, entry fields, agent, kwargs
     if file is not None:
         from leaderboard.submission import load_and_validate
@@ -135,7 +138,7 @@ def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Pat
         subs, report = load_and_validate(file, data_root, "test", scene_filter, allow_partial)
         sha = _sha256_bytes(Path(file).read_bytes())
         for i, sub in enumerate(subs):
-            missing = sorted(set(_tokens(board)) - set(sub.poses)) if allow_partial else []
+            missing = sorted(set(cats) - set(sub.poses)) if allow_partial else []
             jobs.append((seed + i, {"kind": sub.format, "source": str(Path(file).resolve()), "submission_sha256": sha,
                                     "metadata": sub.metadata, "missing_tokens": missing, "prediction": i},
                          "leaderboard.replay:ReplayAgent", {"file": str(Path(file).resolve()), "prediction": str(i)}))
@@ -144,10 +147,8 @@ def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Pat
         sha = _sha256_bytes(json.dumps({"agent": agent, "kwargs": kwargs}, sort_keys=True).encode())
         jobs.append((seed, {"kind": "agent", "source": agent, "agent_kwargs": kwargs, "submission_sha256": sha,
                             "missing_tokens": []}, agent, kwargs))
-    if run is not None:
-        return [_take_run(board, name, seed, Path(run), info, marked)]
+    marked = commit_board(board, info, cats)
     results = []
-    cats = _categories(board)
     for s, fields, agent_name, kwargs in jobs:
         folder = board / ENTRIES / name / f"seed-{s}"
         entry_path = folder / ENTRY_FILE
@@ -173,9 +174,8 @@ def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Pat
     return results
 
 
-def _take_run(board: Path, name: str, seed: int, run: Path, info: dict, marked: int) -> SubmitResult:
-    """An existing eval run as an entry: refused unless it scored exactly the board's tokens with
-    the board's scorer config."""
+def _check_run(run: Path, info: dict) -> None:
+    """Refuse an eval run that did not score exactly the board's tokens with the board's scorer."""
     import pandas as pd
 
     manifest_path, results_path = run / "manifest.json", run / "results.parquet"
@@ -189,6 +189,14 @@ def _take_run(board: Path, name: str, seed: int, run: Path, info: dict, marked: 
                          "or filter); submit the agent instead")
     if manifest.get("config", {}).get("pdms_config") != info["pdms_config"]:
         raise BoardError(f"--run {run}: scored with another PDMS config than the board's; submit the agent instead")
+
+
+def _take_run(board: Path, name: str, seed: int, run: Path, info: dict, marked: int) -> SubmitResult:
+    """An existing (checked) eval run as an entry, copied."""
+    import pandas as pd
+
+    results_path = run / "results.parquet"
+    manifest = json.loads((run / "manifest.json").read_text())
     sha = _sha256_bytes(results_path.read_bytes())
     folder = board / ENTRIES / name / f"seed-{seed}"
     entry_path = folder / ENTRY_FILE
@@ -212,14 +220,3 @@ def _take_run(board: Path, name: str, seed: int, run: Path, info: dict, marked: 
     return SubmitResult(folder, name, seed, False, pdms, 0, marked)
 
 
-def _tokens(board: Path) -> list[str]:
-    import pandas as pd
-
-    return list(pd.read_csv(board / CATEGORIES_FILE, dtype=str)["token"])
-
-
-def _categories(board: Path) -> dict[str, str]:
-    import pandas as pd
-
-    frame = pd.read_csv(board / CATEGORIES_FILE, dtype=str)
-    return dict(zip(frame["token"], frame["category"]))
