@@ -1,0 +1,76 @@
+"""The board store: entries from agents, eval runs and files; no-op resubmission; stale entries."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from leaderboard.board import load_board
+from leaderboard.store import submit
+from navsafe.cli import build_app
+from navsafe.data.loader import SceneLoader
+from navsafe.data.scene_filter import SceneFilter, write_scene_filter
+from navsafe.evaluate.run import EvalConfig, evaluate
+from navsafe.world.generate import Preset, generate_world
+
+WORLD = Preset("lbstore", test_logs_per_category=0, test_ordinary_logs=1, train_logs_per_category=0,
+               train_ordinary_logs=0, camera_px=(64, 36), max_clip_s=9.0)
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    base = tmp_path_factory.mktemp("lbs")
+    root = base / "world"
+    generate_world(root, WORLD, seed=3, workers=1, split_filter=False)
+    tokens = SceneLoader(root, "test").tokens()
+    half = base / "half.yaml"
+    write_scene_filter(half, SceneFilter(tokens=tuple(tokens[: len(tokens) // 2])))
+    return {"root": root, "base": base, "tokens": tokens, "half": half}
+
+
+def test_agents_and_runs_become_entries_and_resubmission_is_a_no_op(world, tmp_path):
+    board = tmp_path / "board"
+    (r,) = submit(board, "cv", 0, world["root"], agent="constant_velocity")
+    assert not r.skipped and (r.folder / "entry.json").is_file()
+    res = pd.read_parquet(r.folder / "results.parquet")
+    assert len(res) == len(world["tokens"]) and r.pdms == pytest.approx(res["pdms"].fillna(0).mean())
+    (again,) = submit(board, "cv", 0, world["root"], agent="constant_velocity")
+    assert again.skipped and again.pdms == r.pdms
+    # an eval run of exactly the board's split is taken as it is
+    run = evaluate(EvalConfig("human", str(world["root"]), "test"), tmp_path / "runs" / "human").run_dir
+    (h,) = submit(board, "human", 0, world["root"], run=run)
+    b = load_board(board)
+    assert set(b.entries) == {"cv", "human"} and b.entries["human"][0].results["pdms"].mean() > r.pdms
+    entry = json.loads((board / "entries" / "human" / "seed-0" / "entry.json").read_text())
+    assert entry["kind"] == "eval_run" and entry["split_hash"] == b.info["split_hash"]
+
+
+def test_a_changed_split_marks_old_entries_stale_and_a_refused_one_changes_nothing(world, tmp_path):
+    board = tmp_path / "board"
+    submit(board, "cv", 0, world["root"], agent="constant_velocity")
+    info_before = (board / "board.json").read_bytes()
+    # a run of the half split does not fit the board: refused, nothing written
+    half_run = evaluate(EvalConfig("human", str(world["root"]), "test", str(world["half"])), tmp_path / "half").run_dir
+    res = runner.invoke(build_app(strict=True), ["leaderboard", "submit", "--run", str(half_run), "--board", str(board),
+                                                 "--name", "h", "--data-root", str(world["root"])])
+    assert res.exit_code == 1 and "not the board's" in res.output
+    assert (board / "board.json").read_bytes() == info_before and not (board / "entries" / "h").exists()
+    # the board moves to the half split: the old entry is stale, not mixed in
+    (r,) = submit(board, "h", 0, world["root"], scene_filter=world["half"], run=half_run)
+    assert r.marked_stale == 1
+    b = load_board(board)
+    assert set(b.entries) == {"h"} and set(b.stale) == {"cv"}
+    assert "split_hash" in b.stale["cv"][0].entry["stale_reason"]
+
+
+def test_submit_needs_exactly_one_source(world, tmp_path):
+    with pytest.raises(ValueError, match="exactly one"):
+        submit(tmp_path / "b", "x", 0, world["root"])
+    with pytest.raises(ValueError, match="plain name"):
+        submit(tmp_path / "b", "a/b", 0, world["root"], agent="constant_velocity")
+    assert not (tmp_path / "b").exists()
