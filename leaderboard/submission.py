@@ -85,7 +85,9 @@ class Submission:
 
 @dataclass(frozen=True)
 class ValidationReport:
-    """What :func:`validate` found: ``ok`` when ``problems`` is empty."""
+    """What :func:`validate` found: ``ok`` when ``problems`` is empty. One report covers one seed,
+    or (from :func:`load_and_validate`) every seed of a file (``n_seeds``; a problem of one seed
+    only starts with ``seed <i>:``)."""
 
     ok: bool
     problems: list[str]
@@ -95,12 +97,14 @@ class ValidationReport:
     missing: tuple[str, ...] = ()
     extra: tuple[str, ...] = ()
     source: Path | None = None
-    seed_index: int = 0
+    seed_index: int = 0  # the (first) seed
     split: str | None = None
+    n_seeds: int = 1
 
     def summary(self, max_problems: int = 10) -> str:
         """One line of verdict, then up to ``max_problems`` problem lines."""
-        where = f"{self.source.name if self.source else 'submission'} (seed {self.seed_index})"
+        seeds = f"seed {self.seed_index}" if self.n_seeds == 1 else f"{self.n_seeds} seeds"
+        where = f"{self.source.name if self.source else 'submission'} ({seeds})"
         of = f" of split {self.split}" if self.split else ""
         if self.ok:
             partial = f", {self.n_missing} missing (partial: scored 0)" if self.n_missing else ""
@@ -111,6 +115,22 @@ class ValidationReport:
         if len(self.problems) > max_problems:
             lines.append(f"  ... and {len(self.problems) - max_problems} more")
         return "\n".join(lines)
+
+    def one_line(self, max_problems: int = 3) -> str:
+        """The verdict and the first problems, on one line (for an error message)."""
+        if self.ok:
+            return self.summary()
+        shown = "; ".join(self.problems[:max_problems])
+        more = f" (and {len(self.problems) - max_problems} more)" if len(self.problems) > max_problems else ""
+        return f"{self.source or 'submission'}: {len(self.problems)} problem(s): {shown}{more}"
+
+
+class InvalidSubmission(SubmissionError):
+    """A readable submission that fails validation; ``report`` holds every problem."""
+
+    def __init__(self, report: ValidationReport) -> None:
+        super().__init__(report.one_line())
+        self.report = report
 
 
 # ------------------------------------------------------------------------------------- writing
@@ -217,6 +237,12 @@ def read_submission(path: str | Path, seed_index: int = 0) -> list[Submission]:
     return reader(path, data, sha, seed_index)
 
 
+def _a(value: Any) -> str:
+    """``a dict``, ``an int``: the type of ``value`` with its article."""
+    name = type(value).__name__
+    return f"{'an' if name[0].lower() in 'aeiou' else 'a'} {name}"
+
+
 def _one_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return (text[0] if text else type(exc).__name__)[:300]
@@ -292,6 +318,15 @@ def _pairs(pairs: list[tuple[str, Any]]) -> _PairsDict:
     return out
 
 
+def _plain(value: Any) -> Any:
+    """JSON values with plain dicts (no :class:`_PairsDict`)."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_plain(v) for v in value]
+    return value
+
+
 def _read_json(path: Path, data: bytes, sha: str, seed_index: int) -> list[Submission]:
     try:
         text = data.decode("utf-8-sig")
@@ -306,7 +341,7 @@ def _read_json(path: Path, data: bytes, sha: str, seed_index: int) -> list[Submi
         cut = " (truncated?)" if exc.pos >= len(text.rstrip()) else ""
         raise SubmissionError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno} column {exc.colno}){cut}") from None
     if not isinstance(doc, dict):
-        raise SubmissionError(f"{path}: the JSON is a {type(doc).__name__}, expected an object with "
+        raise SubmissionError(f"{path}: the JSON is {_a(doc)}, expected an object with "
                               f"{VERSION_KEY} and trajectories")
     if VERSION_KEY not in doc:
         raise SubmissionError(f"{path}: no {VERSION_KEY} key (expected {VERSION_KEY}: {SUBMISSION_VERSION})")
@@ -315,17 +350,20 @@ def _read_json(path: Path, data: bytes, sha: str, seed_index: int) -> list[Submi
         raise SubmissionError(f"{path}: no 'trajectories' key (expected an object token -> 8 x [x, y, heading])")
     trajectories = doc["trajectories"]
     if not isinstance(trajectories, dict):
-        raise SubmissionError(f"{path}: 'trajectories' is a {type(trajectories).__name__}, expected an object "
+        raise SubmissionError(f"{path}: 'trajectories' is {_a(trajectories)}, expected an object "
                               "token -> 8 x [x, y, heading]")
     problems = [f"key {k!r}: appears {n} times in the file (duplicate key)" for k, n in doc.duplicates.items()]
     problems += [f"token {t}: appears {n} times in 'trajectories' (duplicate token)"
                  for t, n in trajectories.duplicates.items()]
-    poses = {token: _as_pose_array(value) for token, value in trajectories.items()}
-    metadata = {k: v for k, v in doc.items() if k not in (VERSION_KEY, "trajectories")}
+    poses = {token: _as_pose_array(_plain(value)) for token, value in trajectories.items()}
+    metadata = {k: _plain(v) for k, v in doc.items() if k not in (VERSION_KEY, "trajectories")}
     return [Submission(poses, _normalise_metadata(metadata), "json", path, sha, seed_index, tuple(problems))]
 
 
 def _read_pickle(path: Path, data: bytes, sha: str, seed_index: int) -> list[Submission]:
+    for magic, what in _MAGIC:  # before unpickling: their bytes can read as pickle opcodes
+        if data.startswith(magic):
+            raise SubmissionError(f"{path}: not a pickle file (it looks like {what})")
     try:
         doc = safe_pickle.safe_loads(data)
     except safe_pickle.UnsafePickleError as exc:
@@ -340,29 +378,30 @@ def _read_pickle(path: Path, data: bytes, sha: str, seed_index: int) -> list[Sub
     except Exception as exc:  # noqa: BLE001 - a malformed stream can make any constructor raise
         raise SubmissionError(f"{path}: not a readable pickle ({type(exc).__name__}: {_one_line(exc)})") from None
     if not isinstance(doc, dict):
-        raise SubmissionError(f"{path}: the pickle holds a {type(doc).__name__}, expected NAVSIM's submission dict "
+        raise SubmissionError(f"{path}: the pickle holds {_a(doc)}, expected NAVSIM's submission dict "
                               "(team_name, ..., predictions)")
     if "predictions" not in doc:
         raise SubmissionError(f"{path}: no 'predictions' key (NAVSIM's submission.pkl has predictions: a list of "
                               "token -> Trajectory dicts, one per seed)")
     predictions = doc["predictions"]
     if not isinstance(predictions, list):
-        raise SubmissionError(f"{path}: 'predictions' is a {type(predictions).__name__}, expected a list of "
+        raise SubmissionError(f"{path}: 'predictions' is {_a(predictions)}, expected a list of "
                               "token -> Trajectory dicts (one per seed)")
     if not predictions:
         raise SubmissionError(f"{path}: 'predictions' is an empty list (expected one token -> Trajectory dict per seed)")
     for i, seed in enumerate(predictions):
         if not isinstance(seed, dict):
-            raise SubmissionError(f"{path}: predictions[{i}] is a {type(seed).__name__}, expected a token -> "
+            raise SubmissionError(f"{path}: predictions[{i}] is {_a(seed)}, expected a token -> "
                                   "Trajectory dict")
     first = set(predictions[0])
     for i, seed in enumerate(predictions[1:], start=1):
         if set(seed) != first:
             extra, lacks = sorted(map(str, set(seed) - first)), sorted(map(str, first - set(seed)))
+            diff = "; ".join(f"{len(names)} {what}, e.g. {', '.join(names[:3])}" for what, names in
+                             (("tokens more", extra), ("tokens fewer", lacks)) if names)
             raise SubmissionError(
-                f"{path}: predictions[{i}] covers other tokens than predictions[0] ({len(extra)} more, e.g. "
-                f"{extra[:3]}; {len(lacks)} fewer, e.g. {lacks[:3]}); every seed must cover the same token set, as "
-                "NAVSIM's run_merge_submission_pickles requires")
+                f"{path}: predictions[{i}] covers other tokens than predictions[0] ({diff}); every seed must cover "
+                "the same token set, as NAVSIM's run_merge_submission_pickles requires")
     metadata = _normalise_metadata({k: v for k, v in doc.items() if k != "predictions"})
     out = []
     for i, seed in enumerate(predictions):
@@ -371,7 +410,7 @@ def _read_pickle(path: Path, data: bytes, sha: str, seed_index: int) -> list[Sub
         samplings: dict[str, list[str]] = {}
         for token, value in seed.items():
             if not isinstance(token, str):
-                problems.append(f"token {token!r}: is a {type(token).__name__}, not a string")
+                problems.append(f"token {token!r}: is {_a(token)}, not a string")
                 continue
             if isinstance(value, safe_pickle.PickledTrajectory):
                 poses[token] = _as_pose_array(value.poses)
@@ -380,7 +419,7 @@ def _read_pickle(path: Path, data: bytes, sha: str, seed_index: int) -> list[Sub
                     samplings.setdefault(issue, []).append(token)
             else:
                 poses[token] = _as_pose_array(value)
-                problems.append(f"token {token}: prediction is a {type(value).__name__}, expected a NAVSIM Trajectory")
+                problems.append(f"token {token}: prediction is {_a(value)}, expected a NAVSIM Trajectory")
         for issue, tokens in samplings.items():
             problems.append(f"token {tokens[0]}: trajectory_sampling {issue}, expected num_poses={NUM_POSES}, "
                             f"interval_length={INTERVAL_S} s" + (f" (and {len(tokens) - 1} more tokens)"
@@ -393,7 +432,7 @@ def _sampling_problem(sampling: Any) -> str | None:
     if sampling is None:
         return None  # NAVSIM's default sampling (8 x 0.5 s) when the field is absent
     if not isinstance(sampling, safe_pickle.PickledTrajectorySampling):
-        return f"is a {type(sampling).__name__}, not a nuPlan TrajectorySampling"
+        return f"is {_a(sampling)}, not a nuPlan TrajectorySampling"
     n, interval, horizon = sampling.num_poses, sampling.interval_length, sampling.time_horizon
     try:
         if interval is None and n and horizon is not None:
@@ -423,8 +462,10 @@ def pose_problem(arr: np.ndarray) -> str | None:
     each pose within ``MAX_STEP_M`` of the one before (the first of the ego at the origin).
     """
     kind = arr.dtype.kind
+    if arr.ndim == 0 and kind == "O" and arr.item() is None:
+        return "poses are null"
     if arr.ndim == 0 and kind == "O":
-        return f"poses are a {type(arr.item()).__name__}, not an ({NUM_POSES}, 3) array"
+        return f"poses are {_a(arr.item())}, not an ({NUM_POSES}, 3) array"
     if kind == "O":
         items = list(arr.reshape(-1))
         if any(v is None for v in items):
@@ -497,18 +538,18 @@ def metadata_problems(metadata: Mapping[str, Any], fmt: str) -> list[str]:
             if not all(isinstance(a, str) and a.strip() for a in authors):
                 out.append(f"metadata authors: {authors!r} is not a list of non-empty strings")
         elif not isinstance(authors, str):
-            out.append(f"metadata authors: is a {type(authors).__name__}, expected a string or a list of strings")
+            out.append(f"metadata authors: is {_a(authors)}, expected a string or a list of strings")
     if "email" in metadata:
         email = metadata["email"]
         if not isinstance(email, str):
-            out.append(f"metadata email: is a {type(email).__name__}, expected a string")
+            out.append(f"metadata email: is {_a(email)}, expected a string")
         else:
             local, _, domain = email.partition("@")
             if (email.count("@") != 1 or not local or "." not in domain.strip(".") or any(c.isspace() for c in email)):
                 out.append(f"metadata email: {email!r} is not an address (local@domain)")
     for key in ("institution", "country"):
         if key in metadata and not isinstance(metadata[key], str):
-            out.append(f"metadata {key}: is a {type(metadata[key]).__name__}, expected a string")
+            out.append(f"metadata {key}: is {_a(metadata[key])}, expected a string")
     return out
 
 
@@ -534,7 +575,7 @@ def validate(sub: Submission, expected_tokens: Sequence[str], allow_partial: boo
     board = f"split {split}" if split else "the board's split"
     for token, arr in sub.poses.items():
         if not isinstance(token, str):
-            problems.append(f"token {token!r}: is a {type(token).__name__}, not a string")
+            problems.append(f"token {token!r}: is {_a(token)}, not a string")
             continue
         if token == "" or not token.strip():
             problems.append(f"token {token!r}: empty token")
@@ -549,8 +590,9 @@ def validate(sub: Submission, expected_tokens: Sequence[str], allow_partial: boo
             problems.append(f"token {token}: {problem}")
     missing = tuple(t for t in expected if t not in sub.poses)
     if missing and not allow_partial:
-        problems.append(f"token {missing[0]}: missing, and {len(missing) - 1} more of the {len(expected)} tokens of "
-                        f"{board} (e.g. {', '.join(missing[:3])}); submit all, or allow a partial submission "
+        more = ", ..." if len(missing) > 3 else ""
+        problems.append(f"token {missing[0]}: missing ({len(missing)} of the {len(expected)} tokens of {board} are "
+                        f"missing: {', '.join(missing[:3])}{more}); submit all, or allow a partial submission "
                         "(missing tokens score 0)")
     return ValidationReport(not problems, problems, len(sub.poses), len(missing), len(extra), missing, tuple(extra),
                             sub.source, sub.seed_index, split)
@@ -576,11 +618,17 @@ def _token_origins(data_root: Path, split: str, extra: set[str]) -> dict[str, st
 
 
 def load_and_validate(path: str | Path, data_root: str | Path, split: str, scene_filter: Any = None,
-                      allow_partial: bool = False, seed_index: int = 0) -> list[tuple[Submission, ValidationReport]]:
+                      allow_partial: bool = False, seed_index: int = 0, *,
+                      raise_invalid: bool = True) -> tuple[list[Submission], ValidationReport]:
     """Read ``path`` and validate every seed against the tokens of ``split`` under ``data_root``
     (as :class:`navsafe.data.loader.SceneLoader` selects them with ``scene_filter``: a
-    :class:`SceneFilter`, a path to a filter YAML, or None for the default). Read errors raise
-    :class:`SubmissionError`; nothing is stored."""
+    :class:`SceneFilter`, a path to a filter YAML, or None for the default).
+
+    Returns the seeds and one report for all of them. Raises :class:`SubmissionError` (one line
+    naming the file) when the file cannot be read, and :class:`InvalidSubmission` (its
+    ``report`` has every problem) when it fails validation, unless ``raise_invalid`` is False.
+    Nothing is stored.
+    """
     from navsafe.data.loader import SceneLoader
     from navsafe.data.scene_filter import read_scene_filter
 
@@ -591,4 +639,20 @@ def load_and_validate(path: str | Path, data_root: str | Path, split: str, scene
     expected_set = set(expected)
     extra = {t for s in subs for t in s.poses if isinstance(t, str) and t and t not in expected_set}
     known = _token_origins(Path(data_root), split, extra) if extra else {}
-    return [(s, validate(s, expected, allow_partial, split=split, known_tokens=known)) for s in subs]
+    reports = [validate(s, expected, allow_partial, split=split, known_tokens=known) for s in subs]
+    report = _merge(reports)
+    if raise_invalid and not report.ok:
+        raise InvalidSubmission(report)
+    return subs, report
+
+
+def _merge(reports: list[ValidationReport]) -> ValidationReport:
+    """One report for the seeds of a file: a problem every seed has once, others per seed."""
+    if len(reports) == 1:
+        return reports[0]
+    common = set(reports[0].problems).intersection(*(r.problems for r in reports[1:]))
+    problems = list(dict.fromkeys(p for r in reports for p in r.problems if p in common))
+    problems += [f"seed {r.seed_index}: {p}" for r in reports for p in r.problems if p not in common]
+    first = reports[0]  # seeds cover the same token set (read_submission checks)
+    return ValidationReport(not problems, problems, first.n_tokens, first.n_missing, first.n_extra, first.missing,
+                            first.extra, first.source, first.seed_index, first.split, len(reports))
