@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -74,3 +73,44 @@ def test_submit_needs_exactly_one_source(world, tmp_path):
     with pytest.raises(ValueError, match="plain name"):
         submit(tmp_path / "b", "a/b", 0, world["root"], agent="constant_velocity")
     assert not (tmp_path / "b").exists()
+
+
+def test_a_trajectories_file_scores_like_the_agent_it_came_from(world, tmp_path):
+    from leaderboard.submission import write_trajectories_parquet
+
+    loader = SceneLoader(world["root"], "test")
+    poses = {t: loader.human_trajectory(t).poses for t in world["tokens"]}
+    file = write_trajectories_parquet(tmp_path / "human.parquet", poses, {"team_name": "us"})
+    board = tmp_path / "board"
+    (r,) = submit(board, "human-file", 0, world["root"], file=file)
+    human = evaluate(EvalConfig("human", str(world["root"]), "test"), tmp_path / "human").results.set_index("token")
+    got = pd.read_parquet(r.folder / "results.parquet").set_index("token")
+    # NAVSIM's Trajectory holds float32 poses, so do replayed files: equal up to that rounding
+    assert (got["pdms"] - human.loc[got.index, "pdms"]).abs().max() < 1e-3
+    assert json.loads((r.folder / "entry.json").read_text())["kind"] == "parquet"
+    # partial: refused, unless allowed, then the missing tokens score 0 and are listed
+    part = write_trajectories_parquet(tmp_path / "part.parquet", dict(list(poses.items())[:-2]), {})
+    with pytest.raises(ValueError, match="missing"):
+        submit(board, "part", 0, world["root"], file=part)
+    assert not (board / "entries" / "part").exists()
+    (p,) = submit(board, "part", 0, world["root"], file=part, allow_partial=True)
+    res = pd.read_parquet(p.folder / "results.parquet").set_index("token")
+    assert p.missing_tokens == 2 and res.loc[world["tokens"][-2:], "pdms"].fillna(0).eq(0).all()
+
+
+def test_a_malicious_pickle_is_refused_without_running_and_stores_nothing(world, tmp_path):
+    import os
+    import pickle
+
+    marker = tmp_path / "pwned"
+
+    class Evil:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    file = tmp_path / "submission.pkl"
+    file.write_bytes(pickle.dumps({"team_name": "x", "predictions": [Evil()]}))
+    res = runner.invoke(build_app(strict=True), ["leaderboard", "submit", str(file), "--board", str(tmp_path / "b"),
+                                                 "--name", "evil", "--data-root", str(world["root"])])
+    assert res.exit_code == 1 and "system" in res.output and len(res.output.strip().splitlines()) == 1
+    assert not marker.exists() and not (tmp_path / "b").exists()
