@@ -105,12 +105,14 @@ def report_command(
     b = load_board(board)
     if not b.entries:
         raise ValueError(f"{board}: no (non-stale) entry to report")
-    report = build_report(b, gallery_k=gallery) if gallery != 3 else build_report(b)
-    paths = write_report(report, out, fmts)
+    report = build_report(b)
+    paths = write_report(report, out, fmts, gallery_k=gallery)
     if b.synthetic_label:
         console.print(styled((b.synthetic_label, "bold yellow")))
-    for p in (paths.values() if isinstance(paths, dict) else paths):
+    for p in paths.values():
         console.print(f"wrote {p}")
+    for name, runs in b.stale.items():
+        console.print(f"stale (not ranked): {name}: {runs[0].entry.get('stale_reason')}")
     console.print(f"{len(b.entries)} entries in {time.perf_counter() - t0:.1f} s")
 
 
@@ -127,4 +129,6 @@ def compare_command(
     from leaderboard.report import compare_report
 
     result = compare_report(load_board(board), a, b, out)
-    console.print(str(result) if not isinstance(result, dict) else "\n".join(f"wrote {p}" for p in result.values()))
+    typer.echo(result.markdown)
+    for p in (result.paths.values() if isinstance(result.paths, dict) else result.paths):
+        console.print(f"wrote {p}")

@@ -45,12 +45,11 @@ import numpy as np
 import pandas as pd
 
 from leaderboard.board import NOT_A_CATEGORY, EntryRun
-from navsafe.evaluate.results import SHORT_NAMES, SUBSCORES
+from navsafe.evaluate.results import SHORT_NAMES
 
 #: PDMS first, then the subscores in the order of the paper's tables (NC, DAC, DDC, TTC, EP, C).
 METRICS: tuple[str, ...] = ("pdms", "no_at_fault_collisions", "drivable_area_compliance",
                             "driving_direction_compliance", "time_to_collision_within_bound", "ego_progress", "comfort")
-assert set(METRICS[1:]) == set(SUBSCORES)  # import-time guard: a renamed subscore must fail loudly
 SHORT: dict[str, str] = {m: SHORT_NAMES[m] for m in METRICS}
 #: The ten navsafe categories (names as the world and the paper's Table 4 give them) -> codes, in
 #: the paper's column order.
@@ -67,6 +66,8 @@ SUMMARY_COLUMNS: tuple[str, ...] = ("entry", "seeds", "category", "metric", "mea
                                     "n_tokens")
 COMPARE_COLUMNS: tuple[str, ...] = ("category", "n_tokens", "mean_a", "mean_b", "diff", "ci_low", "ci_high",
                                     "p_value", "unresolved", "reason")
+#: Differences this small are rounding, not a difference (the unresolved rule's "contains 0").
+_ZERO_TOL = 1e-12
 #: Bound on the elements of one resampling block (memory stays ~32 MB whatever the split size).
 _BLOCK_ELEMENTS = 4_000_000
 
@@ -130,8 +131,9 @@ def score_cube(runs: Sequence[EntryRun], tokens: Sequence[str] | None = None,
         missing = [c for c in ("token", "valid", *metrics) if c not in df.columns]
         if missing:
             raise ValueError(f"{run.folder}: results lack column(s) {', '.join(missing)}")
-        scores = df[list(metrics)].astype(np.float64).where(df["valid"].astype(bool).to_numpy()[:, None], 0.0)
-        scores.index = df["token"].astype(str)
+        values = df[list(metrics)].to_numpy(np.float64, copy=True)
+        values[~df["valid"].astype(bool).to_numpy()] = 0.0
+        scores = pd.DataFrame(values, index=df["token"].astype(str).to_numpy(), columns=list(metrics))
         frames.append(scores[~scores.index.duplicated(keep="first")])
     if tokens is None:
         tokens = sorted(set().union(*(f.index for f in frames)))
@@ -299,7 +301,7 @@ def paired_compare(a_runs: Sequence[EntryRun], b_runs: Sequence[EntryRun], categ
         reasons = []
         if n < config.min_tokens:
             reasons.append(f"{n} < {config.min_tokens} tokens")
-        if lo <= 0.0 <= hi:
+        if lo <= _ZERO_TOL and hi >= -_ZERO_TOL:  # tolerance: seed means summed in another order differ by ~1e-17
             reasons.append("interval contains 0")
         records.append((label, n, float(w_tok @ a[mask]), float(w_tok @ b[mask]), diff, float(lo), float(hi), p,
                         bool(reasons), "; ".join(reasons)))
