@@ -54,6 +54,7 @@ def rank_command(
                                     help="Also score the vocabulary on every frame (share reaching PDMS 0.8)."),
     weight: float = typer.Option(0.5, "--weight", help="With both signals: w x P(PDMS) + (1 - w) x P(difficulty)."),
     split: str = typer.Option(None, "--split", help="Split to rank by difficulty alone (default: the runs')."),
+    scene_filter: Path = typer.Option(None, "--filter", help="Scene filter of the split ranked by difficulty alone."),
     vocab: str = typer.Option("hydra_mdp_8192", "--vocab", help="Vocabulary of the difficulty."),
     workers: int = typer.Option(1, "--workers", min=1, help="Processes scoring the difficulty."),
     cache: Path = typer.Option(None, "--cache", help="Metric cache folder (default: the runs', else eval's default)."),
@@ -76,7 +77,9 @@ def rank_command(
         if infos:
             tokens = sorted(set.intersection(*(set(i.results.index) for i in infos)))
         else:
-            loader = SceneLoader(root, the_split)
+            from navsafe.data.scene_filter import read_scene_filter
+
+            loader = SceneLoader(root, the_split, read_scene_filter(scene_filter) if scene_filter else None)
             tokens = loader.tokens()
             logs = {t: loader.log_of(t) for t in tokens}
         with progress_bar("vocabulary difficulty") as bar:
