@@ -33,7 +33,7 @@ def test_plugins_are_attached_without_navsafe_importing_them():
 
     code = "import navsafe, navsafe.cli, sys; print(any(m.split('.')[0] in ('centaur', 'curation', 'leaderboard') for m in sys.modules))"
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip() == "False"
-    result = runner.invoke(build_app(), ["curation", "about"])
+    result = runner.invoke(build_app(), ["curate", "about"])
     assert result.exit_code == 0 and "curation" in result.output.lower()
 
 

@@ -209,7 +209,8 @@ while True:
         break
     for it in items:
         q.submit(it.token, sys.argv[2], "RDBT")
-        print("committed", it.token, flush=True)
+        sys.stdout.write(f"committed {it.token}\\n")
+        sys.stdout.flush()
 """
 
 
@@ -229,7 +230,9 @@ def test_kill_9_at_100_random_points_loses_no_committed_label(tmp_path):
         time.sleep(float(rng.uniform(0.0, 0.03)))
         proc.send_signal(signal.SIGKILL)
         out, _ = proc.communicate()
-        committed |= {line.split()[1] for line in out.splitlines() if line.startswith("committed")}
+        # only whole lines: a kill may cut the last one short (that label may be committed or not)
+        complete = out.split("\n")[:-1]
+        committed |= {line.split()[1] for line in complete if line.startswith("committed ") and len(line.split()) == 2}
     time.sleep(0.35)  # every lease of the killed labellers has run out
     with LabelQueue.open(db) as q:
         assert q._conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
