@@ -288,24 +288,7 @@ class LabelQueue:
     def claim(self, curator: str, n: int = 1, lease_s: float = DEFAULT_LEASE_S) -> list[Item]:
         """Up to ``n`` pending items for ``curator`` (front of the queue first; not those they skipped),
         each with a lease of ``lease_s`` seconds. Items they already hold are returned first."""
-        _check_curator(curator)
-        if n < 1:
-            raise QueueError(f"claim: n must be >= 1, got {n}")
-        with self._write() as conn:
-            self._release_expired(conn)
-            now = self._clock()
-            held = conn.execute(f"SELECT {_ITEM_COLUMNS} FROM items WHERE state = ? AND curator = ? "
-                                "ORDER BY priority DESC, rank LIMIT ?", (CLAIMED, curator, n)).fetchall()
-            fresh = conn.execute(
-                f"SELECT {_ITEM_COLUMNS} FROM items WHERE state = ? AND token NOT IN "
-                "(SELECT token FROM skips WHERE curator = ?) ORDER BY priority DESC, rank LIMIT ?",
-                (PENDING, curator, n - len(held))).fetchall() if len(held) < n else []
-            for row in held + fresh:
-                conn.execute("UPDATE items SET state = ?, curator = ?, lease_expires = ? WHERE token = ?",
-                             (CLAIMED, curator, now + lease_s, row[0]))
-            for row in fresh:
-                self._audit(row[0], curator, "claim", PENDING, CLAIMED)
-        return [self.item(row[0]) for row in held + fresh]
+        return self._claim(curator, n, lease_s, PENDING, CLAIMED, "curator", "claim")
 
     def item(self, token: str) -> Item:
         row = self._conn.execute(f"SELECT {_ITEM_COLUMNS} FROM items WHERE token = ?", (token,)).fetchone()
@@ -402,21 +385,31 @@ class LabelQueue:
     # ---------------------------------------------------------------- verification
     def claim_verification(self, curator: str, n: int = 1, lease_s: float = DEFAULT_LEASE_S) -> list[Item]:
         """Up to ``n`` labelled items that ``curator`` did not label, for a second opinion."""
+        return self._claim(curator, n, lease_s, LABELLED, CHECKING, "verifier", "claim_verification")
+
+    def _claim(self, curator: str, n: int, lease_s: float, source: str, target: str, holder: str,
+               action: str) -> list[Item]:
+        """Claim up to ``n`` items in state ``source`` for ``curator`` (moved to ``target``, the
+        curator in column ``holder``, with a lease): those they already hold first, then the front of
+        the queue, never an item they skipped nor (verification) one they labelled themselves."""
         _check_curator(curator)
+        if n < 1:
+            raise QueueError(f"{action}: n must be >= 1, got {n}")
+        own_labels = " AND labeller != ?" if target == CHECKING else ""
         with self._write() as conn:
             self._release_expired(conn)
             now = self._clock()
-            held = conn.execute(f"SELECT {_ITEM_COLUMNS} FROM items WHERE state = ? AND verifier = ? "
-                                "ORDER BY priority DESC, rank LIMIT ?", (CHECKING, curator, n)).fetchall()
+            held = conn.execute(f"SELECT {_ITEM_COLUMNS} FROM items WHERE state = ? AND {holder} = ? "
+                                "ORDER BY priority DESC, rank LIMIT ?", (target, curator, n)).fetchall()
             fresh = conn.execute(
-                f"SELECT {_ITEM_COLUMNS} FROM items WHERE state = ? AND labeller != ? AND token NOT IN "
+                f"SELECT {_ITEM_COLUMNS} FROM items WHERE state = ?{own_labels} AND token NOT IN "
                 "(SELECT token FROM skips WHERE curator = ?) ORDER BY priority DESC, rank LIMIT ?",
-                (LABELLED, curator, curator, n - len(held))).fetchall() if len(held) < n else []
+                (source, *([curator] if own_labels else []), curator, n - len(held))).fetchall() if len(held) < n else []
             for row in held + fresh:
-                conn.execute("UPDATE items SET state = ?, verifier = ?, lease_expires = ? WHERE token = ?",
-                             (CHECKING, curator, now + lease_s, row[0]))
+                conn.execute(f"UPDATE items SET state = ?, {holder} = ?, lease_expires = ? WHERE token = ?",
+                             (target, curator, now + lease_s, row[0]))
             for row in fresh:
-                self._audit(row[0], curator, "claim_verification", LABELLED, CHECKING)
+                self._audit(row[0], curator, action, source, target)
         return [self.item(row[0]) for row in held + fresh]
 
     def verify(self, token: str, curator: str, category: str, note: str | None = None) -> Item:
