@@ -41,16 +41,16 @@ def read_ranking(path: str | Path) -> tuple[pd.DataFrame, dict[str, Any]]:
 
 
 def _rows(frames: pd.DataFrame) -> list[dict[str, Any]]:
+    """Queue rows of ranking frames: token, log name, rank and the info columns as plain JSON
+    values (absent where missing or not finite)."""
     rows = []
     for rec in frames.to_dict("records"):
         row = {"token": rec["token"], "log_name": rec["log_name"], "rank": int(rec["rank"])}
         for c in INFO_COLUMNS:
-            v = rec.get(c)
-            if isinstance(v, np.ndarray):
-                v = v.tolist()
+            v = _plain(rec.get(c))
             if v is None or (isinstance(v, float) and not np.isfinite(v)):
                 continue
-            row[c] = v.tolist() if hasattr(v, "tolist") and not isinstance(v, (int, float, str)) else v
+            row[c] = v
         rows.append(row)
     return rows
 
@@ -78,7 +78,7 @@ def queue_from_ranking(db: Path, ranking: Path, top: int, target: int | None = N
         raise QueueError(f"{db} queues frames of split '{theirs}'; {ranking} ranks split '{split}'")
     held = {it.token for it in queue.items()}
     fresh = frames[~frames["token"].isin(held)].head(top)
-    rows = [{k: _plain(v) for k, v in r.items()} for r in _rows(fresh)]
+    rows = _rows(fresh)
     return queue, queue.enqueue(rows, split)
 
 
@@ -96,7 +96,7 @@ def cycle(db: Path, ranking: Path, top: int) -> tuple[int, int]:
         labelled_logs = {it.log_name for it in items if it.label is not None}
         held = {it.token for it in items}
         rest = frames[~frames["log_name"].isin(labelled_logs) & ~frames["token"].isin(held)]
-        rows = [{k: _plain(v) for k, v in r.items()} for r in _rows(rest.head(top))]
+        rows = _rows(rest.head(top))
         return len(labelled_logs), queue.enqueue(rows, queue.split)
 
 
