@@ -161,11 +161,11 @@ def explain_command(
 @app.command("train")
 @domain_errors
 def train_command(
-    model: str = typer.Option(..., "--model", help="hydra | ego_status_mlp."),
+    model: str = typer.Option(..., "--model", help="hydra | ego_status_mlp | transfuser | ltf."),
     data_root: Path = DataRootOption,
     split: str = TrainSplitOption,
     scene_filter: Path = FilterOption,
-    targets: Path = typer.Option(None, "--targets", help="Targets folder of `navsafe centaur targets` (hydra)."),
+    targets: Path = typer.Option(None, "--targets", help="Targets folder of `navsafe centaur targets` (hydra: trained on; transfuser / ltf: only its vocab_average is kept, for TransFuser-SE's candidates)."),
     vocab: str = typer.Option("hydra_mdp_8192", "--vocab", help="The vocabulary the targets were computed for."),
     out: Path = typer.Option(..., "--out", help="Checkpoint folder (config.json, model.pt, last.pt, losses)."),
     seed: int = typer.Option(0, "--seed", min=0, help="Seed (same seed, same weights on CPU)."),

@@ -27,7 +27,9 @@ from torch import nn
 
 from navsafe import __version__
 
-MODELS = ("hydra", "ego_status_mlp")
+MODELS = ("hydra", "ego_status_mlp", "transfuser", "ltf")
+#: the trajectory-regression planners (evidential heads; centaur.transfuser)
+REGRESSION_MODELS = ("transfuser", "ltf")
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,8 @@ VOCAB_AVERAGE = "vocab_average.npy"
 #: per step, the queried trajectories always include these many nearest the human and best by target
 NEAREST_HUMAN = 16
 BEST_BY_TARGET = 16
+#: weight of the evidential regulariser for transfuser / ltf (Amini et al.'s examples use 1e-2)
+EVIDENTIAL_COEFF = 0.01
 
 
 class TrainError(ValueError):
@@ -198,7 +202,7 @@ def train(config: TrainConfig, progress=None, log=print) -> Path:
     sf = read_scene_filter(config.scene_filter) if config.scene_filter else None
     loader = SceneLoader(config.data_root, config.split, sf)
     tokens = loader.tokens()
-    targets = vocab = None
+    targets = vocab = targets_avg = None
     if config.model == "hydra":
         from centaur.targets import Targets
         from navsafe.vocab import load_vocabulary
@@ -213,6 +217,16 @@ def train(config: TrainConfig, progress=None, log=print) -> Path:
         if missing:
             raise TrainError(f"{len(missing)} of {len(tokens)} tokens have no targets in {config.targets} (first "
                              f"{missing[0]}); compute them with the same --split / --filter")
+    elif config.model in REGRESSION_MODELS and config.targets is not None:
+        # not trained on: only each vocabulary trajectory's average target is copied, for the
+        # candidates of TransFuser-SE and the fallback layer at inference
+        from centaur.targets import Targets
+        from navsafe.vocab import load_vocabulary
+
+        targets_avg = Targets(config.targets)
+        vocab = load_vocabulary(config.vocab)
+        if targets_avg.vocab_sha256 != vocab.sha256:
+            raise TrainError(f"{config.targets}: targets of another vocabulary than {config.vocab}")
     if preset.max_tokens is not None:
         tokens = tokens[: preset.max_tokens]
     if not tokens:
@@ -234,6 +248,16 @@ def train(config: TrainConfig, progress=None, log=print) -> Path:
                                 max_points_per_px=feat_cfg.max_points_per_px)
         model: nn.Module = HydraModel(model_cfg)
         model_json: dict = model_cfg.to_json()
+    elif config.model in REGRESSION_MODELS:
+        from centaur.transfuser import TransFuserConfig, TransFuserModel
+
+        tf_cfg = TransFuserConfig(d_model=preset.d_model, num_layers=preset.num_layers, image_hw=feat_cfg.image_hw,
+                                  bev_px=feat_cfg.bev_px, max_points_per_px=feat_cfg.max_points_per_px,
+                                  latent=config.model == "ltf")
+        model = TransFuserModel(tf_cfg)
+        mean, std = _future_statistics(features, tokens)
+        model.set_normalisation(torch.from_numpy(mean), torch.from_numpy(std))
+        model_json = tf_cfg.to_json()
     else:
         model = EgoStatusMLP()
         model_json = {"hidden": 512}
@@ -264,11 +288,12 @@ def train(config: TrainConfig, progress=None, log=print) -> Path:
         torch.set_rng_state(state["torch_rng"])
         log(f"resuming {out} after epoch {start_epoch}")
     cfg_path.write_text(json.dumps({**identity, "finished": False}, indent=2))
-    if targets is not None:  # the next issue's candidates and fallbacks need it at inference
-        np.save(out / VOCAB_AVERAGE, targets.average(), allow_pickle=False)
+    for t in (targets, targets_avg):  # the candidates and fallbacks need it at inference
+        if t is not None:
+            np.save(out / VOCAB_AVERAGE, t.average(), allow_pickle=False)
 
     ds = PlannerDataset(features, tokens, targets)
-    if vocab is not None:
+    if vocab is not None and config.model == "hydra":
         vocab_t = torch.from_numpy(np.array(vocab.poses)).to(device)
         vocab_xy = torch.from_numpy(np.array(vocab.navsim_poses()[..., :2])).to(device)
     t_train = time.perf_counter()
@@ -293,6 +318,12 @@ def train(config: TrainConfig, progress=None, log=print) -> Path:
                 idx = torch.from_numpy(select_queries(rng, vocab.size, preset.queries, nearest, best)).to(device)
                 logits = model(batch["image"], batch["bev"], batch["ego"], vocab_t[idx])
                 loss, parts = hydra_loss(logits, vocab_xy[idx], human_xy, batch["targets"][:, idx])
+            elif config.model in REGRESSION_MODELS:
+                from centaur.evidential import evidential_loss
+
+                raw = model(batch["image"], batch["bev"], batch["ego"])
+                loss, parts = evidential_loss(model.normalise(batch["human"]), raw,
+                                              float(config.extra.get("evidential_coeff", EVIDENTIAL_COEFF)))
             else:
                 pred = model(batch["ego"])
                 loss = torch.nn.functional.l1_loss(pred, batch["human"])
@@ -320,6 +351,13 @@ def train(config: TrainConfig, progress=None, log=print) -> Path:
                                     "timing_s": {"features": feature_s, "training": time.perf_counter() - t_train,
                                                  "epochs": [h["seconds"] for h in history]}}, indent=2))
     return out
+
+
+def _future_statistics(features, tokens: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Per-scalar mean and std ``(8, 3)`` of the logged futures of the training tokens (float32)."""
+    futures = np.stack([features.load(t)["human"] for t in tokens]).astype(np.float64)
+    std = futures.std(axis=0) if len(futures) > 1 else np.ones(futures.shape[1:])
+    return futures.mean(axis=0).astype(np.float32), np.maximum(std, 1e-3).astype(np.float32)
 
 
 def _atomic_save(obj: Any, path: Path) -> None:
