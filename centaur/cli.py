@@ -219,6 +219,9 @@ def reproduce_command(
     preset: str = typer.Option("mini", "--preset", help="Training preset: tiny (tests) | mini."),
     supplementary: bool = typer.Option(True, "--supplementary/--no-supplementary",
                                        help="Also supp. Table 6 (frames, SVD, selective, asynchronous)."),
+    regression: bool = typer.Option(True, "--regression/--no-regression",
+                                    help="Also the regression planners: TransFuser, LTF, TransFuser-SE (Tables 2, 4; "
+                                         "supp. 5, 6, 8)."),
 ) -> None:
     """Reproduce the paper's scoring-planner tables (1-4, supp. 6) on a world: trains what is
     missing, evaluates every row (resumable), writes Markdown beside the paper's numbers."""
@@ -227,7 +230,8 @@ def reproduce_command(
 
     cfg = ReproduceConfig(data_root=str(resolve_data_root(data_root)), out=str(out), seeds=tuple(range(seeds)),
                           workers=workers, targets=str(targets) if targets else None,
-                          models=str(models) if models else None, preset=preset, supplementary=supplementary)
+                          models=str(models) if models else None, preset=preset, supplementary=supplementary,
+                          regression=regression)
     path = reproduce(cfg, log=lambda m: console.print(m))
     console.print(path.read_text())
     console.print(f"report: {path}")

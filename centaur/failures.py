@@ -21,9 +21,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-MEASURE_NAMES = {"kl": "KL Divergence", "full": "Full Entropy", "semantic": "Semantic Entropy",
+MEASURE_NAMES = {"evidential": "Evidential", "kl": "KL Divergence", "full": "Full Entropy", "semantic": "Semantic Entropy",
                  "cluster": "Cluster Entropy"}
-PAPER_THRESHOLDS = {"full": 0.8, "semantic": 0.8, "cluster": 0.8}
+#: evidential (regression planners): the middle of supp. Table 8's sweep, where epistemic = aleatoric variance
+PAPER_THRESHOLDS = {"full": 0.8, "semantic": 0.8, "cluster": 0.8, "evidential": 0.5}
 
 
 class FailureError(ValueError):
@@ -77,7 +78,7 @@ def failure_table(results: pd.DataFrame) -> pd.DataFrame:
     cluster_rate = None
     if "cluster" in cols:
         cluster_rate = float((df[cols["cluster"]].to_numpy() > PAPER_THRESHOLDS["cluster"]).mean())
-    for m in ("kl", "full", "semantic", "cluster"):
+    for m in ("evidential", "kl", "full", "semantic", "cluster"):
         if m not in cols:
             continue
         u = df[cols[m]].to_numpy(dtype=np.float64)
@@ -123,7 +124,7 @@ def draw_failures(results: pd.DataFrame, out_dir: str | Path, label: str | None 
     out_dir.mkdir(parents=True, exist_ok=True)
     df = results[results["valid"]] if "valid" in results else results
     failure = df["pdms"].to_numpy() == 0.0
-    measures = [m for m in ("cluster", "semantic", "full", "kl") if f"agent_uncertainty_{m}" in df]
+    measures = [m for m in ("cluster", "semantic", "full", "kl", "evidential") if f"agent_uncertainty_{m}" in df]
     plt, fig = _figure(5.5, 5.0)
     ax = fig.add_subplot(1, 1, 1)
     for m in measures:
@@ -173,12 +174,18 @@ def analyse_run(run_dir: str | Path, out_dir: str | Path) -> tuple[pd.DataFrame,
 SWEEP = (0.2, 0.5, 0.8, 1.1, 1.4)
 
 
-def threshold_sweep(results: pd.DataFrame, thresholds: tuple[float, ...] = SWEEP) -> pd.DataFrame:
-    """Supp. Table 8: TPR, accuracy and share flagged of each 5-way entropy at several thresholds."""
+#: supp. Table 8's thresholds for TransFuser's evidential uncertainty (centaur.evidential, in (0, 1))
+EVIDENTIAL_SWEEP = (0.1, 0.3, 0.5, 0.7, 0.9)
+
+
+def threshold_sweep(results: pd.DataFrame, thresholds: tuple[float, ...] = SWEEP,
+                    measures: tuple[str, ...] = ("semantic", "cluster")) -> pd.DataFrame:
+    """Supp. Table 8: TPR, accuracy and share flagged of each measure (default the 5-way
+    entropies) at several thresholds."""
     df = results[results["valid"]] if "valid" in results else results
     failure = df["pdms"].to_numpy() == 0.0
     rows = []
-    for m in ("semantic", "cluster"):
+    for m in measures:
         col = f"agent_uncertainty_{m}"
         if col not in df:
             continue

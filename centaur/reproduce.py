@@ -68,6 +68,25 @@ PAPER_T6 = {  # PDMS, amortised latency ms (A100); Hydra-SE^f = semantic entropy
 #: the paper's supp. Table 6 varies Hydra-SE; we vary Centaur (PDMS of Hydra-SE^f and its selective row)
 PAPER_T6_VARIANTS = {"Centaur, F=3": "Hydra-SE^3: 91.5", "Centaur, F=2": "Hydra-SE^2: 91.3",
                      "Centaur, F=1": "Hydra-SE^1: 91.4", "Centaur, selective": "Hydra-SE^4 selective: 91.3, 279.6 ms"}
+#: the regression rows (seed paper Tables 2, 4; supp. Tables 5, 6, 8)
+TF, LTF, TF_SE = "TransFuser", "LTF", "TransFuser-SE (TTT, Semantic Entropy)"
+PAPER_T2_REGRESSION = {TF: "83.88 +- 0.45", LTF: "83.52 +- 0.55"}
+PAPER_T4_REGRESSION = {
+    LTF: (42.8, 70.2, 43.8, 59.4, 70.6, 55.3, 55.8, 31.5, 62.8, 47.5, 53.74),
+    TF: (47.3, 55.1, 35.6, 55.7, 66.3, 51.7, 56.2, 42.7, 55.2, 61.6, 51.87),
+}
+#: supp. Table 5 (NAVSIM v1.0, one seed): NC, DAC, EP, C, TTC, PDMS
+PAPER_T5 = {TF: (97.1, 91.9, 79.3, 100.0, 91.9, 83.4), TF_SE: (97.9, 92.9, 80.1, 100.0, 94.1, 85.7)}
+PAPER_T6_REGRESSION = {  # PDMS, latency ms (A100)
+    TF: (83.4, 103.1), "TransFuser, Fallback, Evidential": (60.6, 108.7),
+    "TransFuser, Fallback, Semantic Entropy": (59.9, 109.9), "TransFuser, TTT, Evidential": (84.2, 149.3),
+    TF_SE: (85.7, 153.8), "TransFuser-SE, TTT* (SVD)": (83.8, 157.6),
+}
+#: supp. Table 8, TransFuser: (measure, threshold) -> (TPR, accuracy)
+PAPER_T8_REGRESSION = {("Evidential", 0.1): (47.2, 34.9), ("Evidential", 0.3): (32.6, 48.2),
+                       ("Evidential", 0.5): (26.9, 59.5), ("Evidential", 0.7): (23.5, 62.8),
+                       ("Evidential", 0.9): (7.4, 71.2), ("Semantic Entropy", 0.8): (35.3, 63.1),
+                       ("Select All", None): (100.0, 24.1), ("Select None", None): (0.0, 75.9)}
 MEASURE_ROWS = (("kl", "KL Divergence", "hydra_ttt_kl"), ("full", "Full Entropy", "hydra_ttt_full"),
                 ("semantic", "Semantic Entropy", "hydra_se"), ("cluster", "Cluster Entropy", "centaur"))
 
@@ -82,6 +101,7 @@ class ReproduceConfig:
     models: str | None = None  # a folder with hydra-s<seed>/ and ego-s<seed>/ (else OUT/models)
     preset: str = "mini"
     supplementary: bool = True
+    regression: bool = True  # also the TransFuser / LTF / TransFuser-SE rows (issue 13)
     train_sample: int = 300  # train tokens for KL's threshold
     bootstrap: int = 2000
 
@@ -107,7 +127,8 @@ def _filters(root: Path) -> tuple[str | None, str | None]:
     return (str(test) if test.is_file() else None, str(train) if train.is_file() else None)
 
 
-def _ensure_models(cfg: ReproduceConfig, log: Callable[[str], None]) -> tuple[Path, dict[int, Path], dict[int, Path]]:
+def _ensure_models(cfg: ReproduceConfig, log: Callable[[str], None]) -> tuple[Path, dict[int, Path], dict[int, Path],
+                                                                             dict[str, dict[int, Path]]]:
     from centaur.targets import TargetsConfig, compute_targets
     from centaur.train import TrainConfig, train
     from navsafe.evaluate.run import default_cache_dir
@@ -122,6 +143,21 @@ def _ensure_models(cfg: ReproduceConfig, log: Callable[[str], None]) -> tuple[Pa
                                       str(default_cache_dir(root, out)), train_filter), workers=cfg.workers)
     models = Path(cfg.models) if cfg.models else out / "models"
     hydra, ego = {}, {}
+    regression: dict[str, dict[int, Path]] = {"transfuser": {}, "ltf": {}}
+    if cfg.regression:  # the vocabulary of the targets: TransFuser-SE draws its candidates from it
+        from centaur.targets import Targets
+
+        targets_vocab = Targets(targets).manifest.get("vocab_source") or "hydra_mdp_8192"
+    for s in cfg.seeds if cfg.regression else ():
+        for kind in ("transfuser", "ltf"):
+            folder = models / f"{kind}-s{s}"
+            cfg_path = folder / "config.json"
+            if not (cfg_path.is_file() and json.loads(cfg_path.read_text()).get("finished")):
+                log(f"training {kind} seed {s} -> {folder}")
+                train(TrainConfig(model=kind, data_root=str(root), out=str(folder), seed=s, preset=cfg.preset,
+                                  scene_filter=train_filter, targets=str(targets), vocab=targets_vocab,
+                                  workers=cfg.workers), log=log)
+            regression[kind][s] = folder
     for s in cfg.seeds:
         for kind, store in (("hydra", hydra), ("ego_status_mlp", ego)):
             folder = models / (f"hydra-s{s}" if kind == "hydra" else f"ego-s{s}")
@@ -134,7 +170,22 @@ def _ensure_models(cfg: ReproduceConfig, log: Callable[[str], None]) -> tuple[Pa
             if kind == "hydra" and not (folder / "vocab_average.npy").is_file():  # trained before it was copied
                 np.save(folder / "vocab_average.npy", np.load(targets / "vocab_average.npy"), allow_pickle=False)
             store[s] = folder
-    return targets, hydra, ego
+    return targets, hydra, ego, regression
+
+
+def regression_rows(cfg: ReproduceConfig, regression: dict[str, dict[int, Path]]) -> list[Row]:
+    """TransFuser, LTF and TransFuser-SE per seed; supp. Table 6's TransFuser block on the first."""
+    rows = []
+    for s in sorted(regression.get("transfuser", {})):
+        ck = {"checkpoint": str(regression["transfuser"][s]), "threads": "1"}
+        rows += [Row(TF, "transfuser", ck, s), Row(LTF, "ltf", {"checkpoint": str(regression["ltf"][s]), "threads": "1"}, s),
+                 Row(TF_SE, "transfuser_se", ck, s)]
+        if cfg.supplementary and s == cfg.seeds[0]:
+            rows += [Row("TransFuser, Fallback, Evidential", "transfuser_fallback", {**ck, "measure": "evidential"}, s),
+                     Row("TransFuser, Fallback, Semantic Entropy", "transfuser_fallback", {**ck, "measure": "semantic"}, s),
+                     Row("TransFuser, TTT, Evidential", "transfuser_se", {**ck, "measure": "evidential"}, s),
+                     Row("TransFuser-SE, TTT* (SVD)", "transfuser_se", {**ck, "svd": "true"}, s)]
+    return rows
 
 
 def rows_for(cfg: ReproduceConfig, hydra: dict[int, Path], ego: dict[int, Path], kl_threshold: float) -> list[Row]:
@@ -211,7 +262,7 @@ def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print) -> Path:
     root, out = Path(cfg.data_root), Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     test_filter, _ = _filters(root)
-    _, hydra, ego = _ensure_models(cfg, log)
+    _, hydra, ego, regression = _ensure_models(cfg, log)
     kl_path = out / "kl_threshold.json"
     if kl_path.is_file():
         kl_t = json.loads(kl_path.read_text())["threshold"]
@@ -219,7 +270,7 @@ def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print) -> Path:
         kl_t = kl_threshold_from_train(cfg, hydra[cfg.seeds[0]], log)
         kl_path.write_text(json.dumps({"threshold": kl_t, "rule": "KL quantile matching Cluster Entropy's flag rate "
                                        "at 0.8 on a sample of train tokens"}))
-    rows = rows_for(cfg, hydra, ego, kl_t)
+    rows = rows_for(cfg, hydra, ego, kl_t) + regression_rows(cfg, regression)
     categories = world_categories(root)
     results: dict[str, dict[int | None, pd.DataFrame]] = {}
     timings: dict[str, float] = {}
@@ -240,8 +291,12 @@ def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print) -> Path:
     text += _table2(results, cfg)
     text += _table3(results, cfg, kl_t, out)
     text += _table4(results, cfg, categories)
+    if TF in results:
+        text += _table5(results, cfg)
     if cfg.supplementary:
         text += _table6(results, cfg)
+    if TF in results:
+        text += _table8_regression(results, cfg, out)
     text += _figures(cfg, results, out, hydra[cfg.seeds[0]], test_filter)
     text.append(f"\nWall time of this reproduce call: {time.perf_counter() - t_start:.0f} s "
                 f"(evaluations: {sum(timings.values()):.0f} s; runs already finished are read back).\n")
@@ -283,12 +338,14 @@ def _table1(results, cfg) -> list[str]:
 def _table2(results, cfg) -> list[str]:
     lines = [f"\n## Table 2: mean +- std over seeds ({len(cfg.seeds)})\n",
              "| row | " + " | ".join(COLS) + " | paper PDMS |", "|---" * (len(COLS) + 2) + "|"]
-    for name in ("Centaur (TTT, Cluster Entropy)", "Hydra-SE (TTT, Semantic Entropy)", "Hydra (base)", "Ego Status MLP"):
+    paper = {**PAPER_T2, **PAPER_T2_REGRESSION}
+    for name in ("Centaur (TTT, Cluster Entropy)", "Hydra-SE (TTT, Semantic Entropy)", "Hydra (base)", TF_SE, TF, LTF,
+                 "Ego Status MLP"):
         if name not in results:
             continue
         mean, std = _mean_row(results[name])
         cells = [f"{m:.2f}" + ("" if np.isnan(s) else f" +- {s:.2f}") for m, s in zip(mean, std)]
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {PAPER_T2.get(name, '-')} |")
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {paper.get(name, '-')} |")
     if len(cfg.seeds) < 2:
         lines.append("\nOne seed: no std (run with `--seeds 3`).")
     return lines
@@ -343,7 +400,8 @@ def _table4(results, cfg, categories) -> list[str]:
     lines.append("| Num. scenarios (ours) | " + " | ".join(str(int((cat == c).sum())) for c in cats)
                  + f" | {int(cat.isin(cats).sum())} | {int((cat == 'ordinary').sum())} |")
     lines.append("| Num. scenarios (paper) | " + " | ".join(map(str, PAPER_T4_COUNTS)) + " | - |")
-    for name in ("Constant velocity", "Ego Status MLP", "Hydra (base)", "Hydra-SE (TTT, Semantic Entropy)",
+    paper4 = {**PAPER_T4, **PAPER_T4_REGRESSION}
+    for name in ("Constant velocity", "Ego Status MLP", LTF, TF, TF_SE, "Hydra (base)", "Hydra-SE (TTT, Semantic Entropy)",
                  "Centaur (TTT, Cluster Entropy)", "PDM-Closed (privileged)", "Human"):
         if name not in results:
             continue
@@ -359,8 +417,8 @@ def _table4(results, cfg, categories) -> list[str]:
             s = v.std(axis=0, ddof=1)
             cells = ["-" if np.isnan(x) else f"{x:.1f} +- {y:.1f}" for x, y in zip(m, s)]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
-        if name in PAPER_T4:
-            lines.append(f"| _{name}, paper_ | " + " | ".join(f"_{x}_" for x in PAPER_T4[name]) + " | - |")
+        if name in paper4:
+            lines.append(f"| _{name}, paper_ | " + " | ".join(f"_{x}_" for x in paper4[name]) + " | - |")
     return lines
 
 
@@ -370,17 +428,21 @@ def _table6(results, cfg) -> list[str]:
              "| row | " + " | ".join(COLS) + " | latency ms (median) | x base | amortised ms (strict) | x base | "
              "TTT steps % | paper PDMS | paper latency ms (amortised) |",
              "|---" * (len(COLS) + 8) + "|"]
-    base_lat = None
+    def median_latency(name: str) -> float | None:
+        df = results.get(name, {}).get(s)
+        return None if df is None or "agent_latency_ms" not in df else float(df["agent_latency_ms"].median())
+
+    # each row against its own family's base planner: the TransFuser block against TransFuser
+    bases = {"hydra": median_latency("Hydra (base)"), "regression": median_latency(TF)}
     for name, per_seed in results.items():
-        if s not in per_seed or name in ("Human", "Constant velocity", "PDM-Closed (privileged)", "Ego Status MLP"):
+        if s not in per_seed or name in ("Human", "Constant velocity", "PDM-Closed (privileged)", "Ego Status MLP", LTF):
             continue
         df = per_seed[s]
         mean = [df[RESULT_COL[c]].mean() * 100 for c in COLS]
         lat = float(df["agent_latency_ms"].median()) if "agent_latency_ms" in df else float("nan")
-        if name == "Hydra (base)":
-            base_lat = lat
+        base_lat = bases["regression" if name.startswith("TransFuser") else "hydra"]
         steps = 100.0 * df["agent_ttt_step"].mean() if "agent_ttt_step" in df else float("nan")
-        p = PAPER_T6.get(name, (PAPER_T6_VARIANTS.get(name), None))
+        p = {**PAPER_T6, **PAPER_T6_REGRESSION}.get(name, (PAPER_T6_VARIANTS.get(name), None))
         ratio = lat / base_lat if base_lat else float("nan")
         amort = "-"
         amort_ratio = "-"
@@ -399,6 +461,64 @@ def _table6(results, cfg) -> list[str]:
                  "so are computed between frames when deployed. The rows vary Centaur (Cluster Entropy), where the "
                  "paper varies Hydra-SE: with tau = 0.06 Semantic Entropy equals Cluster Entropy on nearly every token "
                  "of this model (see the fallback rows).")
+    return lines
+
+
+def _pooled_diff(a: dict[int | None, pd.DataFrame], b: dict[int | None, pd.DataFrame], n: int,
+                 col: str = "pdms") -> tuple[float, float, float, int]:
+    """Paired difference ``a - b`` of ``col`` over the seeds both have: per token the mean over seeds,
+    its mean and percentile-bootstrap 95 % interval over the tokens; and the number of seeds."""
+    seeds = [s for s in a if s in b]
+    d = np.mean([a[s][col].to_numpy() - b[s][col].reindex(a[s].index).to_numpy() for s in seeds], axis=0)
+    m, lo, hi = _bootstrap_diff(d, np.zeros_like(d), n)
+    return m, lo, hi, len(seeds)
+
+
+def _table5(results, cfg) -> list[str]:
+    """Supp. Table 5's regression rows, and the paired differences the report asks for."""
+    lines = [f"\n## Supp. Table 5: TransFuser and TransFuser-SE (mean over {len(cfg.seeds)} seed(s))\n",
+             "| row | " + " | ".join(COLS) + " | paper (NAVSIM v1.0, one seed) |", "|---" * (len(COLS) + 2) + "|"]
+    for name in (TF, LTF, TF_SE):
+        if name in results:
+            mean, _ = _mean_row(results[name])
+            paper = PAPER_T5.get(name)
+            lines.append(f"| {name} | " + " | ".join(f"{v:.1f}" for v in mean) + " | "
+                         + ("-" if paper is None else ", ".join(f"{c} {v}" for c, v in zip(COLS, paper))) + " |")
+    lines += ["\nPaired PDMS differences over the same test tokens (per token the mean over the seeds both rows "
+              "have; percentile bootstrap over tokens, 95 %):\n", "| difference | PDMS points [95 % CI] | seeds | paper |",
+              "|---|---|---|---|"]
+    pairs = ((TF_SE, TF, "+2.3 (supp. Table 5)"), (TF, LTF, "+0.36 (Table 2)"), ("Hydra (base)", TF, "+6.9 (supp. Table 6)"),
+             ("TransFuser, TTT, Evidential", TF, "+0.8 (supp. Table 6)"))
+    for a, b, paper in pairs:
+        if a in results and b in results:
+            m, lo, hi, k = _pooled_diff(results[a], results[b], cfg.bootstrap)
+            lines.append(f"| {a} - {b} | {100 * m:+.2f} [{100 * lo:+.2f}, {100 * hi:+.2f}] | {k} | {paper} |")
+    return lines
+
+
+def _table8_regression(results, cfg, out: Path) -> list[str]:
+    """Supp. Table 8's TransFuser rows: evidential uncertainty at 0.1-0.9, Semantic Entropy at 0.8."""
+    from centaur.failures import EVIDENTIAL_SWEEP, threshold_sweep
+
+    s0 = cfg.seeds[0]
+    base = results[TF][s0].reset_index()
+    fail = base["pdms"].to_numpy() == 0.0
+    sweep = pd.concat([threshold_sweep(base, EVIDENTIAL_SWEEP, ("evidential",)),
+                       threshold_sweep(base, (0.8,), ("semantic",))], ignore_index=True)
+    lines = [f"\n## Supp. Table 8: failure identification for TransFuser (seed {s0}; failures = PDMS 0: "
+             f"{int(fail.sum())} of {len(base)})\n",
+             "| uncertainty | threshold | TPR | accuracy | flagged | paper TPR | paper acc. |", "|---|---|---|---|---|---|---|"]
+    for _, r in sweep.iterrows():
+        p = PAPER_T8_REGRESSION.get((r["method"], round(float(r["threshold"]), 1)), ("-", "-"))
+        lines.append(f"| {r['method']} | {r['threshold']:.1f} | {r['TPR']:.1f} | {r['accuracy']:.1f} | "
+                     f"{r['flagged']:.1f} | {p[0]} | {p[1]} |")
+    for name, flag in (("Select All", np.ones_like(fail)), ("Select None", np.zeros_like(fail))):
+        p = PAPER_T8_REGRESSION[(name, None)]
+        tpr = 100.0 * (flag & fail).sum() / max(1, fail.sum())
+        lines.append(f"| {name} | - | {tpr:.1f} | {100.0 * (flag == fail).mean():.1f} | {100.0 * flag.mean():.1f} | "
+                     f"{p[0]} | {p[1]} |")
+    lines.append("\nEvidential uncertainty: the mean over the 24 regressed scalars of 1 / (1 + upsilon), the epistemic "
+                 "share of the predictive variance (docs/centaur.md); the thresholds are the paper's, not tuned here.")
     return lines
 
 

@@ -294,8 +294,15 @@ def test_reproduce_writes_every_table_on_a_tiny_world(setup, tmp_path: Path):
     path = reproduce(cfg, log=lambda m: None)
     text = path.read_text()
     for part in ("## Table 1", "## Table 2", "## Table 3", "## Table 4", "## Supp. Table 6", "Centaur (TTT, Cluster",
-                 "Num. scenarios (paper)", "SYNTHETIC DATA"):
+                 "Num. scenarios (paper)", "SYNTHETIC DATA", "## Supp. Table 5", "## Supp. Table 8: failure "
+                 "identification for TransFuser", "| TransFuser-SE (TTT, Semantic Entropy) - TransFuser |",
+                 "| LTF |", "_TransFuser, paper_", "TransFuser, Fallback, Evidential", "TransFuser-SE, TTT* (SVD)"):
         assert part in text, part
+    assert (models / "transfuser-s0" / "vocab_average.npy").is_file() and (models / "ltf-s0" / "model.pt").is_file()
+    # the TransFuser block of supp. Table 6 is timed against TransFuser, the hydra block against hydra
+    t6 = text.split("## Supp. Table 6")[1].split("\n## ")[0]
+    tf_row = next(line for line in t6.splitlines() if line.startswith("| TransFuser |"))
+    assert tf_row.split(" | ")[8] == "1.00"
     assert (tmp_path / "rep" / "roc.png").is_file() and (models / "ego-s0" / "model.pt").is_file()
     assert json.loads((tmp_path / "rep" / "kl_threshold.json").read_text())["threshold"] >= 0
 
