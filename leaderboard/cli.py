@@ -106,7 +106,8 @@ def report_command(
     if not b.entries:
         raise ValueError(f"{board}: no (non-stale) entry to report")
     report = build_report(b)
-    paths = write_report(report, out, fmts, gallery_k=gallery)
+    with progress_bar("failure gallery") as bar:
+        paths = write_report(report, out, fmts, gallery_k=gallery, progress=bar)
     if b.synthetic_label:
         console.print(styled((b.synthetic_label, "bold yellow")))
     for p in paths.values():

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -541,10 +541,11 @@ def write_plots(report: Report, out_dir: Path) -> dict[str, Path]:
 
 # -------------------------------------------------------------------------------------- write
 def write_report(report: Report, out: str | Path, formats: Sequence[str] = FORMATS, gallery_k: int = 3,
-                 plots: bool = True) -> dict[str, Path]:
+                 plots: bool = True, progress: Callable[[int, int, str], None] | None = None) -> dict[str, Path]:
     """Write the report in ``formats`` (``md``, ``csv``, ``tex``, ``html``) under ``out``; with
     ``md`` or ``html``, also the plots (``out/plots/``) and the failure gallery (``out/gallery/``,
-    ``gallery_k`` tokens per entry and category; 0 for none). Returns ``{format: path}``."""
+    ``gallery_k`` tokens per entry and category; 0 for none; ``progress`` after each thumbnail).
+    Returns ``{format: path}``."""
     from leaderboard.html import write_html
 
     unknown = sorted(set(formats) - set(FORMATS))
@@ -555,7 +556,7 @@ def write_report(report: Report, out: str | Path, formats: Sequence[str] = FORMA
     visual = bool({"md", "html"} & set(formats))
     plot_paths = write_plots(report, out / "plots") if visual and plots else {}
     if visual and gallery_k > 0 and report.gallery is None:
-        report.gallery = failure_gallery(report.board, out, k=gallery_k)
+        report.gallery = failure_gallery(report.board, out, k=gallery_k, progress=progress)
     written: dict[str, Path] = {}
     if "md" in formats:
         written["md"] = out / "report.md"

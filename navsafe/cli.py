@@ -26,6 +26,7 @@ BUILTIN_COMMANDS: dict[str, str] = {
     "pdms": "navsafe.pdms.cli:app",
     "eval": "navsafe.evaluate.cli:eval_command",
     "world": "navsafe.world.cli:app",
+    "demo": "navsafe.demo_cli:demo_command",
 }
 
 ENTRY_POINT_GROUP = "navsafe.cli"

@@ -19,7 +19,7 @@ app = typer.Typer(help="Generate the embedded synthetic world (NAVSIM formats, l
 @domain_errors
 def generate_command(
     out: Path = typer.Option(..., "--out", help="Folder to write (the NAVSIM data root of the world)."),
-    preset: str = typer.Option("mini", "--preset", help="tiny | mini | navtest | navtrain."),
+    preset: str = typer.Option("mini", "--preset", help="tiny | quick | mini | navtest | navtrain."),
     seed: int = typer.Option(0, "--seed", min=0, help="Same seed, byte-identical files."),
     workers: int = typer.Option(1, "--workers", min=1, help="Processes generating logs in parallel."),
     overwrite: bool = typer.Option(False, "--overwrite", metavar="", help="Clear OUT first if it is not empty (else refused)."),

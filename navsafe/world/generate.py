@@ -69,6 +69,8 @@ ORDINARY_MIX = ("ordinary_junction", "ordinary_curves", "ordinary_junction", "or
 
 PRESETS: dict[str, Preset] = {
     "tiny": Preset("tiny", 0, 4, 0, 2, camera_px=(256, 144), max_clip_s=16.0),
+    # `navsafe demo --quick`: every category once in test, a few ordinary logs (about a minute)
+    "quick": Preset("quick", 1, 3, 0, 6, camera_px=(256, 144), max_clip_s=16.0, ordinary_mix=ORDINARY_MIX),
     # logs per category are scaled by each category's log_weight (few kept tokens, more clips)
     "mini": Preset("mini", 2, 12, 4, 225, max_clip_s=30.0, ordinary_mix=ORDINARY_MIX),
     "navtest": Preset("navtest", 1, 850, 0, 0, max_clip_s=40.0, ordinary_mix=ORDINARY_MIX),

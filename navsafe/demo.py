@@ -1,0 +1,319 @@
+"""``navsafe demo --out demo/``: the whole loop on the embedded world, one command, resumable.
+
+The demo is a script of the same commands a user types (``navsafe world generate``, ``navsafe
+eval``, ``navsafe centaur ...``, ``navsafe curate ...``, ``navsafe leaderboard ...``), each run as
+its own process (``python -m navsafe.cli ...``): navsafe itself imports none of the plugin
+packages, and every step is exactly reproducible by hand (``OUT/commands.sh`` lists them).
+
+- **Resumable.** ``OUT/demo.json`` journals each finished step (command, seconds, finish time);
+  running the same command again skips finished steps, and a step killed half-way resumes through
+  its own command's resume (eval runs, targets, training and the label queue all resume).
+  A folder of a demo with other settings is refused.
+- **Progress.** One line per step (``[i/N] title``) and the step's own progress lines, also in
+  ``OUT/logs/NN_<step>.log``; the output goes to a log as well as to a terminal.
+- **Budget.** The full demo trains on a sample of ``--train-tokens`` navtrain tokens (default
+  1000, of the mini world's 4,622) so it fits about 30 minutes on 2 cores; ``--quick`` uses the
+  ``quick`` world preset and the ``tiny`` training preset (a few minutes). Both say so in
+  the index page: these models are small and briefly trained; the numbers show the machinery,
+  not the paper's results (``navsafe centaur reproduce`` is the long run).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import html
+import json
+import os
+import shlex
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+JOURNAL = "demo.json"
+FORMAT = 1
+
+
+class DemoError(RuntimeError):
+    """A demo step that failed (the message names the step, its command and its log)."""
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """What one demo runs."""
+
+    out: str
+    workers: int = 2
+    quick: bool = False
+    seed: int = 0
+    train_tokens: int = 1000
+    top: int = 150  # frames queued for labelling
+
+    @property
+    def world_preset(self) -> str:
+        return "quick" if self.quick else "mini"
+
+    @property
+    def train_preset(self) -> str:
+        return "tiny" if self.quick else "mini"
+
+    def identity(self) -> dict:
+        d = dataclasses.asdict(self)
+        d.pop("out")
+        d.pop("workers")  # results do not depend on it
+        return d
+
+
+@dataclass
+class Step:
+    key: str
+    title: str
+    argv: list[str] | None = None  # a navsafe command (without the leading "navsafe")
+    func: Callable[[], str | None] | None = None  # in-process work; returns a note
+    fallback: list[str] | None = None  # argv to run when argv fails (CLIP without weights)
+    fallback_note: str = ""
+    notes: list[str] = field(default_factory=list)
+
+
+def _paths(out: Path) -> dict[str, Path]:
+    w = out / "world"
+    return {"world": w, "test_filter": w / "scene_filters" / "navtest.yaml",
+            "train_filter": w / "scene_filters" / "navtrain.yaml", "train_sample": out / "filters" / "navtrain_sample.yaml",
+            "runs": out / "runs", "targets": out / "targets", "models": out / "models", "cur": out / "curation",
+            "split": out / "split", "board": out / "board", "report": out / "report"}
+
+
+def plan(cfg: DemoConfig) -> list[Step]:
+    """The demo's steps, in order."""
+    out = Path(cfg.out)
+    p = _paths(out)
+    w, tf, n = str(p["world"]), str(p["test_filter"]), str(cfg.workers)
+    ev = ["eval", "--data-root", w, "--filter", tf, "--workers", n]
+    steps = [Step("world", f"generate the '{cfg.world_preset}' world (NAVSIM formats, NAVSIM's split filtering)",
+                  ["world", "generate", "--preset", cfg.world_preset, "--out", w, "--seed", str(cfg.seed),
+                   "--workers", n, "--overwrite"])]
+    for agent in ("human", "constant_velocity", "pdm_closed"):
+        steps.append(Step(f"eval_{agent}", f"evaluate {agent} on the filtered navtest",
+                          [*ev, "--agent", agent, "--out", str(p["runs"] / agent)]))
+    steps.append(Step("train_sample", f"sample {cfg.train_tokens} filtered navtrain tokens for targets and training",
+                      func=lambda: _train_sample(p, cfg)))
+    steps.append(Step("targets", "PDMS targets of the 8192-trajectory vocabulary (the sampled train tokens)",
+                      ["centaur", "targets", "--data-root", w, "--split", "trainval", "--filter", str(p["train_sample"]),
+                       "--vocab", "hydra_mdp_8192", "--out", str(p["targets"]), "--workers", n]))
+    hydra, ego = p["models"] / "hydra-s0", p["models"] / "ego-s0"
+    common = ["--data-root", w, "--filter", str(p["train_sample"]), "--seed", str(cfg.seed), "--preset",
+              cfg.train_preset, "--workers", n]
+    steps.append(Step("train_hydra", f"train the Hydra-style scorer ('{cfg.train_preset}' preset)",
+                      ["centaur", "train", "--model", "hydra", *common, "--targets", str(p["targets"]), "--out", str(hydra)]))
+    steps.append(Step("train_ego", "train the Ego Status MLP",
+                      ["centaur", "train", "--model", "ego_status_mlp", *common, "--out", str(ego)]))
+    ck = ["--agent-arg", f"checkpoint={hydra}", "--agent-arg", "threads=1"]
+    for agent, title in (("hydra", "Hydra (base)"), ("centaur", "Centaur (TTT, Cluster Entropy)"),
+                         ("hydra_se", "Hydra-SE (TTT, Semantic Entropy)"),
+                         ("hydra_fallback", "the fallback layer (Cluster Entropy)")):
+        steps.append(Step(f"eval_{agent}", f"evaluate {title}", [*ev, "--agent", agent, *ck, "--out", str(p["runs"] / agent)]))
+    steps.append(Step("eval_ego_status_mlp", "evaluate the Ego Status MLP",
+                      [*ev, "--agent", "ego_status_mlp", "--agent-arg", f"checkpoint={ego}",
+                       "--out", str(p["runs"] / "ego_status_mlp")]))
+    db = str(p["cur"] / "queue.db")
+    steps += [
+        Step("rank", "rank clips by the planners' PDMS (Hydra, Ego Status MLP)",
+             ["curate", "rank", "--data-root", w, "--filter", tf, "--runs", str(p["runs"] / "hydra"),
+              str(p["runs"] / "ego_status_mlp"), "--out", str(p["cur"])]),
+        Step("queue", f"queue the {cfg.top} weakest frames for labelling",
+             ["curate", "queue", "--db", db, "--from", str(p["cur"] / "ranking.parquet"), "--top", str(cfg.top)]),
+        Step("label", "two simulated curators label and verify each other (labels marked simulated)",
+             ["curate", "simulate", "--db", db, "--data-root", w, "--curators", "2", "--seed", str(cfg.seed)]),
+        Step("embed", "CLIP embeddings of the test frames",
+             ["curate", "embed", "--data-root", w, "--filter", tf, "--model", "ViT-B-32",
+              "--out", str(p["cur"] / "embeddings")],
+             fallback=["curate", "embed", "--data-root", w, "--filter", tf, "--model", "navsafe-tiny-test",
+                       "--pretrained", "random", "--out", str(p["cur"] / "embeddings")],
+             fallback_note="no CLIP weights on this machine: the embeddings come from a small randomly initialised "
+                           "open_clip model (navsafe-tiny-test); with internet access or --checkpoint the real "
+                           "ViT-B-32 is used. Random features cannot show the paper's periphery result."),
+        Step("cluster", "cluster the frames, is the split in the periphery? (Fig. 3)",
+             ["curate", "cluster", "--embeddings", str(p["cur"] / "embeddings"), "--out", str(p["cur"] / "clusters")]),
+        Step("export", "export the curated split (scene filter, categories, datasheet)",
+             ["curate", "export", "--db", db, "--out", str(p["split"])]),
+    ]
+    board = str(p["board"])
+    for name in ("human", "constant_velocity", "pdm_closed", "ego_status_mlp", "hydra", "centaur", "hydra_se",
+                 "hydra_fallback"):
+        steps.append(Step(f"submit_{name}", f"put {name} on the leaderboard",
+                          ["leaderboard", "submit", "--run", str(p["runs"] / name), "--board", board, "--name", name,
+                           "--data-root", w, "--filter", tf]))
+    steps.append(Step("report", "leaderboard report (Markdown, CSV, HTML with plots)",
+                      ["leaderboard", "report", "--board", board, "--out", str(p["report"]), "--format", "md,csv,html",
+                       "--gallery", "1"]))
+    steps.append(Step("index", "the index page linking it all", func=lambda: str(write_index(cfg))))
+    return steps
+
+
+def _train_sample(p: dict[str, Path], cfg: DemoConfig) -> str:
+    """A seeded sample of the filtered navtrain tokens as a scene filter (the train split only)."""
+    import numpy as np
+
+    from navsafe.data.loader import SceneLoader
+    from navsafe.data.scene_filter import read_scene_filter, write_scene_filter
+
+    sf = read_scene_filter(p["train_filter"])
+    tokens = SceneLoader(p["world"], "trainval", sf).tokens()
+    k = min(cfg.train_tokens, len(tokens))
+    pick = sorted(np.random.default_rng(cfg.seed).choice(tokens, k, replace=False).tolist())
+    p["train_sample"].parent.mkdir(parents=True, exist_ok=True)
+    write_scene_filter(p["train_sample"], dataclasses.replace(sf, tokens=tuple(pick)))
+    return f"{k} of {len(tokens)} filtered navtrain tokens"
+
+
+# ------------------------------------------------------------------------------ running
+def _journal(out: Path) -> dict:
+    path = out / JOURNAL
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def _write_journal(out: Path, journal: dict) -> None:
+    tmp = out / f".{JOURNAL}.tmp"
+    tmp.write_text(json.dumps(journal, indent=1))
+    tmp.replace(out / JOURNAL)
+
+
+def _command_line(argv: list[str]) -> str:
+    return "navsafe " + " ".join(shlex.quote(a) for a in argv)
+
+
+def _run_command(argv: list[str], log_path: Path, echo: Callable[[str], None]) -> tuple[int, list[str]]:
+    """Run ``python -m navsafe.cli ARGV``; every output line to the log and to ``echo``."""
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "COLUMNS": os.environ.get("COLUMNS", "120")}
+    tail: list[str] = []
+    with log_path.open("a") as log:
+        log.write(f"$ {_command_line(argv)}\n")
+        proc = subprocess.Popen([sys.executable, "-m", "navsafe.cli", *argv], stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True, env=env, bufsize=1)
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            log.write(line)
+            log.flush()
+            echo("    " + line.rstrip("\n"))
+            tail = (tail + [line.rstrip("\n")])[-15:]
+        rc = proc.wait()
+    return rc, tail
+
+
+def run_demo(cfg: DemoConfig, echo: Callable[[str], None] = print) -> Path:
+    """Run (or resume) the demo; returns the index page."""
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    journal = _journal(out)
+    if journal and journal.get("config") != cfg.identity():
+        raise DemoError(f"{out}: holds a demo with other settings ({journal.get('config')}); use a new --out")
+    journal.setdefault("format", FORMAT)
+    journal["config"] = cfg.identity()
+    journal.setdefault("steps", {})
+    journal.setdefault("started", time.strftime("%Y-%m-%d %H:%M:%S"))
+    _write_journal(out, journal)
+    (out / "logs").mkdir(exist_ok=True)
+    steps = plan(cfg)
+    t_all = time.perf_counter()
+    for i, step in enumerate(steps, start=1):
+        done = journal["steps"].get(step.key)
+        head = f"[{i}/{len(steps)}] {step.title}"
+        if done and done.get("finished"):
+            echo(f"{head}: done before ({done['seconds']:.0f} s), skipped")
+            continue
+        echo(f"{head} ...")
+        log_path = out / "logs" / f"{i:02d}_{step.key}.log"
+        t0 = time.perf_counter()
+        note = None
+        command = None
+        if step.func is not None:
+            note = step.func()
+        else:
+            command = step.argv
+            rc, tail = _run_command(step.argv, log_path, echo)
+            if rc != 0 and step.fallback is not None:
+                echo(f"    -> {step.fallback_note}")
+                command, note = step.fallback, step.fallback_note
+                rc, tail = _run_command(step.fallback, log_path, echo)
+            if rc != 0:
+                raise DemoError(f"step {i}/{len(steps)} '{step.key}' failed (exit {rc}): {_command_line(command)}\n"
+                                f"log: {log_path}\n" + "\n".join(tail[-8:]) +
+                                f"\nfix the cause and run the same `navsafe demo` again: finished steps are kept")
+        seconds = time.perf_counter() - t0
+        journal["steps"][step.key] = {"title": step.title, "command": None if command is None else _command_line(command),
+                                      "seconds": seconds, "note": note, "log": str(log_path.relative_to(out)),
+                                      "finished": time.strftime("%Y-%m-%d %H:%M:%S")}
+        _write_journal(out, journal)
+        echo(f"{head}: {seconds:.0f} s" + (f" ({note})" if note and step.key != "index" else ""))
+    journal["seconds_this_call"] = time.perf_counter() - t_all
+    _write_journal(out, journal)
+    (out / "commands.sh").write_text(
+        "#!/usr/bin/env bash\n# every command `navsafe demo` ran, in order (the in-process steps as comments)\nset -e\n"
+        + "\n".join(s["command"] or f"# {s['title']}" for s in journal["steps"].values()) + "\n")
+    write_index(cfg)  # again: with every step's time
+    return out / "index.html"
+
+
+# ------------------------------------------------------------------------------ the index page
+def _link(out: Path, rel: str, text: str | None = None) -> str:
+    exists = (out / rel).exists()
+    label = html.escape(text or rel)
+    return f'<a href="{html.escape(rel)}">{label}</a>' if exists else f"{label} <em>(not there yet)</em>"
+
+
+def write_index(cfg: DemoConfig) -> Path:
+    """``OUT/index.html``: what the demo made, linked, with the steps and their times."""
+    out = Path(cfg.out)
+    journal = _journal(out)
+    from navsafe.world.labels import synthetic_label
+
+    label = synthetic_label(out / "world") if (out / "world").is_dir() else None
+    label = label or "SYNTHETIC DATA (navsafe embedded world)"  # the demo only ever runs on the embedded world
+    sections = [
+        ("The world", [("world/SYNTHETIC.json", "what the world is"), ("world/scene_filters/navtest.yaml",
+                                                                       "filtered navtest (scene filter)")]),
+        ("Evaluations (per-category tables)",
+         [(f"runs/{a}/categories.md", a) for a in ("human", "constant_velocity", "pdm_closed", "ego_status_mlp", "hydra",
+                                                   "centaur", "hydra_se", "hydra_fallback")]),
+        ("Planners", [("targets/manifest.json", "targets manifest"), ("models/hydra-s0/loss_curve.png",
+                                                                      "hydra loss curve"),
+                      ("models/ego-s0/loss_curve.png", "Ego Status MLP loss curve")]),
+        ("Curation", [("curation/ranking.md", "ranking of the weakest clips"), ("split/datasheet.md",
+                                                                               "datasheet of the curated split"),
+                      ("split/categories.csv", "curated labels"), ("split/navsafe_split.yaml", "the split as a scene filter"),
+                      ("curation/clusters/fig3.png", "CLIP clusters: PCA and t-SNE (Fig. 3)"),
+                      ("curation/clusters/periphery.md", "is the split in the periphery of the data?")]),
+        ("Leaderboard", [("report/report.html", "leaderboard (HTML, with plots)"), ("report/report.md",
+                                                                                  "leaderboard (Markdown)"),
+                         ("report/report.csv", "leaderboard (CSV)")]),
+        ("How it was made", [("commands.sh", "every command, in order"), ("demo.json", "the step journal"),
+                             ("logs", "logs of every step")]),
+    ]
+    body = [f"<h1>navsafe demo</h1>", f'<p class="synthetic"><strong>{html.escape(label)}</strong></p>' if label else "",
+            f"<p>World preset <code>{cfg.world_preset}</code>, training preset <code>{cfg.train_preset}</code> on "
+            f"{cfg.train_tokens if not cfg.quick else 'a few'} sampled navtrain tokens, seed {cfg.seed}. The models are "
+            "small and briefly trained: these pages show the machinery end to end, not the paper's results "
+            "(<code>navsafe centaur reproduce</code> is the long run; docs/centaur.md has its measured numbers).</p>"]
+    for title, links in sections:
+        body.append(f"<h2>{html.escape(title)}</h2><ul>")
+        body += [f"<li>{_link(out, rel, text)}</li>" for rel, text in links]
+        body.append("</ul>")
+    notes = [s["note"] for s in journal.get("steps", {}).values() if s.get("note") and "index" not in str(s.get("log"))]
+    if notes:
+        body.append("<h2>Notes</h2><ul>" + "".join(f"<li>{html.escape(n)}</li>" for n in notes) + "</ul>")
+    rows = "".join(f"<tr><td>{html.escape(s['title'])}</td><td>{s['seconds']:.0f}</td>"
+                   f"<td><code>{html.escape(s['command'] or '(in process)')}</code></td></tr>"
+                   for s in journal.get("steps", {}).values())
+    total = sum(s["seconds"] for s in journal.get("steps", {}).values())
+    body.append(f"<h2>Steps ({total / 60:.1f} min in all)</h2><table><tr><th>step</th><th>seconds</th><th>command</th>"
+                f"</tr>{rows}</table>")
+    page = ("<!doctype html><html><head><meta charset='utf-8'><title>navsafe demo</title><style>"
+            "body{font-family:sans-serif;max-width:70em;margin:2em auto;padding:0 1em}"
+            ".synthetic{background:#fff3c4;padding:.5em}td,th{border-bottom:1px solid #ddd;padding:.2em .5em;"
+            "text-align:left;vertical-align:top}code{font-size:.85em}</style></head><body>"
+            + "\n".join(body) + "</body></html>\n")
+    path = out / "index.html"
+    path.write_text(page)
+    return path
