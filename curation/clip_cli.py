@@ -36,12 +36,17 @@ def embed_command(
                                "default: clip_cache/ beside OUT (OUT/../clip_cache)."),
     batch_size: int = typer.Option(32, "--batch-size", min=1, help="Images per forward pass."),
     device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda, cuda:0, ..."),
+    backend: str = typer.Option("local", "--backend", help="local (this process) | process | ray (RAY_ADDRESS: a "
+                                "cluster): batches encoded by --workers processes or Ray tasks."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Processes (or Ray tasks in flight) for process / ray."),
 ) -> None:
     """Embed the CAM_F0 image of every token's current frame with CLIP (open_clip), L2-normalised,
     cached by image content: a rerun computes nothing."""
     from curation.clip_embed import embed_to_folder, resolve_clip
     from navsafe.clikit import make_loader
 
+    if backend not in ("local", "process", "ray"):
+        raise ValueError(f"--backend {backend!r}: choose local, process or ray")
     spec = resolve_clip(model, pretrained, checkpoint)
     loader = make_loader(data_root, split, scene_filter, None)
     for line in loader.filter_warnings():
@@ -49,7 +54,7 @@ def embed_command(
     cache_dir = cache if cache is not None else out.parent / "clip_cache"
     with progress_bars("CLIP embeddings") as (progress,):
         report = embed_to_folder(loader, spec, out, cache_dir, batch_size=batch_size, device=device,
-                                 scene_filter=scene_filter, progress=progress)
+                                 scene_filter=scene_filter, progress=progress, backend=backend, workers=workers)
     m = report.manifest
     if m["synthetic"]:
         console.print(styled((m["synthetic"], "bold yellow")))

@@ -354,8 +354,26 @@ def _encode(model, preprocess, paths: list[str], device: str) -> np.ndarray:
     return (feats / norms).astype(np.float32)
 
 
+_ENCODER: dict[str, Any] = {}
+
+
+def _init_encoder(spec: ClipSpec, device: str) -> None:
+    """Per worker (process or Ray task host): load the model once."""
+    import torch
+
+    torch.set_num_threads(1)
+    model, preprocess = load_clip_spec(spec, device)[:2]
+    _ENCODER.update(model=model, preprocess=preprocess, device=device)
+
+
+def _encode_chunk(task: tuple[list[str], list[str]]) -> tuple[list[str], np.ndarray]:
+    shas, paths = task
+    return shas, _encode(_ENCODER["model"], _ENCODER["preprocess"], paths, _ENCODER["device"])
+
+
 def embed_split(loader, model, preprocess, model_key: str, cache_dir: Path, batch_size: int = 32,
-                progress: ProgressCallback | None = None) -> pd.DataFrame:
+                progress: ProgressCallback | None = None, spec: ClipSpec | None = None, backend: str = "local",
+                workers: int = 1, device: str = "cpu") -> pd.DataFrame:
     """Embed the ``CAM_F0`` current-frame image of every token of ``loader``.
 
     Returns ``token, log_name, image_sha256, embedding`` (one float32 ``(D,)`` unit-norm row of an
@@ -363,7 +381,9 @@ def embed_split(loader, model, preprocess, model_key: str, cache_dir: Path, batc
     order. Images already in the cache of ``model_key`` are not decoded and not run through the
     model; ``model`` may be None when all of them are cached. ``attrs``: ``n_computed`` (images
     run through the model), ``n_cached``, ``n_unique_images``, ``dim``.
-    ``progress(done, total, what)`` counts tokens."""
+    ``progress(done, total, what)`` counts tokens. ``backend`` ``process`` or ``ray`` (with ``spec``):
+    the batches are encoded by ``workers`` processes or Ray tasks, each loading the model once; the
+    cache is written here, by one writer."""
     if batch_size < 1:
         raise ValueError(f"--batch-size must be >= 1, got {batch_size}")
     images = frame_images(loader)
@@ -385,18 +405,28 @@ def embed_split(loader, model, preprocess, model_key: str, cache_dir: Path, batc
     done = int(uses[list(vectors)].sum()) if vectors else 0
     if progress is not None:
         progress(done, n_tokens, f"{done} from the cache")
-    if missing and model is None:
-        raise ValueError(f"{len(missing)} images are not in the cache {cache.dir} and no model was loaded")
-    device = str(next(model.parameters()).device) if missing else "cpu"
-    for start in range(0, len(missing), batch_size):
-        chunk = missing[start : start + batch_size]
-        feats = _encode(model, preprocess, [path_of[s] for s in chunk], device)
+    chunks = [missing[start : start + batch_size] for start in range(0, len(missing), batch_size)]
+    if backend != "local" and missing:
+        if spec is None:
+            raise ValueError(f"embed_split: backend {backend!r} needs the model spec")
+        from navsafe.parallel import map_tokens
+
+        results = map_tokens(_encode_chunk, [(c, [path_of[x] for x in c]) for c in chunks], backend=backend,
+                             workers=workers, initializer=_init_encoder, initargs=(spec, device))
+    else:
+        if missing and model is None:
+            raise ValueError(f"{len(missing)} images are not in the cache {cache.dir} and no model was loaded")
+        dev = str(next(model.parameters()).device) if missing else "cpu"
+        results = ((c, _encode(model, preprocess, [path_of[x] for x in c], dev)) for c in chunks)
+    n_embedded = 0
+    for chunk, feats in results:
         for sha, vec in zip(chunk, feats):
             cache.put(sha, vec)
             vectors[sha] = vec
         done += int(uses[chunk].sum())
+        n_embedded += len(chunk)
         if progress is not None:
-            progress(done, n_tokens, f"{start + len(chunk)}/{len(missing)} embedded")
+            progress(done, n_tokens, f"{n_embedded}/{len(missing)} embedded")
     dims = {v.shape[0] for v in vectors.values()}
     if len(dims) != 1:
         raise ValueError(f"{cache.dir}: cached embeddings of different sizes {sorted(dims)}; delete that folder")
@@ -496,7 +526,7 @@ class EmbedReport:
 
 def embed_to_folder(loader, spec: ClipSpec, out: Path, cache_dir: Path, batch_size: int = 32,
                     device: str = "cpu", scene_filter: Path | None = None,
-                    progress: ProgressCallback | None = None) -> EmbedReport:
+                    progress: ProgressCallback | None = None, backend: str = "local", workers: int = 1) -> EmbedReport:
     """Embed a loader's split with ``spec`` and write ``OUT/embeddings.parquet`` + manifest. The
     model is loaded only when some image is not in the cache (a rerun does not load it)."""
     import open_clip
@@ -509,8 +539,10 @@ def embed_to_folder(loader, spec: ClipSpec, out: Path, cache_dir: Path, batch_si
     images = frame_images(loader)
     cache = EmbeddingCache(cache_dir, spec.key)
     need_model = any(cache.get(file_sha256(p)) is None for p in dict.fromkeys(images["image_path"]))
-    model, preprocess = (load_clip_spec(spec, device)[:2]) if need_model else (None, None)
-    emb = embed_split(loader, model, preprocess, spec.key, cache_dir, batch_size, progress)
+    local = backend == "local"
+    model, preprocess = (load_clip_spec(spec, device)[:2]) if need_model and local else (None, None)
+    emb = embed_split(loader, model, preprocess, spec.key, cache_dir, batch_size, progress, spec=spec, backend=backend,
+                      workers=workers, device=device)
     seconds = time.monotonic() - t0
     label = synthetic_label(loader.data_root)
     manifest = {
@@ -526,7 +558,7 @@ def embed_to_folder(loader, spec: ClipSpec, out: Path, cache_dir: Path, batch_si
         "scene_filter_sha256": None if scene_filter is None else file_sha256(scene_filter),
         "n_tokens": len(emb), "n_unique_images": emb.attrs["n_unique_images"],
         "n_computed": emb.attrs["n_computed"], "n_cached": emb.attrs["n_cached"],
-        "cache_dir": str(cache.dir), "device": device, "batch_size": batch_size,
+        "cache_dir": str(cache.dir), "device": device, "batch_size": batch_size, "backend": backend,
         "synthetic": label, "seconds": round(seconds, 3),
     }
     parquet, _ = write_embeddings(emb, out, manifest)

@@ -30,7 +30,20 @@ F = TypeVar("F", bound=Callable[..., Any])
 DataRootOption = typer.Option(None, "--data-root", help="OpenScene root (navsim_logs/, sensor_blobs/); default $OPENSCENE_DATA_ROOT.")
 MapsRootOption = typer.Option(None, "--maps-root", help="nuPlan maps root; default $NUPLAN_MAPS_ROOT, else DATA_ROOT/maps.")
 SplitOption = typer.Option("test", "--split", help="Log folder under navsim_logs/ (test = navtest, trainval = navtrain).")
-FilterOption = typer.Option(None, "--filter", help="NAVSIM scene-filter YAML; default: 4 history + 10 future frames, interval 1.")
+def _filter_path(value: Path | None) -> Path | None:
+    """``--filter``: a YAML path, or the name of a shipped filter (``navsafe_two_stage``, ...)."""
+    if value is None or value.exists() or value.suffix:
+        return value
+    from navsafe.splits import builtin_filter_names, builtin_filter_path
+
+    if str(value) in builtin_filter_names():
+        return builtin_filter_path(str(value))
+    raise typer.BadParameter(f"{value}: no such file, nor a shipped filter ({', '.join(builtin_filter_names())})")
+
+
+FilterOption = typer.Option(None, "--filter", callback=_filter_path,
+                            help="NAVSIM scene-filter YAML, or a shipped one by name (navsafe_two_stage, "
+                                 "warmup_navsafe_two_stage_extended); default: 4 history + 10 future frames, interval 1.")
 
 
 def domain_errors(func: F) -> F:

@@ -135,6 +135,14 @@ def _run_one(func, item, initializer, initargs, conn) -> None:
         conn.close()
 
 
+def _ray_runtime_env() -> dict[str, Any]:
+    """Ray workers import this checkout's packages: its root on their PYTHONPATH (an installed
+    navsafe needs nothing; a cluster whose nodes lack it needs the package installed there)."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)
+    return {"env_vars": {"PYTHONPATH": path}}
+
+
 def _ray(func, items, workers, initializer, initargs) -> Iterator[Any]:
     try:
         import ray
@@ -142,7 +150,11 @@ def _ray(func, items, workers, initializer, initargs) -> Iterator[Any]:
         raise ValueError("backend 'ray' needs the optional extra: pip install 'navsafe[ray]'") from None
     started = False
     if not ray.is_initialized():
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        address = os.environ.get("RAY_ADDRESS")
+        if address:  # a running cluster (`ray start --head` ...): its resources, not ours, set the parallelism
+            ray.init(address=address, log_to_driver=False, runtime_env=_ray_runtime_env())
+        else:  # a local instance of `workers` CPUs, for this call only
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, runtime_env=_ray_runtime_env())
         started = True
     try:
         @ray.remote

@@ -25,6 +25,13 @@ def builtin_filter_names() -> list[str]:
     return sorted(_FILTERS)
 
 
+def builtin_filter_path(name: str) -> Path:
+    """The packaged YAML of a shipped filter (``navsafe_two_stage``, ...)."""
+    if name not in _FILTERS:
+        raise KeyError(f"unknown built-in filter {name!r}; known: {', '.join(builtin_filter_names())}")
+    return _split_dir() / _FILTERS[name]
+
+
 def builtin_scene_filter(name: str) -> SceneFilter:
     """A shipped NAVSIM scene filter by name (``navsafe_two_stage``, ...)."""
     if name not in _FILTERS:

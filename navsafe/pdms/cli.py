@@ -10,7 +10,8 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from navsafe.clikit import console, domain_errors, print_error, progress_bar, styled
+from navsafe.clikit import (DataRootOption, FilterOption, MapsRootOption, SplitOption, console, domain_errors,
+                            print_error, progress_bar, styled)
 
 app = typer.Typer(help="PDM Score tools: parity against NAVSIM's own scores.", no_args_is_help=True,
                   add_completion=False)
@@ -104,3 +105,43 @@ def config(json_output: Annotated[bool, typer.Option("--json", help="Print JSON.
     for key, value in values.items():
         table.add_row(key, repr(value))
     console.print(table)
+
+
+@app.command("cache")
+@domain_errors
+def cache_command(
+    data_root: Path = DataRootOption,
+    split: str = SplitOption,
+    scene_filter: Path = FilterOption,
+    maps_root: Path = MapsRootOption,
+    cache: Path = typer.Option(..., "--cache", help="Metric-cache folder (what `navsafe eval --cache` reads)."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Worker processes (or Ray tasks in flight)."),
+    backend: str = typer.Option("process", "--backend", help="sequential | process | ray (RAY_ADDRESS: a cluster)."),
+) -> None:
+    """Build the metric caches of a split ahead of any evaluation (resumable; finished ones are kept)."""
+    import time
+
+    from navsafe.data.loader import DataRootError, SceneLoader, resolve_data_root
+    from navsafe.data.scene_filter import read_scene_filter
+    from navsafe.pdms.cache_store import MetricCacheStore
+
+    root = resolve_data_root(data_root)
+    loader = SceneLoader(root, split, read_scene_filter(scene_filter) if scene_filter else None,
+                         maps_root=str(maps_root) if maps_root else None)
+    if loader.maps_root is None:
+        raise DataRootError("metric caches need the nuPlan maps: pass --maps-root or set NUPLAN_MAPS_ROOT "
+                            "(or put them in DATA_ROOT/maps)")
+    tokens = loader.tokens()
+    if not tokens:
+        raise ValueError(f"split '{split}' of {root} selects 0 tokens: nothing to cache")
+    store = MetricCacheStore(cache)
+    missing = [t for t in tokens if not store.has(t, store.inputs_of(loader, t))]
+    t0 = time.perf_counter()
+    with progress_bar("metric caches") as progress:
+        report = store.build(loader, missing, workers=workers, backend=backend, progress=progress, force=True)
+    console.print(f"{cache}: {len(report.built)} built, {len(tokens) - len(missing)} already there, "
+                  f"{report.n_failed} failed, of {len(tokens)} tokens ({time.perf_counter() - t0:.1f} s, {backend})")
+    if report.failed:
+        token, reason = next(iter(report.failed.items()))
+        raise ValueError(f"{report.n_failed} metric caches could not be built (first: token {token}: {reason}); "
+                         "fix the cause and run again (the built ones are kept)")
