@@ -147,7 +147,9 @@ def _ensure_models(cfg: ReproduceConfig, log: Callable[[str], None]) -> tuple[Pa
     if cfg.regression:  # the vocabulary of the targets: TransFuser-SE draws its candidates from it
         from centaur.targets import Targets
 
-        targets_vocab = Targets(targets).manifest.get("vocab_source") or "hydra_mdp_8192"
+        manifest = Targets(targets).manifest
+        source = manifest.get("vocab_source") or "hydra_mdp_8192"
+        targets_vocab = manifest.get("vocab", "hydra_mdp_8192") if source.startswith("package:") else source
     for s in cfg.seeds if cfg.regression else ():
         for kind in ("transfuser", "ltf"):
             folder = models / f"{kind}-s{s}"
@@ -458,9 +460,14 @@ def _table6(results, cfg) -> list[str]:
                  "time steps (recorded apart as agent_history_features_ms), nor the record-only work after the plan "
                  "(agent_ttt_diagnostic_ms). Amortised (strict rows only, as the paper's): minus the time the current "
                  "frame waited for the history frames' gradients (agent_ttt_wait_ms), which need only past frames and "
-                 "so are computed between frames when deployed. The rows vary Centaur (Cluster Entropy), where the "
-                 "paper varies Hydra-SE: with tau = 0.06 Semantic Entropy equals Cluster Entropy on nearly every token "
-                 "of this model (see the fallback rows).")
+                 "so are computed between frames when deployed." + (
+                     " The hydra rows vary Centaur (Cluster Entropy), where the paper varies Hydra-SE: with tau = 0.06 "
+                     "Semantic Entropy equals Cluster Entropy on nearly every token of this model (see the fallback "
+                     "rows)." if "Hydra (base)" in results else ""))
+    if TF in results:
+        lines.append("\nThe TransFuser block is timed against TransFuser (features + forward); its TTT rows plan with "
+                     "all four frames' perception and one gradient step (no asynchronous variant), its fallback rows "
+                     "add the deciding uncertainty (16 draws from the NIG for Semantic Entropy).")
     return lines
 
 

@@ -257,6 +257,37 @@ def run_demo(cfg: DemoConfig, echo: Callable[[str], None] = print) -> Path:
 
 
 # ------------------------------------------------------------------------------ the index page
+PLANNERS = ("human", "pdm_closed", "centaur", "hydra_se", "hydra", "hydra_fallback", "ego_status_mlp",
+            "constant_velocity")
+PICTURES = (("report/plots/pdms_by_category.png", "PDMS per category (the leaderboard)"),
+            ("curation/clusters/fig3.png", "CLIP clusters of the test frames, the curated split marked"),
+            ("models/hydra-s0/loss_curve.png", "hydra's training loss"))
+
+
+def _glance(out: Path) -> list[str]:
+    """A table of every finished run (overall and category PDMS) and the main pictures, inline."""
+    import pandas as pd
+
+    rows = []
+    for name in PLANNERS:
+        path = out / "runs" / name / "results.parquet"
+        if not path.is_file():
+            continue
+        r = pd.read_parquet(path)
+        pdms = r["pdms"].where(r["valid"], 0.0).fillna(0.0)
+        rows.append((name, 100 * pdms.mean(), len(r), int((~r["valid"]).sum())))
+    if not rows:
+        return []
+    lines = ["<h2>At a glance</h2><table><tr><th>planner</th><th>PDMS (filtered navtest)</th><th>tokens</th>"
+             "<th>invalid</th></tr>"]
+    lines += [f"<tr><td>{html.escape(n)}</td><td>{p:.1f}</td><td>{k}</td><td>{bad}</td></tr>" for n, p, k, bad in rows]
+    lines.append("</table><p>Mean of the per-token PDMS x 100, invalid tokens scored 0; per category in each run's "
+                 "categories.md and in the leaderboard.</p>")
+    for rel, caption in PICTURES:
+        if (out / rel).is_file():
+            lines.append(f'<figure><a href="{html.escape(rel)}"><img src="{html.escape(rel)}" alt="{html.escape(caption)}" '
+                         f'style="max-width:100%;max-height:420px"></a><figcaption>{html.escape(caption)}</figcaption></figure>')
+    return lines
 def _link(out: Path, rel: str, text: str | None = None) -> str:
     exists = (out / rel).exists()
     label = html.escape(text or rel)
@@ -296,6 +327,7 @@ def write_index(cfg: DemoConfig) -> Path:
             f"{cfg.train_tokens if not cfg.quick else 'a few'} sampled navtrain tokens, seed {cfg.seed}. The models are "
             "small and briefly trained: these pages show the machinery end to end, not the paper's results "
             "(<code>navsafe centaur reproduce</code> is the long run; docs/centaur.md has its measured numbers).</p>"]
+    body += _glance(out)
     for title, links in sections:
         body.append(f"<h2>{html.escape(title)}</h2><ul>")
         body += [f"<li>{_link(out, rel, text)}</li>" for rel, text in links]

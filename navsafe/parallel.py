@@ -143,31 +143,52 @@ def _ray_runtime_env() -> dict[str, Any]:
     return {"env_vars": {"PYTHONPATH": path}}
 
 
+class _RayWorker:
+    """One Ray actor: ``initializer(*initargs)`` once, then ``func`` per item (per-worker state such
+    as a loaded agent or scene loader lives as long as the actor)."""
+
+    def __init__(self, func, initializer, initargs) -> None:
+        self.func = func
+        if initializer is not None:
+            initializer(*initargs)
+
+    def run(self, item):
+        return self.func(item)
+
+
 def _ray(func, items, workers, initializer, initargs) -> Iterator[Any]:
+    """Items over a pool of Ray actors, results as they complete. Without ``RAY_ADDRESS`` a local
+    Ray of ``workers`` CPUs is started for the call; with it, the running cluster is used and the
+    pool has one actor per CPU of the cluster."""
     try:
         import ray
     except ImportError:
         raise ValueError("backend 'ray' needs the optional extra: pip install 'navsafe[ray]'") from None
     started = False
+    address = os.environ.get("RAY_ADDRESS")
     if not ray.is_initialized():
-        address = os.environ.get("RAY_ADDRESS")
         if address:  # a running cluster (`ray start --head` ...): its resources, not ours, set the parallelism
             ray.init(address=address, log_to_driver=False, runtime_env=_ray_runtime_env())
         else:  # a local instance of `workers` CPUs, for this call only
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, runtime_env=_ray_runtime_env())
+            ray.init(address="local", num_cpus=workers, include_dashboard=False, log_to_driver=False,
+                     runtime_env=_ray_runtime_env())
         started = True
     try:
-        @ray.remote
-        def _task(item):
-            global _RAY_WORKER_READY
-            if initializer is not None and not globals().get("_RAY_WORKER_READY"):
-                initializer(*initargs)
-                _RAY_WORKER_READY = True
-            return func(item)
-
-        refs = [_task.remote(item) for item in items]
-        while refs:
-            done, refs = ray.wait(refs, num_returns=1)
+        cpus = int(ray.cluster_resources().get("CPU", workers)) if address else workers
+        n_actors = max(1, min(len(items), cpus))
+        actor_cls = ray.remote(num_cpus=1)(_RayWorker)
+        actors = [actor_cls.remote(func, initializer, initargs) for _ in range(n_actors)]
+        pending: dict[Any, Any] = {}  # ref -> actor
+        queue = list(items)
+        queue.reverse()
+        for actor in actors:
+            if queue:
+                pending[actor.run.remote(queue.pop())] = actor
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            actor = pending.pop(done[0])
+            if queue:
+                pending[actor.run.remote(queue.pop())] = actor
             yield ray.get(done[0])
     finally:
         if started:

@@ -1,7 +1,7 @@
 """The docs cannot rot: every ```bash block of docs/*.md runs, every documented command parses.
 
-1. ``test_bash_blocks_of`` runs each page's ```bash blocks, in order, with ``bash -euo pipefail``
-   in one working folder shared by all pages. docs/getting_started.md goes first: its
+1. ``test_bash_blocks_of`` runs each page's ```bash blocks, in order, in one ``bash -euo pipefail``
+   (so variables carry over, as in a reader's terminal), in one working folder shared by all pages. docs/getting_started.md goes first: its
    ``navsafe demo`` makes ``demo/``, which the other pages use. To keep CI short, a few
    substitutions are made before a line runs (``SUBSTITUTIONS``: the demo and world generation
    use the small ``quick`` world, training and reproduce the ``tiny`` preset, one seed). The real-data
@@ -78,7 +78,16 @@ def substitute(block: str) -> str:
 
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory) -> Path:
-    return tmp_path_factory.mktemp("docs")
+    """The shared working folder, standing in for the repository root the docs are read from
+    (``scripts/`` and ``benchmarks/`` linked in). ``NAVSAFE_DOCS_WORKDIR`` reuses a folder (and
+    its demo) while editing the docs."""
+    given = os.environ.get("NAVSAFE_DOCS_WORKDIR")
+    work = Path(given) if given else tmp_path_factory.mktemp("docs")
+    work.mkdir(parents=True, exist_ok=True)
+    for name in ("scripts", "benchmarks"):
+        if not (work / name).exists():
+            (work / name).symlink_to(ROOT / name)
+    return work
 
 
 def _env(work: Path) -> dict[str, str]:
@@ -112,14 +121,15 @@ def test_bash_blocks_of(page: str, workdir: Path):
         pytest.importorskip("ray", reason="Ray is not installed (pip install 'navsafe[ray]')")
     if page != FIRST and not (workdir / "demo" / "demo.json").is_file():
         pytest.skip(f"needs the demo of {FIRST}, which did not run")
-    for i, block in enumerate(bash_blocks(DOCS / page)):
-        script = substitute(block)
-        proc = subprocess.run(["bash", "-euo", "pipefail", "-c", script], cwd=workdir, env=env, capture_output=True,
-                              text=True, timeout=1800)
-        if page == "ray.md" and proc.returncode != 0:
-            subprocess.run(["ray", "stop", "--force"], cwd=workdir, env=env, capture_output=True)
-        assert proc.returncode == 0, (f"docs/{page}, bash block {i + 1} failed (exit {proc.returncode}):\n{script}\n"
-                                      f"--- stdout (tail)\n{proc.stdout[-3000:]}\n--- stderr (tail)\n{proc.stderr[-3000:]}")
+    # one shell for the whole page, as a reader types it top to bottom (variables carry over)
+    blocks = bash_blocks(DOCS / page)
+    script = "".join(f"echo '### docs/{page}, bash block {i + 1}' >&2\n" + substitute(b) for i, b in enumerate(blocks))
+    proc = subprocess.run(["bash", "-euo", "pipefail", "-c", script], cwd=workdir, env=env, capture_output=True,
+                          text=True, timeout=1800)
+    if page == "ray.md" and proc.returncode != 0:
+        subprocess.run(["ray", "stop", "--force"], cwd=workdir, env=env, capture_output=True)
+    assert proc.returncode == 0, (f"docs/{page} failed (exit {proc.returncode}):\n{script}\n"
+                                  f"--- stdout (tail)\n{proc.stdout[-3000:]}\n--- stderr (tail)\n{proc.stderr[-3000:]}")
     if page == FIRST:
         assert (workdir / "demo" / "index.html").is_file() and (workdir / "worst.png").stat().st_size > 10_000
 
