@@ -90,6 +90,7 @@ def report_command(
     out: Path = typer.Option(..., "--out", help="Report folder."),
     formats: str = typer.Option("md,csv,tex,html", "--format", help="Comma-separated: md, csv, tex, html."),
     gallery: int = typer.Option(3, "--gallery", min=0, help="Worst tokens per category and entry in the gallery (0: none)."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Processes drawing the gallery's thumbnails."),
 ) -> None:
     """Per-category tables (the paper's Table 4 layout, mean +- std over seeds, bootstrap CIs), plots, gallery."""
     import time
@@ -107,7 +108,7 @@ def report_command(
         raise ValueError(f"{board}: no (non-stale) entry to report")
     report = build_report(b)
     with progress_bar("failure gallery") as bar:
-        paths = write_report(report, out, fmts, gallery_k=gallery, progress=bar)
+        paths = write_report(report, out, fmts, gallery_k=gallery, progress=bar, workers=workers)
     if b.synthetic_label:
         console.print(styled((b.synthetic_label, "bold yellow")))
     for p in paths.values():

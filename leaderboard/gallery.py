@@ -108,7 +108,7 @@ def _scene_filter(board: Board, log_names: list[str]):
 
 def _key(board: Board, poses: np.ndarray | None, title: str, failed: str) -> str:
     """A short hash of what a thumbnail shows, so a re-scored entry is drawn again, not reused."""
-    h = hashlib.sha256(f"{board.data_root}|{board.synthetic_label}|{title}|{failed}|{THUMB_WIDTH_PX}".encode())
+    h = hashlib.sha256(f"{board.data_root}|{board.synthetic_label}|{title}|{failed}|{THUMB_WIDTH_PX}|no-legend".encode())
     if poses is not None:
         h.update(np.ascontiguousarray(poses, dtype=np.float64).tobytes())
     return h.hexdigest()[:10]
@@ -140,7 +140,8 @@ def _thumbnail(loader, token: str, entry: str, poses: np.ndarray | None, out: Pa
     fd, tmp = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=".png", dir=out.parent)
     os.close(fd)
     try:
-        render_scene(scene, tmp, synthetic_note=synthetic_note, trajectories=trajectories, title=title, dpi=60)
+        render_scene(scene, tmp, synthetic_note=synthetic_note, trajectories=trajectories, title=title, dpi=60,
+                     legend=False)  # the gallery's caption says what red and green are
         with Image.open(tmp) as img:
             img = img.convert("RGB")
             if img.width > THUMB_WIDTH_PX:
@@ -155,9 +156,10 @@ def _thumbnail(loader, token: str, entry: str, poses: np.ndarray | None, out: Pa
 
 
 def failure_gallery(board: Board, out: str | Path, k: int = 3,
-                    progress: Callable[[int, int, str], None] | None = None) -> Gallery:
+                    progress: Callable[[int, int, str], None] | None = None, workers: int = 1) -> Gallery:
     """Draw (or reuse) the failure gallery of ``board`` under ``out/gallery/``; see the module doc.
-    ``progress(done, total, token)`` after each thumbnail."""
+    ``progress(done, total, token)`` after each thumbnail; ``workers`` processes draw the missing
+    thumbnails (1: in this process)."""
     from navsafe.evaluate.results import read_trajectories
 
     gallery = Gallery(k=k)
@@ -178,10 +180,10 @@ def failure_gallery(board: Board, out: str | Path, k: int = 3,
         gallery.note = "no entry scores below 1 on any category token"
         return gallery
     root = Path(out) / GALLERY_DIR
-    loader: Any = None
-    loader_error: str | None = None
     need = [str(row["log_name"]) for _, _, row in picks if isinstance(row.get("log_name"), str)]
     trajectories: dict[Path, dict[str, np.ndarray]] = {}
+    items: list[GalleryItem] = []
+    jobs: list[tuple[int, str, str, np.ndarray | None, Path, str | None, str]] = []
     for i, (category, run, row) in enumerate(picks):
         token = str(row["token"])
         pdms = float(row["_pdms"])
@@ -194,26 +196,53 @@ def failure_gallery(board: Board, out: str | Path, k: int = 3,
         failed = failed_subscores(row)
         title = f"{run.name} · {token} · PDMS {pdms:.2f}"
         image_path = root / _safe(run.name) / f"seed-{run.seed}" / f"{_safe(token)}-{_key(board, poses, title, failed)}.jpg"
-        image, note = None, None
-        if image_path.is_file():
-            image = image_path
-        else:
-            if loader is None and loader_error is None:
-                try:
-                    from navsafe.data.loader import SceneLoader
+        items.append(GalleryItem(category, run.name, run.seed, token, pdms, failed,
+                                 image_path if image_path.is_file() else None))
+        if not image_path.is_file():
+            jobs.append((i, token, run.name, poses, image_path, board.synthetic_label, title))
+    done = len(items) - len(jobs)
+    if progress is not None and done:
+        progress(done, len(items), "cached")
+    if jobs:
+        from navsafe.parallel import map_tokens
 
-                    split = str(board.info.get("split", "test"))
-                    loader = SceneLoader(board.data_root, split, _scene_filter(board, need))
-                except Exception as exc:  # noqa: BLE001 - reported as every thumbnail's note
-                    loader_error = _one_line(exc)
-            if loader_error is not None:
-                note = f"not drawn: {loader_error}"
-            else:
-                try:
-                    image = _thumbnail(loader, token, run.name, poses, image_path, board.synthetic_label, title)
-                except Exception as exc:  # noqa: BLE001 - any failure to draw is a note, not a crash
-                    note = f"not drawn: {_one_line(exc)}"
-        gallery.items.append(GalleryItem(category, run.name, run.seed, token, pdms, failed, image, note))
-        if progress is not None:
-            progress(i + 1, len(picks), token)
+        split = str(board.info.get("split", "test"))
+        loader_args = (board.data_root, split, _scene_filter(board, need))
+        try:  # checked here once, so an unreadable data root is one note per thumbnail, not a broken pool
+            _init_loader(*loader_args)
+            loader_error = None
+        except Exception as exc:  # noqa: BLE001 - reported as every thumbnail's note
+            loader_error = _one_line(exc)
+        if loader_error is not None:
+            results = iter([(job[0], None, f"not drawn: {loader_error}") for job in jobs])
+        else:
+            results = map_tokens(_draw_job, jobs, backend="process", workers=min(max(1, workers), len(jobs)),
+                                 initializer=_init_loader, initargs=loader_args,
+                                 on_crash=lambda job, reason: (job[0], None, f"not drawn: {reason}"))
+        for i, image, note in results:
+            items[i] = replace(items[i], image=image, note=note)
+            done += 1
+            if progress is not None:
+                progress(done, len(items), items[i].token)
+    gallery.items.extend(items)
     return gallery
+
+
+_WORKER_LOADER: Any = None
+
+
+def _init_loader(data_root: Any, split: str, scene_filter: Any) -> None:
+    """Per gallery worker: the scene loader of the board's data (limited to the logs needed)."""
+    global _WORKER_LOADER
+    from navsafe.data.loader import SceneLoader
+
+    _WORKER_LOADER = SceneLoader(data_root, split, scene_filter)
+
+
+def _draw_job(job: tuple[int, str, str, np.ndarray | None, Path, str | None, str]) -> tuple[int, Path | None, str | None]:
+    """One thumbnail in a gallery worker: ``(index, image, None)`` or ``(index, None, note)``."""
+    i, token, entry, poses, image_path, synthetic_label, title = job
+    try:
+        return i, _thumbnail(_WORKER_LOADER, token, entry, poses, image_path, synthetic_label, title), None
+    except Exception as exc:  # noqa: BLE001 - any failure to draw is a note, not a crash
+        return i, None, f"not drawn: {_one_line(exc)}"

@@ -326,7 +326,9 @@ def report_markdown(report: Report, plots: dict[str, Path] | None = None, out: P
             lines.append(f"![{name}]({rel.as_posix()})")
         lines.append("")
     if report.gallery is not None:
-        lines += ["## Failure gallery", ""]
+        lines += ["## Failure gallery", "",
+                  f"Per category, the {report.gallery.k} lowest-PDMS tokens (below 1) of each entry's first seed: BEV "
+                  "(the entry's trajectory red, the human's green) beside CAM_F0, and the subscores that failed.", ""]
         if report.gallery.note:
             lines += [f"_{report.gallery.note}_", ""]
         for category, per_entry in report.gallery.by_category().items():
@@ -541,10 +543,12 @@ def write_plots(report: Report, out_dir: Path) -> dict[str, Path]:
 
 # -------------------------------------------------------------------------------------- write
 def write_report(report: Report, out: str | Path, formats: Sequence[str] = FORMATS, gallery_k: int = 3,
-                 plots: bool = True, progress: Callable[[int, int, str], None] | None = None) -> dict[str, Path]:
+                 plots: bool = True, progress: Callable[[int, int, str], None] | None = None,
+                 workers: int = 1) -> dict[str, Path]:
     """Write the report in ``formats`` (``md``, ``csv``, ``tex``, ``html``) under ``out``; with
     ``md`` or ``html``, also the plots (``out/plots/``) and the failure gallery (``out/gallery/``,
-    ``gallery_k`` tokens per entry and category; 0 for none; ``progress`` after each thumbnail).
+    ``gallery_k`` tokens per entry and category; 0 for none; ``progress`` after each thumbnail;
+    ``workers`` processes draw the thumbnails).
     Returns ``{format: path}``."""
     from leaderboard.html import write_html
 
@@ -556,7 +560,7 @@ def write_report(report: Report, out: str | Path, formats: Sequence[str] = FORMA
     visual = bool({"md", "html"} & set(formats))
     plot_paths = write_plots(report, out / "plots") if visual and plots else {}
     if visual and gallery_k > 0 and report.gallery is None:
-        report.gallery = failure_gallery(report.board, out, k=gallery_k, progress=progress)
+        report.gallery = failure_gallery(report.board, out, k=gallery_k, progress=progress, workers=workers)
     written: dict[str, Path] = {}
     if "md" in formats:
         written["md"] = out / "report.md"

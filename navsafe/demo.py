@@ -13,7 +13,8 @@ packages, and every step is exactly reproducible by hand (``OUT/commands.sh`` li
   ``OUT/logs/NN_<step>.log``; the output goes to a log as well as to a terminal.
 - **Budget.** The full demo trains on a sample of ``--train-tokens`` navtrain tokens (default
   1000, of the mini world's 4,622) so it fits about 30 minutes on 2 cores; ``--quick`` uses the
-  ``quick`` world preset and the ``tiny`` training preset (a few minutes). Both say so in
+  ``quick`` world preset and the ``tiny`` training preset and scores the light agents in-process
+  (a worker pool costs more than it saves on ~250 test tokens; about 5 minutes). Both say so in
   the index page: these models are small and briefly trained; the numbers show the machinery,
   not the paper's results (``navsafe centaur reproduce`` is the long run).
 """
@@ -90,13 +91,20 @@ def plan(cfg: DemoConfig) -> list[Step]:
     out = Path(cfg.out)
     p = _paths(out)
     w, tf, n = str(p["world"]), str(p["test_filter"]), str(cfg.workers)
-    ev = ["eval", "--data-root", w, "--filter", tf, "--workers", n]
+    ev = ["eval", "--data-root", w, "--filter", tf]
+
+    def ev_workers(agent: str) -> list[str]:
+        # The quick world's ~250 test tokens take a few seconds to score with a light agent: a
+        # worker pool's start-up (each spawned worker imports torch and scipy, ~5 s on 2 cores)
+        # costs more than it saves. PDM-Closed and the TTT planners are heavy enough for it.
+        light = cfg.quick and agent in ("human", "constant_velocity", "ego_status_mlp", "hydra", "hydra_fallback")
+        return ["--workers", "1" if light else n]
     steps = [Step("world", f"generate the '{cfg.world_preset}' world (NAVSIM formats, NAVSIM's split filtering)",
                   ["world", "generate", "--preset", cfg.world_preset, "--out", w, "--seed", str(cfg.seed),
                    "--workers", n, "--overwrite"])]
     for agent in ("human", "constant_velocity", "pdm_closed"):
         steps.append(Step(f"eval_{agent}", f"evaluate {agent} on the filtered navtest",
-                          [*ev, "--agent", agent, "--out", str(p["runs"] / agent)]))
+                          [*ev, *ev_workers(agent), "--agent", agent, "--out", str(p["runs"] / agent)]))
     steps.append(Step("train_sample", f"sample {cfg.train_tokens} filtered navtrain tokens for targets and training",
                       func=lambda: _train_sample(p, cfg)))
     steps.append(Step("targets", "PDMS targets of the 8192-trajectory vocabulary (the sampled train tokens)",
@@ -113,9 +121,9 @@ def plan(cfg: DemoConfig) -> list[Step]:
     for agent, title in (("hydra", "Hydra (base)"), ("centaur", "Centaur (TTT, Cluster Entropy)"),
                          ("hydra_se", "Hydra-SE (TTT, Semantic Entropy)"),
                          ("hydra_fallback", "the fallback layer (Cluster Entropy)")):
-        steps.append(Step(f"eval_{agent}", f"evaluate {title}", [*ev, "--agent", agent, *ck, "--out", str(p["runs"] / agent)]))
+        steps.append(Step(f"eval_{agent}", f"evaluate {title}", [*ev, *ev_workers(agent), "--agent", agent, *ck, "--out", str(p["runs"] / agent)]))
     steps.append(Step("eval_ego_status_mlp", "evaluate the Ego Status MLP",
-                      [*ev, "--agent", "ego_status_mlp", "--agent-arg", f"checkpoint={ego}",
+                      [*ev, *ev_workers("ego_status_mlp"), "--agent", "ego_status_mlp", "--agent-arg", f"checkpoint={ego}",
                        "--out", str(p["runs"] / "ego_status_mlp")]))
     db = str(p["cur"] / "queue.db")
     steps += [
@@ -147,7 +155,7 @@ def plan(cfg: DemoConfig) -> list[Step]:
                            "--data-root", w, "--filter", tf]))
     steps.append(Step("report", "leaderboard report (Markdown, CSV, HTML with plots)",
                       ["leaderboard", "report", "--board", board, "--out", str(p["report"]), "--format", "md,csv,html",
-                       "--gallery", "1"]))
+                       "--gallery", "1", "--workers", str(cfg.workers)]))
     steps.append(Step("index", "the index page linking it all", func=lambda: str(write_index(cfg))))
     return steps
 

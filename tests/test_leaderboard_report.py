@@ -405,6 +405,24 @@ def test_gallery_thumbnails_and_cache(world, tmp_path):
     assert {i.image: i.image.stat().st_mtime_ns for i in again.items} == mtimes  # cached, not redrawn
 
 
+def test_gallery_workers_draw_the_same_thumbnails(world, tmp_path):
+    """Two worker processes draw the same items in the same order, byte-identical JPEGs, and a
+    missing sensor file is still a note (not a broken pool)."""
+    from leaderboard.gallery import failure_gallery
+
+    board = load_board(world_board(tmp_path / "board", *world))
+    one = failure_gallery(board, tmp_path / "one", k=1, workers=1)
+    two = failure_gallery(board, tmp_path / "two", k=1, workers=2)
+    assert [(i.category, i.entry, i.token, i.note) for i in one.items] == \
+        [(i.category, i.entry, i.token, i.note) for i in two.items]
+    for a, b in zip(one.items, two.items):
+        assert a.image.relative_to(tmp_path / "one") == b.image.relative_to(tmp_path / "two")
+        assert a.image.read_bytes() == b.image.read_bytes()
+    progress: list[tuple[int, int]] = []
+    failure_gallery(board, tmp_path / "three", k=1, workers=2, progress=lambda d, n, t: progress.append((d, n)))
+    assert progress[-1] == (len(one.items), len(one.items)) and [d for d, _ in progress] == sorted(d for d, _ in progress)
+
+
 def test_gallery_missing_sensor_file_is_a_note(world, tmp_path):
     from leaderboard.gallery import failure_gallery
     from leaderboard.report import build_report, write_report

@@ -1,25 +1,39 @@
 """NAVSIM v1.1 PDM Score, vectorised: interpolation, LQR + bicycle simulation and the six subscores.
 
 The public entry point is :func:`score_trajectories` with a :class:`ScoringContext`; see
-``docs/metrics.md``.
+``docs/metrics.md``. The names below are imported on first use (PEP 562), so importing a
+submodule such as ``navsafe.pdms.cli`` does not pull in scipy and the scorer (CLI start-up).
 """
 
-from navsafe.pdms.api import ScoringContext, score_trajectories
-from navsafe.pdms.config import PDMSConfig, config_hash
-from navsafe.pdms.map_context import MapContext
-from navsafe.pdms.observation import Observation
-from navsafe.pdms.states import BoxPoint, EgoArea, MapLayer, State, make_state
+from __future__ import annotations
 
-__all__ = [
-    "BoxPoint",
-    "EgoArea",
-    "MapContext",
-    "MapLayer",
-    "Observation",
-    "PDMSConfig",
-    "ScoringContext",
-    "State",
-    "config_hash",
-    "make_state",
-    "score_trajectories",
-]
+import importlib
+from typing import Any
+
+_WHERE = {
+    "ScoringContext": "navsafe.pdms.api",
+    "score_trajectories": "navsafe.pdms.api",
+    "PDMSConfig": "navsafe.pdms.config",
+    "config_hash": "navsafe.pdms.config",
+    "MapContext": "navsafe.pdms.map_context",
+    "Observation": "navsafe.pdms.observation",
+    "BoxPoint": "navsafe.pdms.states",
+    "EgoArea": "navsafe.pdms.states",
+    "MapLayer": "navsafe.pdms.states",
+    "State": "navsafe.pdms.states",
+    "make_state": "navsafe.pdms.states",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _WHERE:
+        raise AttributeError(f"module 'navsafe.pdms' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_WHERE[name]), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_WHERE))

@@ -55,13 +55,14 @@ def _box_corners(x, y, length, width, yaw) -> np.ndarray:
 
 def render_scene(scene: Scene, out: str | Path, radius_m: float = 45.0, synthetic_note: str | None = None,
                  dpi: int = 110, trajectories: Mapping[str, tuple[np.ndarray, str]] | None = None,
-                 title: str | None = None) -> Path:
+                 title: str | None = None, legend: bool = True) -> Path:
     """Write a PNG of ``scene`` around the current ego pose; returns the path.
 
     ``trajectories``: extra trajectories to draw on the BEV panel, ``name -> (poses, colour)`` with
     ``poses: (K, 3) [x forward, y left, heading]`` in the current ego frame (rear axle), each from the
     ego's position and named in the legend. ``title``: the BEV panel's title instead of
-    ``token · log · map``."""
+    ``token · log · map``. ``legend=False`` leaves the legend out (thumbnails whose caption says
+    what the colours are; it is a third of the drawing time)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -91,7 +92,8 @@ def render_scene(scene: Scene, out: str | Path, radius_m: float = 45.0, syntheti
     if title is None:
         title = f"{scene.token}  ·  {scene.metadata.log_name}  ·  {scene.metadata.map_name}"
     ax.set_title(title, fontsize=9)
-    ax.legend(loc="upper left", fontsize=7, framealpha=0.85)
+    if legend:
+        ax.legend(loc="upper left", fontsize=7, framealpha=0.85)
     if image is not None:
         axes[0, 1].imshow(image)
         axes[0, 1].set_title("CAM_F0", fontsize=9)
@@ -127,11 +129,11 @@ def _draw_map(ax, scene: Scene, origin: np.ndarray, radius_m: float, MplPolygon)
         for geom in m.polygons(layer, ids.get(layer, [])):
             for ring in _geometry_rings(geom, origin):
                 label = labels.get(layer) if first else None
-                ax.add_patch(MplPolygon(ring, closed=True, label=label, **style))
+                ax.add_artist(MplPolygon(ring, closed=True, label=label, **style))
                 first = False
             if style.get("facecolor", "none") != "none":
                 for hole in _geometry_rings(geom, origin, holes=True):
-                    ax.add_patch(MplPolygon(hole, closed=True, facecolor=ax.get_facecolor(), edgecolor="none",
+                    ax.add_artist(MplPolygon(hole, closed=True, facecolor=ax.get_facecolor(), edgecolor="none",
                                             zorder=style.get("zorder", 1) + 0.1))
     for lane_id in ids.get(MapLayer.LANE, []):
         path = m.lane(lane_id).baseline_path
@@ -171,7 +173,7 @@ def _draw_agents(ax, frame, MplPolygon) -> None:
     for box, name, vel in zip(anns.boxes, anns.names, anns.velocity_3d):
         corners = _page(_box_corners(box[0], box[1], box[3], box[4], box[6]))
         colour = CLASS_COLOURS.get(name, "#7f7f7f")
-        ax.add_patch(MplPolygon(corners[:4], closed=True, facecolor=colour, edgecolor="black", lw=0.5, alpha=0.85,
+        ax.add_artist(MplPolygon(corners[:4], closed=True, facecolor=colour, edgecolor="black", lw=0.5, alpha=0.85,
                                 zorder=5, label=None if name in seen else name))
         seen.add(name)
         front = _page(np.array([box[0] + np.cos(box[6]) * box[3] / 2, box[1] + np.sin(box[6]) * box[3] / 2]))
@@ -186,7 +188,7 @@ def _draw_agents(ax, frame, MplPolygon) -> None:
 def _draw_ego(ax, scene: Scene, MplPolygon) -> None:
     cx = EGO_LENGTH_M / 2 - EGO_REAR_M
     corners = _page(_box_corners(cx, 0.0, EGO_LENGTH_M, EGO_WIDTH_M, 0.0))
-    ax.add_patch(MplPolygon(corners[:4], closed=True, facecolor="#ffb300", edgecolor="black", lw=0.8, zorder=7,
+    ax.add_artist(MplPolygon(corners[:4], closed=True, facecolor="#ffb300", edgecolor="black", lw=0.8, zorder=7,
                             label="ego"))
     history = _page(scene.get_history_trajectory().poses[:, :2])
     ax.plot(history[:, 0], history[:, 1], "o-", color="#6d4c41", ms=3, lw=1.2, zorder=8, label="ego history")
