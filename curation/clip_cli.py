@@ -39,15 +39,24 @@ def embed_command(
     backend: str = typer.Option("local", "--backend", help="local (this process) | process | ray (RAY_ADDRESS: a "
                                 "cluster): batches encoded by --workers processes or Ray tasks."),
     workers: int = typer.Option(1, "--workers", min=1, help="Processes (or Ray tasks in flight) for process / ray."),
+    random_if_missing: bool = typer.Option(False, "--random-if-missing", help="When the named weights are neither "
+                                           "cached nor downloadable, embed with navsafe-tiny-test's random weights "
+                                           "instead of stopping (said in every output; navsafe demo uses it)."),
 ) -> None:
     """Embed the CAM_F0 image of every token's current frame with CLIP (open_clip), L2-normalised,
     cached by image content: a rerun computes nothing."""
-    from curation.clip_embed import embed_to_folder, resolve_clip
+    from curation.clip_embed import RANDOM, TINY_TEST_MODEL, MissingWeights, embed_to_folder, resolve_clip
     from navsafe.clikit import make_loader
 
     if backend not in ("local", "process", "ray"):
         raise ValueError(f"--backend {backend!r}: choose local, process or ray")
-    spec = resolve_clip(model, pretrained, checkpoint)
+    try:
+        spec = resolve_clip(model, pretrained, checkpoint)
+    except MissingWeights as exc:
+        if not random_if_missing:
+            raise
+        print_warning(f"{exc}; --random-if-missing: embedding with {TINY_TEST_MODEL}, random weights instead")
+        spec = resolve_clip(TINY_TEST_MODEL, RANDOM)
     loader = make_loader(data_root, split, scene_filter, None)
     for line in loader.filter_warnings():
         print_warning(line)

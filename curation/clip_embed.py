@@ -112,6 +112,11 @@ class ClipSpec:
                 "note": RANDOM_NOTE if self.random_weights else None}
 
 
+class MissingWeights(ValueError):
+    """The named pretrained weights are neither cached nor downloadable (offline, no network, a
+    failed download); the message says what to do."""
+
+
 def register_tiny_test_model() -> None:
     """Make ``navsafe-tiny-test`` an open_clip model name (idempotent). open_clip has no public
     call to register a config from a dict (``add_model_config`` wants a file), so its registry
@@ -228,13 +233,13 @@ def resolve_clip(model: str = "ViT-B-32", pretrained: str | None = None, checkpo
     found = _cached_weights(cfg)
     if found is None:
         if not download or _offline() or not _hub_reachable():
-            raise ValueError(_missing_weights_message(model, tag))
+            raise MissingWeights(_missing_weights_message(model, tag))
         from open_clip.pretrained import download_pretrained
 
         try:
             found = Path(download_pretrained(cfg))
         except Exception as exc:  # noqa: BLE001 - whatever the download raises, the user gets one line
-            raise ValueError(f"{_missing_weights_message(model, tag)} (download failed: {type(exc).__name__})") from None
+            raise MissingWeights(f"{_missing_weights_message(model, tag)} (download failed: {type(exc).__name__})") from None
     return ClipSpec(model, tag, weights_file=found)
 
 

@@ -73,8 +73,7 @@ class Step:
     title: str
     argv: list[str] | None = None  # a navsafe command (without the leading "navsafe")
     func: Callable[[], str | None] | None = None  # in-process work; returns a note
-    fallback: list[str] | None = None  # argv to run when argv fails (CLIP without weights)
-    fallback_note: str = ""
+    note_after: Callable[[], str | None] | None = None  # after argv succeeded: a note on what it did
     notes: list[str] = field(default_factory=list)
 
 
@@ -135,13 +134,9 @@ def plan(cfg: DemoConfig) -> list[Step]:
         Step("label", "two simulated curators label and verify each other (labels marked simulated)",
              ["curate", "simulate", "--db", db, "--data-root", w, "--curators", "2", "--seed", str(cfg.seed)]),
         Step("embed", "CLIP embeddings of the test frames",
-             ["curate", "embed", "--data-root", w, "--filter", tf, "--model", "ViT-B-32",
+             ["curate", "embed", "--data-root", w, "--filter", tf, "--model", "ViT-B-32", "--random-if-missing",
               "--out", str(p["cur"] / "embeddings")],
-             fallback=["curate", "embed", "--data-root", w, "--filter", tf, "--model", "navsafe-tiny-test",
-                       "--pretrained", "random", "--out", str(p["cur"] / "embeddings")],
-             fallback_note="no CLIP weights on this machine: the embeddings come from a small randomly initialised "
-                           "open_clip model (navsafe-tiny-test); with internet access or --checkpoint the real "
-                           "ViT-B-32 is used. Random features cannot show the paper's periphery result."),
+             note_after=lambda: _embed_note(p["cur"] / "embeddings")),
         Step("cluster", "cluster the frames, is the split in the periphery? (Fig. 3)",
              ["curate", "cluster", "--embeddings", str(p["cur"] / "embeddings"), "--out", str(p["cur"] / "clusters")]),
         Step("export", "export the curated split (scene filter, categories, datasheet)",
@@ -158,6 +153,17 @@ def plan(cfg: DemoConfig) -> list[Step]:
                        "--gallery", "1", "--workers", str(cfg.workers)]))
     steps.append(Step("index", "the index page linking it all", func=lambda: str(write_index(cfg))))
     return steps
+
+
+RANDOM_CLIP_NOTE = ("no CLIP weights on this machine: the embeddings come from a small randomly initialised open_clip "
+                    "model (navsafe-tiny-test); with internet access or --checkpoint the real ViT-B-32 is used. "
+                    "Random features cannot show the paper's periphery result.")
+
+
+def _embed_note(folder: Path) -> str | None:
+    """The embed step's note: said when ``--random-if-missing`` fell back to random weights."""
+    manifest = json.loads((folder / "manifest.json").read_text())
+    return RANDOM_CLIP_NOTE if manifest.get("random_weights") else None
 
 
 def _train_sample(p: dict[str, Path], cfg: DemoConfig) -> str:
@@ -241,14 +247,12 @@ def run_demo(cfg: DemoConfig, echo: Callable[[str], None] = print) -> Path:
         else:
             command = step.argv
             rc, tail = _run_command(step.argv, log_path, echo)
-            if rc != 0 and step.fallback is not None:
-                echo(f"    -> {step.fallback_note}")
-                command, note = step.fallback, step.fallback_note
-                rc, tail = _run_command(step.fallback, log_path, echo)
             if rc != 0:
                 raise DemoError(f"step {i}/{len(steps)} '{step.key}' failed (exit {rc}): {_command_line(command)}\n"
                                 f"log: {log_path}\n" + "\n".join(tail[-8:]) +
                                 f"\nfix the cause and run the same `navsafe demo` again: finished steps are kept")
+            if step.note_after is not None:
+                note = step.note_after()
         seconds = time.perf_counter() - t0
         journal["steps"][step.key] = {"title": step.title, "command": None if command is None else _command_line(command),
                                       "seconds": seconds, "note": note, "log": str(log_path.relative_to(out)),

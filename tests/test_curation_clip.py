@@ -156,6 +156,27 @@ def test_missing_pretrained_weights_say_what_to_do_without_the_network(monkeypat
         resolve_clip("ViT-B-32", "random", tmp_path / "x.pt")
 
 
+def test_random_if_missing_falls_back_to_random_weights_and_says_so(world: Path, monkeypatch, tmp_path: Path):
+    """``--random-if-missing`` (navsafe demo's embed step): missing weights -> navsafe-tiny-test with
+    random weights, a warning naming the missing weights and a manifest that says random; a model
+    name that does not exist still stops (only missing weights fall back)."""
+    import curation.clip_embed as ce
+
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "empty-hub"))
+    monkeypatch.setattr(ce, "_hub_reachable", lambda *a, **k: False)
+    out = tmp_path / "o"
+    result = runner.invoke(_app(), ["embed", "--data-root", str(world), "--split", "test", "--model", "ViT-B-32",
+                                    "--random-if-missing", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "ViT-B-32/laion2b_s34b_b79k" in result.output and "random weights instead" in result.output
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["random_weights"] is True and manifest["model"] == TINY_TEST_MODEL
+    typo = runner.invoke(_app(), ["embed", "--data-root", str(world), "--split", "test", "--model", "ViT-B-99",
+                                  "--random-if-missing", "--out", str(tmp_path / "t")])
+    assert typo.exit_code == 1 and "not an open_clip model" in typo.output
+
+
 def test_a_local_checkpoint_gives_the_same_embeddings_and_its_hash(world: Path, tiny, tmp_path: Path):
     from safetensors.torch import save_file
 

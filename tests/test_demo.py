@@ -1,4 +1,4 @@
-"""``navsafe demo``'s runner: journal, resume, refusal, failure messages, fallback, index page.
+"""``navsafe demo``'s runner: journal, resume, refusal, failure messages, notes, index page.
 
 The whole demo runs in tests/test_docs_commands.py (docs/getting_started.md's first block, with
 ``--quick``); here the runner is tested on small steps."""
@@ -21,8 +21,7 @@ def _steps(out: Path, calls: list[str], fail: bool = False) -> list[Step]:
 
     return [Step("version", "print the version", ["--version"]),
             Step("inproc", "in-process work", func=note),
-            Step("embed", "a step with a fallback", ["no-such-command"], fallback=["--version"],
-                 fallback_note="fell back"),
+            Step("embed", "a step with a note after it", ["--version"], note_after=lambda: "fell back"),
             Step("bad", "a failing step", ["eval", "--agent", "human", "--data-root", str(out / "nowhere"),
                                            "--out", str(out / "r")] if fail else ["--version"])]
 
@@ -78,8 +77,7 @@ def test_the_plan_covers_the_whole_loop_and_every_command_exists():
     assert keys.index("targets") < keys.index("train_hydra") < keys.index("eval_centaur") < keys.index("rank")
     root = _click_root()
     for s in steps:
-        for argv in (s.argv, s.fallback):
-            if argv:
-                assert check_command(root, "navsafe " + " ".join(argv)) is None, argv
+        if s.argv:
+            assert check_command(root, "navsafe " + " ".join(s.argv)) is None, s.argv
     quick = plan(DemoConfig(out="demo", quick=True))
     assert "quick" in quick[0].argv and "tiny" in next(s for s in quick if s.key == "train_hydra").argv

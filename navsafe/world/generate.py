@@ -61,6 +61,7 @@ class Preset:
     camera_px: tuple[int, int] = (384, 216)
     max_clip_s: float = 24.0
     ordinary_mix: tuple[str, ...] = ("ordinary_junction", "ordinary_curves", "ordinary_cruise")
+    max_log_weight: float | None = None  # caps each category's log_weight (the quick world: fewer logs)
 
 
 #: ordinary driving as navtest has it: mostly junctions (turns, queues) and curves, some cruising
@@ -69,8 +70,9 @@ ORDINARY_MIX = ("ordinary_junction", "ordinary_curves", "ordinary_junction", "or
 
 PRESETS: dict[str, Preset] = {
     "tiny": Preset("tiny", 0, 4, 0, 2, camera_px=(256, 144), max_clip_s=16.0),
-    # `navsafe demo --quick`: every category once in test, a few ordinary logs (about a minute)
-    "quick": Preset("quick", 1, 3, 0, 6, camera_px=(256, 144), max_clip_s=16.0, ordinary_mix=ORDINARY_MIX),
+    # `navsafe demo --quick`: every category in test (at most 2 logs each), a few ordinary logs (under a minute)
+    "quick": Preset("quick", 1, 3, 0, 6, camera_px=(256, 144), max_clip_s=16.0, ordinary_mix=ORDINARY_MIX,
+                    max_log_weight=2.0),
     # logs per category are scaled by each category's log_weight (few kept tokens, more clips)
     "mini": Preset("mini", 2, 12, 4, 225, max_clip_s=30.0, ordinary_mix=ORDINARY_MIX),
     "navtest": Preset("navtest", 1, 850, 0, 0, max_clip_s=40.0, ordinary_mix=ORDINARY_MIX),
@@ -308,7 +310,11 @@ def plan_jobs(preset: Preset, seed: int) -> list[tuple[str, int, str, Preset, in
     jobs = []
     for split, per_cat, ordinary in (("test", preset.test_logs_per_category, preset.test_ordinary_logs),
                                      ("trainval", preset.train_logs_per_category, preset.train_ordinary_logs)):
-        names = [c for c in CATEGORY_SCENARIOS for _ in range(round(per_cat * SCENARIOS[c].log_weight))]
+        def weight(c: str) -> float:
+            w = SCENARIOS[c].log_weight
+            return w if preset.max_log_weight is None else min(w, preset.max_log_weight)
+
+        names = [c for c in CATEGORY_SCENARIOS for _ in range(round(per_cat * weight(c)))]
         names += [preset.ordinary_mix[i % len(preset.ordinary_mix)] for i in range(ordinary)]
         jobs += [(split, i, name, preset, seed) for i, name in enumerate(names)]
     return jobs
