@@ -66,6 +66,6 @@ def test_targets_match_the_process_backend(world: Path, tmp_path: Path):
         compute_targets(TargetsConfig(str(world), "trainval", str(vocab), str(tmp_path / f"t_{backend}"),
                                       str(tmp_path / "cache")), workers=2, backend=backend)
         t = Targets(tmp_path / f"t_{backend}")
-        out[backend] = {tok: t.load(tok) for tok in t.tokens()}
+        out[backend] = {tok: t.load(tok) for tok in t.tokens}
     assert out["ray"].keys() == out["process"].keys() and out["ray"]
     assert all(np.array_equal(out["ray"][k], out["process"][k]) for k in out["ray"])
