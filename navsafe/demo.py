@@ -339,6 +339,11 @@ def write_index(cfg: DemoConfig) -> Path:
             f"{cfg.train_tokens if not cfg.quick else 'a few'} sampled navtrain tokens, seed {cfg.seed}. The models are "
             "small and briefly trained: these pages show the machinery end to end, not the paper's results "
             "(<code>navsafe centaur reproduce</code> is the long run; docs/centaur.md has its measured numbers).</p>"]
+    if cfg.quick:
+        body.append("<p><strong>--quick:</strong> the learned planners (Hydra and what builds on it, the Ego Status "
+                    "MLP) saw about 50 training tokens for a few seconds with the <code>tiny</code> preset; they "
+                    "can score below constant velocity. Run <code>navsafe demo</code> without <code>--quick</code> "
+                    "for planners trained on 1000 tokens.</p>")
     body += _glance(out)
     for title, links in sections:
         body.append(f"<h2>{html.escape(title)}</h2><ul>")

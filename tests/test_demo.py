@@ -40,6 +40,7 @@ def test_runs_journals_and_skips_finished_steps(tmp_path: Path, monkeypatch):
     assert "navsafe --version" in (tmp_path / "d" / "commands.sh").read_text()
     page = index.read_text()
     assert "SYNTHETIC DATA" in page and "fell back" in page and "print the version" in page
+    assert "can score below constant velocity" in page  # --quick says its planners are barely trained
     # again: every step skipped, nothing re-run
     lines.clear()
     run_demo(cfg, echo=lines.append)
