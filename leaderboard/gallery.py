@@ -229,14 +229,20 @@ def failure_gallery(board: Board, out: str | Path, k: int = 3,
 
 
 _WORKER_LOADER: Any = None
+_WORKER_LOADER_ARGS: tuple[Any, ...] | None = None
 
 
 def _init_loader(data_root: Any, split: str, scene_filter: Any) -> None:
-    """Per gallery worker: the scene loader of the board's data (limited to the logs needed)."""
-    global _WORKER_LOADER
+    """Per gallery worker: the scene loader of the board's data (limited to the logs needed); kept
+    when it is already built for the same arguments (the in-process case after the parent's check)."""
+    global _WORKER_LOADER, _WORKER_LOADER_ARGS
     from navsafe.data.loader import SceneLoader
 
+    args = (data_root, split, scene_filter)
+    if _WORKER_LOADER is not None and _WORKER_LOADER_ARGS == args:
+        return
     _WORKER_LOADER = SceneLoader(data_root, split, scene_filter)
+    _WORKER_LOADER_ARGS = args
 
 
 def _draw_job(job: tuple[int, str, str, np.ndarray | None, Path, str | None, str]) -> tuple[int, Path | None, str | None]:

@@ -14,7 +14,7 @@ packages, and every step is exactly reproducible by hand (``OUT/commands.sh`` li
 - **Budget.** The full demo trains on a sample of ``--train-tokens`` navtrain tokens (default
   1000, of the mini world's 4,622) so it fits about 30 minutes on 2 cores; ``--quick`` uses the
   ``quick`` world preset and the ``tiny`` training preset and scores the light agents in-process
-  (a worker pool costs more than it saves on ~250 test tokens; about 5 minutes). Both say so in
+  (a worker pool costs more than it saves on ~150 test tokens; about 5 minutes). Both say so in
   the index page: these models are small and briefly trained; the numbers show the machinery,
   not the paper's results (``navsafe centaur reproduce`` is the long run).
 """
@@ -93,7 +93,7 @@ def plan(cfg: DemoConfig) -> list[Step]:
     ev = ["eval", "--data-root", w, "--filter", tf]
 
     def ev_workers(agent: str) -> list[str]:
-        # The quick world's ~250 test tokens take a few seconds to score with a light agent: a
+        # The quick world's ~150 test tokens take a few seconds to score with a light agent: a
         # worker pool's start-up (each spawned worker imports torch and scipy, ~5 s on 2 cores)
         # costs more than it saves. PDM-Closed and the TTT planners are heavy enough for it.
         light = cfg.quick and agent in ("human", "constant_velocity", "ego_status_mlp", "hydra", "hydra_fallback")
