@@ -307,14 +307,12 @@ def _configure_gdal() -> None:
 def plan_jobs(preset: Preset, seed: int) -> list[tuple[str, int, str, Preset, int]]:
     from navsafe.world.scenarios import CATEGORY_SCENARIOS, SCENARIOS
 
+    cap = preset.max_log_weight if preset.max_log_weight is not None else float("inf")
+    weight = {c: min(SCENARIOS[c].log_weight, cap) for c in CATEGORY_SCENARIOS}
     jobs = []
     for split, per_cat, ordinary in (("test", preset.test_logs_per_category, preset.test_ordinary_logs),
                                      ("trainval", preset.train_logs_per_category, preset.train_ordinary_logs)):
-        def weight(c: str) -> float:
-            w = SCENARIOS[c].log_weight
-            return w if preset.max_log_weight is None else min(w, preset.max_log_weight)
-
-        names = [c for c in CATEGORY_SCENARIOS for _ in range(round(per_cat * weight(c)))]
+        names = [c for c in CATEGORY_SCENARIOS for _ in range(round(per_cat * weight[c]))]
         names += [preset.ordinary_mix[i % len(preset.ordinary_mix)] for i in range(ordinary)]
         jobs += [(split, i, name, preset, seed) for i, name in enumerate(names)]
     return jobs
