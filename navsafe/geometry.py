@@ -11,8 +11,16 @@ import numpy as np
 
 
 def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
-    """Wrap angles to ``[-pi, pi)``, as nuplan's ``principal_value``."""
-    return (np.asarray(angle_rad, dtype=np.float64) + np.pi) % (2.0 * np.pi) - np.pi
+    """Wrap angles to ``[-pi, pi)``, as nuplan's ``principal_value``: ``(a + pi) % (2 pi) - pi``.
+
+    Bit for bit that formula; when every ``a + pi`` already lies in ``[0, 2 pi)`` (the usual case:
+    headings wrapped a step before) the remainder is the identity and is skipped.
+    """
+    shifted = np.asarray(angle_rad, dtype=np.float64) + np.pi
+    if shifted.ndim and shifted.size and shifted.min() >= 0.0 and shifted.max() < 2.0 * np.pi:
+        shifted -= np.pi
+        return shifted
+    return shifted % (2.0 * np.pi) - np.pi
 
 
 def rotation_matrix(heading_rad: np.ndarray | float) -> np.ndarray:

@@ -148,6 +148,8 @@ def score_trajectories(trajectories: np.ndarray, context: ScoringContext, interv
             f"{cfg.horizon_s:g} s (e.g. 8 poses at 0.5 s, or 40 at 0.1 s); for {traj.shape[1]} poses pass "
             f"interval_s={cfg.horizon_s / traj.shape[1]:g}")
     parts: list[dict[str, np.ndarray]] = []
+    if len(traj) > batch_size or len(traj) * traj.shape[1] >= 10_000:
+        _hint_query_region(traj, context)
     with _blas_limit():
         for start in range(0, len(traj), batch_size):
             chunk = traj[start : start + batch_size]
@@ -158,3 +160,18 @@ def score_trajectories(trajectories: np.ndarray, context: ScoringContext, interv
     table = np.column_stack([np.concatenate([p[c] for p in parts]) if parts else np.zeros(0)
                              for c in RESULT_COLUMNS])
     return pd.DataFrame(table, columns=_RESULT_INDEX)
+
+
+def _hint_query_region(traj: np.ndarray, context: ScoringContext) -> None:
+    """Tell the map where the footprints of all batches will lie: the bounding box of the agent poses
+    and the reference in the global frame (interpolation stays inside it; tracking error and the
+    footprint fit in the map's grid margin, and any point beyond is still answered exactly)."""
+    x0, y0, h0 = context.initial_state[: State.HEADING + 1]
+    c, s = np.cos(h0), np.sin(h0)
+    px, py = traj[..., 0], traj[..., 1]
+    gx = x0 + c * px - s * py
+    gy = y0 + s * px + c * py
+    ref = context.reference_states
+    context.map_context.expect_membership_queries(
+        min(gx.min(), ref[:, State.X].min(), x0), min(gy.min(), ref[:, State.Y].min(), y0),
+        max(gx.max(), ref[:, State.X].max(), x0), max(gy.max(), ref[:, State.Y].max(), y0))

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from navsafe.pdms.map_context import MapContext
+from navsafe.pdms.point_in_polygon import popcount as _popcount
 from navsafe.pdms.states import BoxPoint, EgoArea
 
 
@@ -48,13 +49,6 @@ def _unique_points(coords: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
         return xs, ys, index
     return (np.ascontiguousarray(x).reshape(n_points, n * t), np.ascontiguousarray(y).reshape(n_points, n * t),
             np.arange(n * t).reshape(n, t))
-
-
-def _popcount(words: np.ndarray) -> np.ndarray:
-    """Set bits per element of a uint64 array."""
-    if hasattr(np, "bitwise_count"):
-        return np.bitwise_count(words)
-    return np.unpackbits(words[..., None].view(np.uint8), axis=-1).sum(axis=-1)
 
 
 def ego_areas(coords: np.ndarray, map_context: MapContext) -> np.ndarray:

@@ -62,6 +62,14 @@ def _interp1d_linear(x_knots: np.ndarray, y_knots: np.ndarray, x_new: np.ndarray
     return slope * (x_new - x_lo)[None, :, None] + y_lo
 
 
+def _unwrap_knots(angles: np.ndarray) -> np.ndarray:
+    """``np.unwrap(angles, axis=1)``; when no step reaches pi it changes nothing and is skipped."""
+    steps = np.diff(angles, axis=1)
+    if steps.size and np.abs(steps).max() < np.pi:
+        return angles
+    return np.unwrap(angles, axis=1)
+
+
 def _interpolate(poses_ego: np.ndarray, initial_state: np.ndarray, interval_s: float, timestamp_us: int,
                  config: PDMSConfig) -> tuple[np.ndarray, np.ndarray]:
     """Interpolated ``(N, T, 3)`` poses and the ``(T, 5)`` proposal-independent channels (vx, vy, ax, ay,
@@ -94,7 +102,7 @@ def _interpolate(poses_ego: np.ndarray, initial_state: np.ndarray, interval_s: f
     angular = np.empty((n, k_used + 1, 1), dtype=np.float64)
     angular[:, 0, 0] = init[State.HEADING]
     angular[:, 1:, 0] = absolute[..., 2]
-    angular = np.unwrap(angular, axis=1)
+    angular = _unwrap_knots(angular)
 
     t_new = sample_times_us(int(t_knots[0]), int(t_knots[-1]), config, timestamp_us).astype(np.float64)
     out = np.empty((n, len(t_new), 3), dtype=np.float64)

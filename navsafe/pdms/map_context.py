@@ -27,6 +27,11 @@ GRID_MIN_POINTS = 20_000
 GRID_MIN_MEMBERSHIP_POINTS = 40_000
 #: ... and the point x polygon count from which they use it once it exists.
 GRID_REUSE_POINT_POLYGON_TESTS = 5_000
+#: The membership grid is laid over the queried points (and the hint of
+#: :meth:`MapContext.expect_membership_queries`) plus this margin [m], not over the whole patch; a later
+#: query with more than :data:`GRID_REBUILD_OUTSIDE_SHARE` of its points off the grid lays a larger one.
+GRID_REGION_MARGIN_M = 10.0
+GRID_REBUILD_OUTSIDE_SHARE = 0.02
 
 #: Layers whose polygons are drivable area for NON_DRIVABLE_AREA (pdm_scorer._calculate_ego_area).
 DRIVABLE_LAYERS = (MapLayer.ROADBLOCK, MapLayer.INTERSECTION, MapLayer.DRIVABLE_AREA, MapLayer.CARPARK_AREA)
@@ -213,15 +218,48 @@ class MapContext:
         x = np.asarray(x, dtype=np.float64).ravel()
         y = np.asarray(y, dtype=np.float64).ravel()
         tests = len(x) * len(self.polygons)
-        built = "membership_grid" in self.__dict__
+        built = self.__dict__.get("_membership_grid") is not None
         if len(x) >= GRID_MIN_MEMBERSHIP_POINTS or (built and tests >= GRID_REUSE_POINT_POLYGON_TESTS):
-            return self.membership_grid.masks(x, y)
+            return self._membership_grid_for(x, y).masks(x, y)
         return contains_masks(list(self.prepared_polygons), x, y)
 
-    @cached_property
-    def membership_grid(self) -> MembershipGrid:
-        """The shared bit-mask grid of all polygons (built on first use, then kept)."""
-        return MembershipGrid(list(self.prepared_polygons))
+    def expect_membership_queries(self, xmin: float, ymin: float, xmax: float, ymax: float) -> None:
+        """Say where the coming large :meth:`membership` queries lie (global frame, before the margin),
+        so that the grid, when first built, covers all of them at once (e.g. every proposal of a
+        vocabulary scored in batches)."""
+        self.__dict__["_membership_hint"] = (float(xmin), float(ymin), float(xmax), float(ymax))
+
+    def _membership_grid_for(self, x: np.ndarray, y: np.ndarray) -> MembershipGrid:
+        """The kept grid if it answers (nearly) all these points, else a new one over them, the hint
+        and the old grid's region."""
+        grid = self.__dict__.get("_membership_grid")
+        finite = np.isfinite(x) & np.isfinite(y)
+        if grid is not None:
+            outside = np.count_nonzero(~grid.covers(x, y) & finite)
+            if outside <= GRID_REBUILD_OUTSIDE_SHARE * len(x):
+                return grid
+        boxes = []
+        if finite.any():
+            xs, ys = x[finite], y[finite]
+            boxes.append((xs.min(), ys.min(), xs.max(), ys.max()))
+        if "_membership_hint" in self.__dict__:
+            boxes.append(self.__dict__["_membership_hint"])
+        margin = GRID_REGION_MARGIN_M
+        region = None
+        if boxes:
+            b = np.array(boxes)
+            region = (b[:, 0].min() - margin, b[:, 1].min() - margin, b[:, 2].max() + margin, b[:, 3].max() + margin)
+            if grid is not None and not grid.full:
+                r = grid.region
+                region = (min(region[0], r[0]), min(region[1], r[1]), max(region[2], r[2]), max(region[3], r[3]))
+        grid = MembershipGrid(list(self.prepared_polygons), region=region)
+        self.__dict__["_membership_grid"] = grid
+        return grid
+
+    @property
+    def membership_grid(self) -> MembershipGrid | None:
+        """The bit-mask grid the large queries use (None before the first one)."""
+        return self.__dict__.get("_membership_grid")
 
     def in_layer(self, x: np.ndarray, y: np.ndarray, layers: Iterable[MapLayer]) -> np.ndarray:
         """Point strictly inside any polygon of the layers (``PDMDrivableMap.is_in_layer``, 'within')."""

@@ -17,6 +17,15 @@ boundary); points in boundary cells, and only those, go to ``contains_xy``. The 
 the same as ``contains_xy`` for every point: boundary points are outside, as in
 ``shapely.vectorized.contains``.
 
+:class:`MembershipGrid` goes one step further for the points in boundary cells (near lane edges,
+where an ego's corners spend much of their time): it lists which edges of the polygon come within
+``2 eps`` of each boundary cell. Where that is one edge crossing the cell, or two consecutive edges
+both crossing it (a vertex), the cell is split by that chord (wedge) into an inside and an outside
+part, and an exactly signed orientation test (a float determinant with a forward error bound far
+above Shewchuk's, else GEOS) answers the point; only points in cells with more edges, within
+rounding of an edge, or in invalid polygons go to GEOS. Cells whose listed edges all miss them
+become inside/outside cells.
+
 :class:`PolygonGrid` does this for one polygon; :class:`MembershipGrid` stacks all polygons of a map
 patch on one shared grid as bit masks, so that one gather answers every polygon at once.
 """
@@ -66,6 +75,13 @@ def classify_cells(polygon: shapely.Polygon, x0: float, y0: float, cell_m: float
                 iy = np.minimum(iy0 + dy, iy1)
                 ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
                 state[iy[ok], ix[ok]] = BOUNDARY
+    _label_free_runs(polygon, state, x0, y0, cell_m)
+    return state
+
+
+def _label_free_runs(polygon: shapely.Polygon, state: np.ndarray, x0: float, y0: float, cell_m: float) -> None:
+    """Label the non-BOUNDARY cells of ``state (ny, nx)`` in place, one GEOS test per run of a row."""
+    nx = state.shape[1]
     free = (state != BOUNDARY).ravel()
     start = free.copy()  # a run starts at a free cell whose left neighbour (same row) is not free
     start[1:] &= ~free[:-1]
@@ -80,7 +96,191 @@ def classify_cells(polygon: shapely.Polygon, x0: float, y0: float, cell_m: float
         painted = np.full(len(free), BOUNDARY, dtype=np.uint8)
         painted[starts[0] :] = np.repeat(labels, np.diff(np.append(starts, len(free))))
         np.copyto(state.ravel(), painted, where=free)
-    return state
+
+
+#: Kinds of a boundary (cell, polygon) pair in :class:`MembershipGrid`: ask GEOS; left of one edge;
+#: left of both edges at a convex vertex; left of either at a reflex vertex (interior on the left).
+ASK_GEOS, ONE_EDGE, CONVEX_VERTEX, REFLEX_VERTEX = 0, 1, 2, 3
+
+#: Relative forward-error bound of the float orientation determinant (Shewchuk's orient2d bound is
+#: 3.3e-16 of the summed magnitudes; this leaves four orders of magnitude of room).
+ORIENT_REL_ERR = 1e-12
+
+
+def _segments_meet_boxes(ax, ay, dx, dy, xlo, ylo, xhi, yhi) -> np.ndarray:
+    """Liang-Barsky: does segment ``a + t d, t in [0, 1]`` meet the closed box? All ``(K,)`` arrays."""
+    t0 = np.zeros(len(ax))
+    t1 = np.ones(len(ax))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for start, step, lo, hi in ((ax, dx, xlo, xhi), (ay, dy, ylo, yhi)):
+            ta = (lo - start) / step
+            tb = (hi - start) / step
+            enter, leave = np.minimum(ta, tb), np.maximum(ta, tb)
+            flat = step == 0.0
+            if flat.any():
+                in_slab = (start >= lo) & (start <= hi)
+                enter = np.where(flat, np.where(in_slab, -np.inf, np.inf), enter)
+                leave = np.where(flat, np.where(in_slab, np.inf, -np.inf), leave)
+            np.maximum(t0, enter, out=t0)
+            np.minimum(t1, leave, out=t1)
+    return t0 <= t1
+
+
+def _orientation(lines: np.ndarray, px: np.ndarray, py: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Side of ``(K,)`` points against ``(K, 4)`` lines ``(ax, ay, dx, dy)``: (left, sure).
+
+    ``left`` is the sign of ``dx (py - ay) - dy (px - ax)`` (> 0: strictly left); ``sure`` where its
+    magnitude exceeds :data:`ORIENT_REL_ERR` times the magnitudes of the two products, so that the
+    sign is the exact one for these doubles (what GEOS's robust predicate returns).
+    """
+    t1 = lines[:, 2] * (py - lines[:, 1])
+    t2 = lines[:, 3] * (px - lines[:, 0])
+    det = t1 - t2
+    bound = np.abs(t1)
+    bound += np.abs(t2)
+    bound *= ORIENT_REL_ERR
+    return det > 0.0, np.abs(det) > bound
+
+
+def popcount(words: np.ndarray) -> np.ndarray:
+    """Set bits per element of a uint64 array."""
+    if hasattr(np, "bitwise_count"):
+        return np.bitwise_count(words)
+    return np.unpackbits(words[..., None].view(np.uint8), axis=-1).sum(axis=-1)
+
+
+class _EdgeScratch:
+    """Per-cell work arrays of :func:`local_cell_tests`, reused across the polygons of a grid (only the
+    listed cells are touched and reset, so a polygon costs its edges, not its bounding box)."""
+
+    def __init__(self, size: int):
+        # zeros (pages mapped lazily, only where written): 'after' holds 1 + the largest listed edge,
+        # 'before' holds E - the smallest, both 0 where none
+        self.after = np.zeros(size, dtype=np.int32)
+        self.before = np.zeros(size, dtype=np.int32)
+        self.stamp = np.zeros(size, dtype=np.int32)
+
+
+def local_cell_tests(polygon: shapely.Polygon, x0: float, y0: float, cell_m: float, nx: int, ny: int,
+                     scratch: _EdgeScratch | None = None):
+    """:func:`classify_cells` plus, per remaining boundary cell, an exact local test.
+
+    Every edge of the polygon is cut into pieces no longer than half a cell; the pieces' boxes,
+    enlarged by ``2 eps``, list the (cell, edge) candidates, and per cell the smallest and largest
+    candidate edge index are kept. A cell whose candidates are one edge, or two consecutive edges of
+    one ring, is tested exactly (Liang-Barsky against the cell, where the float error is far below
+    ``eps``): an edge that surely meets the cell is a chord of the ``eps``-enlarged cell (its ends lie
+    on edges that come nowhere near it), an edge that surely misses the ``2 eps``-enlarged cell is
+    dropped. Chord cells get :data:`ONE_EDGE` / :data:`CONVEX_VERTEX` / :data:`REFLEX_VERTEX` tests
+    with the lines oriented so that the interior is on their left; cells left with no edge become
+    inside/outside cells; everything else, and every cell of an invalid polygon, is :data:`ASK_GEOS`.
+
+    ``scratch``: work arrays of at least ``nx * ny`` cells to reuse (allocated when absent).
+
+    Returns:
+        ``state (ny, nx) uint8`` as :func:`classify_cells`, and for the BOUNDARY cells in row-major
+        order: ``kinds (B,) uint8``, ``first (B, 4)`` and ``second (B, 4)`` float64 lines
+        ``(ax, ay, dx, dy)`` in the polygon's own (global) coordinates (``second`` repeats ``first``
+        for :data:`ONE_EDGE`; zeros for :data:`ASK_GEOS`).
+    """
+    eps = 2.0 * CELL_EPS_M
+    rings = _rings(polygon)
+    starts = np.concatenate([r[:-1] for r in rings])  # (E, 2) global
+    ends = np.concatenate([r[1:] for r in rings])
+    ring_of = np.repeat(np.arange(len(rings)), [len(r) - 1 for r in rings])
+    a = starts - (x0, y0)
+    b = ends - (x0, y0)
+    # only edges whose box comes near the cells are cut (a grid laid over part of a big polygon)
+    reach = cell_m + eps
+    near = np.flatnonzero((np.maximum(a[:, 0], b[:, 0]) >= -reach) & (np.minimum(a[:, 0], b[:, 0]) <= nx * cell_m + reach)
+                          & (np.maximum(a[:, 1], b[:, 1]) >= -reach) & (np.minimum(a[:, 1], b[:, 1]) <= ny * cell_m + reach))
+    length = np.hypot(*(b[near] - a[near]).T)
+    pieces = np.maximum(1, np.ceil(length / (0.5 * cell_m)).astype(np.int64))
+    edge = np.repeat(near, pieces)
+    first_piece = np.repeat(np.cumsum(pieces) - pieces, pieces)
+    k = np.arange(len(edge)) - first_piece
+    count = np.repeat(pieces, pieces)
+    d = b[edge] - a[edge]
+    p0 = a[edge] + d * (k / count)[:, None]
+    p1 = a[edge] + d * ((k + 1) / count)[:, None]
+    lo = np.minimum(p0, p1) - eps
+    hi = np.maximum(p0, p1) + eps
+    ix0 = np.floor(lo[:, 0] / cell_m).astype(np.int64)
+    iy0 = np.floor(lo[:, 1] / cell_m).astype(np.int64)
+    ix1 = np.floor(hi[:, 0] / cell_m).astype(np.int64)
+    iy1 = np.floor(hi[:, 1] / cell_m).astype(np.int64)
+    span = int(max((ix1 - ix0).max(initial=0), (iy1 - iy0).max(initial=0)))
+    num_edges = len(a)
+    cell_list, edge_list = [], []
+    for ddx in range(span + 1):
+        for ddy in range(span + 1):
+            ix = np.minimum(ix0 + ddx, ix1)
+            iy = np.minimum(iy0 + ddy, iy1)
+            ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+            cell_list.append(iy[ok] * nx + ix[ok])
+            edge_list.append(edge[ok])
+    cand_cells = np.concatenate(cell_list)
+    cand_edges = np.concatenate(edge_list)
+    if scratch is None or len(scratch.after) < nx * ny:
+        scratch = _EdgeScratch(nx * ny)
+    after, before, stamp = scratch.after, scratch.before, scratch.stamp
+    edges32 = cand_edges.astype(np.int32)
+    np.maximum.at(after, cand_cells, edges32 + 1)
+    np.maximum.at(before, cand_cells, num_edges - edges32)
+    # one representative per listed cell: whichever write to stamp won, exactly one candidate reads it back
+    order = np.arange(len(cand_cells), dtype=np.int32)
+    stamp[cand_cells] = order
+    marked = np.sort(cand_cells[stamp[cand_cells] == order])
+    lo_e = num_edges - before[marked].astype(np.int64)
+    hi_e = after[marked].astype(np.int64) - 1
+    after[marked] = 0  # leave the scratch as found
+    before[marked] = 0
+    kinds = np.full(len(marked), ASK_GEOS, dtype=np.uint8)
+    keep = np.ones(len(marked), dtype=bool)  # still a boundary cell
+    line_a = np.zeros((len(marked), 4))
+    line_b = np.zeros((len(marked), 4))
+    valid = bool(shapely.is_valid(polygon))
+    if valid and len(marked):
+        # interior on the left of an edge: exterior ring counter-clockwise, or a clockwise hole
+        ccw = np.array([bool(shapely.is_ccw(shapely.linearrings(r))) for r in rings])
+        left = np.where(np.arange(len(rings)) == 0, ccw, ~ccw)[ring_of]  # (E,)
+        sign = np.where(left, 1.0, -1.0)
+        oriented = np.where(left[:, None], np.hstack([starts, ends - starts]), np.hstack([ends, starts - ends]))
+        single = lo_e == hi_e
+        pair = (hi_e == lo_e + 1) & (ring_of[np.minimum(hi_e, num_edges - 1)] == ring_of[np.minimum(lo_e, num_edges - 1)])
+        cand = np.flatnonzero(single | pair)
+        iy_c, ix_c = np.divmod(marked[cand], nx)
+        bx0, by0 = ix_c * cell_m, iy_c * cell_m
+
+        def meets(e: np.ndarray, grow: float) -> np.ndarray:
+            return _segments_meet_boxes(a[e, 0], a[e, 1], b[e, 0] - a[e, 0], b[e, 1] - a[e, 1],
+                                        bx0 - grow, by0 - grow, bx0 + cell_m + grow, by0 + cell_m + grow)
+
+        e1, e2 = lo_e[cand], hi_e[cand]
+        sure1, sure2 = meets(e1, 0.0), meets(e2, 0.0)  # surely meets the eps-enlarged cell
+        gone1, gone2 = ~meets(e1, eps), ~meets(e2, eps)  # surely misses it (and the 2 eps-enlarged one)
+        is_pair = pair[cand]
+        one = np.where(is_pair, (sure1 & gone2) | (sure2 & gone1), sure1)
+        only = np.where(sure1, e1, e2)
+        both = is_pair & sure1 & sure2
+        empty = np.where(is_pair, gone1 & gone2, gone1)
+        rows = cand[one]
+        kinds[rows] = ONE_EDGE
+        line_a[rows] = oriented[only[one]]
+        line_b[rows] = line_a[rows]
+        rows, w1, w2 = cand[both], e1[both], e2[both]
+        # traversal with the interior on the left: w1 then w2 where the ring is so oriented, else reversed
+        d1, d2 = ends[w1] - starts[w1], ends[w2] - starts[w2]
+        turn = sign[w1] * (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
+        kinds[rows] = np.where(turn > 0.0, CONVEX_VERTEX, REFLEX_VERTEX)
+        line_a[rows] = oriented[w1]
+        line_b[rows] = oriented[w2]
+        keep[cand[empty]] = False
+    boundary_cells = marked[keep]
+    state = np.zeros((ny, nx), dtype=np.uint8)
+    state.ravel()[boundary_cells] = BOUNDARY
+    _label_free_runs(polygon, state, x0, y0, cell_m)
+    return state, kinds[keep], line_a[keep], line_b[keep]
 
 
 def _cell_indices(x: np.ndarray, y: np.ndarray, x0: float, y0: float, cell_m: float, nx: int, ny: int):
@@ -150,17 +350,32 @@ _MASK_CHUNK_POINTS = 1 << 15
 class MembershipGrid:
     """All polygons of a map patch on one grid: per cell, bit masks of 'inside' and 'boundary'."""
 
-    def __init__(self, polygons: Sequence[shapely.Polygon], cell_m: float = 0.125, max_cells: int = 1_500_000):
-        """``cell_m``: the finest cell [m]; coarser where the patch needs more than ``max_cells`` cells.
+    def __init__(self, polygons: Sequence[shapely.Polygon], cell_m: float = 0.125, max_cells: int = 1_500_000,
+                 region: tuple[float, float, float, float] | None = None):
+        """``cell_m``: the finest cell [m]; coarser where the grid needs more than ``max_cells`` cells.
 
-        Points in boundary cells go to GEOS, so the cell size trades memory (``2 * 8 * W`` bytes per
-        cell) for query time: for a 95 m x 100 m patch of 7 polygons, 0.125 m cells (9 MiB) send half
-        as many points to GEOS as 0.25 m cells (2 MiB), and build in ~13 ms.
+        ``region``: ``(xmin, ymin, xmax, ymax)`` where the queries are expected; the grid covers only
+        its overlap with the polygons (a map patch is often ten times the area an ego's proposals
+        reach), and points outside the grid go to GEOS. ``None``: all the polygons.
+
+        The cell size trades memory (``2 * 8 * W`` bytes per cell) and build time for query time
+        (points in boundary cells need a local test or GEOS).
         """
         self.polygons = list(polygons)
         bounds = np.array([p.bounds for p in self.polygons]) if self.polygons else np.zeros((1, 4))
         minx, miny = bounds[:, 0].min(), bounds[:, 1].min()
         maxx, maxy = bounds[:, 2].max(), bounds[:, 3].max()
+        #: the grid holds every polygon, so points off it are outside all of them
+        self.full = True
+        if region is not None:
+            rx0, ry0, rx1, ry1 = (float(v) for v in region)
+            if rx0 > minx or ry0 > miny or rx1 < maxx or ry1 < maxy:
+                self.full = False
+                minx, miny, maxx, maxy = max(minx, rx0), max(miny, ry0), min(maxx, rx1), min(maxy, ry1)
+                if not (minx < maxx and miny < maxy):  # no overlap: a one-cell grid, every point to GEOS
+                    minx, miny = rx0, ry0
+                    maxx, maxy = rx0 + cell_m, ry0 + cell_m
+        self.region = (float(minx), float(miny), float(maxx), float(maxy))
         cell = max(cell_m, float(np.sqrt(max((maxx - minx) * (maxy - miny), 1e-12) / max_cells)))
         self.cell_m = cell
         self.x0, self.y0 = minx - cell, miny - cell
@@ -169,26 +384,56 @@ class MembershipGrid:
         self.words = max(1, -(-len(self.polygons) // 64))
         inside = np.zeros((self.ny, self.nx, self.words), dtype=np.uint64)
         boundary = np.zeros((self.ny, self.nx, self.words), dtype=np.uint64)
+        cells, polys, kinds, firsts, seconds = [], [], [], [], []
+        scratch = _EdgeScratch(self.nx * self.ny)
         for p, poly in enumerate(self.polygons):
             px0, py0, px1, py1 = poly.bounds
             ix0 = max(0, int(np.floor((px0 - self.x0) / cell)) - 1)
             iy0 = max(0, int(np.floor((py0 - self.y0) / cell)) - 1)
             ix1 = min(self.nx, int(np.floor((px1 - self.x0) / cell)) + 2)
             iy1 = min(self.ny, int(np.floor((py1 - self.y0) / cell)) + 2)
-            state = classify_cells(poly, self.x0 + ix0 * cell, self.y0 + iy0 * cell, cell, ix1 - ix0, iy1 - iy0)
+            if ix1 <= ix0 or iy1 <= iy0:  # beside a partial grid: contains none of its points
+                continue
+            state, kind, first, second = local_cell_tests(poly, self.x0 + ix0 * cell, self.y0 + iy0 * cell, cell,
+                                                          ix1 - ix0, iy1 - iy0, scratch)
             bit = np.uint64(1) << np.uint64(p % 64)
             word = p // 64
-            inside[iy0:iy1, ix0:ix1, word][state == INSIDE] |= bit
-            boundary[iy0:iy1, ix0:ix1, word][state == BOUNDARY] |= bit
+            for grid, label in ((inside, INSIDE), (boundary, BOUNDARY)):
+                view = grid[iy0:iy1, ix0:ix1, word]
+                np.bitwise_or(view, bit, out=view, where=state == label)
+            ly, lx = np.divmod(np.flatnonzero(state.ravel() == BOUNDARY), ix1 - ix0)  # row-major, as kind
+            cells.append((ly + iy0) * self.nx + (lx + ix0))
+            polys.append(np.full(len(ly), p, dtype=np.int64))
+            kinds.append(kind)
+            firsts.append(first)
+            seconds.append(second)
         self.inside = inside.reshape(-1, self.words)
         self.boundary = boundary.reshape(-1, self.words)
+        # the boundary (cell, polygon) pairs, ordered by cell then polygon (= bit order), and where each
+        # cell's run starts: the k-th set boundary bit of a cell is its k-th pair
+        cell_of = np.concatenate(cells) if cells else np.zeros(0, dtype=np.int64)
+        order = np.argsort(cell_of, kind="stable")
+        self._pair_poly = np.concatenate(polys)[order] if cells else np.zeros(0, dtype=np.int64)
+        self._pair_kind = np.concatenate(kinds)[order] if cells else np.zeros(0, dtype=np.uint8)
+        self._pair_first = np.concatenate(firsts)[order] if cells else np.zeros((0, 4))
+        self._pair_second = np.concatenate(seconds)[order] if cells else np.zeros((0, 4))
+        self._pair_bit = np.left_shift(np.uint64(1), (self._pair_poly % 64).astype(np.uint64))
+        # index of each boundary cell's first pair (its count is the popcount of its boundary bits);
+        # zeros elsewhere, never read there (and, from np.zeros, never touched: pages map on write)
+        self._pair_start = np.zeros(self.nx * self.ny, dtype=np.int32 if len(cell_of) < 2**31 else np.int64)
+        sorted_cells = cell_of[order]
+        if len(sorted_cells):
+            new_cell = np.flatnonzero(np.diff(sorted_cells)) + 1
+            firsts_at = np.concatenate([[0], new_cell])
+            self._pair_start[sorted_cells[firsts_at]] = firsts_at
 
     def masks(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Exact :func:`contains_masks` of all polygons for 1-D arrays of points.
 
-        Points off the grid are clamped to its border cells: those lie outside every polygon's bounds
-        (the grid has a margin of one cell), so their labels are OUTSIDE, or BOUNDARY (then GEOS
-        decides), both right for a point further out.
+        Points off a full grid are clamped to its border cells: those lie outside every polygon's
+        bounds (the grid has a margin of one cell), so their labels are OUTSIDE, or BOUNDARY (then the
+        local test or GEOS decides), both right for a point further out. Off a partial grid (one laid
+        over a ``region``) they go to GEOS.
         """
         x = np.asarray(x, dtype=np.float64).ravel()
         y = np.asarray(y, dtype=np.float64).ravel()
@@ -197,7 +442,7 @@ class MembershipGrid:
         if not finite:
             return self._masks_nonfinite(x, y)
         out = np.empty((len(x), self.words), dtype=np.uint64)
-        unsure_points, unsure_bits = [], []
+        unsure_points, unsure_cells, unsure_bits, off_points = [], [], [], []
         # chunks of points: the temporaries stay in cache (and are reused instead of freshly mapped)
         for start in range(0, len(x), _MASK_CHUNK_POINTS):
             stop = min(start + _MASK_CHUNK_POINTS, len(x))
@@ -207,6 +452,10 @@ class MembershipGrid:
             fy = np.subtract(y[start:stop], self.y0)
             fy /= self.cell_m
             np.floor(fy, out=fy)
+            if not self.full:
+                off = (fx < 0) | (fx > self.nx - 1) | (fy < 0) | (fy > self.ny - 1)
+                if off.any():
+                    off_points.append(np.flatnonzero(off) + start)
             np.clip(fx, 0, self.nx - 1, out=fx)
             np.clip(fy, 0, self.ny - 1, out=fy)
             fy *= self.nx
@@ -216,10 +465,63 @@ class MembershipGrid:
             bits = self.boundary[cells]
             rows = np.flatnonzero(bits.any(axis=1)) if self.words > 1 else np.flatnonzero(bits[:, 0])
             unsure_points.append(rows + start)
+            unsure_cells.append(cells[rows])
             unsure_bits.append(bits[rows])
         if unsure_points:
-            self._resolve_points(out, np.concatenate(unsure_points), np.concatenate(unsure_bits), x, y)
+            self._resolve_local(out, np.concatenate(unsure_points), np.concatenate(unsure_cells),
+                                np.concatenate(unsure_bits), x, y)
+        if off_points:  # outside a partial grid: the clamped cell says nothing, ask GEOS for every polygon
+            rest = np.concatenate(off_points)
+            out[rest] = contains_masks(self.polygons, x[rest], y[rest])
         return out
+
+    def covers(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """``(K,) bool``: the grid answers these points itself (a full grid answers every point)."""
+        if self.full:
+            return np.ones(np.shape(x), dtype=bool)
+        x0, y0 = self.x0, self.y0
+        x1, y1 = x0 + self.nx * self.cell_m, y0 + self.ny * self.cell_m
+        return (x >= x0) & (x < x1) & (y >= y0) & (y < y1)
+
+    def _resolve_local(self, out: np.ndarray, points: np.ndarray, cells: np.ndarray, bits: np.ndarray,
+                       x: np.ndarray, y: np.ndarray) -> None:
+        """Set the bits of the polygons that contain ``points`` (indices into x, y and out), each in a
+        boundary cell (``cells``, boundary bits ``(U, W)``) of at least one polygon: the cell's local
+        tests, else GEOS."""
+        if len(points) == 0:
+            return
+        first = self._pair_start[cells].astype(np.int64)
+        counts = popcount(bits).sum(axis=1) if self.words > 1 else popcount(bits[:, 0])
+        counts = counts.astype(np.int64)
+        group = np.cumsum(counts) - counts  # where each point's pairs start
+        pair = np.repeat(first - group, counts) + np.arange(int(counts.sum()))  # pair index per (point, polygon)
+        px = np.repeat(x[points], counts)
+        py = np.repeat(y[points], counts)
+        kind = self._pair_kind[pair]
+        inside, sure = _orientation(np.take(self._pair_first, pair, axis=0), px, py)
+        sure &= kind != ASK_GEOS
+        vertex = np.flatnonzero(kind >= CONVEX_VERTEX)
+        if len(vertex):
+            left2, sure2 = _orientation(np.take(self._pair_second, pair[vertex], axis=0), px[vertex], py[vertex])
+            sure[vertex] &= sure2
+            left1 = inside[vertex]
+            inside[vertex] = np.where(kind[vertex] == CONVEX_VERTEX, left1 & left2, left1 | left2)
+        ask = np.flatnonzero(~sure)
+        if len(ask):
+            polys = self._pair_poly[pair[ask]]
+            order = np.argsort(polys, kind="stable")
+            ask, polys = ask[order], polys[order]
+            bounds = np.flatnonzero(np.diff(polys)) + 1
+            for chunk in np.split(ask, bounds):
+                p = int(self._pair_poly[pair[chunk[0]]])
+                inside[chunk] = shapely.contains_xy(self.polygons[p], px[chunk], py[chunk])
+        bits = np.where(inside, self._pair_bit[pair], np.uint64(0))
+        if self.words == 1:
+            out[points, 0] |= np.bitwise_or.reduceat(bits, group)
+            return
+        word = self._pair_poly[pair] // 64
+        for w in range(self.words):
+            out[points, w] |= np.bitwise_or.reduceat(np.where(word == w, bits, np.uint64(0)), group)
 
     def _masks_nonfinite(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """:meth:`masks` for inputs with non-finite coordinates (those are sent to GEOS)."""

@@ -16,7 +16,7 @@ import numpy as np
 from navsafe.geometry import wrap_angle
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.states import State
-from navsafe.pdms.tracker import BatchLQRTracker
+from navsafe.pdms.tracker import _NORMALIZE_IDENTITY_RAD, BatchLQRTracker
 
 #: Batches up to this size run the same step equations on Python floats (numpy's per-call overhead
 #: dominates for a handful of rollouts, e.g. NAVSIM's reference + agent pair).
@@ -49,8 +49,8 @@ def simulate(reference_states: np.ndarray, initial_state: np.ndarray,
     wheel_base = config.vehicle_wheel_base_m
     max_steer = config.max_steering_angle_rad
 
-    out = np.zeros((n, t_len, len(State)), dtype=np.float64)
-    out[:, 0] = init
+    # the nine written channels, step-major: each step writes contiguous rows
+    steps = np.empty((len(_SCALAR_COLUMNS), max(t_len - 1, 0), n), dtype=np.float64)
     x = np.full(n, init[State.X])
     y = np.full(n, init[State.Y])
     heading = np.full(n, init[State.HEADING])
@@ -75,18 +75,30 @@ def simulate(reference_states: np.ndarray, initial_state: np.ndarray,
         steering = np.clip(steering + steering_rate_new * dt_control, -max_steer, max_steer)
         tan_steering = np.tan(steering)
         yaw_rate_new = vx * tan_steering / wheel_base
-        row = out[:, step + 1]
-        row[:, State.X] = x
-        row[:, State.Y] = y
-        row[:, State.HEADING] = heading
-        row[:, State.VELOCITY_X] = vx
-        row[:, State.ACCELERATION_X] = accel_new
-        row[:, State.STEERING_ANGLE] = steering
-        row[:, State.STEERING_RATE] = steering_rate_new
-        row[:, State.ANGULAR_VELOCITY] = yaw_rate_new
-        row[:, State.ANGULAR_ACCELERATION] = (yaw_rate_new - yaw_rate) / dt_control
+        row = steps[:, step]
+        row[0] = x
+        row[1] = y
+        row[2] = heading
+        row[3] = vx
+        row[4] = accel_new
+        row[5] = steering
+        row[6] = steering_rate_new
+        row[7] = yaw_rate_new
+        np.subtract(yaw_rate_new, yaw_rate, out=row[8])
+        row[8] /= dt_control
         accel, yaw_rate = accel_new, yaw_rate_new
-    return out
+    return _channel_major(steps, init, n, t_len)
+
+
+def _channel_major(steps: np.ndarray, init: np.ndarray, n: int, t_len: int) -> np.ndarray:
+    """``(N, T, len(State))`` states from the ``(9, T - 1, N)`` written channels: a view of a
+    channel-major ``(len(State), N, T)`` array, so that ``states[..., c]`` (what every metric reads)
+    is one contiguous ``(N, T)`` block rather than a stride-11 gather over the whole batch."""
+    out = np.zeros((len(State), n, t_len), dtype=np.float64)
+    out[:, :, 0] = init[:, None]
+    for k, column in enumerate(_SCALAR_COLUMNS):
+        out[column, :, 1:] = steps[k].T
+    return out.transpose(1, 2, 0)
 
 
 def _simulate_scalar(tracker: BatchLQRTracker, init: np.ndarray, t_len: int, config: PDMSConfig) -> np.ndarray:
@@ -109,6 +121,7 @@ def _simulate_scalar(tracker: BatchLQRTracker, init: np.ndarray, t_len: int, con
     dt2_l = dt * dt / wheel_base
     dt3_l = dt**3 / wheel_base
     two_pi, pi = 2.0 * math.pi, math.pi
+    ident = _NORMALIZE_IDENTITY_RAD  # normalize_angle's identity range, as the batch path
     per_step = [arr.T.tolist() for arr in (tracker._ref_x, tracker._ref_y, tracker._ref_h, tracker._sin_r,
                                            tracker._cos_r, tracker._v_ref, tracker._k0, tracker._k1,
                                            tracker._kn, tracker._km, tracker._ks)]
@@ -125,7 +138,7 @@ def _simulate_scalar(tracker: BatchLQRTracker, init: np.ndarray, t_len: int, con
             # --- tracker (BatchLQRTracker.commands)
             lateral_error = -(x - ref_x[step]) * sin_r[step] + (y - ref_y[step]) * cos_r[step]
             d_h = heading - ref_h[step]
-            heading_error = math.atan2(math.sin(d_h), math.cos(d_h))
+            heading_error = d_h if -ident < d_h < ident else math.atan2(math.sin(d_h), math.cos(d_h))
             v_ref = v_refs[step]
             stop = v_ref <= stop_v and vx <= stop_v
             if stop:
@@ -144,7 +157,7 @@ def _simulate_scalar(tracker: BatchLQRTracker, init: np.ndarray, t_len: int, con
                 b0 = dt3_l * (d0 * vv + d1 * va + d2 * aa)
                 free_e = lateral_error + a01 * heading_error + a02 * steering + g0
                 f_psi = heading_error + a12 * steering + g1
-                free_psi = math.atan2(math.sin(f_psi), math.cos(f_psi))
+                free_psi = f_psi if -ident < f_psi < ident else math.atan2(math.sin(f_psi), math.cos(f_psi))
                 inv = -1.0 / (q_e * b0 * b0 + q_psi * b1 * b1 + cfg.r_lateral)
                 steering_rate_cmd = inv * (q_e * b0 * free_e + q_psi * b1 * free_psi)
             # --- bicycle (BatchKinematicBicycleModel.propagate_state)

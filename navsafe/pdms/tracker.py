@@ -27,9 +27,28 @@ import numpy as np
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 
 
+#: Below this magnitude :func:`normalize_angle` returns its input: ``atan2(sin a, cos a)`` is ``a`` there.
+_NORMALIZE_IDENTITY_RAD = 3.0
+
+
 def normalize_angle(angle_rad: np.ndarray) -> np.ndarray:
-    """NAVSIM's ``normalize_angle``: ``atan2(sin, cos)``, range ``[-pi, pi]``."""
-    return np.arctan2(np.sin(angle_rad), np.cos(angle_rad))
+    """NAVSIM's ``normalize_angle``: ``atan2(sin, cos)``, range ``[-pi, pi]``.
+
+    For ``|a| < 3`` the exact value of ``atan2(sin a, cos a)`` is ``a`` itself; numpy's three rounded
+    transcendentals return it to within an ulp or two. Those angles (nearly all: heading errors of a
+    tracked reference) are returned as they are, the others go through ``atan2``. This trades
+    agreement to the last bit with NAVSIM's rounding for three fewer passes over the batch per call
+    (a tenth of the rollout); the difference is below 1e-15 rad.
+    """
+    a = np.asarray(angle_rad, dtype=np.float64)
+    if not a.size:
+        return a.copy()
+    if a.max() < _NORMALIZE_IDENTITY_RAD and a.min() > -_NORMALIZE_IDENTITY_RAD:
+        return a
+    out = a.copy()
+    far = np.abs(a) >= _NORMALIZE_IDENTITY_RAD
+    out[far] = np.arctan2(np.sin(a[far]), np.cos(a[far]))
+    return out
 
 
 @lru_cache(maxsize=8)
