@@ -15,7 +15,7 @@ from navsafe.pdms.interpolation import interpolate_poses, interpolate_trajectori
 from navsafe.pdms.map_context import MapContext
 from navsafe.pdms.observation import Observation
 from navsafe.pdms.scorer import aggregate, score_states
-from navsafe.pdms.simulation import simulate
+from navsafe.pdms.simulation import simulate_with_trig
 from navsafe.pdms.states import RESULT_COLUMNS, State
 
 #: BLAS threads while scoring. The kernels are small matrix products (41 x 41 filters, 40 x 40 fits)
@@ -155,8 +155,9 @@ def score_trajectories(trajectories: np.ndarray, context: ScoringContext, interv
             chunk = traj[start : start + batch_size]
             refs = interpolate_poses(chunk, context.initial_state, interval_s, context.timestamp_us, cfg)
             poses = np.concatenate([context.reference_states[None, :, : State.HEADING + 1], refs])
-            states = simulate(poses, context.initial_state, cfg)  # the tracker only follows the poses
-            parts.append(aggregate(score_states(states, context.observation, context.map_context, cfg), cfg))
+            states, cos, sin = simulate_with_trig(poses, context.initial_state, cfg)  # the tracker follows the poses
+            parts.append(aggregate(score_states(states, context.observation, context.map_context, cfg, (cos, sin)),
+                                   cfg))
     table = np.column_stack([np.concatenate([p[c] for p in parts]) if parts else np.zeros(0)
                              for c in RESULT_COLUMNS])
     return pd.DataFrame(table, columns=_RESULT_INDEX)

@@ -32,7 +32,8 @@ class Footprint(NamedTuple):
     boxes: np.ndarray
 
 
-def ego_footprint(states: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> Footprint:
+def ego_footprint(states: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG,
+                  heading_trig: tuple[np.ndarray, np.ndarray] | None = None) -> Footprint:
     """Footprint points of the Pacifica (:func:`ego_coords`) with their centre, edge vectors and trigonometry.
 
     NAVSIM's ``translate_lon_and_lat`` offsets a corner by ``lat cos(h + pi/2) + lon cos(h)`` (and the
@@ -42,11 +43,17 @@ def ego_footprint(states: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> Fo
 
     Args:
         states: ``(N, T, len(State))`` rear-axle states, global frame.
+        heading_trig: optional ``(cos, sin)`` of the headings, each ``(N, T)`` (from
+            :func:`~navsafe.pdms.simulation.simulate_with_trig`; computed when absent).
     """
-    headings = states[..., State.HEADING]
-    cos, sin = np.cos(headings), np.sin(headings)
-    h_lat = headings + np.pi / 2.0
-    cos_lat, sin_lat = np.cos(h_lat), np.sin(h_lat)
+    if heading_trig is None:
+        headings = states[..., State.HEADING]
+        cos, sin = np.cos(headings), np.sin(headings)
+    else:
+        cos, sin = heading_trig
+    # NAVSIM takes cos / sin of h + pi/2; -sin h and cos h are the same up to the rounding of that sum
+    # (< 3e-16 m at the corners) and need no further transcendental pass
+    cos_lat, sin_lat = -sin, cos
     d = config.rear_axle_to_center_m
     hl, hw = config.half_length_m, config.half_width_m
     shape = states.shape[:-1]

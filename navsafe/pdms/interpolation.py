@@ -4,8 +4,8 @@ Reproduces ``navsim/evaluate/pdm_score.py`` (``transform_trajectory`` + ``get_tr
 and nuplan's ``InterpolatedTrajectory`` to the bit where cheap:
 
 * knot times ``arange(0, horizon, interval) + interval + t0`` truncated to int microseconds;
-* poses composed with the initial rear-axle pose as 3x3 SE(2) matrices, heading = ``atan2`` of the
-  product (nuplan ``relative_to_absolute_poses``);
+* poses composed with the initial rear-axle pose as 3x3 SE(2) matrices (nuplan
+  ``relative_to_absolute_poses``; the heading, ``atan2`` of the product there, as the wrapped sum);
 * the *true* initial ego state (with its velocity, acceleration and steering angle) is the t = 0 knot,
   the agent knots carry zero velocity / acceleration / steering;
 * sample times ``arange(0, 4.0 + 0.1, 0.1) + t0`` truncated to int microseconds and clipped to the
@@ -22,6 +22,7 @@ import numpy as np
 from navsafe.geometry import wrap_angle
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.states import State
+from navsafe.pdms.tracker import normalize_angle
 
 
 def knot_times_us(num_poses: int, interval_s: float, timestamp_us: int = 0) -> np.ndarray:
@@ -42,13 +43,18 @@ def sample_times_us(start_us: int, end_us: int, config: PDMSConfig = DEFAULT_CON
 
 
 def relative_to_absolute(poses_ego: np.ndarray, origin: np.ndarray) -> np.ndarray:
-    """``(..., 3)`` ego-frame poses -> global, as nuplan's matrix product (heading via ``atan2``)."""
+    """``(..., 3)`` ego-frame poses -> global, as nuplan's matrix product.
+
+    x, y as the product computes them. nuplan's heading is ``atan2`` of the product's rotation
+    block, ``atan2(sin(h0 + h), cos(h0 + h))`` up to rounding; that is ``normalize_angle(h0 + h)``,
+    which returns the sum itself wherever it is below 3 rad in magnitude (within 1e-15 rad of
+    nuplan's value, without three transcendental passes over every pose).
+    """
     p = np.asarray(poses_ego, dtype=np.float64)
     c0, s0 = np.cos(origin[2]), np.sin(origin[2])
-    c, s = np.cos(p[..., 2]), np.sin(p[..., 2])
     x = c0 * p[..., 0] + (-s0) * p[..., 1] + origin[0]
     y = s0 * p[..., 0] + c0 * p[..., 1] + origin[1]
-    heading = np.arctan2(s0 * c + c0 * s, c0 * c + (-s0) * s)
+    heading = normalize_angle(p[..., 2] + origin[2])
     return np.stack([x, y, heading], axis=-1)
 
 

@@ -18,7 +18,9 @@ from navsafe.pdms.map_context import MapContext
 from navsafe.pdms.states import BoxPoint
 
 #: Query points per chunk of :func:`locate_on_polyline` (each chunk prunes the segments on its own bounds).
-_LOCATE_CHUNK = 128
+_LOCATE_CHUNK = 256
+#: Cell size [m] of the order the points are chunked in (a snake over cells: compact chunks).
+_LOCATE_CELL_M = 4.0
 #: Relative and absolute slack [m] of the pruning bound (far above the rounding of the distances).
 _PRUNE_SLACK = 1e-9
 
@@ -62,8 +64,12 @@ def locate_on_polyline(vertices: np.ndarray, points: np.ndarray) -> np.ndarray:
     seg_lo = np.minimum(a, b)
     seg_hi = np.maximum(a, b)
     out = np.empty(len(points))
-    # chunks of points close to each other prune better: walk them along their wider axis
-    order = np.argsort(points[:, int(np.ptp(points[:, 1]) > np.ptp(points[:, 0]))], kind="stable")
+    # chunks of points close to each other prune better: walk the cells of a coarse grid column by
+    # column, up one column and down the next, so that consecutive points are near in both axes
+    cells = np.floor((points - points.min(axis=0)) / _LOCATE_CELL_M).astype(np.int64)
+    column, row = cells[:, 0], cells[:, 1]
+    order = np.argsort(column * (int(row.max(initial=0)) + 1) + np.where(column % 2 == 0, row, row.max(initial=0) - row),
+                       kind="stable")
     sorted_pts = points[order]
     for start in range(0, len(points), _LOCATE_CHUNK):
         pts = sorted_pts[start : start + _LOCATE_CHUNK]

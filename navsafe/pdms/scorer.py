@@ -47,11 +47,16 @@ class MetricArrays:
 
 
 def score_states(states: np.ndarray, observation: Observation, map_context: MapContext,
-                 config: PDMSConfig = DEFAULT_CONFIG) -> MetricArrays:
-    """All metrics of ``(N, T, len(State))`` simulated rollouts (global frame, rear axle)."""
+                 config: PDMSConfig = DEFAULT_CONFIG,
+                 heading_trig: tuple[np.ndarray, np.ndarray] | None = None) -> MetricArrays:
+    """All metrics of ``(N, T, len(State))`` simulated rollouts (global frame, rear axle).
+
+    ``heading_trig``: optional ``(cos, sin)`` of the headings, each ``(N, T)``, as
+    :func:`~navsafe.pdms.simulation.simulate_with_trig` returns them.
+    """
     if states.ndim != 3 or states.shape[-1] != len(State):
         raise ValueError(f"states must have shape (N, T, {len(State)}), got {states.shape}")
-    footprint = ego_footprint(states, config)
+    footprint = ego_footprint(states, config, heading_trig)
     coords = footprint.coords
     areas = ego_areas(coords, map_context)
     # footprints as parallelograms and their envelopes in the ego frame, shared by NC and TTC

@@ -25,7 +25,7 @@ SCALAR_MAX_BATCH = 4
 
 def simulate(reference_states: np.ndarray, initial_state: np.ndarray,
              config: PDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
-    """Track the references from the initial state.
+    """Track the references from the initial state (:func:`simulate_with_trig` without the trigonometry).
 
     Args:
         reference_states: ``(N, T, len(State))`` interpolated references, or their ``(N, T, 3)`` poses
@@ -34,6 +34,13 @@ def simulate(reference_states: np.ndarray, initial_state: np.ndarray,
     Returns:
         ``(N, T, len(State)) float64`` simulated states, global frame, rear axle.
     """
+    return simulate_with_trig(reference_states, initial_state, config)[0]
+
+
+def simulate_with_trig(reference_states: np.ndarray, initial_state: np.ndarray,
+                       config: PDMSConfig = DEFAULT_CONFIG) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`simulate`, plus ``cos`` and ``sin`` of the simulated headings, each ``(N, T)``: the
+    rollout computes them anyway (the Euler step), and the footprint needs them again."""
     refs = np.asarray(reference_states, dtype=np.float64)
     if refs.ndim != 3 or refs.shape[-1] not in (3, len(State)):
         raise ValueError(f"reference_states must have shape (N, T, {len(State)}) or (N, T, 3), got {refs.shape}")
@@ -41,7 +48,8 @@ def simulate(reference_states: np.ndarray, initial_state: np.ndarray,
     init = np.asarray(initial_state, dtype=np.float64)
     tracker = BatchLQRTracker(refs, config)
     if n <= SCALAR_MAX_BATCH:
-        return _simulate_scalar(tracker, init, t_len, config)
+        states = _simulate_scalar(tracker, init, t_len, config)
+        return states, np.cos(states[..., State.HEADING]), np.sin(states[..., State.HEADING])
 
     dt_control = int(config.interval_s * 1e6) * 1e-6  # TimeDuration between iterations, in seconds
     alpha_accel = dt_control / (dt_control + config.accel_time_constant_s)
@@ -60,7 +68,10 @@ def simulate(reference_states: np.ndarray, initial_state: np.ndarray,
     yaw_rate = np.full(n, init[State.ANGULAR_VELOCITY])
     tan_steering = np.tan(steering)  # carried over: the new step's tan is the next step's old one
 
+    trig = np.empty((2, t_len, n), dtype=np.float64)  # cos, sin of the heading, step-major
     for step in range(t_len - 1):
+        cos_h = np.cos(heading, out=trig[0, step])
+        sin_h = np.sin(heading, out=trig[1, step])
         accel_cmd, steering_rate_cmd = tracker.commands(step, x, y, heading, vx, steering)
         # _update_commands: low-pass filtered acceleration and steering
         accel_new = alpha_accel * (accel_cmd - accel) + accel
@@ -68,8 +79,8 @@ def simulate(reference_states: np.ndarray, initial_state: np.ndarray,
         filtered_steering = alpha_steer * (ideal_steering - steering) + steering
         steering_rate_new = (filtered_steering - steering) / dt_control
         # propagate_state: Euler step with the old speed and steering angle
-        x = x + vx * np.cos(heading) * dt_control
-        y = y + vx * np.sin(heading) * dt_control
+        x = x + vx * cos_h * dt_control
+        y = y + vx * sin_h * dt_control
         heading = wrap_angle(heading + vx * tan_steering / wheel_base * dt_control)
         vx = vx + accel_new * dt_control
         steering = np.clip(steering + steering_rate_new * dt_control, -max_steer, max_steer)
@@ -87,7 +98,9 @@ def simulate(reference_states: np.ndarray, initial_state: np.ndarray,
         np.subtract(yaw_rate_new, yaw_rate, out=row[8])
         row[8] /= dt_control
         accel, yaw_rate = accel_new, yaw_rate_new
-    return _channel_major(steps, init, n, t_len)
+    np.cos(heading, out=trig[0, t_len - 1])
+    np.sin(heading, out=trig[1, t_len - 1])
+    return _channel_major(steps, init, n, t_len), np.ascontiguousarray(trig[0].T), np.ascontiguousarray(trig[1].T)
 
 
 def _channel_major(steps: np.ndarray, init: np.ndarray, n: int, t_len: int) -> np.ndarray:
