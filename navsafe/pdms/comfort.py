@@ -60,6 +60,22 @@ def _apply(signal: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     return signal @ matrix.T
 
 
+@lru_cache(maxsize=32)
+def savgol_pair_matrix(n_time: int, first: tuple, second: tuple) -> np.ndarray:
+    """``(T, 2 T)`` ``[M1.T | M2.T]`` of two :func:`savgol_matrix` filters, each given as its
+    ``(window, poly_order, deriv, delta)``: both filters of one signal in one matrix product."""
+    out = np.ascontiguousarray(np.hstack([savgol_matrix(n_time, *first).T, savgol_matrix(n_time, *second).T]))
+    out.setflags(write=False)
+    return out
+
+
+def _apply_pair(signal: np.ndarray, first: tuple, second: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """``signal`` filtered by two :func:`savgol_matrix` filters (see :func:`savgol_pair_matrix`)."""
+    n_time = signal.shape[-1]
+    both = signal @ savgol_pair_matrix(n_time, first, second)
+    return both[..., :n_time], both[..., n_time:]
+
+
 def _within(values: np.ndarray, low: float, high: float) -> np.ndarray:
     return np.all((values > low) & (values < high), axis=-1)
 
@@ -81,13 +97,21 @@ def comfort_checks(states: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> n
         return _apply(signal, savgol_matrix(n_time, window, poly_order, deriv, float(dx)))
 
     pre = config.comfort_accel_presmooth_window
-    lon_accel = accel(ax, n_time)
-    lat_accel = accel(ay, n_time)
+    # filters of one signal share one product: (N, T) @ (T, 2 T)
+    lon_accel, lon_pre = _apply_pair(ax, (n_time, poly, 0, 1.0), (pre, poly, 0, 1.0))
+    lon_accel, lon_pre = np.round(lon_accel, dec), np.round(lon_pre, dec)
+    if len(ay) > 1 and np.array_equal(ay, np.broadcast_to(ay[:1], ay.shape)):
+        # one lateral profile for all rows (the rollout keeps ay = 0 after the logged first step)
+        lat_accel = np.broadcast_to(accel(ay[:1], n_time), ay.shape)
+    else:
+        lat_accel = accel(ay, n_time)
     jerk_mag = np.round(derivative(accel(np.hypot(ax, ay), pre), n_time, poly, 1), dec)
-    lon_jerk = np.round(derivative(accel(ax, pre), n_time, poly, 1), dec)
+    lon_jerk = np.round(derivative(lon_pre, n_time, poly, 1), dec)
     headings = _phase_unwrap(states[..., State.HEADING])
-    yaw_accel = np.round(derivative(headings, config.comfort_yaw_window, config.comfort_yaw_accel_poly_order, 2), dec)
-    yaw_rate = np.round(derivative(headings, config.comfort_yaw_window, poly, 1), dec)
+    yaw_window = config.comfort_yaw_window
+    yaw_accel, yaw_rate = _apply_pair(headings, (yaw_window, config.comfort_yaw_accel_poly_order, 2, float(dx)),
+                                      (yaw_window, poly, 1, float(dx)))
+    yaw_accel, yaw_rate = np.round(yaw_accel, dec), np.round(yaw_rate, dec)
 
     return np.stack(
         [

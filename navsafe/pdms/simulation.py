@@ -69,32 +69,45 @@ def simulate_with_trig(reference_states: np.ndarray, initial_state: np.ndarray,
     tan_steering = np.tan(steering)  # carried over: the new step's tan is the next step's old one
 
     trig = np.empty((2, t_len, n), dtype=np.float64)  # cos, sin of the heading, step-major
+    tmp = np.empty(n, dtype=np.float64)
+    step_len = dt_control / wheel_base
     for step in range(t_len - 1):
         cos_h = np.cos(heading, out=trig[0, step])
         sin_h = np.sin(heading, out=trig[1, step])
         accel_cmd, steering_rate_cmd = tracker.commands(step, x, y, heading, vx, steering)
+        row = steps[:, step]  # x, y, heading, vx, ax, steering, steering rate, yaw rate, yaw accel
         # _update_commands: low-pass filtered acceleration and steering
-        accel_new = alpha_accel * (accel_cmd - accel) + accel
-        ideal_steering = dt_control * steering_rate_cmd + steering
-        filtered_steering = alpha_steer * (ideal_steering - steering) + steering
-        steering_rate_new = (filtered_steering - steering) / dt_control
+        accel_new = np.subtract(accel_cmd, accel, out=row[4])
+        accel_new *= alpha_accel
+        accel_new += accel
+        ideal_steering = np.multiply(steering_rate_cmd, dt_control, out=tmp)
+        ideal_steering += steering
+        ideal_steering -= steering
+        ideal_steering *= alpha_steer
+        ideal_steering += steering  # the filtered steering angle
+        steering_rate_new = np.subtract(ideal_steering, steering, out=row[6])
+        steering_rate_new /= dt_control
         # propagate_state: Euler step with the old speed and steering angle
-        x = x + vx * cos_h * dt_control
-        y = y + vx * sin_h * dt_control
-        heading = wrap_angle(heading + vx * tan_steering / wheel_base * dt_control)
-        vx = vx + accel_new * dt_control
-        steering = np.clip(steering + steering_rate_new * dt_control, -max_steer, max_steer)
-        tan_steering = np.tan(steering)
-        yaw_rate_new = vx * tan_steering / wheel_base
-        row = steps[:, step]
-        row[0] = x
-        row[1] = y
+        np.multiply(vx, cos_h, out=tmp)
+        tmp *= dt_control
+        x = np.add(x, tmp, out=row[0])
+        np.multiply(vx, sin_h, out=tmp)
+        tmp *= dt_control
+        y = np.add(y, tmp, out=row[1])
+        np.multiply(vx, tan_steering, out=tmp)
+        tmp *= step_len
+        tmp += heading
+        heading = wrap_angle(tmp)
         row[2] = heading
-        row[3] = vx
-        row[4] = accel_new
-        row[5] = steering
-        row[6] = steering_rate_new
-        row[7] = yaw_rate_new
+        heading = row[2]
+        np.multiply(accel_new, dt_control, out=tmp)
+        vx = np.add(vx, tmp, out=row[3])
+        np.multiply(steering_rate_new, dt_control, out=tmp)
+        tmp += steering
+        steering = np.clip(tmp, -max_steer, max_steer, out=row[5])
+        tan_steering = np.tan(steering)
+        yaw_rate_new = np.multiply(vx, tan_steering, out=row[7])
+        yaw_rate_new /= wheel_base
         np.subtract(yaw_rate_new, yaw_rate, out=row[8])
         row[8] /= dt_control
         accel, yaw_rate = accel_new, yaw_rate_new

@@ -245,41 +245,75 @@ class BatchLQRTracker:
         sums = np.einsum("nsk,wk->wsn", window, weights)
         self._k0, self._k1, self._kn, self._km, self._ks = (sums[i].copy() for i in range(5))
         self._sums = _horizon_sums(h)
+        # the closed-form lateral terms as products over the monomials m = (v, alpha, v^2, v alpha, alpha^2):
+        # rows a01, a02, b1, b0, a12 share constant coefficients (one small matrix product per step);
+        # g1 = -dt (v k0 + alpha k1) and g0 = -dt^2 (v^2 kn + v alpha km + alpha^2 ks) carry per-proposal ones
+        dt = config.interval_s
+        wheel_base = config.vehicle_wheel_base_m
+        c = self._sums
+        dt2l, dt3l = dt * dt / wheel_base, dt**3 / wheel_base
+        self._lat_coef = np.array([
+            [dt * h, dt * c["s1"], 0.0, 0.0, 0.0],
+            [0.0, 0.0, dt2l * c["c0"], dt2l * c["c1"], dt2l * c["c2"]],
+            [dt2l * c["s1"], dt2l * c["s2"], 0.0, 0.0, 0.0],
+            [0.0, 0.0, dt3l * c["d0"], dt3l * c["d1"], dt3l * c["d2"]],
+            [dt * h / wheel_base, dt * c["s1"] / wheel_base, 0.0, 0.0, 0.0],
+        ])
+        self._g_coef = np.stack([-dt * self._k0, -dt * self._k1, -dt * dt * self._kn, -dt * dt * self._km,
+                                 -dt * dt * self._ks], axis=1)  # (num, 5, N)
+        self._ref_slow = self._v_ref <= config.stopping_velocity_mps
+        b_lon = h * dt
+        inverse = -1.0 / (b_lon * config.q_longitudinal * b_lon + config.r_longitudinal)
+        self._lon_gain = inverse * b_lon * config.q_longitudinal
+        self._monomials = np.empty((5, poses.shape[0]), dtype=np.float64)
 
     def commands(self, step: int, x: np.ndarray, y: np.ndarray, heading: np.ndarray, vx: np.ndarray,
                  steering: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(accel_mps2, steering_rate_radps)`` commands, each ``(N,)``, at control step ``step``."""
+        """``(accel_mps2, steering_rate_radps)`` commands, each ``(N,)``, at control step ``step``.
+
+        NAVSIM's one-step longitudinal LQR (B = horizon * dt) or the stopping P-controller, then the
+        lateral LQR in the closed form of the class docstring; the lateral coefficients come from one
+        ``(5, 5) @ (5, N)`` product over the monomials in ``v`` and ``alpha = accel * dt``.
+        """
         cfg = self.config
-        dt = cfg.interval_s
-        h = cfg.tracking_horizon
-        wheel_base = cfg.vehicle_wheel_base_m
-        q_e, q_psi = cfg.q_lateral[0], cfg.q_lateral[1]
-        c = self._sums
-        lateral_error = -(x - self._ref_x[step]) * self._sin_r[step] + (y - self._ref_y[step]) * self._cos_r[step]
+        lateral_error = (y - self._ref_y[step]) * self._cos_r[step]
+        lateral_error -= (x - self._ref_x[step]) * self._sin_r[step]
         heading_error = normalize_angle(heading - self._ref_h[step])
-        v_ref = self._v_ref[step]
+        speed_error = vx - self._v_ref[step]
+        stop = self._ref_slow[step] & (vx <= cfg.stopping_velocity_mps)
+        any_stop = bool(stop.any())
+        accel = self._lon_gain * speed_error
+        if any_stop:
+            accel = np.where(stop, -cfg.stopping_proportional_gain * speed_error, accel)
 
-        stop = (v_ref <= cfg.stopping_velocity_mps) & (vx <= cfg.stopping_velocity_mps)
-        # longitudinal one-step LQR, B = horizon * dt (batch_lqr._solve_one_step_longitudinal_lqr)
-        b_lon = h * dt
-        inverse = -1.0 / (b_lon * cfg.q_longitudinal * b_lon + cfg.r_longitudinal)
-        speed_error = vx - v_ref
-        accel = np.where(stop, -cfg.stopping_proportional_gain * speed_error,
-                         inverse * b_lon * cfg.q_longitudinal * speed_error)
-
-        # lateral LQR, closed form in v = vx and alpha = accel * dt
-        alpha = accel * dt
-        vv, va, aa = vx * vx, vx * alpha, alpha * alpha
-        a01 = dt * (h * vx + c["s1"] * alpha)
-        a12 = a01 / wheel_base
-        a02 = dt * dt / wheel_base * (c["c0"] * vv + c["c1"] * va + c["c2"] * aa)
-        g1 = -dt * (vx * self._k0[step] + alpha * self._k1[step])
-        g0 = -dt * dt * (vv * self._kn[step] + va * self._km[step] + aa * self._ks[step])
-        b1 = dt * dt / wheel_base * (c["s1"] * vx + c["s2"] * alpha)
-        b0 = dt**3 / wheel_base * (c["d0"] * vv + c["d1"] * va + c["d2"] * aa)
-        free_e = lateral_error + a01 * heading_error + a02 * steering + g0
-        free_psi = normalize_angle(heading_error + a12 * steering + g1)
-        qb0, qb1 = q_e * b0, q_psi * b1  # B^T Q, shared by the gain and the feedback
-        inv = -1.0 / (qb0 * b0 + qb1 * b1 + cfg.r_lateral)
-        steering_rate = np.where(stop, 0.0, inv * (qb0 * free_e + qb1 * free_psi))
+        m = self._monomials
+        m[0] = vx
+        np.multiply(accel, cfg.interval_s, out=m[1])
+        np.multiply(vx, vx, out=m[2])
+        np.multiply(vx, m[1], out=m[3])
+        np.multiply(m[1], m[1], out=m[4])
+        a01, a02, b1, b0, a12 = self._lat_coef @ m
+        g = m * self._g_coef[step]
+        g1 = g[0] + g[1]
+        g0 = g[2] + g[3]
+        g0 += g[4]
+        free_e = a01 * heading_error
+        free_e += lateral_error
+        free_e += a02 * steering
+        free_e += g0
+        free_psi = a12 * steering
+        free_psi += heading_error
+        free_psi += g1
+        free_psi = normalize_angle(free_psi)
+        qb0 = cfg.q_lateral[0] * b0  # B^T Q, shared by the gain and the feedback
+        qb1 = cfg.q_lateral[1] * b1
+        denom = qb0 * b0
+        denom += qb1 * b1
+        denom += cfg.r_lateral
+        steering_rate = qb0 * free_e
+        steering_rate += qb1 * free_psi
+        steering_rate /= denom
+        np.negative(steering_rate, out=steering_rate)
+        if any_stop:
+            steering_rate[stop] = 0.0
         return accel, steering_rate
