@@ -13,14 +13,17 @@ import numpy as np
 def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
     """Wrap angles to ``[-pi, pi)``, as nuplan's ``principal_value``: ``(a + pi) % (2 pi) - pi``.
 
-    Bit for bit that formula; when every ``a + pi`` already lies in ``[0, 2 pi)`` (the usual case:
+    Bit for bit that formula; where ``a + pi`` already lies in ``[0, 2 pi)`` (nearly everywhere:
     headings wrapped a step before) the remainder is the identity and is skipped.
     """
     shifted = np.asarray(angle_rad, dtype=np.float64) + np.pi
-    if shifted.ndim and shifted.size and shifted.min() >= 0.0 and shifted.max() < 2.0 * np.pi:
-        shifted -= np.pi
-        return shifted
-    return shifted % (2.0 * np.pi) - np.pi
+    if not shifted.ndim or not shifted.size:
+        return shifted % (2.0 * np.pi) - np.pi
+    if not (shifted.min() >= 0.0 and shifted.max() < 2.0 * np.pi):  # (NaN fails the test too)
+        outside = ~((shifted >= 0.0) & (shifted < 2.0 * np.pi))
+        shifted[outside] %= 2.0 * np.pi
+    shifted -= np.pi
+    return shifted
 
 
 def rotation_matrix(heading_rad: np.ndarray | float) -> np.ndarray:

@@ -154,7 +154,11 @@ def score_trajectories(trajectories: np.ndarray, context: ScoringContext, interv
         for start in range(0, len(traj), batch_size):
             chunk = traj[start : start + batch_size]
             refs = interpolate_poses(chunk, context.initial_state, interval_s, context.timestamp_us, cfg)
-            poses = np.concatenate([context.reference_states[None, :, : State.HEADING + 1], refs])
+            # the reference in row 0, channel-major as the interpolation returns the proposals
+            block = np.empty((State.HEADING + 1, len(chunk) + 1, refs.shape[1]), dtype=np.float64)
+            block[:, 0] = context.reference_states[:, : State.HEADING + 1].T
+            block[:, 1:] = refs.transpose(2, 0, 1)
+            poses = block.transpose(1, 2, 0)
             states, cos, sin = simulate_with_trig(poses, context.initial_state, cfg)  # the tracker follows the poses
             parts.append(aggregate(score_states(states, context.observation, context.map_context, cfg, (cos, sin)),
                                    cfg))

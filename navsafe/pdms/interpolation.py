@@ -42,22 +42,6 @@ def sample_times_us(start_us: int, end_us: int, config: PDMSConfig = DEFAULT_CON
     return np.clip(times_us, start_us, end_us)
 
 
-def relative_to_absolute(poses_ego: np.ndarray, origin: np.ndarray) -> np.ndarray:
-    """``(..., 3)`` ego-frame poses -> global, as nuplan's matrix product.
-
-    x, y as the product computes them. nuplan's heading is ``atan2`` of the product's rotation
-    block, ``atan2(sin(h0 + h), cos(h0 + h))`` up to rounding; that is ``normalize_angle(h0 + h)``,
-    which returns the sum itself wherever it is below 3 rad in magnitude (within 1e-15 rad of
-    nuplan's value, without three transcendental passes over every pose).
-    """
-    p = np.asarray(poses_ego, dtype=np.float64)
-    c0, s0 = np.cos(origin[2]), np.sin(origin[2])
-    x = c0 * p[..., 0] + (-s0) * p[..., 1] + origin[0]
-    y = s0 * p[..., 0] + c0 * p[..., 1] + origin[1]
-    heading = normalize_angle(p[..., 2] + origin[2])
-    return np.stack([x, y, heading], axis=-1)
-
-
 def _interp1d_linear(x_knots: np.ndarray, y_knots: np.ndarray, x_new: np.ndarray) -> np.ndarray:
     """scipy ``interp1d(kind='linear')`` along axis 1 of ``y_knots (N, K, D)`` at ``x_new (S,)``."""
     idx = np.searchsorted(x_knots, x_new).clip(1, len(x_knots) - 1)
@@ -69,11 +53,15 @@ def _interp1d_linear(x_knots: np.ndarray, y_knots: np.ndarray, x_new: np.ndarray
 
 
 def _unwrap_knots(angles: np.ndarray) -> np.ndarray:
-    """``np.unwrap(angles, axis=1)``; when no step reaches pi it changes nothing and is skipped."""
-    steps = np.diff(angles, axis=1)
-    if steps.size and np.abs(steps).max() < np.pi:
+    """``np.unwrap(angles, axis=1)`` of ``(N, K)`` angles: rows where no step reaches pi are left as
+    they are (unwrap changes nothing there), the others go through ``np.unwrap``; the same values."""
+    steps = np.abs(np.diff(angles, axis=1))
+    if not steps.size or steps.max() < np.pi:
         return angles
-    return np.unwrap(angles, axis=1)
+    rows = np.flatnonzero((steps >= np.pi).any(axis=1))
+    out = angles.copy()
+    out[rows] = np.unwrap(angles[rows], axis=1)
+    return out
 
 
 def _interpolate(poses_ego: np.ndarray, initial_state: np.ndarray, interval_s: float, timestamp_us: int,
@@ -95,26 +83,46 @@ def _interpolate(poses_ego: np.ndarray, initial_state: np.ndarray, interval_s: f
     poses, knots_us = poses[:, :k_used], knots_us[:k_used]
     t_knots = np.concatenate([[timestamp_us], knots_us]).astype(np.float64)
 
-    absolute = relative_to_absolute(poses, init[:3])
+    # knots per channel (x, y, heading), each (N, K + 1) with the initial state in column 0, channel-major
+    # so that every operation runs on contiguous rows; x, y as nuplan's matrix product computes them,
+    # the heading (atan2 of the product's rotation block there) as the wrapped sum, which is the same
+    # angle to within 1e-15 rad without three transcendental passes over every pose
+    c0, s0 = np.cos(init[State.HEADING]), np.sin(init[State.HEADING])
+    px, py = poses[..., 0], poses[..., 1]
+    knots = np.empty((3, n, k_used + 1), dtype=np.float64)
+    knots[:, :, 0] = init[: State.HEADING + 1, None]
+    kx = np.multiply(px, c0, out=knots[0, :, 1:])
+    kx += (-s0) * py
+    kx += init[State.X]
+    ky = np.multiply(px, s0, out=knots[1, :, 1:])
+    ky += c0 * py
+    ky += init[State.Y]
+    knots[2, :, 1:] = normalize_angle(poses[..., 2] + init[State.HEADING])
+    headings = _unwrap_knots(knots[2])
     # linear split state: x, y, vx, vy, ax, ay, steering (time is interpolated by nuplan too, unused).
     # Only x, y differ between proposals: the other channels are the initial state at knot 0 and 0 at
     # the agent knots for every proposal, so they are interpolated once and broadcast (same arithmetic).
-    linear_xy = np.empty((n, k_used + 1, 2), dtype=np.float64)
-    linear_xy[:, 0] = init[[State.X, State.Y]]
-    linear_xy[:, 1:] = absolute[..., :2]
     linear_rest = np.zeros((1, k_used + 1, 5), dtype=np.float64)
     linear_rest[:, 0] = init[[State.VELOCITY_X, State.VELOCITY_Y, State.ACCELERATION_X, State.ACCELERATION_Y,
                               State.STEERING_ANGLE]]
-    angular = np.empty((n, k_used + 1, 1), dtype=np.float64)
-    angular[:, 0, 0] = init[State.HEADING]
-    angular[:, 1:, 0] = absolute[..., 2]
-    angular = _unwrap_knots(angular)
 
     t_new = sample_times_us(int(t_knots[0]), int(t_knots[-1]), config, timestamp_us).astype(np.float64)
-    out = np.empty((n, len(t_new), 3), dtype=np.float64)
-    out[..., :2] = _interp1d_linear(t_knots, linear_xy, t_new)
-    out[..., 2] = wrap_angle(_interp1d_linear(t_knots, angular, t_new)[..., 0])
-    return out, _interp1d_linear(t_knots, linear_rest, t_new)[0]
+    # scipy interp1d's formula, slope * (t - t_lo) + y_lo, channel by channel on (N, T) rows
+    idx = np.searchsorted(t_knots, t_new).clip(1, len(t_knots) - 1)
+    lo, hi = idx - 1, idx
+    span = t_knots[hi] - t_knots[lo]
+    offset = t_new - t_knots[lo]
+    out = np.empty((3, n, len(t_new)), dtype=np.float64)
+    for channel, source in enumerate((knots[0], knots[1], headings)):
+        y_lo = np.take(source, lo, axis=1)
+        value = np.take(source, hi, axis=1, out=out[channel])
+        value -= y_lo
+        value /= span
+        value *= offset
+        value += y_lo
+    out[2] = wrap_angle(out[2])
+    # (N, T, 3) view of the channel-major array: poses[..., c] is one contiguous (N, T) block
+    return out.transpose(1, 2, 0), _interp1d_linear(t_knots, linear_rest, t_new)[0]
 
 
 def interpolate_poses(

@@ -34,21 +34,21 @@ _NORMALIZE_IDENTITY_RAD = 3.0
 def normalize_angle(angle_rad: np.ndarray) -> np.ndarray:
     """NAVSIM's ``normalize_angle``: ``atan2(sin, cos)``, range ``[-pi, pi]``.
 
-    For ``|a| < 3`` the exact value of ``atan2(sin a, cos a)`` is ``a`` itself; numpy's three rounded
-    transcendentals return it to within an ulp or two. Those angles (nearly all: heading errors of a
-    tracked reference) are returned as they are, the others go through ``atan2``. This trades
-    agreement to the last bit with NAVSIM's rounding for three fewer passes over the batch per call
-    (a tenth of the rollout); the difference is below 1e-15 rad.
+    The exact value of ``atan2(sin a, cos a)`` is the principal value of ``a``; numpy's three rounded
+    transcendentals return it to within an ulp or two. Here ``|a| < 3`` (nearly all heading errors of
+    a tracked reference) is returned as it is, and other angles as ``a - 2 pi round(a / 2 pi)``: the
+    same angle to within 1e-15 rad, without three transcendental passes over the batch (a tenth of
+    the rollout, more for headings near +-pi). This trades NAVSIM's last bit for speed.
     """
     a = np.asarray(angle_rad, dtype=np.float64)
     if not a.size:
         return a.copy()
     if a.max() < _NORMALIZE_IDENTITY_RAD and a.min() > -_NORMALIZE_IDENTITY_RAD:
         return a
-    out = a.copy()
-    far = np.abs(a) >= _NORMALIZE_IDENTITY_RAD
-    out[far] = np.arctan2(np.sin(a[far]), np.cos(a[far]))
-    return out
+    turns = np.multiply(a, 1.0 / (2.0 * np.pi))
+    np.round(turns, out=turns)
+    turns *= 2.0 * np.pi
+    return np.subtract(a, turns, out=turns)
 
 
 @lru_cache(maxsize=8)
