@@ -367,6 +367,8 @@ class MembershipGrid:
         maxx, maxy = bounds[:, 2].max(), bounds[:, 3].max()
         #: the grid holds every polygon, so points off it are outside all of them
         self.full = True
+        #: bounds of all the polygons: a point beyond them is in none
+        self.polygon_bounds = (float(minx), float(miny), float(maxx), float(maxy))
         if region is not None:
             rx0, ry0, rx1, ry1 = (float(v) for v in region)
             if rx0 > minx or ry0 > miny or rx1 < maxx or ry1 < maxy:
@@ -470,18 +472,28 @@ class MembershipGrid:
         if unsure_points:
             self._resolve_local(out, np.concatenate(unsure_points), np.concatenate(unsure_cells),
                                 np.concatenate(unsure_bits), x, y)
-        if off_points:  # outside a partial grid: the clamped cell says nothing, ask GEOS for every polygon
+        if off_points:  # outside a partial grid: the clamped cell says nothing
             rest = np.concatenate(off_points)
-            out[rest] = contains_masks(self.polygons, x[rest], y[rest])
+            bx0, by0, bx1, by1 = self.polygon_bounds
+            px, py = x[rest], y[rest]
+            near = (px >= bx0) & (px <= bx1) & (py >= by0) & (py <= by1)
+            out[rest[~near]] = 0  # beyond every polygon's bounds: in none
+            ask = rest[near]
+            if len(ask):  # ask GEOS for every polygon
+                out[ask] = contains_masks(self.polygons, x[ask], y[ask])
         return out
 
     def covers(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """``(K,) bool``: the grid answers these points itself (a full grid answers every point)."""
+        """``(K,) bool``: the grid answers these points without GEOS for all polygons: points on the
+        grid, and points beyond every polygon's bounds (a full grid answers every point)."""
         if self.full:
             return np.ones(np.shape(x), dtype=bool)
         x0, y0 = self.x0, self.y0
         x1, y1 = x0 + self.nx * self.cell_m, y0 + self.ny * self.cell_m
-        return (x >= x0) & (x < x1) & (y >= y0) & (y < y1)
+        bx0, by0, bx1, by1 = self.polygon_bounds
+        on_grid = (x >= x0) & (x < x1) & (y >= y0) & (y < y1)
+        beyond = (x < bx0) | (x > bx1) | (y < by0) | (y > by1)
+        return on_grid | beyond
 
     def _resolve_local(self, out: np.ndarray, points: np.ndarray, cells: np.ndarray, bits: np.ndarray,
                        x: np.ndarray, y: np.ndarray) -> None:
