@@ -59,13 +59,24 @@ def main() -> None:
             ctx_s.append(t2 - t1)
             score_s.append(t3 - t2)
     total = np.array(read_s) + np.array(ctx_s) + np.array(score_s)
-    print(f"machine: {platform.machine()}, {platform.processor() or '?'}; one core (BLAS limited to 1 thread)")
+    print(f"machine: {_cpu_model()} ({platform.machine()}), {time.strftime('%Y-%m-%d %H:%M')}; one core "
+          "(BLAS limited to 1 thread)")
     print(f"vocabulary {vocab.name}: {vocab.size} trajectories x {vocab.num_poses} poses; {len(total)} tokens of "
           f"{args.split} in {args.data_root}")
     print(f"per token: mean {total.mean():.3f} s, median {np.median(total):.3f} s, min {total.min():.3f} s "
           f"(read {np.mean(read_s) * 1e3:.1f} ms, context {np.mean(ctx_s) * 1e3:.1f} ms, "
           f"score {np.mean(score_s):.3f} s); {total.mean() / vocab.size * 1e6:.1f} us per proposal")
     print("goal (issue 9): <= 0.300 s per token for 8192 proposals")
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "?"
 
 
 if __name__ == "__main__":
