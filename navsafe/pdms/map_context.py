@@ -233,6 +233,8 @@ class MapContext:
         """The kept grid if it answers (nearly) all these points, else a new one over them, the hint
         and the old grid's region."""
         grid = self.__dict__.get("_membership_grid")
+        if grid is not None and (grid.full or (len(x) and grid.covers_box(x.min(), y.min(), x.max(), y.max()))):
+            return grid  # (a NaN bound fails the box test and takes the counting path)
         finite = np.isfinite(x) & np.isfinite(y)
         if grid is not None:
             outside = np.count_nonzero(~grid.covers(x, y) & finite)

@@ -384,8 +384,9 @@ class MembershipGrid:
         self.nx = int(np.ceil((maxx - minx) / cell)) + 3
         self.ny = int(np.ceil((maxy - miny) / cell)) + 3
         self.words = max(1, -(-len(self.polygons) // 64))
-        inside = np.zeros((self.ny, self.nx, self.words), dtype=np.uint64)
-        boundary = np.zeros((self.ny, self.nx, self.words), dtype=np.uint64)
+        # per cell, the 'inside' words then the 'boundary' words: one gather answers both
+        cell_bits = np.zeros((self.ny, self.nx, 2, self.words), dtype=np.uint64)
+        inside, boundary = cell_bits[:, :, 0], cell_bits[:, :, 1]
         cells, polys, kinds, firsts, seconds = [], [], [], [], []
         scratch = _EdgeScratch(self.nx * self.ny)
         for p, poly in enumerate(self.polygons):
@@ -409,8 +410,9 @@ class MembershipGrid:
             kinds.append(kind)
             firsts.append(first)
             seconds.append(second)
-        self.inside = inside.reshape(-1, self.words)
-        self.boundary = boundary.reshape(-1, self.words)
+        self._cell_bits = cell_bits.reshape(-1, 2, self.words)
+        self.inside = self._cell_bits[:, 0]
+        self.boundary = self._cell_bits[:, 1]
         # the boundary (cell, polygon) pairs, ordered by cell then polygon (= bit order), and where each
         # cell's run starts: the k-th set boundary bit of a cell is its k-th pair
         cell_of = np.concatenate(cells) if cells else np.zeros(0, dtype=np.int64)
@@ -463,8 +465,9 @@ class MembershipGrid:
             fy *= self.nx
             fy += fx  # integers below 2**53: exact
             cells = fy.astype(np.intp)
-            np.take(self.inside, cells, axis=0, out=out[start:stop])
-            bits = self.boundary[cells]
+            both = np.take(self._cell_bits, cells, axis=0)  # (K, 2, W)
+            out[start:stop] = both[:, 0]
+            bits = both[:, 1]
             rows = np.flatnonzero(bits.any(axis=1)) if self.words > 1 else np.flatnonzero(bits[:, 0])
             unsure_points.append(rows + start)
             unsure_cells.append(cells[rows])
@@ -482,6 +485,13 @@ class MembershipGrid:
             if len(ask):  # ask GEOS for every polygon
                 out[ask] = contains_masks(self.polygons, x[ask], y[ask])
         return out
+
+    def covers_box(self, xmin: float, ymin: float, xmax: float, ymax: float) -> bool:
+        """The whole box lies on the grid (so :meth:`covers` holds for every point in it)."""
+        if self.full:
+            return True
+        return bool(self.x0 <= xmin and xmax < self.x0 + self.nx * self.cell_m
+                    and self.y0 <= ymin and ymax < self.y0 + self.ny * self.cell_m)
 
     def covers(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """``(K,) bool``: the grid answers these points without GEOS for all polygons: points on the

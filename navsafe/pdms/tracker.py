@@ -206,6 +206,21 @@ def _window_weights(h: int) -> np.ndarray:
     return np.stack([np.ones(h), j, n_after, s_after + j * n_after, j * s_after])
 
 
+@lru_cache(maxsize=8)
+def _window_sum_matrix(num: int, h: int) -> np.ndarray:
+    """``(num, 5 num)``: ``kappa (N, num) @ W`` gives, in column ``w num + s``, the sum over the
+    look-ahead k of ``_window_weights(h)[w, k] * kappa[min(s + k, ref_s)]`` (``ref_s = min(s + h, num - 1)``)."""
+    steps = np.arange(num)
+    ref_idx = np.minimum(steps + h, num - 1)
+    window_idx = np.minimum(steps[:, None] + np.arange(h)[None, :], ref_idx[:, None])  # (num, h)
+    weights = _window_weights(h)  # (5, h)
+    out = np.zeros((num, 5 * num))
+    for w in range(5):
+        np.add.at(out, (window_idx, w * num + steps[:, None]), weights[w][None, :])
+    out.setflags(write=False)
+    return out
+
+
 class BatchLQRTracker:
     """Acceleration and steering-rate commands for N proposals, one control step at a time.
 
@@ -236,14 +251,11 @@ class BatchLQRTracker:
         self.velocity_profile, self.curvature_profile = fit_profiles(poses, config, (self._cos_r.T, self._sin_r.T))
         steps = np.arange(num)
         ref_idx = np.minimum(steps + h, num - 1)
-        # curvature windows kappa[i : ref_idx] padded with kappa[ref_idx], (N, num, h)
-        window_idx = np.minimum(steps[:, None] + np.arange(h)[None, :], ref_idx[:, None])
-        window = self.curvature_profile[:, window_idx]
-        weights = _window_weights(h)
-        # per step, (N,) arrays: v_ref, curvature window sums
+        # per step, (N,) arrays: v_ref, and the five weighted sums of the curvature window
+        # kappa[i : ref_idx] padded with kappa[ref_idx], all steps in one product kappa @ W
         self._v_ref = self.velocity_profile[:, ref_idx].T.copy()
-        sums = np.einsum("nsk,wk->wsn", window, weights)
-        self._k0, self._k1, self._kn, self._km, self._ks = (sums[i].copy() for i in range(5))
+        sums = (self.curvature_profile @ _window_sum_matrix(num, h)).reshape(len(poses), 5, num)  # (N, 5, num)
+        self._k0, self._k1, self._kn, self._km, self._ks = (sums[:, i].T for i in range(5))
         self._sums = _horizon_sums(h)
         # the closed-form lateral terms as products over the monomials m = (v, alpha, v^2, v alpha, alpha^2):
         # rows a01, a02, b1, b0, a12 share constant coefficients (one small matrix product per step);
@@ -259,8 +271,8 @@ class BatchLQRTracker:
             [0.0, 0.0, dt3l * c["d0"], dt3l * c["d1"], dt3l * c["d2"]],
             [dt * h / wheel_base, dt * c["s1"] / wheel_base, 0.0, 0.0, 0.0],
         ])
-        self._g_coef = np.stack([-dt * self._k0, -dt * self._k1, -dt * dt * self._kn, -dt * dt * self._km,
-                                 -dt * dt * self._ks], axis=1)  # (num, 5, N)
+        scale = np.array([-dt, -dt, -dt * dt, -dt * dt, -dt * dt])
+        self._g_coef = np.ascontiguousarray((sums * scale[None, :, None]).transpose(2, 1, 0))  # (num, 5, N)
         self._ref_slow = self._v_ref <= config.stopping_velocity_mps
         b_lon = h * dt
         inverse = -1.0 / (b_lon * config.q_longitudinal * b_lon + config.r_longitudinal)
