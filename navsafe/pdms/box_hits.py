@@ -281,9 +281,8 @@ def _candidates(ego: Envelopes, obs_steps: np.ndarray,
                 track_boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Envelope candidates: pair arrays ``(pn, pj)`` and flat ``(cand_pair, cand_row)`` sorted by pair, row.
 
-    Three levels, all conservative: tracks whose whole-horizon envelope meets the envelope of all ego
-    rows; proposals whose own envelope meets one of those tracks'; then every (proposal, near track,
-    row) triple of those at once, as a dense broadcast comparison in
+    Two levels, both conservative: tracks whose whole-horizon envelope meets the envelope of all ego
+    rows; then every (proposal, near track, row) triple at once, as a dense broadcast comparison in
     proposal chunks (a few comparisons per element are cheaper than gathering candidate blocks).
     NaN envelopes (absent tracks, skipped rows) never overlap. ``np.flatnonzero`` of the dense
     ``(n, track, row)`` mask lists the candidates already sorted by (proposal, track, row).
@@ -305,20 +304,6 @@ def _candidates(ego: Envelopes, obs_steps: np.ndarray,
     if len(near) == 0:
         return empty, empty, empty, empty
     m_near = len(near)
-    # a third level: proposals whose own whole-horizon envelope meets some near track's (far from all
-    # of them, most of a vocabulary fan skips the row test)
-    own = [np.fmin.reduce(ego[0], axis=1), np.fmin.reduce(ego[1], axis=1),
-           np.fmax.reduce(ego[2], axis=1), np.fmax.reduce(ego[3], axis=1)]  # (N,)
-    meets = _overlap(*(a[:, None] for a in own), trk_lo[near, 0][None], trk_lo[near, 1][None],
-                     trk_hi[near, 0][None], trk_hi[near, 1][None])  # (N, M')
-    props = np.flatnonzero(meets.any(axis=1))
-    if len(props) == 0:
-        return empty, empty, empty, empty
-    if len(props) < n_prop:
-        ego = tuple(a[props] for a in ego)
-        n_prop = len(props)
-    else:
-        props = None
     trk = [np.ascontiguousarray(boxes[:, near, c].T)[None] for c in range(4)]  # (1, M', R)
     ego_lo_x, ego_lo_y, ego_hi_x, ego_hi_y = (a[:, None, :] for a in ego)  # (N, 1, R) views
     step = max(1, _DENSE_CHUNK_ELEMENTS // (m_near * n_rows))
@@ -348,8 +333,6 @@ def _candidates(ego: Envelopes, obs_steps: np.ndarray,
     pair_keys = key[new_pair]
     cand_p = np.cumsum(new_pair) - 1
     pn, pj_local = np.divmod(pair_keys, m_near)
-    if props is not None:
-        pn = props[pn]  # back to the caller's proposal index (order kept: props is sorted)
     return pn, near[pj_local], cand_p, rows
 
 
