@@ -10,8 +10,17 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from navsafe.clikit import (DataRootOption, FilterOption, MapsRootOption, SplitOption, console, domain_errors,
-                            print_error, progress_bar, styled)
+from navsafe.clikit import (
+    DataRootOption,
+    FilterOption,
+    MapsRootOption,
+    SplitOption,
+    console,
+    domain_errors,
+    print_error,
+    progress_bar,
+    styled,
+)
 
 app = typer.Typer(help="PDM Score tools: parity against NAVSIM's own scores.", no_args_is_help=True,
                   add_completion=False)

@@ -26,7 +26,6 @@ import numpy as np
 
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 
-
 #: Below this magnitude :func:`normalize_angle` returns its input: ``atan2(sin a, cos a)`` is ``a`` there.
 _NORMALIZE_IDENTITY_RAD = 3.0
 
