@@ -82,7 +82,7 @@ def simulate_with_trig(reference_states: np.ndarray, initial_state: np.ndarray,
         accel_new += accel
         ideal_steering = np.multiply(steering_rate_cmd, dt_control, out=tmp)
         ideal_steering += steering
-        ideal_steering -= steering
+        ideal_steering -= steering  # (dt rate + s) - s, as NAVSIM computes it: the sum's rounding stays
         ideal_steering *= alpha_steer
         ideal_steering += steering  # the filtered steering angle
         steering_rate_new = np.subtract(ideal_steering, steering, out=row[6])
@@ -147,7 +147,7 @@ def _simulate_scalar(tracker: BatchLQRTracker, init: np.ndarray, t_len: int, con
     dt2_l = dt * dt / wheel_base
     dt3_l = dt**3 / wheel_base
     two_pi, pi = 2.0 * math.pi, math.pi
-    ident = _NORMALIZE_IDENTITY_RAD  # normalize_angle's identity range, as the batch path
+    ident = _NORMALIZE_IDENTITY_RAD  # normalize_angle, as the batch path computes it
     per_step = [arr.T.tolist() for arr in (tracker._ref_x, tracker._ref_y, tracker._ref_h, tracker._sin_r,
                                            tracker._cos_r, tracker._v_ref, tracker._k0, tracker._k1,
                                            tracker._kn, tracker._km, tracker._ks)]
@@ -164,7 +164,7 @@ def _simulate_scalar(tracker: BatchLQRTracker, init: np.ndarray, t_len: int, con
             # --- tracker (BatchLQRTracker.commands)
             lateral_error = -(x - ref_x[step]) * sin_r[step] + (y - ref_y[step]) * cos_r[step]
             d_h = heading - ref_h[step]
-            heading_error = d_h if -ident < d_h < ident else math.atan2(math.sin(d_h), math.cos(d_h))
+            heading_error = d_h if -ident < d_h < ident else d_h - two_pi * round(d_h / two_pi)
             v_ref = v_refs[step]
             stop = v_ref <= stop_v and vx <= stop_v
             if stop:
@@ -183,7 +183,7 @@ def _simulate_scalar(tracker: BatchLQRTracker, init: np.ndarray, t_len: int, con
                 b0 = dt3_l * (d0 * vv + d1 * va + d2 * aa)
                 free_e = lateral_error + a01 * heading_error + a02 * steering + g0
                 f_psi = heading_error + a12 * steering + g1
-                free_psi = f_psi if -ident < f_psi < ident else math.atan2(math.sin(f_psi), math.cos(f_psi))
+                free_psi = f_psi if -ident < f_psi < ident else f_psi - two_pi * round(f_psi / two_pi)
                 inv = -1.0 / (q_e * b0 * b0 + q_psi * b1 * b1 + cfg.r_lateral)
                 steering_rate_cmd = inv * (q_e * b0 * free_e + q_psi * b1 * free_psi)
             # --- bicycle (BatchKinematicBicycleModel.propagate_state)
