@@ -26,6 +26,10 @@ def test_yaml_round_trip(tmp_path: Path):
     assert "_target_: navsim.common.dataclasses.SceneFilter" in text
 
 
+needs_split = pytest.mark.skipif(not NAVSAFE_SPLIT.is_dir(), reason=f"{NAVSAFE_SPLIT} not present")
+
+
+@needs_split
 def test_reads_navsim_navsafe_filters():
     sf = read_scene_filter(NAVSAFE_SPLIT / "scene_filter_navsafe_two_stage.yaml")
     assert (sf.num_history_frames, sf.num_future_frames, sf.frame_interval, sf.has_route) == (4, 16, 1, True)
@@ -39,6 +43,7 @@ def test_reads_navsim_navsafe_filters():
     assert read_data_split(NAVSAFE_SPLIT / "navsafe_two_stage.yaml") == "test"
 
 
+@needs_split
 def test_builtin_copy_matches_shared():
     from navsafe.splits import builtin_scene_filter, navsafe_first_stage_tokens
 
