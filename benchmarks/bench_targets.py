@@ -4,11 +4,14 @@ score every trajectory), on one core.
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_targets.py --data-root W [--split trainval] [--tokens 20] [--vocab hydra_mdp_8192]
+    .venv/bin/python benchmarks/bench_targets.py --data-root W [--split trainval] [--tokens 20] [--vocab hydra_mdp_8192] [--stages]
 
 W must hold metric caches for the split (an embedded world keeps the ones its filtering built in
 W/metric_cache). Prints per-token seconds (mean, median, min over the tokens, after one warm-up),
 the share of each stage and the per-proposal cost. Issue 9's goal: <= 0.3 s per token for 8192.
+``--stages`` then times the scorer's own stages on the same tokens (interpolation, rollout,
+footprint, map grid build and queries, NC, DAC + DDC, TTC, comfort, progress), run one after
+another as ``score_trajectories`` runs them, 2048 proposals a batch.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ def main() -> None:
     ap.add_argument("--tokens", type=int, default=20)
     ap.add_argument("--vocab", default="hydra_mdp_8192")
     ap.add_argument("--cache", type=Path, default=None)
+    ap.add_argument("--stages", action="store_true", help="also time the scorer's stages")
     args = ap.parse_args()
 
     from navsafe.data.loader import SceneLoader
@@ -67,6 +71,77 @@ def main() -> None:
           f"(read {np.mean(read_s) * 1e3:.1f} ms, context {np.mean(ctx_s) * 1e3:.1f} ms, "
           f"score {np.mean(score_s):.3f} s); {total.mean() / vocab.size * 1e6:.1f} us per proposal")
     print("goal (issue 9): <= 0.300 s per token for 8192 proposals")
+    if args.stages:
+        stage_times(store, tokens[1:], poses, vocab.interval_s)
+
+
+def stage_times(store, tokens: list[str], poses: np.ndarray, interval_s: float, batch_size: int = 2048) -> None:
+    """Per-token time of each stage of ``score_trajectories`` (the same calls, timed one by one)."""
+    from navsafe.pdms.api import _hint_query_region
+    from navsafe.pdms.areas import _unique_points, ego_areas
+    from navsafe.pdms.box_hits import ego_frame, rectangle_table
+    from navsafe.pdms.collisions import no_at_fault_collisions
+    from navsafe.pdms.comfort import comfort
+    from navsafe.pdms.dac import drivable_area_compliance
+    from navsafe.pdms.ddc import driving_direction_compliance
+    from navsafe.pdms.footprint import ego_footprint
+    from navsafe.pdms.interpolation import interpolate_poses
+    from navsafe.pdms.progress import raw_progress
+    from navsafe.pdms.simulation import simulate_with_trig
+    from navsafe.pdms.states import BoxPoint, State
+    from navsafe.pdms.ttc import time_to_collision
+
+    spent: dict[str, float] = {}
+
+    def tick(name: str, start: float) -> float:
+        now = time.perf_counter()
+        spent[name] = spent.get(name, 0.0) + now - start
+        return now
+
+    for token in tokens:
+        t = time.perf_counter()
+        ctx = store.load(token).scoring_context()
+        cfg, mc = ctx.config, ctx.map_context
+        _hint_query_region(poses, ctx)
+        t = tick("read + context", t)
+        for start in range(0, len(poses), batch_size):
+            refs = interpolate_poses(poses[start : start + batch_size], ctx.initial_state, interval_s,
+                                     ctx.timestamp_us, cfg)
+            block = np.empty((State.HEADING + 1, len(refs) + 1, refs.shape[1]))
+            block[:, 0] = ctx.reference_states[:, : State.HEADING + 1].T
+            block[:, 1:] = refs.transpose(2, 0, 1)
+            t = tick("interpolation", t)
+            states, cos, sin = simulate_with_trig(block.transpose(1, 2, 0), ctx.initial_state, cfg)
+            t = tick("rollout (tracker + bicycle)", t)
+            footprint = ego_footprint(states, cfg, (cos, sin))
+            coords = footprint.coords
+            t = tick("footprint", t)
+            if mc.membership_grid is None:
+                xs, ys, _ = _unique_points(coords)
+                mc._membership_grid_for(xs.ravel(), ys.ravel())
+                t = tick("map grid build", t)
+            areas = ego_areas(coords, mc)
+            t = tick("map grid queries + area flags", t)
+            table = rectangle_table(footprint.boxes)
+            envelopes = ego_frame(states).table_envelopes(table, coords[:, :, : BoxPoint.CENTER])
+            t = tick("envelopes", t)
+            no_at_fault_collisions(states, coords, areas, ctx.observation, cfg, envelopes, table)
+            t = tick("NC", t)
+            drivable_area_compliance(areas)
+            driving_direction_compliance(coords, areas, cfg)
+            t = tick("DAC + DDC", t)
+            time_to_collision(states, coords, areas, ctx.observation, mc, cfg, envelopes, table,
+                              (footprint.cos, footprint.sin))
+            t = tick("TTC", t)
+            comfort(states, cfg)
+            t = tick("comfort", t)
+            raw_progress(coords, mc)
+            t = tick("progress", t)
+    total = sum(spent.values())
+    print(f"stages ({len(tokens)} tokens, {batch_size} proposals a batch):")
+    for name, seconds in spent.items():
+        print(f"  {name:32s} {seconds / len(tokens) * 1e3:7.1f} ms per token  {seconds / total * 100:5.1f} %")
+    print(f"  {'total':32s} {total / len(tokens) * 1e3:7.1f} ms per token")
 
 
 def _cpu_model() -> str:
