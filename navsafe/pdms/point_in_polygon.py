@@ -47,34 +47,48 @@ def _rings(polygon: shapely.Polygon) -> list[np.ndarray]:
     return [np.asarray(polygon.exterior.coords)] + [np.asarray(r.coords) for r in polygon.interiors]
 
 
+def _piece_cells(a: np.ndarray, b: np.ndarray, edges: np.ndarray, cell_m: float, eps: float, nx: int,
+                 ny: int) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate (cell, edge) pairs of an ``(ny, nx)`` grid of ``cell_m`` cells from the origin.
+
+    Each edge ``a[e] -> b[e]`` (local coordinates, ``e`` in ``edges``) is cut into pieces no longer
+    than half a cell; a piece lists every cell its bounding box, enlarged by ``eps``, overlaps.
+    Returns the flat cell indices and the edge of each, with repeats.
+    """
+    length = np.hypot(*(b[edges] - a[edges]).T)
+    pieces = np.maximum(1, np.ceil(length / (0.5 * cell_m)).astype(np.int64))
+    edge = np.repeat(edges, pieces)
+    k = np.arange(len(edge)) - np.repeat(np.cumsum(pieces) - pieces, pieces)
+    count = np.repeat(pieces, pieces)
+    d = b[edge] - a[edge]
+    p0 = a[edge] + d * (k / count)[:, None]
+    p1 = a[edge] + d * ((k + 1) / count)[:, None]
+    lo = np.minimum(p0, p1) - eps
+    hi = np.maximum(p0, p1) + eps
+    ix0 = np.floor(lo[:, 0] / cell_m).astype(np.int64)
+    iy0 = np.floor(lo[:, 1] / cell_m).astype(np.int64)
+    ix1 = np.floor(hi[:, 0] / cell_m).astype(np.int64)
+    iy1 = np.floor(hi[:, 1] / cell_m).astype(np.int64)
+    span = int(max((ix1 - ix0).max(initial=0), (iy1 - iy0).max(initial=0)))
+    cell_list, edge_list = [], []
+    for dx in range(span + 1):
+        for dy in range(span + 1):
+            ix = np.minimum(ix0 + dx, ix1)
+            iy = np.minimum(iy0 + dy, iy1)
+            ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+            cell_list.append(iy[ok] * nx + ix[ok])
+            edge_list.append(edge[ok])
+    return np.concatenate(cell_list), np.concatenate(edge_list)
+
+
 def classify_cells(polygon: shapely.Polygon, x0: float, y0: float, cell_m: float, nx: int, ny: int) -> np.ndarray:
     """``(ny, nx) uint8`` OUTSIDE / INSIDE / BOUNDARY labels of the cells ``[x0 + i h, x0 + (i+1) h) x ...``."""
     state = np.zeros((ny, nx), dtype=np.uint8)
-    eps = CELL_EPS_M
     for ring in _rings(polygon):
         a = ring[:-1] - (x0, y0)
         b = ring[1:] - (x0, y0)
-        length = np.hypot(*(b - a).T)
-        pieces = np.maximum(1, np.ceil(length / (0.5 * cell_m)).astype(np.int64))
-        edge = np.repeat(np.arange(len(a)), pieces)
-        first = np.repeat(np.cumsum(pieces) - pieces, pieces)
-        k = np.arange(len(edge)) - first
-        d = b[edge] - a[edge]
-        p0 = a[edge] + d * (k / pieces[edge])[:, None]
-        p1 = a[edge] + d * ((k + 1) / pieces[edge])[:, None]
-        lo = np.minimum(p0, p1) - eps
-        hi = np.maximum(p0, p1) + eps
-        ix0 = np.floor(lo[:, 0] / cell_m).astype(np.int64)
-        iy0 = np.floor(lo[:, 1] / cell_m).astype(np.int64)
-        ix1 = np.floor(hi[:, 0] / cell_m).astype(np.int64)
-        iy1 = np.floor(hi[:, 1] / cell_m).astype(np.int64)
-        span = int(max((ix1 - ix0).max(initial=0), (iy1 - iy0).max(initial=0)))
-        for dx in range(span + 1):
-            for dy in range(span + 1):
-                ix = np.minimum(ix0 + dx, ix1)
-                iy = np.minimum(iy0 + dy, iy1)
-                ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-                state[iy[ok], ix[ok]] = BOUNDARY
+        cells, _ = _piece_cells(a, b, np.arange(len(a)), cell_m, CELL_EPS_M, nx, ny)
+        state.ravel()[cells] = BOUNDARY
     _label_free_runs(polygon, state, x0, y0, cell_m)
     return state
 
@@ -194,33 +208,8 @@ def local_cell_tests(polygon: shapely.Polygon, x0: float, y0: float, cell_m: flo
     reach = cell_m + eps
     near = np.flatnonzero((np.maximum(a[:, 0], b[:, 0]) >= -reach) & (np.minimum(a[:, 0], b[:, 0]) <= nx * cell_m + reach)
                           & (np.maximum(a[:, 1], b[:, 1]) >= -reach) & (np.minimum(a[:, 1], b[:, 1]) <= ny * cell_m + reach))
-    length = np.hypot(*(b[near] - a[near]).T)
-    pieces = np.maximum(1, np.ceil(length / (0.5 * cell_m)).astype(np.int64))
-    edge = np.repeat(near, pieces)
-    first_piece = np.repeat(np.cumsum(pieces) - pieces, pieces)
-    k = np.arange(len(edge)) - first_piece
-    count = np.repeat(pieces, pieces)
-    d = b[edge] - a[edge]
-    p0 = a[edge] + d * (k / count)[:, None]
-    p1 = a[edge] + d * ((k + 1) / count)[:, None]
-    lo = np.minimum(p0, p1) - eps
-    hi = np.maximum(p0, p1) + eps
-    ix0 = np.floor(lo[:, 0] / cell_m).astype(np.int64)
-    iy0 = np.floor(lo[:, 1] / cell_m).astype(np.int64)
-    ix1 = np.floor(hi[:, 0] / cell_m).astype(np.int64)
-    iy1 = np.floor(hi[:, 1] / cell_m).astype(np.int64)
-    span = int(max((ix1 - ix0).max(initial=0), (iy1 - iy0).max(initial=0)))
+    cand_cells, cand_edges = _piece_cells(a, b, near, cell_m, eps, nx, ny)
     num_edges = len(a)
-    cell_list, edge_list = [], []
-    for ddx in range(span + 1):
-        for ddy in range(span + 1):
-            ix = np.minimum(ix0 + ddx, ix1)
-            iy = np.minimum(iy0 + ddy, iy1)
-            ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-            cell_list.append(iy[ok] * nx + ix[ok])
-            edge_list.append(edge[ok])
-    cand_cells = np.concatenate(cell_list)
-    cand_edges = np.concatenate(edge_list)
     if scratch is None or len(scratch.after) < nx * ny:
         scratch = _EdgeScratch(nx * ny)
     after, before, stamp = scratch.after, scratch.before, scratch.stamp
