@@ -77,7 +77,7 @@ def main() -> None:
 
 def stage_times(store, tokens: list[str], poses: np.ndarray, interval_s: float, batch_size: int = 2048) -> None:
     """Per-token time of each stage of ``score_trajectories`` (the same calls, timed one by one)."""
-    from navsafe.pdms.api import _hint_query_region
+    from navsafe.pdms.api import _hint_query_region, with_reference
     from navsafe.pdms.areas import _unique_points, ego_areas
     from navsafe.pdms.box_hits import ego_frame, rectangle_table
     from navsafe.pdms.collisions import no_at_fault_collisions
@@ -88,7 +88,7 @@ def stage_times(store, tokens: list[str], poses: np.ndarray, interval_s: float, 
     from navsafe.pdms.interpolation import interpolate_poses
     from navsafe.pdms.progress import raw_progress
     from navsafe.pdms.simulation import simulate_with_trig
-    from navsafe.pdms.states import BoxPoint, State
+    from navsafe.pdms.states import BoxPoint
     from navsafe.pdms.ttc import time_to_collision
 
     spent: dict[str, float] = {}
@@ -107,11 +107,9 @@ def stage_times(store, tokens: list[str], poses: np.ndarray, interval_s: float, 
         for start in range(0, len(poses), batch_size):
             refs = interpolate_poses(poses[start : start + batch_size], ctx.initial_state, interval_s,
                                      ctx.timestamp_us, cfg)
-            block = np.empty((State.HEADING + 1, len(refs) + 1, refs.shape[1]))
-            block[:, 0] = ctx.reference_states[:, : State.HEADING + 1].T
-            block[:, 1:] = refs.transpose(2, 0, 1)
+            poses_with_reference = with_reference(refs, ctx)
             t = tick("interpolation", t)
-            states, cos, sin = simulate_with_trig(block.transpose(1, 2, 0), ctx.initial_state, cfg)
+            states, cos, sin = simulate_with_trig(poses_with_reference, ctx.initial_state, cfg)
             t = tick("rollout (tracker + bicycle)", t)
             footprint = ego_footprint(states, cfg, (cos, sin))
             coords = footprint.coords

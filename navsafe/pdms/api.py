@@ -154,17 +154,22 @@ def score_trajectories(trajectories: np.ndarray, context: ScoringContext, interv
         for start in range(0, len(traj), batch_size):
             chunk = traj[start : start + batch_size]
             refs = interpolate_poses(chunk, context.initial_state, interval_s, context.timestamp_us, cfg)
-            # the reference in row 0, channel-major as the interpolation returns the proposals
-            block = np.empty((State.HEADING + 1, len(chunk) + 1, refs.shape[1]), dtype=np.float64)
-            block[:, 0] = context.reference_states[:, : State.HEADING + 1].T
-            block[:, 1:] = refs.transpose(2, 0, 1)
-            poses = block.transpose(1, 2, 0)
+            poses = with_reference(refs, context)
             states, cos, sin = simulate_with_trig(poses, context.initial_state, cfg)  # the tracker follows the poses
             parts.append(aggregate(score_states(states, context.observation, context.map_context, cfg, (cos, sin)),
                                    cfg))
     table = np.column_stack([np.concatenate([p[c] for p in parts]) if parts else np.zeros(0)
                              for c in RESULT_COLUMNS])
     return pd.DataFrame(table, columns=_RESULT_INDEX)
+
+
+def with_reference(refs: np.ndarray, context: ScoringContext) -> np.ndarray:
+    """``(N + 1, T, 3)`` poses: the reference in row 0, then the interpolated proposals ``refs``
+    ``(N, T, 3)``, as a view of a channel-major array (as the interpolation returns them)."""
+    block = np.empty((State.HEADING + 1, len(refs) + 1, refs.shape[1]), dtype=np.float64)
+    block[:, 0] = context.reference_states[:, : State.HEADING + 1].T
+    block[:, 1:] = refs.transpose(2, 0, 1)
+    return block.transpose(1, 2, 0)
 
 
 def _hint_query_region(traj: np.ndarray, context: ScoringContext) -> None:
