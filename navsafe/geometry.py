@@ -26,6 +26,23 @@ def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
     return shifted
 
 
+def planar_norm(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``np.hypot(x, y)`` of two same-shape arrays, the same values (``hypot(x, +-0) = |x|`` exactly,
+    C99 Annex F), cheaper where ``y`` is mostly zero: simulated rollouts keep ``vy = ay = 0`` after the
+    logged first step, and ``hypot`` costs several times ``abs``."""
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    if x.shape != y.shape or not x.size:
+        return np.hypot(x, y)
+    nonzero = np.flatnonzero(y)
+    if len(nonzero) > x.size // 4:
+        return np.hypot(x, y)
+    out = np.abs(x)
+    if len(nonzero):
+        out.reshape(-1)[nonzero] = np.hypot(x.reshape(-1)[nonzero], y.reshape(-1)[nonzero])
+    return out
+
+
 def rotation_matrix(heading_rad: np.ndarray | float) -> np.ndarray:
     """``(..., 2, 2)`` rotation matrices for headings ``(...)``."""
     h = np.asarray(heading_rad, dtype=np.float64)

@@ -2,7 +2,14 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from navsafe.geometry import ego_to_global, global_to_ego, quaternion_to_yaw, wrap_angle, yaw_to_quaternion
+from navsafe.geometry import (
+    ego_to_global,
+    global_to_ego,
+    planar_norm,
+    quaternion_to_yaw,
+    wrap_angle,
+    yaw_to_quaternion,
+)
 
 finite = st.floats(-1e4, 1e4, allow_nan=False)
 angle = st.floats(-10, 10, allow_nan=False)
@@ -31,6 +38,18 @@ def test_known_transform():
     # a point 1 m ahead of an ego heading +90 deg at (10, 0) is (10, 1) globally
     g = ego_to_global(np.array([1.0, 0.0, 0.0]), np.array([10.0, 0.0, np.pi / 2]))
     assert np.allclose(g[:2], [10.0, 1.0])
+
+
+def test_planar_norm_equals_hypot_bit_for_bit():
+    rng = np.random.default_rng(0)
+    x = rng.normal(0, 10, size=(50, 41))
+    for fill in (0.0, 0.01, 0.9):  # mostly zero (the fast path), some, and mostly non-zero
+        y = np.where(rng.random(x.shape) < fill, rng.normal(0, 3, size=x.shape), 0.0)
+        y[0, 0] = -0.0
+        x[1, 1], y[1, 1] = np.nan, 0.0
+        x[2, 2], y[2, 2] = -np.inf, 0.0
+        np.testing.assert_array_equal(planar_norm(x, y), np.hypot(x, y))
+        assert planar_norm(x[:, 0], y[:, 0]).shape == (50,)
 
 
 def test_wrap_range():

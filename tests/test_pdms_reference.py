@@ -8,7 +8,7 @@ import pytest
 import shapely
 
 from navsafe.pdms import tracker
-from navsafe.pdms.box_hits import quads_intersect
+from navsafe.pdms.box_hits import RowGroups, _candidates, _grouped_candidates, quads_intersect
 from navsafe.pdms.interpolation import interpolate_trajectories
 from navsafe.pdms.point_in_polygon import PolygonGrid
 from navsafe.pdms.scorer import aggregate, score_states
@@ -125,6 +125,47 @@ def test_quads_intersect_equals_geos():
     b[:500] = a[:500] + (a[:500, 0] - a[:500, 1])[:, None, :]
     ring = lambda q: shapely.polygons(np.concatenate([q, q[:, :1]], axis=1))
     np.testing.assert_array_equal(quads_intersect(a, b), shapely.intersects(ring(a), ring(b)))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_grouped_envelope_candidates_equal_the_row_by_row_ones(seed: int):
+    """TTC's two-level prefilter (per-step coarse envelopes, then the look-ahead rows of the steps that
+    pass) lists exactly the (pair, row) candidates of the dense test on every row, in the same order."""
+    rng = np.random.default_rng(seed)
+    n, steps, size, tracks = 300, 12, 4, 9
+    offsets = np.array([0, 2, 4, 6])
+    centre = rng.uniform(-20, 20, size=(n, steps, 2))
+    half = rng.uniform(0.5, 3, size=(n, steps, 2))
+    shift = rng.normal(0, 4, size=(n, steps, 2))
+    dt = np.array([0.0, 0.3, 0.6000000000000001, 0.9])
+    base = [centre[..., 0] - half[..., 0], centre[..., 1] - half[..., 1], centre[..., 0] + half[..., 0],
+            centre[..., 1] + half[..., 1]]
+    base[0][rng.random((n, steps)) < 0.1] = np.nan  # skipped rows
+    for b in base[1:]:
+        b[np.isnan(base[0])] = np.nan
+    rows = [np.stack([shift[..., i % 2] * d + b for d in dt], axis=-1).reshape(n, steps * size) for i, b in enumerate(base)]
+    s_count = steps + offsets[-1]
+    lo = rng.uniform(-25, 25, size=(s_count, tracks, 2))
+    boxes = np.concatenate([lo, lo + rng.uniform(0.5, 6, size=(s_count, tracks, 2))], axis=-1)
+    boxes[rng.random((s_count, tracks)) < 0.2] = np.nan  # absent tracks
+    obs_steps = (np.arange(steps)[:, None] + offsets[None, :]).reshape(-1)
+    coarse = [np.fmin(rows[i][:, ::size], rows[i][:, size - 1 :: size]) if i < 2
+              else np.fmax(rows[i][:, ::size], rows[i][:, size - 1 :: size]) for i in range(4)]
+    coarse = [np.where(np.isnan(base[0]), np.nan, c) for c in coarse]
+    per_step = boxes[obs_steps.reshape(steps, size)]
+    coarse_boxes = np.concatenate([np.fmin.reduce(per_step[..., :2], axis=1), np.fmax.reduce(per_step[..., 2:], axis=1)],
+                                  axis=-1)
+
+    def exact(nn, gg):
+        cols = gg[:, None] * size + np.arange(size)[None, :]
+        return tuple(r[nn[:, None], cols] for r in rows)
+
+    groups = RowGroups(tuple(coarse), coarse_boxes, exact, size)
+    expected = _candidates(tuple(rows), obs_steps, boxes)
+    got = _grouped_candidates(groups, obs_steps, boxes)
+    assert len(expected[2]) > 100  # the scene has candidates to compare
+    for e, g in zip(expected, got, strict=True):
+        np.testing.assert_array_equal(e, g)
 
 
 def test_membership_grid_equals_geos_for_many_polygons():

@@ -7,7 +7,9 @@ STRtree per step (``query(polygons, predicate="intersects")``): an envelope test
 (proposal, track) pair (see ``collisions.py`` / ``ttc.py``), so here:
 
 1. envelope tests run as numpy comparisons, first per track over the whole horizon, then densely
-   for every (proposal, near track, row) triple (``_candidates``);
+   for every (proposal, near track, row) triple (``_candidates``); rows that come in groups (TTC's
+   four look-aheads of one step, :class:`RowGroups`) are tested densely per group first, and row by
+   row only inside the groups that pass;
 2. each pair's candidate rows are tried in order, in doubling blocks, until its first exact hit;
 3. the exact test on two parallelograms (ego footprint, track box) is a separating-axis test on their
    four edge normals; a pair whose separation or overlap is within ``SAT_MARGIN_M`` of zero (touching,
@@ -19,6 +21,7 @@ The first hits found are the ones NAVSIM's per-step queries would find.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 import shapely
@@ -336,6 +339,66 @@ def _candidates(ego: Envelopes, obs_steps: np.ndarray,
     return pn, near[pj_local], cand_p, rows
 
 
+@dataclass(frozen=True)
+class RowGroups:
+    """Ego rows in groups of ``size`` consecutive rows (row ``g size + k`` is member ``k`` of group
+    ``g``), for a two-level envelope prefilter: the dense test runs on one coarse envelope per group,
+    and the exact row envelopes are only computed and tested for the (proposal, track) pairs of the
+    groups that pass. The candidates are then the same as those of the dense test on every row, as
+    long as the coarse envelopes cover their rows' envelopes and the coarse track boxes cover the boxes
+    of their rows' observation steps.
+
+    Attributes:
+        coarse: ``(N, G)`` envelope components ``(lo_x, lo_y, hi_x, hi_y)`` covering each group's rows.
+        coarse_boxes: ``(G, M, 4)`` track envelopes covering each group's observation steps (NaN: absent
+            at all of them).
+        rows: ``(n, g) -> (lo_x, lo_y, hi_x, hi_y)``, each ``(P, size)``: the exact envelopes of the rows
+            of groups ``g`` of proposals ``n`` (the values the one-level test would compare).
+        size: rows per group.
+    """
+
+    coarse: Envelopes
+    coarse_boxes: np.ndarray
+    rows: Callable[[np.ndarray, np.ndarray], Envelopes]
+    size: int
+
+
+def _grouped_candidates(groups: RowGroups, obs_steps: np.ndarray,
+                        track_boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_candidates` of the rows of ``groups``: the dense test on the groups, then each row of
+    the candidate groups against its own observation step. Same output, same order.
+
+    The second level runs on ``(P, size)`` blocks (P candidate groups): one gather per group, and the
+    rows of a block in row order, so ``flatnonzero`` keeps the (pair, row) order of the groups."""
+    empty = np.zeros(0, np.intp)
+    n_groups = groups.coarse[0].shape[1]
+    size = groups.size
+    gn, gj, gp, gr = _candidates(groups.coarse, np.arange(n_groups), groups.coarse_boxes)
+    if len(gp) == 0:
+        return empty, empty, empty, empty
+    n_tracks = track_boxes.shape[1]
+    # (G * M, 4, size): the boxes of every row of group g for track j, at row g * M + j
+    per_row = track_boxes[obs_steps.reshape(n_groups, size)].transpose(0, 2, 3, 1).reshape(n_groups * n_tracks, 4, size)
+    box = np.take(per_row, gr * n_tracks + gj[gp], axis=0)  # (P, 4, size)
+    lo_x, lo_y, hi_x, hi_y = groups.rows(gn[gp], gr)
+    hit = np.less_equal(lo_x, box[:, 2])
+    hit &= np.less_equal(box[:, 0], hi_x)
+    hit &= np.less_equal(lo_y, box[:, 3])
+    hit &= np.less_equal(box[:, 1], hi_y)
+    flat = np.flatnonzero(hit)
+    if len(flat) == 0:
+        return empty, empty, empty, empty
+    member, k = np.divmod(flat, size)
+    cand = gp[member]
+    rows = gr[member] * size
+    rows += k
+    new_pair = np.empty(len(cand), dtype=bool)
+    new_pair[0] = True
+    np.not_equal(cand[1:], cand[:-1], out=new_pair[1:])
+    pairs = cand[new_pair]
+    return gn[pairs], gj[pairs], np.cumsum(new_pair) - 1, rows
+
+
 def first_box_track_hits(
     ego_lo: np.ndarray,
     ego_hi: np.ndarray,
@@ -364,7 +427,7 @@ def first_box_track_hits(
 
 
 def first_hits(
-    ego: Envelopes,
+    ego: Envelopes | RowGroups,
     ego_quads: Callable[[np.ndarray, np.ndarray], np.ndarray],
     obs_steps: np.ndarray,
     observation: Observation,
@@ -375,14 +438,19 @@ def first_hits(
 
     ``ego_table``: optional ``(n, r) -> (9, P)`` :func:`parallelogram_table` of the same polygons as
     ``ego_quads`` (default: built from ``ego_quads``); the separating-axis test runs on it and
-    ``ego_quads`` is then only asked for the few pairs left to GEOS.
+    ``ego_quads`` is then only asked for the few pairs left to GEOS. ``ego`` may be :class:`RowGroups`
+    (``track_boxes`` then in the frame of its envelopes): the same hits, with a cheaper prefilter.
     """
     empty = (np.zeros(0, np.intp),) * 3
-    if observation.num_tracks == 0 or ego[0].shape[0] == 0 or ego[0].shape[1] == 0:
+    shape = ego.coarse[0].shape if isinstance(ego, RowGroups) else ego[0].shape
+    if observation.num_tracks == 0 or shape[0] == 0 or shape[1] == 0:
         return empty
     obs_steps = np.asarray(obs_steps, dtype=np.intp)
     boxes = observation.aabbs if track_boxes is None else track_boxes
-    pn, pj, cand_p, cand_r = _candidates(ego, obs_steps, boxes)
+    if isinstance(ego, RowGroups):
+        pn, pj, cand_p, cand_r = _grouped_candidates(ego, obs_steps, boxes)
+    else:
+        pn, pj, cand_p, cand_r = _candidates(ego, obs_steps, boxes)
     if len(cand_p) == 0:
         return empty
     tracks = track_table(observation)

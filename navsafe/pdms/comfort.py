@@ -27,6 +27,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.signal import savgol_filter
 
+from navsafe.geometry import planar_norm
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.states import State
 
@@ -105,7 +106,7 @@ def comfort_checks(states: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> n
         lat_accel = np.broadcast_to(accel(ay[:1], n_time), ay.shape)
     else:
         lat_accel = accel(ay, n_time)
-    jerk_mag = np.round(derivative(accel(np.hypot(ax, ay), pre), n_time, poly, 1), dec)
+    jerk_mag = np.round(derivative(accel(planar_norm(ax, ay), pre), n_time, poly, 1), dec)
     lon_jerk = np.round(derivative(lon_pre, n_time, poly, 1), dec)
     headings = _phase_unwrap(states[..., State.HEADING])
     yaw_window = config.comfort_yaw_window

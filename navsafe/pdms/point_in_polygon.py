@@ -388,11 +388,13 @@ class MembershipGrid:
                 continue
             state, kind, first, second = local_cell_tests(poly, self.x0 + ix0 * cell, self.y0 + iy0 * cell, cell,
                                                           ix1 - ix0, iy1 - iy0, scratch)
-            bit = np.uint64(1) << np.uint64(p % 64)
+            shift = np.uint64(p % 64)
             word = p // 64
             for grid, label in ((inside, INSIDE), (boundary, BOUNDARY)):
                 view = grid[iy0:iy1, ix0:ix1, word]
-                np.bitwise_or(view, bit, out=view, where=state == label)
+                # OR the polygon's bit into the cells of this label (a shifted 0/1 array: several times
+                # faster than ufunc ``where=``)
+                view |= np.left_shift((state == label).view(np.uint8), shift, dtype=np.uint64)
             ly, lx = np.divmod(np.flatnonzero(state.ravel() == BOUNDARY), ix1 - ix0)  # row-major, as kind
             cells.append((ly + iy0) * self.nx + (lx + ix0))
             polys.append(np.full(len(ly), p, dtype=np.int64))

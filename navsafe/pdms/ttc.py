@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from navsafe.geometry import planar_norm
 from navsafe.pdms.box_hits import (
     CX,
     CY,
     FRAME_MARGIN_M,
     Envelopes,
+    RowGroups,
     ego_frame,
     first_hits,
     parallelogram_table,
@@ -68,7 +70,7 @@ def time_to_collision(
     if envelopes is None:
         envelopes = frame.quad_envelopes(quads)
     # the look-ahead shift of row (t, k), without an (N, T, K, 2) array: dxy[t] * delta_t[k]
-    speeds = np.hypot(states[..., State.VELOCITY_X], states[..., State.VELOCITY_Y])
+    speeds = planar_norm(states[..., State.VELOCITY_X], states[..., State.VELOCITY_Y])
     heading = states[..., State.HEADING]
     dxy = np.empty((n_prop, n_steps, 2), dtype=np.float64)
     cos, sin = (np.cos(heading), np.sin(heading)) if heading_trig is None else heading_trig
@@ -77,18 +79,22 @@ def time_to_collision(
     delta_t = np.array([float(k) * config.interval_s for k in config.ttc_future_steps])
     moving = speeds >= config.ttc_stopped_speed_threshold_mps  # slower: hits are skipped
     # row (t, k) envelope: the envelope at t shifted by the frame image of the shift (shifting a point
-    # set shifts its envelope); rounding of the rotated shift is far below FRAME_MARGIN_M
+    # set shifts its envelope); rounding of the rotated shift is far below FRAME_MARGIN_M. Component i of
+    # row (t, k) is frame_dxy[i % 2][t] * delta_t[k] + base[i][t]; it is only computed for the rows of the
+    # steps whose coarse envelope (all four look-aheads) meets a track (RowGroups). Rounding is monotone,
+    # so over k it lies between its values at the smallest and the largest delta_t: the coarse bounds.
     frame_dxy = (frame.cos * dxy[..., 0] + frame.sin * dxy[..., 1], frame.cos * dxy[..., 1] - frame.sin * dxy[..., 0])
-    rows = []
+    dt_lo, dt_hi = float(delta_t.min()), float(delta_t.max())
+    base, coarse = [], []
     for i, (env, margin) in enumerate(zip(envelopes, (-FRAME_MARGIN_M,) * 2 + (FRAME_MARGIN_M,) * 2, strict=True)):
-        base = np.where(moving, env, np.nan)  # (N, T)
-        base += margin
-        row = np.empty((n_prop, n_steps, k_len))
-        for k in range(k_len):  # one (N, T) operation per look-ahead (broadcasting over a length-4 axis is slow)
-            out = row[:, :, k]
-            np.multiply(frame_dxy[i % 2], delta_t[k], out=out)
-            out += base
-        rows.append(row.reshape(n_prop, n_steps * k_len))
+        b = np.where(moving, env, np.nan)  # (N, T)
+        b += margin
+        base.append(b)
+        at_lo = np.multiply(frame_dxy[i % 2], dt_lo)
+        at_lo += b
+        at_hi = np.multiply(frame_dxy[i % 2], dt_hi)
+        at_hi += b
+        coarse.append(np.minimum(at_lo, at_hi, out=at_lo) if i < 2 else np.maximum(at_lo, at_hi, out=at_lo))
     row_t = np.repeat(np.arange(n_steps), k_len)
     row_k = np.tile(np.arange(k_len), n_steps)
 
@@ -109,8 +115,19 @@ def time_to_collision(
         table[CY] += dxy[nn, t, 1] * delta_t[k]
         return table
 
-    n, r, j = first_hits(tuple(rows), shifted_quads, row_t + offsets[row_k], observation,
-                         frame.track_boxes(observation), shifted_table)
+    def row_envelopes(nn: np.ndarray, tt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(P, K)`` envelope components of the look-ahead rows of steps ``tt`` of proposals ``nn``."""
+        src = nn * n_steps
+        src += tt
+        shift_x, shift_y = (np.multiply(f.reshape(-1)[src][:, None], delta_t) for f in frame_dxy)
+        lo_x, lo_y, hi_x, hi_y = (b.reshape(-1)[src][:, None] for b in base)
+        return shift_x + lo_x, shift_y + lo_y, shift_x + hi_x, shift_y + hi_y
+
+    obs_steps = row_t + offsets[row_k]
+    boxes = frame.track_boxes(observation)
+    groups = RowGroups(tuple(coarse), _step_union_boxes(boxes, obs_steps.reshape(n_steps, k_len)), row_envelopes,
+                       k_len)
+    n, r, j = first_hits(groups, shifted_quads, obs_steps, observation, boxes, shifted_table)
     if len(n) == 0:
         return ttc, first_time
     t = row_t[r]
@@ -125,3 +142,13 @@ def time_to_collision(
     ttc[n[violation]] = 0.0
     np.minimum.at(first_time, n[violation], t[violation].astype(np.float64))
     return ttc, first_time
+
+
+def _step_union_boxes(track_boxes: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    """``(T, M, 4)`` union of the ``(S, M, 4)`` track envelopes over each row of ``steps (T, K)`` (the
+    observation steps of one ego step's look-aheads); ``fmin`` / ``fmax`` skip absent (NaN) steps."""
+    boxes = track_boxes[steps]  # (T, K, M, 4)
+    out = np.empty((steps.shape[0],) + track_boxes.shape[1:], dtype=np.float64)
+    np.fmin.reduce(boxes[..., :2], axis=1, out=out[..., :2])
+    np.fmax.reduce(boxes[..., 2:], axis=1, out=out[..., 2:])
+    return out
