@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 import shapely
+import shapely.affinity
 
+from navsafe.pdms import map_context
 from navsafe.pdms.map_context import MapContext
 from navsafe.pdms.point_in_polygon import (
     ASK_GEOS,
@@ -101,7 +103,14 @@ def test_partial_grid_equals_geos_inside_and_outside_its_region():
     np.testing.assert_array_equal(grid.covers(far[:, 0], far[:, 1]), [True, False])  # beyond all / off-grid
 
 
-def test_map_membership_keeps_its_grid_for_queries_in_the_hinted_region():
+def _context(polygons) -> MapContext:
+    return MapContext(polygon_ids=[str(i) for i in range(len(polygons))], polygon_types=[MapLayer.LANE] * len(polygons),
+                      polygons=polygons, route_lane_ids=[], centerline=np.array([ORIGIN, ORIGIN + [1.0, 0.0]]))
+
+
+def test_map_membership_keeps_its_grid_for_queries_in_the_hinted_region(monkeypatch):
+    monkeypatch.setattr(map_context, "GRID_SHARE_MARGIN_M", 0.0)  # a grid over the hint only, not the map
+    monkeypatch.setattr(map_context, "_SHARED_GRIDS", type(map_context._SHARED_GRIDS)())
     polygons = _polygons()[:6]
     ctx = MapContext(polygon_ids=[str(i) for i in range(6)], polygon_types=[MapLayer.LANE] * 6,
                      polygons=polygons, route_lane_ids=[], centerline=np.array([ORIGIN, ORIGIN + [1.0, 0.0]]))
@@ -117,6 +126,31 @@ def test_map_membership_keeps_its_grid_for_queries_in_the_hinted_region():
         got = ctx.membership(pts[:, 0], pts[:, 1])
         np.testing.assert_array_equal(got, contains_masks(polygons, pts[:, 0], pts[:, 1]))
     assert ctx.membership_grid is grid  # no rebuild: the hint covered the second, the third is beyond the map
+
+
+def test_contexts_with_the_same_polygons_share_a_grid_and_answer_the_same(monkeypatch):
+    """The tokens of a log carry the same map patch: a grid laid for one context's hinted region (widened
+    by GRID_SHARE_MARGIN_M) serves the next context with equal polygons whose region lies on it; a
+    context with other polygons, or a region off the grid, builds its own. Answers equal GEOS either way."""
+    monkeypatch.setattr(map_context, "_SHARED_GRIDS", type(map_context._SHARED_GRIDS)())
+    monkeypatch.setattr(map_context, "GRID_SHARE_MARGIN_M", 15.0)
+    rng = np.random.default_rng(5)
+    polygons = [shapely.Polygon(_star(ORIGIN + [40.0 * i, 0.0], 18.0, 9.0, 6)) for i in range(5)]  # 0..180 m wide
+
+    def query(ctx, x0):
+        ctx.expect_membership_queries(ORIGIN[0] + x0, ORIGIN[1] - 10.0, ORIGIN[0] + x0 + 20.0, ORIGIN[1] + 10.0)
+        pts = rng.uniform(ORIGIN + [x0, -10.0], ORIGIN + [x0 + 20.0, 10.0], size=(50_000, 2))
+        got = ctx.membership(pts[:, 0], pts[:, 1])
+        np.testing.assert_array_equal(got, contains_masks(ctx.polygons, pts[:, 0], pts[:, 1]))
+        return ctx.membership_grid
+
+    first = query(_context(polygons), 0.0)
+    assert not first.full
+    assert query(_context([shapely.Polygon(p) for p in polygons]), 8.0) is first  # equal polygons, 8 m on
+    assert query(_context(polygons), 80.0) is not first  # beyond the widened grid
+    moved = [shapely.affinity.translate(polygons[0], 0.5, 0.0)] + polygons[1:]
+    assert query(_context(moved), 0.0) is not first  # other polygons
+    assert len(map_context._SHARED_GRIDS) == map_context.GRID_SHARED_MAX
 
 
 def test_points_within_rounding_of_an_edge_go_to_geos():

@@ -9,6 +9,8 @@ CARPARK_AREA polygons. Only objects whose polygon intersects the axis-aligned sq
 
 from __future__ import annotations
 
+import hashlib
+from collections import OrderedDict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -32,6 +34,14 @@ GRID_REUSE_POINT_POLYGON_TESTS = 5_000
 #: query with more than :data:`GRID_REBUILD_OUTSIDE_SHARE` of its points off the grid lays a larger one.
 GRID_REGION_MARGIN_M = 10.0
 GRID_REBUILD_OUTSIDE_SHARE = 0.02
+#: Grids are shared between map contexts with the same polygons (the tokens of one log carry the same
+#: map patch, and their egos are a few metres apart): a grid built for a hinted region is laid this
+#: much wider [m] on every side, and the next context with the same polygons whose region lies on it
+#: uses it instead of building its own. Answers are exact on any grid, so results do not change.
+GRID_SHARE_MARGIN_M = 25.0
+#: At most this many shared grids are kept per process (least recently used first out).
+GRID_SHARED_MAX = 2
+_SHARED_GRIDS: OrderedDict[bytes, MembershipGrid] = OrderedDict()
 
 #: Layers whose polygons are drivable area for NON_DRIVABLE_AREA (pdm_scorer._calculate_ego_area).
 DRIVABLE_LAYERS = (MapLayer.ROADBLOCK, MapLayer.INTERSECTION, MapLayer.DRIVABLE_AREA, MapLayer.CARPARK_AREA)
@@ -254,9 +264,33 @@ class MapContext:
             if grid is not None and not grid.full:
                 r = grid.region
                 region = (min(region[0], r[0]), min(region[1], r[1]), max(region[2], r[2]), max(region[3], r[3]))
+        key = self._content_key
+        if grid is None and region is not None:
+            shared = _SHARED_GRIDS.get(key)
+            if shared is not None and shared.answers_box(*region):
+                _SHARED_GRIDS.move_to_end(key)
+                self.__dict__["_membership_grid"] = shared
+                return shared
+        if region is not None and "_membership_hint" in self.__dict__:
+            wide = GRID_SHARE_MARGIN_M
+            region = (region[0] - wide, region[1] - wide, region[2] + wide, region[3] + wide)
         grid = MembershipGrid(list(self.prepared_polygons), region=region)
         self.__dict__["_membership_grid"] = grid
+        _SHARED_GRIDS[key] = grid
+        _SHARED_GRIDS.move_to_end(key)
+        while len(_SHARED_GRIDS) > GRID_SHARED_MAX:
+            _SHARED_GRIDS.popitem(last=False)
         return grid
+
+    @cached_property
+    def _content_key(self) -> bytes:
+        """Digest of the polygons (WKB, in order): contexts with equal keys can share a grid."""
+        digest = hashlib.blake2b(digest_size=20)
+        digest.update(len(self.polygons).to_bytes(8, "little"))
+        for wkb in shapely.to_wkb(np.asarray(self.polygons, dtype=object)):
+            digest.update(len(wkb).to_bytes(8, "little"))
+            digest.update(wkb)
+        return digest.digest()
 
     @property
     def membership_grid(self) -> MembershipGrid | None:

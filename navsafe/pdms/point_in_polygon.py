@@ -484,6 +484,15 @@ class MembershipGrid:
         return bool(self.x0 <= xmin and xmax < self.x0 + self.nx * self.cell_m
                     and self.y0 <= ymin and ymax < self.y0 + self.ny * self.cell_m)
 
+    def answers_box(self, xmin: float, ymin: float, xmax: float, ymax: float) -> bool:
+        """Every point of the box is answered without GEOS (:meth:`covers`): its part within the
+        polygons' bounds lies on the grid."""
+        bx0, by0, bx1, by1 = self.polygon_bounds
+        xmin, ymin, xmax, ymax = max(xmin, bx0), max(ymin, by0), min(xmax, bx1), min(ymax, by1)
+        if not (xmin <= xmax and ymin <= ymax):
+            return True
+        return self.covers_box(xmin, ymin, xmax, ymax)
+
     def covers(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """``(K,) bool``: the grid answers these points without GEOS for all polygons: points on the
         grid, and points beyond every polygon's bounds (a full grid answers every point)."""
