@@ -4,11 +4,15 @@ score every trajectory), on one core.
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_targets.py --data-root W [--split trainval] [--tokens 20] [--vocab hydra_mdp_8192] [--stages]
+    .venv/bin/python benchmarks/bench_targets.py --data-root W [--split trainval] [--tokens 20] [--vocab hydra_mdp_8192]
+        [--run-length 5] [--stride 2] [--stages]
 
 W must hold metric caches for the split (an embedded world keeps the ones its filtering built in
 W/metric_cache). Prints per-token seconds (mean, median, min over the tokens, after one warm-up),
 the share of each stage and the per-proposal cost. Issue 9's goal: <= 0.3 s per token for 8192.
+Tokens are taken as the targets job meets them: runs of ``--run-length`` tokens in split order, every
+``--stride``-th (what one of two workers scores; tokens of one log share their map grid), starting at
+random places; ``--run-length 1`` samples single tokens (every map grid then built afresh).
 ``--stages`` then times the scorer's own stages on the same tokens (interpolation, rollout,
 footprint, map grid build and queries, NC, DAC + DDC, TTC, comfort, progress), run one after
 another as ``score_trajectories`` runs them, 2048 proposals a batch.
@@ -31,6 +35,8 @@ def main() -> None:
     ap.add_argument("--tokens", type=int, default=20)
     ap.add_argument("--vocab", default="hydra_mdp_8192")
     ap.add_argument("--cache", type=Path, default=None)
+    ap.add_argument("--run-length", type=int, default=5, help="consecutive tokens per run (1: independent tokens)")
+    ap.add_argument("--stride", type=int, default=2, help="take every STRIDE-th token within a run (workers)")
     ap.add_argument("--stages", action="store_true", help="also time the scorer's stages")
     args = ap.parse_args()
 
@@ -45,8 +51,7 @@ def main() -> None:
     tokens = [t for t in loader.tokens() if store.has(t)]
     if not tokens:
         raise SystemExit(f"{args.data_root}: no metric caches for split {args.split}")
-    rng = np.random.default_rng(0)
-    tokens = [tokens[i] for i in sorted(rng.choice(len(tokens), min(args.tokens + 1, len(tokens)), replace=False))]
+    tokens = _sample_runs(tokens, args.tokens + 1, max(1, args.run_length), max(1, args.stride))
     vocab = load_vocabulary(args.vocab)
     poses = np.asarray(vocab.poses, dtype=np.float64)
     read_s, ctx_s, score_s = [], [], []
@@ -66,7 +71,7 @@ def main() -> None:
     print(f"machine: {_cpu_model()} ({platform.machine()}), {time.strftime('%Y-%m-%d %H:%M')}; one core "
           "(BLAS limited to 1 thread)")
     print(f"vocabulary {vocab.name}: {vocab.size} trajectories x {vocab.num_poses} poses; {len(total)} tokens of "
-          f"{args.split} in {args.data_root}")
+          f"{args.split} in {args.data_root} (runs of {args.run_length}, every {args.stride}. token)")
     print(f"per token: mean {total.mean():.3f} s, median {np.median(total):.3f} s, min {total.min():.3f} s "
           f"(read {np.mean(read_s) * 1e3:.1f} ms, context {np.mean(ctx_s) * 1e3:.1f} ms, "
           f"score {np.mean(score_s):.3f} s); {total.mean() / vocab.size * 1e6:.1f} us per proposal")
@@ -75,8 +80,24 @@ def main() -> None:
         stage_times(store, tokens[1:], poses, vocab.interval_s)
 
 
+def _sample_runs(tokens: list[str], count: int, run_length: int, stride: int) -> list[str]:
+    """``count`` tokens: runs of ``run_length`` tokens ``stride`` apart in split order, at seeded random
+    starts (``np.random.default_rng(0)``), runs disjoint and in order."""
+    span = (run_length - 1) * stride + 1
+    n_runs = -(-count // run_length)
+    if n_runs * span > len(tokens):
+        return tokens[:count]
+    rng = np.random.default_rng(0)
+    # disjoint runs: n_runs sorted slots in the tokens left after reserving the runs' spans
+    slots = np.sort(rng.choice(len(tokens) - n_runs * span + n_runs, n_runs, replace=False))
+    starts = slots + np.arange(n_runs) * (span - 1)
+    picked = [tokens[s + k * stride] for s in starts for k in range(run_length)]
+    return picked[:count]
+
+
 def stage_times(store, tokens: list[str], poses: np.ndarray, interval_s: float, batch_size: int = 2048) -> None:
     """Per-token time of each stage of ``score_trajectories`` (the same calls, timed one by one)."""
+    from navsafe.pdms import map_context
     from navsafe.pdms.api import _hint_query_region, with_reference
     from navsafe.pdms.areas import _unique_points, ego_areas
     from navsafe.pdms.box_hits import ego_frame, rectangle_table
@@ -91,6 +112,7 @@ def stage_times(store, tokens: list[str], poses: np.ndarray, interval_s: float, 
     from navsafe.pdms.states import BoxPoint
     from navsafe.pdms.ttc import time_to_collision
 
+    map_context._SHARED_GRIDS.clear()  # the timed pass above left its grids: start as it did
     spent: dict[str, float] = {}
 
     def tick(name: str, start: float) -> float:

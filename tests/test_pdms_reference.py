@@ -8,11 +8,15 @@ import pytest
 import shapely
 
 from navsafe.pdms import tracker
+from navsafe.pdms.areas import ego_areas
 from navsafe.pdms.box_hits import RowGroups, _candidates, _grouped_candidates, quads_intersect
+from navsafe.pdms.collisions import CollisionType, at_fault_hits, classify_collisions
+from navsafe.pdms.footprint import ego_coords
 from navsafe.pdms.interpolation import interpolate_trajectories
 from navsafe.pdms.point_in_polygon import PolygonGrid
 from navsafe.pdms.scorer import aggregate, score_states
 from navsafe.pdms.simulation import simulate
+from navsafe.pdms.states import EgoArea
 from tests.pdms_reference import reference_pairwise, reference_score, reference_simulate
 from tests.pdms_scenes import random_scene
 
@@ -40,6 +44,25 @@ def test_vectorised_equals_reference(seed: int):
     np.testing.assert_allclose(metrics.progress_raw_m, ref_metrics["progress"], atol=1e-9, rtol=0)
     np.testing.assert_array_equal(metrics.collision_time_idx, ref_metrics["nc_time"])
     np.testing.assert_array_equal(metrics.ttc_time_idx, ref_metrics["ttc_time"])
+
+
+@pytest.mark.parametrize("seed", [3, 4, 6])  # scenes with front-bumper hits
+def test_at_fault_verdict_equals_the_collision_type_rule(seed: int):
+    """NC's at-fault verdict (front-bumper test only where it decides) equals NAVSIM's rule on the full
+    classification, on every (proposal, step, track) triple of a random scene, hit or not."""
+    ctx, proposals = random_scene(seed, n_proposals=20)
+    refs = interpolate_trajectories(proposals, ctx.initial_state)
+    states = simulate(np.concatenate([ctx.reference_states[None], refs]), ctx.initial_state)
+    coords = ego_coords(states)
+    areas = ego_areas(coords, ctx.map_context)
+    n, t, j = (a.ravel() for a in np.meshgrid(np.arange(len(states)), np.arange(states.shape[1]),
+                                               np.arange(ctx.observation.num_tracks), indexing="ij"))
+    kind = classify_collisions(states, coords, ctx.observation, n, t, j)
+    off_lane = areas[n, t, EgoArea.MULTIPLE_LANES] | areas[n, t, EgoArea.NON_DRIVABLE_AREA]
+    rule = ((kind == CollisionType.STOPPED_TRACK_COLLISION) | (kind == CollisionType.ACTIVE_FRONT_COLLISION)
+            | ((kind == CollisionType.ACTIVE_LATERAL_COLLISION) & off_lane))
+    assert (kind == CollisionType.ACTIVE_FRONT_COLLISION).any() and rule.any() and not rule.all()
+    np.testing.assert_array_equal(at_fault_hits(states, coords, ctx.observation, n, t, j, off_lane), rule)
 
 
 def test_random_scenes_exercise_every_outcome():

@@ -22,6 +22,7 @@ from enum import IntEnum
 import numpy as np
 import shapely
 
+from navsafe.geometry import planar_norm
 from navsafe.pdms.box_hits import Envelopes, ego_frame, first_hits, parallelogram_table, relative_angle
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.observation import Observation
@@ -43,7 +44,7 @@ def classify_collisions(states: np.ndarray, coords: np.ndarray, observation: Obs
                         config: PDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
     """``(H,)`` :class:`CollisionType` of the hits ``(n, t, j)``."""
     s = states[n, t]
-    speed = np.hypot(s[:, State.VELOCITY_X], s[:, State.VELOCITY_Y])
+    speed = planar_norm(s[:, State.VELOCITY_X], s[:, State.VELOCITY_Y])
     ego_stopped = speed <= config.collision_ego_stopped_speed_threshold_mps
     track_stopped = observation.is_stopped(config)[j]
     angle = relative_angle(s[:, State.X], s[:, State.Y], s[:, State.HEADING], observation.centroids[t, j])
@@ -56,6 +57,30 @@ def classify_collisions(states: np.ndarray, coords: np.ndarray, observation: Obs
     kind[track_stopped] = CollisionType.STOPPED_TRACK_COLLISION
     kind[ego_stopped] = CollisionType.STOPPED_EGO_COLLISION
     return kind
+
+
+def at_fault_hits(states: np.ndarray, coords: np.ndarray, observation: Observation, n: np.ndarray, t: np.ndarray,
+                  j: np.ndarray, off_lane: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
+    """``(H,) bool``: the hits ``(n, t, j)`` NAVSIM counts as at fault, given ``off_lane (H,)`` (ego in
+    multiple lanes or off the drivable area at the hit).
+
+    The same verdict as :func:`classify_collisions` followed by NAVSIM's rule (stopped track, front, or
+    lateral while off lane): ``~stopped_ego & (stopped_track | (~behind & (front | off_lane)))``. The
+    front-bumper test (GEOS, the costly part) runs only on the hits whose verdict it decides.
+    """
+    s = states[n, t]
+    speed = planar_norm(s[:, State.VELOCITY_X], s[:, State.VELOCITY_Y])
+    ego_stopped = speed <= config.collision_ego_stopped_speed_threshold_mps
+    track_stopped = observation.is_stopped(config)[j]
+    angle = relative_angle(s[:, State.X], s[:, State.Y], s[:, State.HEADING], observation.centroids[t, j])
+    behind = angle > np.deg2rad(config.behind_angle_tolerance_deg)
+    front_or_off_lane = off_lane.copy()
+    ask = np.flatnonzero(~ego_stopped & ~track_stopped & ~behind & ~off_lane)
+    if len(ask):
+        nn, tt = n[ask], t[ask]
+        bumper = shapely.linestrings(coords[nn, tt][:, [BoxPoint.FRONT_LEFT, BoxPoint.FRONT_RIGHT]])
+        front_or_off_lane[ask] = shapely.intersects(bumper, observation.polygons[tt, j[ask]])
+    return ~ego_stopped & (track_stopped | (~behind & front_or_off_lane))
 
 
 def no_at_fault_collisions(
@@ -92,13 +117,8 @@ def no_at_fault_collisions(
                          frame.track_boxes(observation), lambda nn, rr: ego_table[:, nn * n_steps + rr])
     if len(n) == 0:
         return nc, first_time
-    kind = classify_collisions(states, coords, observation, n, t, j, config)
     off_lane = areas[n, t, EgoArea.MULTIPLE_LANES] | areas[n, t, EgoArea.NON_DRIVABLE_AREA]
-    at_fault = (
-        (kind == CollisionType.STOPPED_TRACK_COLLISION)
-        | (kind == CollisionType.ACTIVE_FRONT_COLLISION)
-        | ((kind == CollisionType.ACTIVE_LATERAL_COLLISION) & off_lane)
-    )
+    at_fault = at_fault_hits(states, coords, observation, n, t, j, off_lane, config)
     penalty = np.where(observation.is_agent(config)[j], config.at_fault_agent_penalty,
                        config.at_fault_static_penalty)
     np.minimum.at(nc, n[at_fault], penalty[at_fault])

@@ -459,7 +459,8 @@ class MembershipGrid:
             both = np.take(self._cell_bits, cells, axis=0)  # (K, 2, W)
             out[start:stop] = both[:, 0]
             bits = both[:, 1]
-            rows = np.flatnonzero(bits.any(axis=1)) if self.words > 1 else np.flatnonzero(bits[:, 0])
+            # (flatnonzero of a bool array: several times faster than of the strided uint64 column)
+            rows = np.flatnonzero(bits.any(axis=1) if self.words > 1 else bits[:, 0] != 0)
             unsure_points.append(rows + start)
             unsure_cells.append(cells[rows])
             unsure_bits.append(bits[rows])
