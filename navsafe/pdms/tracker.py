@@ -253,8 +253,9 @@ class BatchLQRTracker:
         # per step, (N,) arrays: v_ref, and the five weighted sums of the curvature window
         # kappa[i : ref_idx] padded with kappa[ref_idx], all steps in one product kappa @ W
         self._v_ref = self.velocity_profile[:, ref_idx].T.copy()
-        sums = (self.curvature_profile @ _window_sum_matrix(num, h)).reshape(len(poses), 5, num)  # (N, 5, num)
-        self._k0, self._k1, self._kn, self._km, self._ks = (sums[:, i].T for i in range(5))
+        # (5, num, N): the product taken transposed, W^T kappa^T, lands step-major without a transposing copy
+        sums = (_window_sum_matrix(num, h).T @ self.curvature_profile.T).reshape(5, num, len(poses))
+        self._k0, self._k1, self._kn, self._km, self._ks = sums
         self._sums = _horizon_sums(h)
         # the closed-form lateral terms as products over the monomials m = (v, alpha, v^2, v alpha, alpha^2):
         # rows a01, a02, b1, b0, a12 share constant coefficients (one small matrix product per step);
@@ -271,7 +272,7 @@ class BatchLQRTracker:
             [dt * h / wheel_base, dt * c["s1"] / wheel_base, 0.0, 0.0, 0.0],
         ])
         scale = np.array([-dt, -dt, -dt * dt, -dt * dt, -dt * dt])
-        self._g_coef = np.ascontiguousarray((sums * scale[None, :, None]).transpose(2, 1, 0))  # (num, 5, N)
+        self._g_coef = sums * scale[:, None, None]  # (5, num, N): step s is the (5, N) block [:, s]
         self._ref_slow = self._v_ref <= config.stopping_velocity_mps
         b_lon = h * dt
         inverse = -1.0 / (b_lon * config.q_longitudinal * b_lon + config.r_longitudinal)
@@ -304,7 +305,7 @@ class BatchLQRTracker:
         np.multiply(vx, m[1], out=m[3])
         np.multiply(m[1], m[1], out=m[4])
         a01, a02, b1, b0, a12 = self._lat_coef @ m
-        g = m * self._g_coef[step]
+        g = m * self._g_coef[:, step]
         g1 = g[0] + g[1]
         g0 = g[2] + g[3]
         g0 += g[4]
