@@ -447,12 +447,13 @@ class MembershipGrid:
             fy = np.subtract(y[start:stop], self.y0)
             fy /= self.cell_m
             np.floor(fy, out=fy)
-            if not self.full:
-                off = (fx < 0) | (fx > self.nx - 1) | (fy < 0) | (fy > self.ny - 1)
-                if off.any():
+            # (four reductions decide the common case, every point of the chunk on the grid)
+            if not (fx.min() >= 0 and fx.max() <= self.nx - 1 and fy.min() >= 0 and fy.max() <= self.ny - 1):
+                if not self.full:
+                    off = (fx < 0) | (fx > self.nx - 1) | (fy < 0) | (fy > self.ny - 1)
                     off_points.append(np.flatnonzero(off) + start)
-            np.clip(fx, 0, self.nx - 1, out=fx)
-            np.clip(fy, 0, self.ny - 1, out=fy)
+                np.clip(fx, 0, self.nx - 1, out=fx)
+                np.clip(fy, 0, self.ny - 1, out=fy)
             fy *= self.nx
             fy += fx  # integers below 2**53: exact
             cells = fy.astype(np.intp)
