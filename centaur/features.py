@@ -113,6 +113,10 @@ def build_features(agent_input: AgentInput, config: FeatureConfig = FeatureConfi
 
 
 # ------------------------------------------------------------------------------ the cache
+#: The arrays of a cached feature file: CAM_F0 image, lidar BEV histogram, ego status, human future.
+FEATURE_KEYS = ("image", "bev", "ego", "human")
+
+
 class FeatureCache:
     """``<root>/<log>/<token>.npz`` features (with ``human``) + ``index.json`` (token -> key)."""
 
@@ -139,14 +143,15 @@ class FeatureCache:
         entry = self._index.get(token)
         return entry is not None and entry["key"] == key and self.path(entry["log"], token).is_file()
 
-    def load(self, token: str) -> dict[str, np.ndarray]:
+    def load(self, token: str, keys: tuple[str, ...] = FEATURE_KEYS) -> dict[str, np.ndarray]:
+        """The token's arrays of ``keys`` (an ``.npz`` reads only the members asked for)."""
         entry = self._index.get(token)
         if entry is None:
             raise KeyError(f"token {token}: no cached features in {self.root}")
         path = self.path(entry["log"], token)
         try:
             with np.load(path, allow_pickle=False) as z:
-                return {k: z[k] for k in ("image", "bev", "ego", "human")}
+                return {k: z[k] for k in keys}
         except (OSError, ValueError, KeyError, EOFError) as exc:
             raise ValueError(f"{path}: unreadable feature file ({type(exc).__name__}: {exc}); delete it to rebuild") from None
 

@@ -90,9 +90,14 @@ def write_part(path: Path, scores: np.ndarray) -> None:
 
 
 def read_part(path: Path) -> np.ndarray:
+    return decode(*read_part_encoded(path))
+
+
+def read_part_encoded(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """One token's compact arrays ``(discrete (K, 5) uint8, continuous (K, 2) uint16)`` (see :func:`decode`)."""
     try:
         with np.load(path, allow_pickle=False) as z:
-            return decode(z["discrete"], z["continuous"])
+            return z["discrete"], z["continuous"]
     except (OSError, ValueError, KeyError, EOFError) as exc:
         raise TargetsError(f"{path}: unreadable targets part ({type(exc).__name__}: {exc}); delete it and "
                            "run `navsafe centaur targets` again to rebuild it") from None
@@ -304,6 +309,13 @@ class Targets:
         if token not in self._log:
             raise TargetsError(f"token {token}: not in the targets of {self.out_dir}")
         return read_part(part_path(self.out_dir, self._log[token], token))
+
+    def load_encoded(self, token: str) -> tuple[np.ndarray, np.ndarray]:
+        """The compact arrays of ``token`` (:func:`decode` gives :meth:`load`'s floats): a ninth of the
+        memory, for callers that keep many tokens in memory."""
+        if token not in self._log:
+            raise TargetsError(f"token {token}: not in the targets of {self.out_dir}")
+        return read_part_encoded(part_path(self.out_dir, self._log[token], token))
 
     def average(self) -> np.ndarray:
         """``(K, 7)``: each vocabulary trajectory's mean target over the split."""

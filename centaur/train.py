@@ -25,11 +25,15 @@ import numpy as np
 import torch
 from torch import nn
 
+from centaur.features import FEATURE_KEYS
 from navsafe import __version__
 
 MODELS = ("hydra", "ego_status_mlp", "transfuser", "ltf")
 #: the trajectory-regression planners (evidential heads; centaur.transfuser)
 REGRESSION_MODELS = ("transfuser", "ltf")
+#: A training set whose features and (compact) targets take at most this many bytes is read into memory
+#: once (the mini world's 4,622 train tokens: about 0.5 GB); a larger one is read per item.
+IN_MEMORY_MAX_BYTES = 2 * 1024**3
 
 
 @dataclass(frozen=True)
@@ -72,22 +76,48 @@ def seed_everything(seed: int) -> None:
 
 # ------------------------------------------------------------------------------ data
 class PlannerDataset(torch.utils.data.Dataset):
-    """Tokens of a split with cached features (and, for hydra, targets ``(K, 7)``)."""
+    """Tokens of a split with cached features (and, for hydra, targets ``(K, 7)``).
 
-    def __init__(self, features, tokens: list[str], targets=None) -> None:
+    ``keys``: the feature arrays an item holds (a model that reads only the ego status need not load
+    images); ``in_memory``: read the features and the targets (in their compact encoding) of every token
+    once at construction, so that epochs cost no file reads, else read per item. ``None``: in memory
+    when :meth:`memory_bytes` stays within :data:`IN_MEMORY_MAX_BYTES`.
+    """
+
+    def __init__(self, features, tokens: list[str], targets=None, keys: tuple[str, ...] = FEATURE_KEYS,
+                 in_memory: bool | None = None) -> None:
         self.features = features
         self.tokens = list(tokens)
         self.targets = targets
+        self.keys = tuple(keys)
+        if in_memory is None:
+            in_memory = bool(self.tokens) and self.memory_bytes() <= IN_MEMORY_MAX_BYTES
+        self._memory = [self._read(t) for t in self.tokens] if in_memory else None
+        self._encoded = [targets.load_encoded(t) for t in self.tokens] if in_memory and targets is not None else None
+
+    def memory_bytes(self) -> int:
+        """Estimated bytes of all tokens in memory (from the first token's arrays)."""
+        first = self.features.load(self.tokens[0], self.keys)
+        per_token = sum(a.nbytes for a in first.values())
+        if self.targets is not None:
+            per_token += sum(a.nbytes for a in self.targets.load_encoded(self.tokens[0]))
+        return per_token * len(self.tokens)
+
+    def _read(self, token: str) -> dict[str, torch.Tensor]:
+        f = self.features.load(token, self.keys)
+        return {k: torch.from_numpy(f[k]) for k in self.keys}
 
     def __len__(self) -> int:
         return len(self.tokens)
 
     def __getitem__(self, i: int) -> dict[str, Any]:
         token = self.tokens[i]
-        f = self.features.load(token)
-        item = {"image": torch.from_numpy(f["image"]), "bev": torch.from_numpy(f["bev"]),
-                "ego": torch.from_numpy(f["ego"]), "human": torch.from_numpy(f["human"])}
-        if self.targets is not None:
+        item = dict(self._memory[i]) if self._memory is not None else self._read(token)
+        if self._encoded is not None:
+            from centaur.targets import decode
+
+            item["targets"] = torch.from_numpy(decode(*self._encoded[i]))
+        elif self.targets is not None:
             item["targets"] = torch.from_numpy(self.targets.load(token))
         return item
 
@@ -292,7 +322,10 @@ def train(config: TrainConfig, progress=None, log=print) -> Path:
         if t is not None:
             np.save(out / VOCAB_AVERAGE, t.average(), allow_pickle=False)
 
-    ds = PlannerDataset(features, tokens, targets)
+    if config.model in ("hydra",) + tuple(REGRESSION_MODELS):
+        ds = PlannerDataset(features, tokens, targets)
+    else:  # the Ego Status MLP reads the ego status only (and its L1 target, the human future)
+        ds = PlannerDataset(features, tokens, targets, keys=("ego", "human"))
     if vocab is not None and config.model == "hydra":
         vocab_t = torch.from_numpy(np.array(vocab.poses)).to(device)
         vocab_xy = torch.from_numpy(np.array(vocab.navsim_poses()[..., :2])).to(device)
@@ -355,7 +388,7 @@ def train(config: TrainConfig, progress=None, log=print) -> Path:
 
 def _future_statistics(features, tokens: list[str]) -> tuple[np.ndarray, np.ndarray]:
     """Per-scalar mean and std ``(8, 3)`` of the logged futures of the training tokens (float32)."""
-    futures = np.stack([features.load(t)["human"] for t in tokens]).astype(np.float64)
+    futures = np.stack([features.load(t, ("human",))["human"] for t in tokens]).astype(np.float64)
     std = futures.std(axis=0) if len(futures) > 1 else np.ones(futures.shape[1:])
     return futures.mean(axis=0).astype(np.float32), np.maximum(std, 1e-3).astype(np.float32)
 

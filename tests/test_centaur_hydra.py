@@ -127,6 +127,28 @@ def test_training_writes_a_checkpoint_that_round_trips(setup):
     assert np.allclose(traj.poses, load_vocabulary(setup["vocab"]).navsim_poses()[best])
 
 
+def test_the_dataset_in_memory_serves_the_items_it_reads_per_item(setup):
+    """Training reads small sets into memory once (features, compact targets): the items, and so the
+    weights, are those of per-item reads; an item holds the keys asked for only."""
+    from centaur.features import FeatureCache
+    from centaur.targets import Targets
+    from centaur.train import PlannerDataset
+
+    features, targets = FeatureCache(setup["base"] / "features"), Targets(setup["targets"])
+    tokens = [t for t in targets.tokens if features._index.get(t)][:6]
+    assert len(tokens) == 6
+    per_item = PlannerDataset(features, tokens, targets, in_memory=False)
+    memory = PlannerDataset(features, tokens, targets)  # auto: a few tokens fit
+    assert memory._memory is not None and per_item._memory is None
+    for i in range(len(tokens)):
+        a, b = per_item[i], memory[i]
+        assert set(a) == set(b) == {"image", "bev", "ego", "human", "targets"}
+        for k in a:
+            assert torch.equal(a[k], b[k]), k
+    ego_only = PlannerDataset(features, tokens, keys=("ego", "human"))
+    assert set(ego_only[0]) == {"ego", "human"} and torch.equal(ego_only[0]["ego"], per_item[0]["ego"])
+
+
 def test_same_seed_same_weights_and_resume_equals_one_run(setup, tmp_path: Path):
     common = dict(model="hydra", data_root=str(setup["root"]), seed=3, preset="tiny", targets=str(setup["targets"]),
                   vocab=str(setup["vocab"]), features=str(setup["base"] / "features"))
