@@ -179,9 +179,9 @@ def test_grouped_envelope_candidates_equal_the_row_by_row_ones(seed: int):
     coarse_boxes = np.concatenate([np.fmin.reduce(per_step[..., :2], axis=1), np.fmax.reduce(per_step[..., 2:], axis=1)],
                                   axis=-1)
 
-    def exact(nn, gg):
-        cols = gg[:, None] * size + np.arange(size)[None, :]
-        return tuple(r[nn[:, None], cols] for r in rows)
+    def exact(nn, gg):  # (size, P) blocks
+        cols = gg[None, :] * size + np.arange(size)[:, None]
+        return tuple(r[nn[None, :], cols] for r in rows)
 
     groups = RowGroups(tuple(coarse), coarse_boxes, exact, size)
     expected = _candidates(tuple(rows), obs_steps, boxes)

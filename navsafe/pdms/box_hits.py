@@ -352,8 +352,8 @@ class RowGroups:
         coarse: ``(N, G)`` envelope components ``(lo_x, lo_y, hi_x, hi_y)`` covering each group's rows.
         coarse_boxes: ``(G, M, 4)`` track envelopes covering each group's observation steps (NaN: absent
             at all of them).
-        rows: ``(n, g) -> (lo_x, lo_y, hi_x, hi_y)``, each ``(P, size)``: the exact envelopes of the rows
-            of groups ``g`` of proposals ``n`` (the values the one-level test would compare).
+        rows: ``(n, g) -> (lo_x, lo_y, hi_x, hi_y)``, each ``(size, P)``: the exact envelopes of the rows
+            of groups ``g`` of proposals ``n`` (the values the one-level test would compare), member-major.
         size: rows per group.
     """
 
@@ -368,8 +368,8 @@ def _grouped_candidates(groups: RowGroups, obs_steps: np.ndarray,
     """:func:`_candidates` of the rows of ``groups``: the dense test on the groups, then each row of
     the candidate groups against its own observation step. Same output, same order.
 
-    The second level runs on ``(P, size)`` blocks (P candidate groups): one gather per group, and the
-    rows of a block in row order, so ``flatnonzero`` keeps the (pair, row) order of the groups."""
+    The second level runs on ``(size, P)`` blocks (P candidate groups): one gather per group, and the
+    transposed mask read in (group, member) order keeps the (pair, row) order of the groups."""
     empty = np.zeros(0, np.intp)
     n_groups = groups.coarse[0].shape[1]
     size = groups.size
@@ -377,15 +377,16 @@ def _grouped_candidates(groups: RowGroups, obs_steps: np.ndarray,
     if len(gp) == 0:
         return empty, empty, empty, empty
     n_tracks = track_boxes.shape[1]
-    # (G * M, 4, size): the boxes of every row of group g for track j, at row g * M + j
-    per_row = track_boxes[obs_steps.reshape(n_groups, size)].transpose(0, 2, 3, 1).reshape(n_groups * n_tracks, 4, size)
-    box = np.take(per_row, gr * n_tracks + gj[gp], axis=0)  # (P, 4, size)
+    # (4, size, G * M): component c of the box of member k of group g for track j, at [c, k, g * M + j];
+    # blocks are (size, P) with P innermost (numpy is slow on a short innermost axis)
+    per_row = track_boxes[obs_steps.reshape(n_groups, size)].transpose(3, 1, 0, 2).reshape(4, size, n_groups * n_tracks)
+    box = np.take(per_row, gr * n_tracks + gj[gp], axis=2)  # (4, size, P)
     lo_x, lo_y, hi_x, hi_y = groups.rows(gn[gp], gr)
-    hit = np.less_equal(lo_x, box[:, 2])
-    hit &= np.less_equal(box[:, 0], hi_x)
-    hit &= np.less_equal(lo_y, box[:, 3])
-    hit &= np.less_equal(box[:, 1], hi_y)
-    flat = np.flatnonzero(hit)
+    hit = np.less_equal(lo_x, box[2])
+    hit &= np.less_equal(box[0], hi_x)
+    hit &= np.less_equal(lo_y, box[3])
+    hit &= np.less_equal(box[1], hi_y)
+    flat = np.flatnonzero(hit.T)  # (P, size) order: by group, then member
     if len(flat) == 0:
         return empty, empty, empty, empty
     member, k = np.divmod(flat, size)

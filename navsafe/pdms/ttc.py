@@ -116,11 +116,11 @@ def time_to_collision(
         return table
 
     def row_envelopes(nn: np.ndarray, tt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(P, K)`` envelope components of the look-ahead rows of steps ``tt`` of proposals ``nn``."""
+        """``(K, P)`` envelope components of the look-ahead rows of steps ``tt`` of proposals ``nn``."""
         src = nn * n_steps
         src += tt
-        shift_x, shift_y = (np.multiply(f.reshape(-1)[src][:, None], delta_t) for f in frame_dxy)
-        lo_x, lo_y, hi_x, hi_y = (b.reshape(-1)[src][:, None] for b in base)
+        shift_x, shift_y = (np.multiply(delta_t[:, None], f.reshape(-1)[src]) for f in frame_dxy)
+        lo_x, lo_y, hi_x, hi_y = (b.reshape(-1)[src] for b in base)
         return shift_x + lo_x, shift_y + lo_y, shift_x + hi_x, shift_y + hi_y
 
     obs_steps = row_t + offsets[row_k]
