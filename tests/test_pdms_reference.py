@@ -9,7 +9,7 @@ import shapely
 
 from navsafe.pdms import tracker
 from navsafe.pdms.areas import ego_areas
-from navsafe.pdms.box_hits import RowGroups, _candidates, _grouped_candidates, quads_intersect
+from navsafe.pdms.box_hits import RowGroups, _candidates, _grouped_candidates, quads_intersect, step_groups
 from navsafe.pdms.collisions import CollisionType, at_fault_hits, classify_collisions
 from navsafe.pdms.footprint import ego_coords
 from navsafe.pdms.interpolation import interpolate_trajectories
@@ -187,6 +187,27 @@ def test_grouped_envelope_candidates_equal_the_row_by_row_ones(seed: int):
     expected = _candidates(tuple(rows), obs_steps, boxes)
     got = _grouped_candidates(groups, obs_steps, boxes)
     assert len(expected[2]) > 100  # the scene has candidates to compare
+    for e, g in zip(expected, got, strict=True):
+        np.testing.assert_array_equal(e, g)
+
+
+@pytest.mark.parametrize("size", [1, 3, 4])
+def test_step_groups_list_the_candidates_of_every_step(size: int):
+    """NC's grouped prefilter (groups of steps, padded to a multiple of the group size) lists exactly the
+    (pair, step) candidates of the dense test on every step."""
+    rng = np.random.default_rng(size)
+    n, steps, tracks = 200, 41, 12
+    centre = np.cumsum(rng.normal(0, 1.5, size=(n, steps, 2)), axis=1)
+    half = rng.uniform(0.5, 2.5, size=(n, steps, 2))
+    env = (centre[..., 0] - half[..., 0], centre[..., 1] - half[..., 1], centre[..., 0] + half[..., 0],
+           centre[..., 1] + half[..., 1])
+    lo = rng.uniform(-15, 15, size=(steps, tracks, 2))
+    boxes = np.concatenate([lo, lo + rng.uniform(0.5, 5, size=(steps, tracks, 2))], axis=-1)
+    boxes[rng.random((steps, tracks)) < 0.2] = np.nan
+    expected = _candidates(env, np.arange(steps), boxes)
+    groups, obs_steps = step_groups(env, boxes, size)
+    got = _grouped_candidates(groups, obs_steps, boxes)
+    assert len(expected[2]) > 100
     for e, g in zip(expected, got, strict=True):
         np.testing.assert_array_equal(e, g)
 

@@ -363,6 +363,50 @@ class RowGroups:
     size: int
 
 
+def union_boxes(track_boxes: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    """``(G, M, 4)`` union of the ``(S, M, 4)`` track envelopes over each row of ``steps (G, K)`` (the
+    observation steps of a group of rows); ``fmin`` / ``fmax`` skip absent (NaN) steps."""
+    boxes = track_boxes[steps]  # (G, K, M, 4)
+    out = np.empty((steps.shape[0],) + track_boxes.shape[1:], dtype=np.float64)
+    np.fmin.reduce(boxes[..., :2], axis=1, out=out[..., :2])
+    np.fmax.reduce(boxes[..., 2:], axis=1, out=out[..., 2:])
+    return out
+
+
+def step_groups(envelopes: Envelopes, track_boxes: np.ndarray, size: int) -> tuple[RowGroups, np.ndarray]:
+    """:class:`RowGroups` of ``size`` consecutive steps for rows that are steps (NC: row t is checked
+    against observation step t), and the observation step of each (padded) row.
+
+    The ``(N, T)`` envelopes are padded with NaN rows (never candidates) to a multiple of ``size``; a
+    group's coarse envelope is the NaN-skipping union of its rows', its coarse track boxes the union
+    over its steps.
+    """
+    n, t = envelopes[0].shape
+    groups = -(-t // size)
+    padded = []
+    for env in envelopes:
+        p = np.full((n, groups * size), np.nan)
+        p[:, :t] = env
+        padded.append(p)
+    coarse = []
+    for i, p in enumerate(padded):
+        f = np.fmin if i < 2 else np.fmax
+        c = p[:, 0::size]
+        for k in range(1, size):
+            c = f(c, p[:, k::size])
+        coarse.append(c)
+    obs_steps = np.minimum(np.arange(groups * size), t - 1)
+    member = np.arange(size)[:, None]
+
+    def rows(nn: np.ndarray, gg: np.ndarray) -> Envelopes:
+        idx = (nn * (groups * size) + gg * size)[None, :] + member  # (size, P)
+        out = [np.take(p, idx) for p in padded]
+        return out[0], out[1], out[2], out[3]
+
+    coarse_boxes = union_boxes(track_boxes, obs_steps.reshape(groups, size))
+    return RowGroups((coarse[0], coarse[1], coarse[2], coarse[3]), coarse_boxes, rows, size), obs_steps
+
+
 def _grouped_candidates(groups: RowGroups, obs_steps: np.ndarray,
                         track_boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`_candidates` of the rows of ``groups``: the dense test on the groups, then each row of

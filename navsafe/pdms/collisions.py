@@ -23,10 +23,21 @@ import numpy as np
 import shapely
 
 from navsafe.geometry import planar_norm
-from navsafe.pdms.box_hits import Envelopes, ego_frame, first_hits, parallelogram_table, relative_angle
+from navsafe.pdms.box_hits import (
+    Envelopes,
+    ego_frame,
+    first_hits,
+    parallelogram_table,
+    relative_angle,
+    step_groups,
+)
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.observation import Observation
 from navsafe.pdms.states import BoxPoint, EgoArea, State
+
+#: Steps per group of NC's first envelope prefilter level (hits are rare: a few percent of the groups
+#: pass, and their steps are then tested one by one).
+NC_STEP_GROUP = 4
 
 
 class CollisionType(IntEnum):
@@ -113,8 +124,11 @@ def no_at_fault_collisions(
         envelopes = frame.quad_envelopes(quads)
     if ego_table is None:
         ego_table = parallelogram_table(quads)
-    n, t, j = first_hits(envelopes, lambda nn, rr: quads[nn, rr], np.arange(n_steps), observation,
-                         frame.track_boxes(observation), lambda nn, rr: ego_table[:, nn * n_steps + rr])
+    boxes = frame.track_boxes(observation)
+    # a first prefilter level on groups of NC_STEP_GROUP steps, then the steps of the groups that pass
+    groups, obs_steps = step_groups(envelopes, boxes, NC_STEP_GROUP)
+    n, t, j = first_hits(groups, lambda nn, rr: quads[nn, rr], obs_steps, observation, boxes,
+                         lambda nn, rr: ego_table[:, nn * n_steps + rr])
     if len(n) == 0:
         return nc, first_time
     off_lane = areas[n, t, EgoArea.MULTIPLE_LANES] | areas[n, t, EgoArea.NON_DRIVABLE_AREA]

@@ -104,7 +104,8 @@ def simulate_with_trig(reference_states: np.ndarray, initial_state: np.ndarray,
         vx = np.add(vx, tmp, out=row[3])
         np.multiply(steering_rate_new, dt_control, out=tmp)
         tmp += steering
-        steering = np.clip(tmp, -max_steer, max_steer, out=row[5])
+        np.maximum(tmp, -max_steer, out=tmp)  # np.clip's values (NaN propagates), without its dispatch cost
+        steering = np.minimum(tmp, max_steer, out=row[5])
         tan_steering = np.tan(steering)
         yaw_rate_new = np.multiply(vx, tan_steering, out=row[7])
         yaw_rate_new /= wheel_base
@@ -120,8 +121,10 @@ def _channel_major(steps: np.ndarray, init: np.ndarray, n: int, t_len: int) -> n
     """``(N, T, len(State))`` states from the ``(9, T - 1, N)`` written channels: a view of a
     channel-major ``(len(State), N, T)`` array, so that ``states[..., c]`` (what every metric reads)
     is one contiguous ``(N, T)`` block rather than a stride-11 gather over the whole batch."""
-    out = np.zeros((len(State), n, t_len), dtype=np.float64)
+    out = np.empty((len(State), n, t_len), dtype=np.float64)
     out[:, :, 0] = init[:, None]
+    for column in _UNWRITTEN_COLUMNS:  # 0 after step 0 (vy, ay)
+        out[column, :, 1:] = 0.0
     for k, column in enumerate(_SCALAR_COLUMNS):
         out[column, :, 1:] = steps[k].T
     return out.transpose(1, 2, 0)
@@ -208,3 +211,5 @@ def _simulate_scalar(tracker: BatchLQRTracker, init: np.ndarray, t_len: int, con
 #: State columns of the per-step tuples of :func:`_simulate_scalar` (the others stay 0 after step 0).
 _SCALAR_COLUMNS = [State.X, State.Y, State.HEADING, State.VELOCITY_X, State.ACCELERATION_X, State.STEERING_ANGLE,
                    State.STEERING_RATE, State.ANGULAR_VELOCITY, State.ANGULAR_ACCELERATION]
+#: The state columns the rollout leaves at 0 after step 0.
+_UNWRITTEN_COLUMNS = [c for c in range(len(State)) if c not in _SCALAR_COLUMNS]

@@ -27,6 +27,7 @@ from navsafe.pdms.box_hits import (
     first_hits,
     parallelogram_table,
     relative_angle,
+    union_boxes,
 )
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.map_context import MapContext
@@ -125,7 +126,7 @@ def time_to_collision(
 
     obs_steps = row_t + offsets[row_k]
     boxes = frame.track_boxes(observation)
-    groups = RowGroups(tuple(coarse), _step_union_boxes(boxes, obs_steps.reshape(n_steps, k_len)), row_envelopes,
+    groups = RowGroups(tuple(coarse), union_boxes(boxes, obs_steps.reshape(n_steps, k_len)), row_envelopes,
                        k_len)
     n, r, j = first_hits(groups, shifted_quads, obs_steps, observation, boxes, shifted_table)
     if len(n) == 0:
@@ -143,12 +144,3 @@ def time_to_collision(
     np.minimum.at(first_time, n[violation], t[violation].astype(np.float64))
     return ttc, first_time
 
-
-def _step_union_boxes(track_boxes: np.ndarray, steps: np.ndarray) -> np.ndarray:
-    """``(T, M, 4)`` union of the ``(S, M, 4)`` track envelopes over each row of ``steps (T, K)`` (the
-    observation steps of one ego step's look-aheads); ``fmin`` / ``fmax`` skip absent (NaN) steps."""
-    boxes = track_boxes[steps]  # (T, K, M, 4)
-    out = np.empty((steps.shape[0],) + track_boxes.shape[1:], dtype=np.float64)
-    np.fmin.reduce(boxes[..., :2], axis=1, out=out[..., :2])
-    np.fmax.reduce(boxes[..., 2:], axis=1, out=out[..., 2:])
-    return out
