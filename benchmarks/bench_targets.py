@@ -112,7 +112,7 @@ def stage_times(store, tokens: list[str], poses: np.ndarray, interval_s: float, 
     from navsafe.pdms.states import BoxPoint
     from navsafe.pdms.ttc import time_to_collision
 
-    map_context._SHARED_GRIDS.clear()  # the timed pass above left its grids: start as it did
+    getattr(map_context, "_SHARED_GRIDS", {}).clear()  # the timed pass above left its grids: start as it did
     spent: dict[str, float] = {}
 
     def tick(name: str, start: float) -> float:
