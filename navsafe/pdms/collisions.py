@@ -50,18 +50,29 @@ class CollisionType(IntEnum):
     ACTIVE_REAR_COLLISION = 4
 
 
-def classify_collisions(states: np.ndarray, coords: np.ndarray, observation: Observation,
-                        n: np.ndarray, t: np.ndarray, j: np.ndarray,
-                        config: PDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
-    """``(H,)`` :class:`CollisionType` of the hits ``(n, t, j)``."""
+def _hit_conditions(states: np.ndarray, observation: Observation, n: np.ndarray, t: np.ndarray, j: np.ndarray,
+                    config: PDMSConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(ego_stopped, track_stopped, behind)``, each ``(H,) bool``, of the hits ``(n, t, j)``."""
     s = states[n, t]
     speed = planar_norm(s[:, State.VELOCITY_X], s[:, State.VELOCITY_Y])
     ego_stopped = speed <= config.collision_ego_stopped_speed_threshold_mps
     track_stopped = observation.is_stopped(config)[j]
     angle = relative_angle(s[:, State.X], s[:, State.Y], s[:, State.HEADING], observation.centroids[t, j])
-    behind = angle > np.deg2rad(config.behind_angle_tolerance_deg)
+    return ego_stopped, track_stopped, angle > np.deg2rad(config.behind_angle_tolerance_deg)
+
+
+def _front_hits(coords: np.ndarray, observation: Observation, n: np.ndarray, t: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """``(H,) bool``: the front-bumper segment FL-FR of the ego at ``(n, t)`` meets track ``j`` (GEOS)."""
     bumper = shapely.linestrings(coords[n, t][:, [BoxPoint.FRONT_LEFT, BoxPoint.FRONT_RIGHT]])
-    front = shapely.intersects(bumper, observation.polygons[t, j])
+    return shapely.intersects(bumper, observation.polygons[t, j])
+
+
+def classify_collisions(states: np.ndarray, coords: np.ndarray, observation: Observation,
+                        n: np.ndarray, t: np.ndarray, j: np.ndarray,
+                        config: PDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
+    """``(H,)`` :class:`CollisionType` of the hits ``(n, t, j)``."""
+    ego_stopped, track_stopped, behind = _hit_conditions(states, observation, n, t, j, config)
+    front = _front_hits(coords, observation, n, t, j)
     kind = np.full(len(n), CollisionType.ACTIVE_LATERAL_COLLISION, dtype=np.int64)
     kind[front] = CollisionType.ACTIVE_FRONT_COLLISION
     kind[behind] = CollisionType.ACTIVE_REAR_COLLISION
@@ -79,18 +90,11 @@ def at_fault_hits(states: np.ndarray, coords: np.ndarray, observation: Observati
     lateral while off lane): ``~stopped_ego & (stopped_track | (~behind & (front | off_lane)))``. The
     front-bumper test (GEOS, the costly part) runs only on the hits whose verdict it decides.
     """
-    s = states[n, t]
-    speed = planar_norm(s[:, State.VELOCITY_X], s[:, State.VELOCITY_Y])
-    ego_stopped = speed <= config.collision_ego_stopped_speed_threshold_mps
-    track_stopped = observation.is_stopped(config)[j]
-    angle = relative_angle(s[:, State.X], s[:, State.Y], s[:, State.HEADING], observation.centroids[t, j])
-    behind = angle > np.deg2rad(config.behind_angle_tolerance_deg)
+    ego_stopped, track_stopped, behind = _hit_conditions(states, observation, n, t, j, config)
     front_or_off_lane = off_lane.copy()
     ask = np.flatnonzero(~ego_stopped & ~track_stopped & ~behind & ~off_lane)
     if len(ask):
-        nn, tt = n[ask], t[ask]
-        bumper = shapely.linestrings(coords[nn, tt][:, [BoxPoint.FRONT_LEFT, BoxPoint.FRONT_RIGHT]])
-        front_or_off_lane[ask] = shapely.intersects(bumper, observation.polygons[tt, j[ask]])
+        front_or_off_lane[ask] = _front_hits(coords, observation, n[ask], t[ask], j[ask])
     return ~ego_stopped & (track_stopped | (~behind & front_or_off_lane))
 
 
