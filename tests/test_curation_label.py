@@ -8,6 +8,7 @@ import hashlib
 import os
 import re
 import select
+import signal
 import sqlite3
 import sys
 import time
@@ -83,6 +84,9 @@ class PtySession:
     def __init__(self, args: list[str]) -> None:
         self.pid, self.fd = pty.fork()
         if self.pid == 0:  # the child
+            # as a shell in a terminal starts it: Ctrl-C interrupts (a background job, e.g. a CI
+            # run under `nohup ... &`, inherits SIGINT ignored, and Python then installs no handler)
+            signal.signal(signal.SIGINT, signal.SIG_DFL)
             os.chdir(Path(__file__).resolve().parents[1])
             os.execve(sys.executable, [sys.executable, "-c", WRAPPER, *args], child_env())
         self.raw = ""
