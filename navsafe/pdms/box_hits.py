@@ -330,13 +330,17 @@ def _candidates(ego: Envelopes, obs_steps: np.ndarray,
         return empty, empty, empty, empty
     flat = np.concatenate(flats)
     key, rows = np.divmod(flat, n_rows)  # key = n * M' + j_local, sorted
-    new_pair = np.empty(len(key), dtype=bool)
-    new_pair[0] = True
-    np.not_equal(key[1:], key[:-1], out=new_pair[1:])
-    pair_keys = key[new_pair]
-    cand_p = np.cumsum(new_pair) - 1
+    pair_keys, cand_p = _runs(key)
     pn, pj_local = np.divmod(pair_keys, m_near)
     return pn, near[pj_local], cand_p, rows
+
+
+def _runs(sorted_keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct values of a sorted non-empty ``(C,)`` array and, per element, the index of its run."""
+    new_run = np.empty(len(sorted_keys), dtype=bool)
+    new_run[0] = True
+    np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=new_run[1:])
+    return sorted_keys[new_run], np.cumsum(new_run) - 1
 
 
 @dataclass(frozen=True)
@@ -437,11 +441,8 @@ def _grouped_candidates(groups: RowGroups, obs_steps: np.ndarray,
     cand = gp[member]
     rows = gr[member] * size
     rows += k
-    new_pair = np.empty(len(cand), dtype=bool)
-    new_pair[0] = True
-    np.not_equal(cand[1:], cand[:-1], out=new_pair[1:])
-    pairs = cand[new_pair]
-    return gn[pairs], gj[pairs], np.cumsum(new_pair) - 1, rows
+    pairs, cand_p = _runs(cand)
+    return gn[pairs], gj[pairs], cand_p, rows
 
 
 def first_box_track_hits(
