@@ -174,7 +174,7 @@ class HydraAgent:
         logits = self.predict_logits({k: v[None] for k, v in f.items()})
         best = int(aggregate(logits, self.model_cfg.weights).argmax(dim=-1)[0])
         latency_ms = 1000.0 * (time.perf_counter() - t0)  # features + forward + choice
-        self.last_extras = {**self.uncertainties(logits), "latency_ms": latency_ms}
+        self.last_extras = {**self.uncertainties(logits), "choice": float(best), "latency_ms": latency_ms}
         return self.trajectory(best)
 
     @torch.no_grad()
@@ -240,7 +240,10 @@ class CentaurAgent(HydraAgent):
     Agent options (``--agent-arg``): ``checkpoint``; ``measure`` (cluster | semantic | full | kl);
     ``frames`` (F, 1-4); ``lr`` (eta, 1e-4); ``strict``; ``selective`` (an uncertainty threshold:
     TTT only above it); ``svd``; ``asynchronous``; ``candidates`` (M, 100) and ``candidate_seed``;
-    ``targets`` (a targets folder, if the checkpoint holds no ``vocab_average.npy``).
+    ``targets`` (a targets folder, if the checkpoint holds no ``vocab_average.npy``);
+    ``record_base`` (true: also plan under theta to record ``ttt_changed_choice``, one more forward
+    pass per token outside the latency; false when the base run's ``agent_choice`` is at hand).
+    Records the chosen vocabulary index as ``choice``.
     """
 
     agent_name = "centaur"
@@ -250,7 +253,7 @@ class CentaurAgent(HydraAgent):
                  measure: str | None = None, frames: str | int = 4, lr: str | float = 1e-4,
                  strict: str | bool = False, selective: str | float | None = None, svd: str | bool = False,
                  asynchronous: str | bool = False, candidates: str | int = 100, candidate_seed: str | int = 0,
-                 targets: str | None = None, tau: str | float = 0.06) -> None:
+                 targets: str | None = None, tau: str | float = 0.06, record_base: str | bool = True) -> None:
         super().__init__(checkpoint, device, threads, measure or self.default_measure, candidates, candidate_seed,
                          targets, tau)
         from centaur.ttt import TTTConfig
@@ -261,7 +264,7 @@ class CentaurAgent(HydraAgent):
                 lr=_float(lr, "lr", self.agent_name), strict=_bool(strict, "strict", self.agent_name),
                 selective_threshold=_float(selective, "selective", self.agent_name),
                 svd=_bool(svd, "svd", self.agent_name), asynchronous=_bool(asynchronous, "asynchronous", self.agent_name),
-                tau=self.tau)
+                tau=self.tau, record_base=_bool(record_base, "record_base", self.agent_name))
         except ValueError as exc:
             raise AgentError(f"agent {self.agent_name}: {exc}") from None
         self.planner = None
@@ -301,7 +304,8 @@ class CentaurAgent(HydraAgent):
         total_ms = 1000.0 * (time.perf_counter() - t0)
         # latency: the current frame's features, TTT and the plan; not the history frames' sensor
         # decoding (done at their own time steps when deployed) nor the record-only diagnostics
-        self.last_extras = {**result.extras, "history_features_ms": self.history_features_ms,
+        self.last_extras = {**result.extras, "choice": float(result.choice),
+                            "history_features_ms": self.history_features_ms,
                             "latency_ms": total_ms - self.history_features_ms
                             - result.extras.get("ttt_diagnostic_ms", 0.0)}
         return self.trajectory(result.choice)
@@ -332,15 +336,25 @@ class HydraFallbackAgent(HydraAgent):
     """The fallback layer: when the base planner's uncertainty exceeds ``threshold``, its choice is
     replaced by the nearest (L2 over the poses) of the ``fallbacks`` (20) vocabulary trajectories
     with the highest average train PDMS. ``threshold`` defaults to 0.5 ln 5 for the entropies; KL
-    has no meaningful default and needs one."""
+    has no meaningful default and needs one.
+
+    ``replay=RUN``: a finished ``hydra`` run (``navsafe eval`` folder) of the same checkpoint and
+    candidates; each token's choice and uncertainty are read from its results (``agent_choice``,
+    ``agent_uncertainty_<measure>``) instead of running the model again. The trajectories are
+    those of running it (the forward pass is deterministic and the run recorded what this agent
+    computes), the cost is the scoring's; no latency is recorded (the replay measures none)."""
 
     agent_name = "hydra_fallback"
 
     def __init__(self, checkpoint: str | None = None, device: str = "cpu", threads: str | int | None = None,
                  measure: str = "cluster", threshold: str | float | None = None, fallbacks: str | int = 20,
                  candidates: str | int = 100, candidate_seed: str | int = 0, targets: str | None = None,
-                 tau: str | float = 0.06) -> None:
+                 tau: str | float = 0.06, replay: str | None = None) -> None:
         super().__init__(checkpoint, device, threads, measure, candidates, candidate_seed, targets, tau)
+        self.replay = replay or None
+        self._replayed: dict[str, tuple[int, float]] | None = None
+        if self.replay:
+            self.requires_scene = True  # for its token only
         from centaur.uncertainty import HALF_LN5
 
         self.threshold = _float(threshold, "threshold", self.agent_name)
@@ -351,12 +365,44 @@ class HydraFallbackAgent(HydraAgent):
             self.threshold = HALF_LN5
         self.n_fallbacks = _int(fallbacks, "fallbacks", self.agent_name)
 
+    def get_sensor_config(self) -> SensorConfig:
+        return SensorConfig.none() if self.replay else super().get_sensor_config()
+
     def initialize(self) -> None:
         super().initialize()
         if self.unc is None:
             raise AgentError(f"agent {self.agent_name}: needs each vocabulary trajectory's average train PDMS: "
                              f"{self.checkpoint} holds no vocab_average.npy; pass --agent-arg targets=DIR")
         self.fallback_idx = np.argsort(-self.vocab_average[:, -1], kind="stable")[: self.n_fallbacks]
+        if self.replay:
+            self._replayed = self._read_replay(Path(self.replay))
+
+    def _read_replay(self, run: Path) -> dict[str, tuple[int, float]]:
+        """token -> (the base choice, this agent's measure) from a finished ``hydra`` run."""
+        import pandas as pd
+
+        where = f"agent {self.agent_name}: replay={run}"
+        try:
+            manifest = json.loads((run / "manifest.json").read_text())
+            results = pd.read_parquet(run / "results.parquet")
+        except (OSError, ValueError) as exc:
+            raise AgentError(f"{where}: not a finished eval run ({exc})") from None
+        kw = manifest.get("config", {}).get("agent_kwargs", {})
+        if manifest.get("agent") != "hydra":
+            raise AgentError(f"{where}: a run of agent {manifest.get('agent')!r}, not of 'hydra'")
+        theirs = (str(Path(kw.get("checkpoint", "")).resolve()), _int(kw.get("candidates", 100), "candidates", "hydra"),
+                  _int(kw.get("candidate_seed", 0), "candidate_seed", "hydra"), _float(kw.get("tau", 0.06), "tau", "hydra"),
+                  kw.get("targets"))
+        ours = (str(Path(self.checkpoint).resolve()), self.n_candidates, self.candidate_seed, self.tau, self.targets)
+        for name, a, b in zip(("checkpoint", "candidates", "candidate_seed", "tau", "targets"), theirs, ours):
+            if a != b:
+                raise AgentError(f"{where}: that run's {name} is {a!r}, this agent's {b!r}")
+        col = f"agent_uncertainty_{self.measure}"
+        for c in ("agent_choice", col):
+            if c not in results:
+                raise AgentError(f"{where}: its results have no column {c} (a run of an older navsafe: run it again)")
+        ok = results[results["valid"] & results["agent_choice"].notna()]
+        return {t: (int(c), float(h)) for t, c, h in zip(ok["token"], ok["agent_choice"], ok[col])}
 
     def nearest_fallback(self, index: int) -> int:
         """The fallback trajectory nearest (L2 over all poses' x, y) to vocabulary trajectory ``index``."""
@@ -369,6 +415,17 @@ class HydraFallbackAgent(HydraAgent):
 
         if self.model is None:
             raise AgentError(f"agent {self.agent_name}: initialize() was not called")
+        if self._replayed is not None:
+            if scene is None:
+                raise AgentError(f"agent {self.agent_name}: replay needs the scene (for its token)")
+            if scene.token not in self._replayed:
+                raise AgentError(f"agent {self.agent_name}: token {scene.token} has no valid row in replay={self.replay}")
+            best, h = self._replayed[scene.token]
+            fell_back = h > self.threshold
+            choice = self.nearest_fallback(best) if fell_back else best
+            self.last_extras = {"uncertainty": h, "fallback": float(fell_back), "base_choice": float(best),
+                                "choice": float(choice)}
+            return self.trajectory(choice)
         t0 = time.perf_counter()
         f = self.features(agent_input)
         logits = self.predict_logits({k: v[None] for k, v in f.items()})
@@ -377,6 +434,6 @@ class HydraFallbackAgent(HydraAgent):
             h = float(self.unc.of_logits(logits[:, self.unc.cand_idx], logits)[0])
         fell_back = h > self.threshold
         choice = self.nearest_fallback(best) if fell_back else best
-        self.last_extras = {"uncertainty": h, "fallback": float(fell_back),
-                            "latency_ms": 1000.0 * (time.perf_counter() - t0)}
+        self.last_extras = {"uncertainty": h, "fallback": float(fell_back), "base_choice": float(best),
+                            "choice": float(choice), "latency_ms": 1000.0 * (time.perf_counter() - t0)}
         return self.trajectory(choice)

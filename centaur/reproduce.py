@@ -112,6 +112,8 @@ class Row:
     agent: str
     kwargs: dict
     seed: int | None  # None: no model (human, constant velocity)
+    #: a fallback row replays the run of this row (same seed) when it recorded its choices
+    replay_of: str | None = None
 
     @property
     def folder(self) -> str:
@@ -193,18 +195,26 @@ def regression_rows(cfg: ReproduceConfig, regression: dict[str, dict[int, Path]]
 def rows_for(cfg: ReproduceConfig, hydra: dict[int, Path], ego: dict[int, Path], kl_threshold: float) -> list[Row]:
     rows = [Row("Human", "human", {}, None), Row("Constant velocity", "constant_velocity", {}, None),
             Row("PDM-Closed (privileged)", "pdm_closed", {}, None)]
+    def ttt_kwargs(checkpoint: Path) -> dict:
+        # whether TTT changed the choice comes from comparing agent_choice with the base run's
+        return {"checkpoint": str(checkpoint), "threads": "1", "record_base": "false"}
+
     for s in cfg.seeds:
         ck = {"checkpoint": str(hydra[s]), "threads": "1"}
+        ttt = ttt_kwargs(hydra[s])
         rows.append(Row("Hydra (base)", "hydra", ck, s))
         rows.append(Row("Ego Status MLP", "ego_status_mlp", {"checkpoint": str(ego[s])}, s))
         for m, name, agent in MEASURE_ROWS:
             th = {"threshold": f"{kl_threshold:.6g}"} if m == "kl" else {}
-            rows.append(Row(f"Fallback, {name}", "hydra_fallback", {**ck, "measure": m, **th}, s))
+            # the fallback rows but Cluster Entropy's (kept as a run of its own: the +fallback
+            # latency) replay the base run's choices and uncertainties: the same trajectories
+            rows.append(Row(f"Fallback, {name}", "hydra_fallback", {**ck, "measure": m, **th}, s,
+                            replay_of=None if m == "cluster" else "Hydra (base)"))
             label = {"semantic": "Hydra-SE (TTT, Semantic Entropy)", "cluster": "Centaur (TTT, Cluster Entropy)"}
-            rows.append(Row(label.get(m, f"TTT, {name}"), agent, ck, s))
+            rows.append(Row(label.get(m, f"TTT, {name}"), agent, ttt, s))
     if cfg.supplementary:
         s = cfg.seeds[0]
-        ck = {"checkpoint": str(hydra[s]), "threads": "1"}
+        ck = ttt_kwargs(hydra[s])
         for f in (1, 2, 3):
             rows.append(Row(f"Centaur, F={f}", "centaur", {**ck, "frames": str(f)}, s))
         rows.append(Row("Centaur, selective", "centaur", {**ck, "selective": "0.8"}, s))
@@ -277,9 +287,15 @@ def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print) -> Path:
     results: dict[str, dict[int | None, pd.DataFrame]] = {}
     timings: dict[str, float] = {}
     for i, row in enumerate(rows):
-        log(f"[{i + 1}/{len(rows)}] {row.name} (seed {row.seed}) -> runs/{row.folder}")
+        kwargs = row.kwargs
+        replayed = results.get(row.replay_of, {}).get(row.seed) if row.replay_of else None
+        if replayed is not None and "agent_choice" in replayed:
+            source = next(r for r in rows if r.name == row.replay_of and r.seed == row.seed)
+            kwargs = {**kwargs, "replay": str(out / "runs" / source.folder)}
+        log(f"[{i + 1}/{len(rows)}] {row.name} (seed {row.seed}) -> runs/{row.folder}"
+            + (f" (replaying runs/{source.folder})" if "replay" in kwargs else ""))
         t0 = time.perf_counter()
-        res = evaluate(EvalConfig(row.agent, str(root), "test", test_filter, agent_kwargs=row.kwargs),
+        res = evaluate(EvalConfig(row.agent, str(root), "test", test_filter, agent_kwargs=kwargs),
                        out / "runs" / row.folder, workers=cfg.workers, categories=categories).results
         timings[row.folder] = time.perf_counter() - t0
         results.setdefault(row.name, {})[row.seed] = _scores(res)
@@ -441,7 +457,7 @@ def _table6(results, cfg) -> list[str]:
             continue
         df = per_seed[s]
         mean = [df[RESULT_COL[c]].mean() * 100 for c in COLS]
-        lat = float(df["agent_latency_ms"].median()) if "agent_latency_ms" in df else float("nan")
+        lat = float(df["agent_latency_ms"].median()) if "agent_latency_ms" in df else float("nan")  # replayed: none
         base_lat = bases["regression" if name.startswith("TransFuser") else "hydra"]
         steps = 100.0 * df["agent_ttt_step"].mean() if "agent_ttt_step" in df else float("nan")
         p = {**PAPER_T6, **PAPER_T6_REGRESSION}.get(name, (PAPER_T6_VARIANTS.get(name), None))
@@ -451,7 +467,8 @@ def _table6(results, cfg) -> list[str]:
         if "strict" in name and "agent_ttt_wait_ms" in df and df["agent_ttt_wait_ms"].notna().any():
             a = float((df["agent_latency_ms"] - df["agent_ttt_wait_ms"].fillna(0.0)).median())
             amort, amort_ratio = f"{a:.1f}", f"{a / base_lat:.2f}" if base_lat else "-"
-        lines.append(f"| {name} | " + " | ".join(f"{v:.1f}" for v in mean) + f" | {lat:.1f} | {ratio:.2f} | "
+        lat_s, ratio_s = ("-", "-") if np.isnan(lat) else (f"{lat:.1f}", f"{ratio:.2f}")
+        lines.append(f"| {name} | " + " | ".join(f"{v:.1f}" for v in mean) + f" | {lat_s} | {ratio_s} | "
                      f"{amort} | {amort_ratio} | "
                      f"{'-' if np.isnan(steps) else f'{steps:.0f}'} | {p[0] if p[0] is not None else '-'} | "
                      f"{p[1] if p[1] is not None else '-'} |")
@@ -460,7 +477,9 @@ def _table6(results, cfg) -> list[str]:
                  "time steps (recorded apart as agent_history_features_ms), nor the record-only work after the plan "
                  "(agent_ttt_diagnostic_ms). Amortised (strict rows only, as the paper's): minus the time the current "
                  "frame waited for the history frames' gradients (agent_ttt_wait_ms), which need only past frames and "
-                 "so are computed between frames when deployed." + (
+                 "so are computed between frames when deployed. Fallback rows without a latency replay the base run's "
+                 "choices and uncertainties (the same trajectories as running them; Cluster Entropy's fallback is run "
+                 "and timed)." + (
                      " The hydra rows vary Centaur (Cluster Entropy), where the paper varies Hydra-SE: with tau = 0.06 "
                      "Semantic Entropy equals Cluster Entropy on nearly every token of this model (see the fallback "
                      "rows)." if "Hydra (base)" in results else ""))
@@ -539,7 +558,10 @@ def _figures(cfg, results, out: Path, checkpoint: Path, test_filter: str | None,
     s0 = cfg.seeds[0]
     cen, base = results["Centaur (TTT, Cluster Entropy)"][s0], results["Hydra (base)"][s0]
     delta = (cen["pdms"] - base["pdms"].reindex(cen.index)).abs()
-    changed = cen.get("agent_ttt_changed_choice", pd.Series(0.0, index=cen.index)) == 1.0
+    if "agent_choice" in cen and "agent_choice" in base:  # the runs' own choices (TTT records no base choice)
+        changed = cen["agent_choice"] != base["agent_choice"].reindex(cen.index)
+    else:
+        changed = cen.get("agent_ttt_changed_choice", pd.Series(0.0, index=cen.index)) == 1.0
     pick = delta[changed].sort_values(ascending=False).index[:n].tolist()
     lines = [f"\n## Fig. 4 style: where TTT changed the choice most (seed {s0})\n",
              f"TTT changed the chosen trajectory on {int(changed.sum())} of {len(cen)} tokens; PDMS went up on "

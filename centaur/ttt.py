@@ -45,6 +45,11 @@ class TTTConfig:
     svd: bool = False
     asynchronous: bool = False
     tau: float = 0.06
+    #: also plan under theta, to record whether the step changed the choice (``base_choice``,
+    #: ``ttt_changed_choice``): one more forward pass over the whole vocabulary per token, after
+    #: the plan and outside its latency. A caller with the base planner's run at hand (e.g.
+    #: ``reproduce``) compares the chosen indices instead and turns it off.
+    record_base: bool = True
 
     def __post_init__(self) -> None:
         if self.measure not in MEASURES:
@@ -62,7 +67,7 @@ class TTTResult:
     """One token's plan: the chosen vocabulary index and what TTT did."""
 
     choice: int
-    base_choice: int
+    base_choice: int | None  # the choice under theta; None when not recorded (``record_base=False``)
     uncertainty: float  # the current frame's, under theta (before the step)
     uncertainty_after: float  # the current frame's, under theta_i (nan when no step was taken)
     stepped: bool
@@ -163,11 +168,15 @@ class TTTPlanner:
         for p in model.perception.parameters():
             p.requires_grad_(False)
 
-    def _choose(self, scene: torch.Tensor, ego: torch.Tensor) -> int:
+    def _argmax(self, logits: torch.Tensor) -> int:
+        """The best-aggregated vocabulary index of one frame's logits ``(1, K, 6)``."""
         from centaur.hydra import aggregate
 
+        return int(aggregate(logits, self.weights).argmax(dim=-1)[0])
+
+    def _choose(self, scene: torch.Tensor, ego: torch.Tensor) -> int:
         with torch.no_grad():
-            return int(aggregate(self.model.decoder(scene, self.vocab, ego), self.weights).argmax(dim=-1)[0])
+            return self._argmax(self.model.decoder(scene, self.vocab, ego))
 
     def plan(self, frames: dict[str, torch.Tensor], keep_step: bool = False) -> TTTResult:
         """``frames``: features of the agent input's frames, oldest first, current last
@@ -209,24 +218,31 @@ class TTTPlanner:
             worker = threading.Thread(target=history_gradients, daemon=True)
             worker.start()
         scene_c = self.unc.scene(cur)
+        base: int | None = None
         with torch.no_grad():
-            h_before = float(self.unc(scene_c, cur["ego"])[0])  # the recorded uncertainty (and selective's test)
+            if cfg.measure == "kl":  # KL needs the whole vocabulary: that forward gives the base choice too
+                full = self.model.decoder(scene_c, self.vocab, cur["ego"])
+                h_before = float(self.unc.of_logits(full[:, self.unc.cand_idx], full)[0])
+                base = self._argmax(full)
+            else:  # the recorded uncertainty (and selective's test): the candidates only
+                h_before = float(self.unc(scene_c, cur["ego"])[0])
         if cfg.selective_threshold is not None and h_before <= cfg.selective_threshold:
             if worker is not None:
                 worker.join()
-            base = self._choose(scene_c, cur["ego"])
+            base = self._choose(scene_c, cur["ego"]) if base is None else base
             return TTTResult(base, base, h_before, float("nan"), False,
                              self._extras(h_before, float("nan"), False, timing=timing))
         wait_for_history()
         if error:
             raise error[0]
         if grads is None or cfg.lr == 0.0:
-            base = self._choose(scene_c, cur["ego"])
+            base = self._choose(scene_c, cur["ego"]) if base is None else base
             return TTTResult(base, base, h_before, float("nan"), False,
                              self._extras(h_before, float("nan"), False, timing=timing))
         step = combine_svd(grads) if cfg.svd else grads[0]
-        # the choice under theta is only recorded; with keep_step theta is not restored, so take it first
-        base = self._choose(scene_c, cur["ego"]) if keep_step else None
+        # with keep_step theta is not restored, so the choice under theta is taken first
+        if keep_step and base is None and cfg.record_base:
+            base = self._choose(scene_c, cur["ego"])
         params = _decoder_params(self.model)
         saved = [p.detach().clone() for p in params]
         try:
@@ -234,23 +250,26 @@ class TTTPlanner:
                 for p, g in zip(params, step):
                     if g is not None:
                         p.sub_(cfg.lr * g)
-            choice = self._choose(scene_c, cur["ego"])  # the plan: complete here
-            t_diag = time.perf_counter()
-            with torch.no_grad():
-                h_after = float(self.unc(scene_c, cur["ego"])[0])
+                full = self.model.decoder(scene_c, self.vocab, cur["ego"])
+                choice = self._argmax(full)  # the plan: complete here
+                t_diag = time.perf_counter()
+                # the uncertainty under theta_i from the same forward: a query's logits do not depend
+                # on the other queries (cross-attention only), so the candidates' rows are those of a
+                # candidates-only pass (on CPU bit for bit: checked on the mini world's model)
+                h_after = float(self.unc.of_logits(full[:, self.unc.cand_idx], full)[0])
         finally:
             if not keep_step:
                 with torch.no_grad():
                     for p, s in zip(params, saved):
                         p.copy_(s)
-        if base is None:
+        if base is None and cfg.record_base:
             base = self._choose(scene_c, cur["ego"])  # recorded only: did TTT change the choice?
         timing["diagnostic_ms"] = 1000.0 * (time.perf_counter() - t_diag)
-        return TTTResult(choice, base, h_before, h_after, True,
-                         self._extras(h_before, h_after, True, base != choice, timing))
+        changed = float("nan") if base is None else float(base != choice)
+        return TTTResult(choice, base, h_before, h_after, True, self._extras(h_before, h_after, True, changed, timing))
 
     @staticmethod
-    def _extras(h: float, h_after: float, stepped: bool, changed: bool = False,
+    def _extras(h: float, h_after: float, stepped: bool, changed: float = 0.0,
                 timing: dict[str, float] | None = None) -> dict[str, float]:
         """Per-token record. ``ttt_history_ms``: computing the history frames' gradients (in the
         background thread when asynchronous); ``ttt_wait_ms``: how long planning the current frame
@@ -260,5 +279,5 @@ class TTTPlanner:
         the record after the plan was made (the choice under theta, the uncertainty under theta_i)."""
         timing = timing or {}
         return {"uncertainty": h, "uncertainty_after_ttt": h_after, "ttt_step": float(stepped),
-                "ttt_changed_choice": float(changed), "ttt_history_ms": timing.get("history_ms", 0.0),
+                "ttt_changed_choice": changed, "ttt_history_ms": timing.get("history_ms", 0.0),
                 "ttt_wait_ms": timing.get("wait_ms", 0.0), "ttt_diagnostic_ms": timing.get("diagnostic_ms", 0.0)}

@@ -274,6 +274,35 @@ def test_the_fallback_layer_picks_the_nearest_of_the_best_twenty(setup):
         HydraFallbackAgent(checkpoint=str(setup["ckpt"]), measure="kl")
 
 
+def test_the_fallback_replayed_from_a_hydra_run_equals_running_it(setup, tmp_path: Path):
+    """``replay=RUN`` (what reproduce uses for its fallback rows) gives the trajectories and scores
+    of running the fallback agent, token by token; a run of other candidates is refused."""
+    import pandas as pd
+
+    from navsafe.evaluate.run import EvalConfig, evaluate
+
+    ck = {"checkpoint": str(setup["ckpt"]), "candidates": "40"}
+
+    def run(name: str, agent: str, **kw) -> pd.DataFrame:
+        return evaluate(EvalConfig(agent, str(setup["root"]), "test", cache_dir=str(setup["base"] / "cache"),
+                                   agent_kwargs={**ck, **kw}), tmp_path / name).results.set_index("token")
+
+    base = run("base", "hydra")
+    threshold = f"{float(base['agent_uncertainty_semantic'].median()):.6g}"  # about half the tokens fall back
+    direct = run("direct", "hydra_fallback", measure="semantic", threshold=threshold)
+    replayed = run("replayed", "hydra_fallback", measure="semantic", threshold=threshold, replay=str(tmp_path / "base"))
+    assert 0 < direct["agent_fallback"].sum() < len(direct)  # both branches are exercised
+    from navsafe.evaluate.results import SUBSCORES
+
+    for col in ("pdms", *SUBSCORES, "agent_fallback", "agent_choice", "agent_uncertainty"):
+        assert np.array_equal(direct[col].to_numpy(), replayed.loc[direct.index, col].to_numpy()), col
+    assert (direct["agent_choice"] != base.loc[direct.index, "agent_choice"]).sum() > 0  # a fallback changed one
+    assert "agent_latency_ms" not in replayed
+    with pytest.raises(Exception, match="candidates is 40, this agent's 30"):
+        run("bad", "hydra_fallback", measure="semantic", threshold=threshold, replay=str(tmp_path / "base"),
+            candidates="30")
+
+
 def test_centaur_and_the_ttt_agents_run_in_eval_and_record_their_uncertainty(setup, tmp_path: Path):
     import pandas as pd
 
@@ -327,6 +356,14 @@ def test_reproduce_writes_every_table_on_a_tiny_world(setup, tmp_path: Path):
     assert tf_row.split(" | ")[8] == "1.00"
     assert (tmp_path / "rep" / "roc.png").is_file() and (models / "ego-s0" / "model.pt").is_file()
     assert json.loads((tmp_path / "rep" / "kl_threshold.json").read_text())["threshold"] >= 0
+    # the fallback rows replay the base run, but Cluster Entropy's (timed); TTT compares choices
+    runs = tmp_path / "rep" / "runs"
+    kwargs = {d.name: json.loads((d / "manifest.json").read_text()).get("config", {}).get("agent_kwargs")
+              for d in runs.iterdir() if (d / "manifest.json").is_file()}
+    assert kwargs["fallback_kl_divergence-s0"]["replay"] == str(runs / "hydra_base-s0")
+    assert "replay" not in kwargs["fallback_cluster_entropy-s0"]
+    assert kwargs["centaur_ttt_cluster_entropy-s0"]["record_base"] == "false"
+    assert "| Fallback, KL Divergence |" in t6 and "| Fallback, Cluster Entropy |" in t6
 
 
 def test_ttt_effect_reads_scores_before_and_after_the_step_and_restores_theta(setup, tmp_path: Path):

@@ -147,3 +147,24 @@ def test_svd_of_identical_gradients_is_their_mean():
 def test_every_measure_trains(parts, measure):
     r = planner(parts, lr=5e-2, measure=measure).plan(parts[3](2))
     assert r.stepped and np.isfinite(r.uncertainty) and np.isfinite(r.uncertainty_after)
+
+
+@pytest.mark.parametrize("measure", ["cluster", "kl"])
+def test_record_base_off_plans_the_same_and_the_shared_forward_gives_the_same_uncertainty(parts, measure):
+    """Without the record of the choice under theta the plan is the same; the uncertainty under
+    theta_i (taken from the plan's own forward pass) equals a separate candidates-only pass."""
+    for seed in range(3):
+        f = parts[3](seed)
+        on = planner(parts, lr=5e-1, measure=measure).plan(f)
+        p = planner(parts, lr=5e-1, measure=measure, record_base=False)
+        off = p.plan(f, keep_step=True)
+        assert (on.choice, on.uncertainty, on.uncertainty_after) == (off.choice, off.uncertainty, off.uncertainty_after)
+        if measure == "kl":  # its uncertainty's forward covers the vocabulary: the base choice comes free
+            assert off.base_choice == on.base_choice and off.extras["ttt_changed_choice"] == float(on.choice != on.base_choice)
+        else:
+            assert off.base_choice is None and np.isnan(off.extras["ttt_changed_choice"])
+        with torch.no_grad():  # theta_i is kept in p's model: its uncertainty by a pass of its own
+            scene = p.unc.scene({k: v[3:4] for k, v in f.items()})
+            again = float(p.unc(scene, f["ego"][3:4])[0])
+        assert again == pytest.approx(off.uncertainty_after, rel=1e-6, abs=1e-9)
+    assert on.uncertainty_after != on.uncertainty  # the step did something, so the checks can fail
