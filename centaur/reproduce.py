@@ -267,6 +267,8 @@ def _scores(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print) -> Path:
+    import torch  # noqa: F401 - before the first worker pool: its fork server then preloads torch for every row
+
     from navsafe.evaluate.run import EvalConfig, evaluate, world_categories
     from navsafe.world.labels import synthetic_label
 

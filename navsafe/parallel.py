@@ -67,10 +67,36 @@ def map_tokens(
     yield from _ray(func, items, workers, initializer, initargs)
 
 
-def _context():
-    import multiprocessing as mp
+#: Heavy modules a worker would import again on start (seconds each: torch about 3, scipy.signal
+#: about 2); the fork server imports those the parent has imported, once, before forking workers.
+PRELOAD_IF_LOADED = ("numpy", "pandas", "pyarrow.parquet", "scipy.signal", "shapely", "torch", "torchvision")
 
-    return mp.get_context("spawn")  # no fork of a process that may hold threads (torch, BLAS)
+
+def _context(*functions: Callable[..., Any] | None):
+    """Worker processes are forked from a fork server (never from this process, which may hold
+    threads: torch, BLAS), which has imported :data:`PRELOAD_IF_LOADED` modules this process uses
+    and the modules of ``functions``: a new pool starts in a fraction of a second instead of each
+    worker importing torch and scipy again. Where there is no fork server (Windows), spawn. The
+    fork server's module list is fixed when it starts (the first pool of this process)."""
+    import multiprocessing as mp
+    import sys
+
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    preload = [m for m in PRELOAD_IF_LOADED if m in sys.modules]
+    preload += [f.__module__ for f in functions if f is not None and f.__module__ not in ("__main__", None)]
+    ctx.set_forkserver_preload(list(dict.fromkeys(preload)))
+    return ctx
+
+
+def _in_parent_environment(env: dict[str, str], initializer: Callable[..., None] | None, *initargs: Any) -> None:
+    """A worker's start: the parent's environment as it is now (a forked worker would otherwise
+    see the fork server's, from when it started), then the caller's initializer."""
+    os.environ.clear()
+    os.environ.update(env)
+    if initializer is not None:
+        initializer(*initargs)
 
 
 def _process_pool(func, items, workers, initializer, initargs, on_crash) -> Iterator[Any]:
@@ -78,8 +104,9 @@ def _process_pool(func, items, workers, initializer, initargs, on_crash) -> Iter
     while queue:
         in_flight: dict[Any, Any] = {}
         broken = False
-        with ProcessPoolExecutor(max_workers=workers, mp_context=_context(), initializer=initializer,
-                                 initargs=initargs) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=_context(func, initializer),
+                                 initializer=_in_parent_environment,
+                                 initargs=(dict(os.environ), initializer, *initargs)) as pool:
             while queue and len(in_flight) < 4 * workers:  # a bounded number of futures in flight
                 item = queue.pop()
                 in_flight[pool.submit(func, item)] = item
@@ -104,9 +131,9 @@ def _process_pool(func, items, workers, initializer, initargs, on_crash) -> Iter
 
 
 def _isolated(func, item, initializer, initargs, on_crash) -> Any:
-    ctx = _context()
+    ctx = _context(func, initializer)
     parent, child = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_run_one, args=(func, item, initializer, initargs, child), daemon=True)
+    proc = ctx.Process(target=_run_one, args=(func, item, initializer, initargs, dict(os.environ), child), daemon=True)
     proc.start()
     child.close()
     try:
@@ -124,10 +151,9 @@ def _isolated(func, item, initializer, initargs, on_crash) -> Any:
     return on_crash(item, reason)
 
 
-def _run_one(func, item, initializer, initargs, conn) -> None:
+def _run_one(func, item, initializer, initargs, env, conn) -> None:
     try:
-        if initializer is not None:
-            initializer(*initargs)
+        _in_parent_environment(env, initializer, *initargs)
         conn.send(("ok", func(item)))
     except BaseException as exc:  # noqa: BLE001 - sent back to the parent to raise there
         conn.send(("raised", exc))

@@ -89,6 +89,26 @@ def test_backends_give_all_results(backend):
     assert sorted(map_tokens(_square, list(range(7)), backend=backend, workers=2)) == [i * i for i in range(7)]
 
 
+def _env_and_pid(name):
+    import os
+
+    return os.environ.get(name), os.getpid()
+
+
+def test_pool_workers_see_the_parents_environment_of_now(monkeypatch):
+    """Workers fork from a fork server started by the first pool; they still see the parent's
+    environment as it is when their pool starts, as spawned workers would."""
+    list(map_tokens(_square, [1, 2], workers=2))  # the fork server is running from here on
+    monkeypatch.setenv("NAVSAFE_TEST_ENV", "set-after-the-first-pool")
+    import os
+
+    out = list(map_tokens(_env_and_pid, ["NAVSAFE_TEST_ENV"] * 4, workers=2))
+    assert all(env == "set-after-the-first-pool" for env, _ in out)
+    assert all(pid != os.getpid() for _, pid in out)  # they ran in workers
+    monkeypatch.delenv("NAVSAFE_TEST_ENV")
+    assert all(env is None for env, _ in map_tokens(_env_and_pid, ["NAVSAFE_TEST_ENV"] * 2, workers=2))
+
+
 def test_ray_backend_local_mode():
     pytest.importorskip("ray")
     assert sorted(map_tokens(_square, list(range(5)), backend="ray", workers=1)) == [i * i for i in range(5)]
