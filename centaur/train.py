@@ -329,6 +329,7 @@ def train(config: TrainConfig, progress=None, log=print) -> Path:
     if vocab is not None and config.model == "hydra":
         vocab_t = torch.from_numpy(np.array(vocab.poses)).to(device)
         vocab_xy = torch.from_numpy(np.array(vocab.navsim_poses()[..., :2])).to(device)
+        nearest_all, best_all = _required_queries(ds, vocab_xy, device, preset.batch_size)
     t_train = time.perf_counter()
     for epoch in range(start_epoch, epochs):
         # the order and the query draws of an epoch depend on (seed, epoch) only: a resumed run is the same
@@ -345,9 +346,8 @@ def train(config: TrainConfig, progress=None, log=print) -> Path:
                 from centaur.hydra import hydra_loss
 
                 human_xy = batch["human"][..., :2]
-                dist = torch.linalg.vector_norm(vocab_xy[None] - human_xy[:, None], dim=-1).sum(-1)  # (B, K)
-                nearest = torch.topk(-dist, NEAREST_HUMAN // 2 + 1, dim=1).indices.flatten().cpu().numpy()
-                best = torch.topk(batch["targets"][..., 6], BEST_BY_TARGET // 2 + 1, dim=1).indices.flatten().cpu().numpy()
+                items = order[start : start + preset.batch_size]
+                nearest, best = nearest_all[items].reshape(-1), best_all[items].reshape(-1)
                 idx = torch.from_numpy(select_queries(rng, vocab.size, preset.queries, nearest, best)).to(device)
                 logits = model(batch["image"], batch["bev"], batch["ego"], vocab_t[idx])
                 loss, parts = hydra_loss(logits, vocab_xy[idx], human_xy, batch["targets"][:, idx])
@@ -384,6 +384,22 @@ def train(config: TrainConfig, progress=None, log=print) -> Path:
                                     "timing_s": {"features": feature_s, "training": time.perf_counter() - t_train,
                                                  "epochs": [h["seconds"] for h in history]}}, indent=2))
     return out
+
+
+def _required_queries(ds: PlannerDataset, vocab_xy: torch.Tensor, device: torch.device,
+                      chunk: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per item of ``ds``, the vocabulary indices every training step on it must query, ``(N, 9)``
+    each: the nearest to the logged future (summed L2 over NAVSIM's 8 poses, ``vocab_xy``
+    ``(K, 8, 2)``) and the best by target PDMS. Fixed per token, so computed once, not per step."""
+    nearest, best = [], []
+    with torch.no_grad():
+        for start in range(0, len(ds), chunk):
+            batch = _collate([ds[i] for i in range(start, min(start + chunk, len(ds)))])
+            human_xy = batch["human"][..., :2].to(device)
+            dist = torch.linalg.vector_norm(vocab_xy[None] - human_xy[:, None], dim=-1).sum(-1)  # (B, K)
+            nearest.append(torch.topk(-dist, NEAREST_HUMAN // 2 + 1, dim=1).indices.cpu().numpy())
+            best.append(torch.topk(batch["targets"][..., 6].to(device), BEST_BY_TARGET // 2 + 1, dim=1).indices.cpu().numpy())
+    return np.concatenate(nearest), np.concatenate(best)
 
 
 def _future_statistics(features, tokens: list[str]) -> tuple[np.ndarray, np.ndarray]:

@@ -45,7 +45,8 @@ def map_tokens(
     """Apply ``func`` to every item and yield the results as they complete.
 
     ``func`` and ``initializer`` must be picklable (module-level) for the process and Ray
-    backends; ``initializer(*initargs)`` runs once per worker (e.g. to build a loader and an agent).
+    backends; ``initializer(*initargs)`` runs once per worker (e.g. to build a loader and an agent),
+    not at all for no items.
     With ``workers == 1`` or a single item, the process backend runs in-process (where a crash is
     the caller's own). ``on_crash(item, reason)`` gives the result of an item whose worker died
     twice; without it such an item raises :class:`WorkerCrash`.
@@ -55,6 +56,8 @@ def map_tokens(
     workers = workers or default_workers()
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
+    if not items:  # nothing to do: no worker, no initializer (which may build a loader or load an agent)
+        return
     if backend == "sequential" or (backend == "process" and (workers == 1 or len(items) <= 1)):
         if initializer is not None:
             initializer(*initargs)

@@ -89,6 +89,15 @@ def test_backends_give_all_results(backend):
     assert sorted(map_tokens(_square, list(range(7)), backend=backend, workers=2)) == [i * i for i in range(7)]
 
 
+def _must_not_run():
+    raise AssertionError("the initializer ran for no items")
+
+
+@pytest.mark.parametrize("backend", ["sequential", "process"])
+def test_no_items_start_no_initializer(backend):
+    assert list(map_tokens(_square, [], backend=backend, workers=2, initializer=_must_not_run)) == []
+
+
 def _env_and_pid(name):
     import os
 
