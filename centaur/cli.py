@@ -232,6 +232,7 @@ def reproduce_command(
                           workers=workers, targets=str(targets) if targets else None,
                           models=str(models) if models else None, preset=preset, supplementary=supplementary,
                           regression=regression)
-    path = reproduce(cfg, log=lambda m: console.print(m))
+    with progress_bars("reproduce") as (progress,):
+        path = reproduce(cfg, log=lambda m: console.print(m), progress=progress)
     console.print(path.read_text())
     console.print(f"report: {path}")

@@ -123,13 +123,28 @@ class Row:
         return f"{slug}-s{self.seed}" if self.seed is not None else slug
 
 
+Progress = Callable[[int, int, str], None]
+
+
+def _stage(progress: Progress | None, stage: str) -> Progress | None:
+    """``progress`` with ``what`` naming the stage (a token or a loss means little without it)."""
+    if progress is None:
+        return None
+
+    def update(done: int, total: int, what: str = "") -> None:
+        progress(done, total, f"{stage}  {what}".rstrip())
+
+    return update
+
+
 def _filters(root: Path) -> tuple[str | None, str | None]:
     sf = root / "scene_filters"
     test, train = sf / "navtest.yaml", sf / "navtrain.yaml"
     return (str(test) if test.is_file() else None, str(train) if train.is_file() else None)
 
 
-def _ensure_models(cfg: ReproduceConfig, log: Callable[[str], None]) -> tuple[Path, dict[int, Path], dict[int, Path],
+def _ensure_models(cfg: ReproduceConfig, log: Callable[[str], None], progress: Progress | None = None
+                   ) -> tuple[Path, dict[int, Path], dict[int, Path],
                                                                              dict[str, dict[int, Path]]]:
     from centaur.targets import TargetsConfig, compute_targets
     from centaur.train import TrainConfig, train
@@ -142,7 +157,8 @@ def _ensure_models(cfg: ReproduceConfig, log: Callable[[str], None]) -> tuple[Pa
     if not (targets / "manifest.json").is_file():
         log(f"targets -> {targets}")
         compute_targets(TargetsConfig(str(root), "trainval", "hydra_mdp_8192", str(targets),
-                                      str(default_cache_dir(root, out)), train_filter), workers=cfg.workers)
+                                      str(default_cache_dir(root, out)), train_filter), workers=cfg.workers,
+                        progress=_stage(progress, "targets"), cache_progress=_stage(progress, "metric caches"))
     models = Path(cfg.models) if cfg.models else out / "models"
     hydra, ego = {}, {}
     regression: dict[str, dict[int, Path]] = {"transfuser": {}, "ltf": {}}
@@ -160,7 +176,7 @@ def _ensure_models(cfg: ReproduceConfig, log: Callable[[str], None]) -> tuple[Pa
                 log(f"training {kind} seed {s} -> {folder}")
                 train(TrainConfig(model=kind, data_root=str(root), out=str(folder), seed=s, preset=cfg.preset,
                                   scene_filter=train_filter, targets=str(targets), vocab=targets_vocab,
-                                  workers=cfg.workers), log=log)
+                                  workers=cfg.workers), progress=_stage(progress, f"training {kind} seed {s}"), log=log)
             regression[kind][s] = folder
     for s in cfg.seeds:
         for kind, store in (("hydra", hydra), ("ego_status_mlp", ego)):
@@ -170,7 +186,8 @@ def _ensure_models(cfg: ReproduceConfig, log: Callable[[str], None]) -> tuple[Pa
                 log(f"training {kind} seed {s} -> {folder}")
                 train(TrainConfig(model=kind, data_root=str(root), out=str(folder), seed=s, preset=cfg.preset,
                                   scene_filter=train_filter, targets=str(targets) if kind == "hydra" else None,
-                                  epochs=None if kind == "hydra" else 30, workers=cfg.workers), log=log)
+                                  epochs=None if kind == "hydra" else 30, workers=cfg.workers),
+                      progress=_stage(progress, f"training {kind} seed {s}"), log=log)
             if kind == "hydra" and not (folder / "vocab_average.npy").is_file():  # trained before it was copied
                 np.save(folder / "vocab_average.npy", np.load(targets / "vocab_average.npy"), allow_pickle=False)
             store[s] = folder
@@ -224,7 +241,8 @@ def rows_for(cfg: ReproduceConfig, hydra: dict[int, Path], ego: dict[int, Path],
     return rows
 
 
-def kl_threshold_from_train(cfg: ReproduceConfig, hydra_s0: Path, log: Callable[[str], None]) -> float:
+def kl_threshold_from_train(cfg: ReproduceConfig, hydra_s0: Path, log: Callable[[str], None],
+                            progress: Progress | None = None) -> float:
     """KL's threshold: on a fixed sample of train tokens, the KL quantile that flags as many tokens
     as Cluster Entropy flags there at 0.8."""
     from navsafe.data.scene_filter import read_scene_filter, write_scene_filter
@@ -244,7 +262,8 @@ def kl_threshold_from_train(cfg: ReproduceConfig, hydra_s0: Path, log: Callable[
     log(f"KL threshold: hydra on {len(pick)} train tokens")
     res = evaluate(EvalConfig("hydra", str(root), "trainval", str(sample_filter),
                               agent_kwargs={"checkpoint": str(hydra_s0), "threads": "1"}),
-                   out / "runs" / "train_sample_hydra", workers=cfg.workers).results
+                   out / "runs" / "train_sample_hydra", workers=cfg.workers,
+                   progress=_stage(progress, "KL threshold sample")).results
     rate = float((res["agent_uncertainty_cluster"] > 0.8).mean())
     kl = res["agent_uncertainty_kl"].to_numpy()
     return float(np.quantile(kl, 1.0 - rate)) if rate > 0 else float(kl.max())
@@ -266,7 +285,9 @@ def _scores(df: pd.DataFrame) -> pd.DataFrame:
     return df
 
 
-def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print) -> Path:
+def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print, progress: Progress | None = None) -> Path:
+    """Every row of the report (see the module); ``progress(done, total, what)`` hears of each
+    stage's tokens (targets, training steps, each evaluated row), ``what`` naming the stage."""
     import torch  # noqa: F401 - before the first worker pool: its fork server then preloads torch for every row
 
     from navsafe.evaluate.run import EvalConfig, evaluate, world_categories
@@ -276,12 +297,12 @@ def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print) -> Path:
     root, out = Path(cfg.data_root), Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     test_filter, _ = _filters(root)
-    _, hydra, ego, regression = _ensure_models(cfg, log)
+    _, hydra, ego, regression = _ensure_models(cfg, log, progress)
     kl_path = out / "kl_threshold.json"
     if kl_path.is_file():
         kl_t = json.loads(kl_path.read_text())["threshold"]
     else:
-        kl_t = kl_threshold_from_train(cfg, hydra[cfg.seeds[0]], log)
+        kl_t = kl_threshold_from_train(cfg, hydra[cfg.seeds[0]], log, progress)
         kl_path.write_text(json.dumps({"threshold": kl_t, "rule": "KL quantile matching Cluster Entropy's flag rate "
                                        "at 0.8 on a sample of train tokens"}))
     rows = rows_for(cfg, hydra, ego, kl_t) + regression_rows(cfg, regression)
@@ -298,7 +319,8 @@ def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print) -> Path:
             + (f" (replaying runs/{source.folder})" if "replay" in kwargs else ""))
         t0 = time.perf_counter()
         res = evaluate(EvalConfig(row.agent, str(root), "test", test_filter, agent_kwargs=kwargs),
-                       out / "runs" / row.folder, workers=cfg.workers, categories=categories).results
+                       out / "runs" / row.folder, workers=cfg.workers, categories=categories,
+                       progress=_stage(progress, row.name)).results
         timings[row.folder] = time.perf_counter() - t0
         results.setdefault(row.name, {})[row.seed] = _scores(res)
     label = synthetic_label(root)

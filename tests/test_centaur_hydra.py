@@ -342,8 +342,13 @@ def test_reproduce_writes_every_table_on_a_tiny_world(setup, tmp_path: Path):
                           targets=str(setup["targets"]), models=str(models), preset="tiny", train_sample=4,
                           bootstrap=50)
     # the tiny vocabulary has 96 trajectories: candidates default to at most those with a positive average
-    path = reproduce(cfg, log=lambda m: None)
+    seen: list[tuple[int, int, str]] = []
+    path = reproduce(cfg, log=lambda m: None, progress=lambda done, total, what: seen.append((done, total, what)))
     text = path.read_text()
+    # progress names its stage: every evaluated row and the training it needed, up to its total
+    stages = {what.split("  ")[0] for _, _, what in seen}
+    assert {"Hydra (base)", "Centaur (TTT, Cluster Entropy)", "training ego_status_mlp seed 0"} <= stages, stages
+    assert any(done == total and what.split("  ")[0] == "Hydra (base)" for done, total, what in seen)
     for part in ("## Table 1", "## Table 2", "## Table 3", "## Table 4", "## Supp. Table 6", "Centaur (TTT, Cluster",
                  "Num. scenarios (paper)", "SYNTHETIC DATA", "## Supp. Table 5", "## Supp. Table 8: failure "
                  "identification for TransFuser", "| TransFuser-SE (TTT, Semantic Entropy) - TransFuser |",
