@@ -187,8 +187,7 @@ class HydraAgent:
             return {}
         from centaur.ttt import MEASURES
 
-        cand = logits[:, self.unc.cand_idx]
-        out = {f"uncertainty_{m}": float(self.unc.of_logits(cand, logits, m)[0]) for m in MEASURES}
+        out = {f"uncertainty_{m}": float(self.unc.of_vocabulary(logits, m)[0]) for m in MEASURES}
         out["uncertainty"] = out[f"uncertainty_{self.unc.measure}"]
         return out
 
@@ -431,7 +430,7 @@ class HydraFallbackAgent(HydraAgent):
         logits = self.predict_logits({k: v[None] for k, v in f.items()})
         best = int(aggregate(logits, self.model_cfg.weights).argmax(dim=-1)[0])
         with torch.no_grad():
-            h = float(self.unc.of_logits(logits[:, self.unc.cand_idx], logits)[0])
+            h = float(self.unc.of_vocabulary(logits)[0])
         fell_back = h > self.threshold
         choice = self.nearest_fallback(best) if fell_back else best
         self.last_extras = {"uncertainty": h, "fallback": float(fell_back), "base_choice": float(best),

@@ -112,12 +112,17 @@ class UncertaintyModel:
         return semantic_entropy(scores, torch.sigmoid(cand_logits[..., 1:]).to(torch.float64), self.candidates,
                                 self.anchors, tau=self.tau)
 
+    def of_vocabulary(self, full_logits: torch.Tensor, measure: str | None = None) -> torch.Tensor:
+        """``(B,)`` the measure from logits over the whole vocabulary ``(B, K, 6)`` (the candidates'
+        rows of such a pass equal a candidates-only pass: a query does not see the others)."""
+        return self.of_logits(full_logits[:, self.cand_idx], full_logits, measure)
+
     def __call__(self, scene: torch.Tensor, ego: torch.Tensor) -> torch.Tensor:
         """``(B,)`` uncertainty of frames with scene tokens ``(B, S, d)`` and ego status ``(B, 8)``;
         differentiable in the decoder's parameters."""
         if self.measure == "kl":
             full = self.model.decoder(scene, self.vocab, ego)
-            return self.of_logits(full[:, self.cand_idx], full)
+            return self.of_vocabulary(full)
         return self.of_logits(self.model.decoder(scene, self.vocab[self.cand_idx], ego))
 
 
@@ -222,7 +227,7 @@ class TTTPlanner:
         with torch.no_grad():
             if cfg.measure == "kl":  # KL needs the whole vocabulary: that forward gives the base choice too
                 full = self.model.decoder(scene_c, self.vocab, cur["ego"])
-                h_before = float(self.unc.of_logits(full[:, self.unc.cand_idx], full)[0])
+                h_before = float(self.unc.of_vocabulary(full)[0])
                 base = self._argmax(full)
             else:  # the recorded uncertainty (and selective's test): the candidates only
                 h_before = float(self.unc(scene_c, cur["ego"])[0])
@@ -256,7 +261,7 @@ class TTTPlanner:
                 # the uncertainty under theta_i from the same forward: a query's logits do not depend
                 # on the other queries (cross-attention only), so the candidates' rows are those of a
                 # candidates-only pass (on CPU bit for bit: checked on the mini world's model)
-                h_after = float(self.unc.of_logits(full[:, self.unc.cand_idx], full)[0])
+                h_after = float(self.unc.of_vocabulary(full)[0])
         finally:
             if not keep_step:
                 with torch.no_grad():
