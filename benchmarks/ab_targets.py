@@ -6,7 +6,8 @@ Usage::
 
 Each checkout runs in a process of its own (``PYTHONPATH`` = the checkout, pinned to one core with
 ``taskset`` where it exists) that loads the vocabulary once and then scores the tokens it is sent, as
-``bench_targets.py`` does (read the metric cache, fresh context, all 8192 trajectories). Token ``i`` is
+``bench_targets.py`` does (read the metric cache, fresh context, all 8192 trajectories): with
+``VocabularyScorer`` where the checkout has it (what its targets job runs), else ``score_trajectories``. Token ``i`` is
 scored by A then B (B then A for odd ``i``), so both see the same machine: on a shared VM whose speed
 drifts by 20 % within minutes, runs one after the other compare the drift, not the code. Tokens are
 ``bench_targets.py``'s runs of 5, every second one; the first is a warm-up. Prints per-token means and
@@ -40,10 +41,16 @@ store = MetricCacheStore(root / "metric_cache")
 tokens = _sample_runs([t for t in SceneLoader(root, {split!r}).tokens() if store.has(t)], {n}, 5, 2)
 vocab = load_vocabulary({vocab!r})
 poses = np.asarray(vocab.poses, dtype=np.float64)
+try:  # the targets job's scorer where the checkout has it
+    from navsafe.pdms.vocabulary_scorer import VocabularyScorer
+    score = VocabularyScorer(poses, vocab.interval_s).score
+except ImportError:
+    def score(ctx):
+        return score_trajectories(poses, ctx, interval_s=vocab.interval_s)
 print("ready", len(tokens), flush=True)
 for line in sys.stdin:
     t0 = time.perf_counter()
-    score_trajectories(poses, store.load(tokens[int(line)]).scoring_context(), interval_s=vocab.interval_s)
+    score(store.load(tokens[int(line)]).scoring_context())
     print(f"{{time.perf_counter() - t0:.6f}}", flush=True)
 '''
 

@@ -1,10 +1,13 @@
 """PDMS distillation targets: every vocabulary trajectory of every token of a split, scored.
 
 For token n and vocabulary trajectory k the target row is NAVSIM v1.1's subscores and PDMS of that
-trajectory submitted alone: ``navsafe.pdms.score_trajectories`` on the token's metric cache (the
-one ``navsafe eval`` uses), the 40-pose 10 Hz trajectory interpolated and tracked as NAVSIM does a
+trajectory submitted alone: the PDMS of ``navsafe.pdms.score_trajectories`` on the token's metric cache
+(the one ``navsafe eval`` uses), the 40-pose 10 Hz trajectory interpolated and tracked as NAVSIM does a
 trajectory of that sampling, EP normalised pairwise against the PDM-Closed reference. So
-``targets[n, k, PDMS]`` is the PDMS ``navsafe eval`` would report for trajectory k on token n.
+``targets[n, k, PDMS]`` is the PDMS ``navsafe eval`` would report for trajectory k on token n. Each worker
+scores with one :class:`~navsafe.pdms.vocabulary_scorer.VocabularyScorer`, which does the interpolation
+and the tracker's fits once for the whole vocabulary (at the origin) instead of once per token: the
+same subscores, EP and PDMS within ~2e-5 (that module's docstring says how close, measured).
 
 Layout of a targets folder::
 
@@ -47,6 +50,8 @@ FORMAT_VERSION = 1
 JOURNAL = "journal.jsonl"
 MANIFEST = "manifest.json"
 FAILURE = "_infrastructure_error"
+#: how the trajectories are scored (part of a folder's identity: parts of another scoring path are not mixed in)
+SCORING = "navsafe.pdms.vocabulary_scorer.VocabularyScorer/1 (interpolation and tracker fits once, at the origin)"
 #: the PDMS a trajectory needs to count as good (the share per token measures difficulty)
 GOOD_PDMS = 0.8
 
@@ -130,20 +135,20 @@ def _init_worker(config: TargetsConfig) -> None:
 
     limit_blas_for_process()
     from navsafe.pdms.cache_store import MetricCacheStore
+    from navsafe.pdms.vocabulary_scorer import VocabularyScorer
     from navsafe.vocab import load_vocabulary
 
     vocab = load_vocabulary(config.vocab)
     _STATE.update(config=config, loader=config.loader(), store=MetricCacheStore(config.cache_dir),
-                  poses=np.asarray(vocab.poses, dtype=np.float64), interval_s=vocab.interval_s)
+                  scorer=VocabularyScorer(np.asarray(vocab.poses, dtype=np.float64), vocab.interval_s))
 
 
-def score_token(token: str, poses: np.ndarray | None = None) -> np.ndarray:
-    """``(K, 7)`` float64 targets of one token (worker state set by :func:`_init_worker`)."""
-    from navsafe.pdms.api import score_trajectories
-
+def score_token(token: str) -> np.ndarray:
+    """``(K, 7)`` float64 targets of one token (worker state set by :func:`_init_worker`): the worker's
+    :class:`~navsafe.pdms.vocabulary_scorer.VocabularyScorer` on the token's metric cache."""
     loader, store = _STATE["loader"], _STATE["store"]
     ctx = store.load(token, store.inputs_of(loader, token)).scoring_context()
-    table = score_trajectories(_STATE["poses"] if poses is None else poses, ctx, interval_s=_STATE["interval_s"])
+    table = _STATE["scorer"].score(ctx)
     return table[list(SCORE_COLUMNS)].to_numpy(dtype=np.float64)
 
 
@@ -196,7 +201,7 @@ def compute_targets(config: TargetsConfig, workers: int = 1, backend: str = "pro
     if workers < 1:
         raise TargetsError(f"--workers must be >= 1, got {workers}")
     identity = {"format": FORMAT_VERSION, "vocab_sha256": vocab.sha256, "navsafe_version": __version__,
-                "pdms_config_hash": cache_config_hash(), "split": config.split,
+                "pdms_config_hash": cache_config_hash(), "scoring": SCORING, "split": config.split,
                 "data_root": str(Path(config.data_root).resolve()),
                 "scene_filter": None if config.scene_filter is None else str(Path(config.scene_filter).resolve())}
     config_hash = stable_hash(identity)

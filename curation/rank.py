@@ -87,21 +87,20 @@ _DIFF: dict[str, Any] = {}
 def _init_difficulty(cache_dir: str, vocab_name: str) -> None:
     from navsafe.pdms.api import limit_blas_for_process
     from navsafe.pdms.cache_store import MetricCacheStore
+    from navsafe.pdms.vocabulary_scorer import VocabularyScorer
     from navsafe.vocab import load_vocabulary
 
     limit_blas_for_process()
     vocab = load_vocabulary(vocab_name)
-    _DIFF.update(store=MetricCacheStore(cache_dir), poses=np.asarray(vocab.poses, dtype=np.float64),
-                 interval_s=vocab.interval_s)
+    _DIFF.update(store=MetricCacheStore(cache_dir),
+                 scorer=VocabularyScorer(np.asarray(vocab.poses, dtype=np.float64), vocab.interval_s))
 
 
 def _difficulty_of(task: tuple[str, str]) -> tuple[str, float, str | None]:
-    from navsafe.pdms.api import score_trajectories
-
     token, inputs = task
     try:
         ctx = _DIFF["store"].load(token, inputs).scoring_context()
-        scores = score_trajectories(_DIFF["poses"], ctx, interval_s=_DIFF["interval_s"])["score"].to_numpy()
+        scores = _DIFF["scorer"].score(ctx)["score"].to_numpy()
         return token, float((scores >= DIFFICULTY_THRESHOLD).mean()), None
     except Exception as exc:  # noqa: BLE001 - reported per token, the caller refuses the ranking
         return token, float("nan"), f"{type(exc).__name__}: {exc}"

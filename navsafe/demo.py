@@ -250,7 +250,7 @@ def run_demo(cfg: DemoConfig, echo: Callable[[str], None] = print) -> Path:
             if rc != 0:
                 raise DemoError(f"step {i}/{len(steps)} '{step.key}' failed (exit {rc}): {_command_line(command)}\n"
                                 f"log: {log_path}\n" + "\n".join(tail[-8:]) +
-                                f"\nfix the cause and run the same `navsafe demo` again: finished steps are kept")
+                                "\nfix the cause and run the same `navsafe demo` again: finished steps are kept")
             if step.note_after is not None:
                 note = step.note_after()
         seconds = time.perf_counter() - t0
@@ -334,7 +334,7 @@ def write_index(cfg: DemoConfig) -> Path:
         ("How it was made", [("commands.sh", "every command, in order"), ("demo.json", "the step journal"),
                              ("logs", "logs of every step")]),
     ]
-    body = [f"<h1>navsafe demo</h1>", f'<p class="synthetic"><strong>{html.escape(label)}</strong></p>' if label else "",
+    body = ["<h1>navsafe demo</h1>", f'<p class="synthetic"><strong>{html.escape(label)}</strong></p>' if label else "",
             f"<p>World preset <code>{cfg.world_preset}</code>, training preset <code>{cfg.train_preset}</code> on "
             f"{cfg.train_tokens if not cfg.quick else 'a few'} sampled navtrain tokens, seed {cfg.seed}. The models are "
             "small and briefly trained: these pages show the machinery end to end, not the paper's results "

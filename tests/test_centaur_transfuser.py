@@ -11,8 +11,15 @@ import numpy as np
 import pytest
 import torch
 
-from centaur.evidential import (evidential_loss, evidential_uncertainty, moments, nig_from_raw, nig_nll,
-                                nig_regulariser, sample_nig)
+from centaur.evidential import (
+    evidential_loss,
+    evidential_uncertainty,
+    moments,
+    nig_from_raw,
+    nig_nll,
+    nig_regulariser,
+    sample_nig,
+)
 from centaur.regression_ttt import RegressionTTTConfig, RegressionTTTPlanner, RegressionUncertainty
 from centaur.transfuser import TransFuserConfig, TransFuserModel
 from navsafe.agents.base import AgentError

@@ -1,7 +1,7 @@
 """NAVSIM v1.1 PDM Score, vectorised: interpolation, LQR + bicycle simulation and the six subscores.
 
-The public entry point is :func:`score_trajectories` with a :class:`ScoringContext`; see
-``docs/metrics.md``. The names below are imported on first use (PEP 562), so importing a
+The public entry point is :func:`score_trajectories` with a :class:`ScoringContext`, and
+:class:`VocabularyScorer` for one fixed set of trajectories scored in many scenes; see ``docs/metrics.md``. The names below are imported on first use (PEP 562), so importing a
 submodule such as ``navsafe.pdms.cli`` does not pull in scipy and the scorer (CLI start-up).
 """
 
@@ -22,6 +22,7 @@ _WHERE = {
     "MapLayer": "navsafe.pdms.states",
     "State": "navsafe.pdms.states",
     "make_state": "navsafe.pdms.states",
+    "VocabularyScorer": "navsafe.pdms.vocabulary_scorer",
 }
 
 __all__ = sorted(_WHERE)

@@ -131,25 +131,13 @@ def score_trajectories(trajectories: np.ndarray, context: ScoringContext, interv
         ego_progress, time_to_collision_within_bound, comfort, driving_direction_compliance, score,
         progress_raw_m``.
     """
-    traj = np.asarray(trajectories, dtype=np.float64)
-    if traj.ndim == 2:
-        traj = traj[None]
-    if traj.ndim != 3 or traj.shape[-1] != 3 or traj.shape[1] < 1:
-        raise ValueError(f"trajectories: expected shape (N, K, 3), got {np.shape(trajectories)}")
-    if not np.isfinite(traj).all():
-        raise ValueError("trajectories: contain non-finite values")
+    traj = validated_trajectories(trajectories, interval_s, context.config)
     if batch_size < 1:
         raise ValueError("batch_size: must be >= 1")
     cfg = context.config
-    span_s = traj.shape[1] * interval_s
-    if interval_s <= 0 or abs(span_s - cfg.horizon_s) > 1e-6:
-        raise ValueError(
-            f"trajectories: {traj.shape[1]} poses at interval_s={interval_s} span {span_s:g} s, but NAVSIM scores "
-            f"{cfg.horizon_s:g} s (e.g. 8 poses at 0.5 s, or 40 at 0.1 s); for {traj.shape[1]} poses pass "
-            f"interval_s={cfg.horizon_s / traj.shape[1]:g}")
     parts: list[dict[str, np.ndarray]] = []
     if len(traj) > batch_size or len(traj) * traj.shape[1] >= 10_000:
-        _hint_query_region(traj, context)
+        hint_query_region(traj, context)
     with _blas_limit():
         for start in range(0, len(traj), batch_size):
             chunk = traj[start : start + batch_size]
@@ -163,6 +151,25 @@ def score_trajectories(trajectories: np.ndarray, context: ScoringContext, interv
     return pd.DataFrame(table, columns=_RESULT_INDEX)
 
 
+def validated_trajectories(trajectories: np.ndarray, interval_s: float, config: PDMSConfig) -> np.ndarray:
+    """``(N, K, 3)`` float64 trajectories (a ``(K, 3)`` one gets a batch axis), checked: finite, and
+    ``K * interval_s`` equal to NAVSIM's horizon; a ``ValueError`` says what is wrong."""
+    traj = np.asarray(trajectories, dtype=np.float64)
+    if traj.ndim == 2:
+        traj = traj[None]
+    if traj.ndim != 3 or traj.shape[-1] != 3 or traj.shape[1] < 1:
+        raise ValueError(f"trajectories: expected shape (N, K, 3), got {np.shape(trajectories)}")
+    if not np.isfinite(traj).all():
+        raise ValueError("trajectories: contain non-finite values")
+    span_s = traj.shape[1] * interval_s
+    if interval_s <= 0 or abs(span_s - config.horizon_s) > 1e-6:
+        raise ValueError(
+            f"trajectories: {traj.shape[1]} poses at interval_s={interval_s} span {span_s:g} s, but NAVSIM scores "
+            f"{config.horizon_s:g} s (e.g. 8 poses at 0.5 s, or 40 at 0.1 s); for {traj.shape[1]} poses pass "
+            f"interval_s={config.horizon_s / traj.shape[1]:g}")
+    return traj
+
+
 def with_reference(refs: np.ndarray, context: ScoringContext) -> np.ndarray:
     """``(N + 1, T, 3)`` poses: the reference in row 0, then the interpolated proposals ``refs``
     ``(N, T, 3)``, as a view of a channel-major array (as the interpolation returns them)."""
@@ -172,7 +179,7 @@ def with_reference(refs: np.ndarray, context: ScoringContext) -> np.ndarray:
     return block.transpose(1, 2, 0)
 
 
-def _hint_query_region(traj: np.ndarray, context: ScoringContext) -> None:
+def hint_query_region(traj: np.ndarray, context: ScoringContext) -> None:
     """Tell the map where the footprints of all batches will lie: the bounding box of the agent poses
     and the reference in the global frame (interpolation stays inside it; tracking error and the
     footprint fit in the map's grid margin, and any point beyond is still answered exactly)."""

@@ -50,7 +50,24 @@ def simulate_with_trig(reference_states: np.ndarray, initial_state: np.ndarray,
     if n <= SCALAR_MAX_BATCH:
         states = _simulate_scalar(tracker, init, t_len, config)
         return states, np.cos(states[..., State.HEADING]), np.sin(states[..., State.HEADING])
+    steps, trig = rollout_steps(tracker, init, config)
+    return _channel_major(steps, init, n, t_len), np.ascontiguousarray(trig[0].T), np.ascontiguousarray(trig[1].T)
 
+
+def rollout_steps(tracker: BatchLQRTracker, initial_state: np.ndarray,
+                  config: PDMSConfig = DEFAULT_CONFIG) -> tuple[np.ndarray, np.ndarray]:
+    """The batched step loop of :func:`simulate_with_trig`, step-major, for a tracker built already.
+
+    Args:
+        tracker: the LQR tracker of the ``N`` references (``T = tracker.poses.shape[1]`` poses each).
+        initial_state: ``(len(State),)`` the initial ego state, in the references' frame, rear axle.
+    Returns:
+        ``steps (9, T - 1, N)``: the written channels of steps 1..T-1 in the order of
+        ``_SCALAR_COLUMNS`` (x, y, heading, vx, ax, steering angle, steering rate, yaw rate, yaw
+        acceleration), and ``trig (2, T, N)``: cos and sin of the heading at steps 0..T-1.
+    """
+    init = np.asarray(initial_state, dtype=np.float64)
+    n, t_len = tracker.poses.shape[:2]
     dt_control = int(config.interval_s * 1e6) * 1e-6  # TimeDuration between iterations, in seconds
     alpha_accel = dt_control / (dt_control + config.accel_time_constant_s)
     alpha_steer = dt_control / (dt_control + config.steering_angle_time_constant_s)
@@ -114,7 +131,7 @@ def simulate_with_trig(reference_states: np.ndarray, initial_state: np.ndarray,
         accel, yaw_rate = accel_new, yaw_rate_new
     np.cos(heading, out=trig[0, t_len - 1])
     np.sin(heading, out=trig[1, t_len - 1])
-    return _channel_major(steps, init, n, t_len), np.ascontiguousarray(trig[0].T), np.ascontiguousarray(trig[1].T)
+    return steps, trig
 
 
 def _channel_major(steps: np.ndarray, init: np.ndarray, n: int, t_len: int) -> np.ndarray:

@@ -1,0 +1,171 @@
+"""One fixed set of trajectories (a planning vocabulary) scored in many scenes, its fixed work done once.
+
+:func:`~navsafe.pdms.api.score_trajectories` interpolates every trajectory into the global frame and
+fits the tracker's velocity and curvature profiles there, scene after scene. For a vocabulary, whose
+trajectories are the same ego-frame poses in every scene, that work does not depend on the scene: the
+tracker and the kinematic bicycle are invariant under a rigid motion of the whole scene (lateral and
+heading errors, speeds, curvatures), so :class:`VocabularyScorer` interpolates and fits once, with the
+initial pose at the origin, rolls out from there with the scene's initial speed, acceleration,
+steering angle and yaw rate, and moves the rollouts onto the scene's initial pose before scoring
+them against the scene's map and tracks exactly as ``score_trajectories`` does. The PDM-Closed
+reference is simulated in the global frame, as ``navsafe eval`` simulates it.
+
+What depends on the scene besides its initial state is NAVSIM's int-microsecond truncation of the
+knot and sample times (the timestamp's fraction of a microsecond moves them by 1 us): the fixed work
+is kept per truncation pattern (a handful of patterns occur; 5 over 2,000 random timestamps for
+40 poses at 0.1 s), at most ``max_plans`` of them, least recently used dropped first.
+
+Same mathematics, not the same last bits: NAVSIM computes in global coordinates (about 3.7e5 m in
+the world's maps), whose differences of nearby poses keep ~10 fewer significant digits than the same
+differences taken at the origin. On 40 tokens x 8192 trajectories of the mini world (327,680
+rollouts): every NC, DAC, DDC, TTC and C equal to ``score_trajectories``'s; EP within 1.7e-5, PDMS
+within 7.1e-6; raw progress within 2.1e-3 m (rollouts braking to a stop, where the curvature fit is
+ill-conditioned at low speed); rollout positions typically within 2.4e-10 m (``docs/metrics.md``).
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+import pandas as pd
+
+from navsafe.geometry import wrap_angle
+from navsafe.pdms.api import ScoringContext, _blas_limit, hint_query_region, validated_trajectories
+from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
+from navsafe.pdms.interpolation import interpolate_poses, knot_times_us, sample_times_us
+from navsafe.pdms.scorer import aggregate, score_states
+from navsafe.pdms.simulation import _SCALAR_COLUMNS, _UNWRITTEN_COLUMNS, rollout_steps, simulate_with_trig
+from navsafe.pdms.states import RESULT_COLUMNS, State
+from navsafe.pdms.tracker import BatchLQRTracker
+
+#: Plans (one per truncation pattern) kept by default; each holds ~6.4 kB per trajectory (52 MB for 8192).
+DEFAULT_MAX_PLANS = 6
+
+_POSE_CHANNELS = (State.X, State.Y, State.HEADING)
+
+
+class VocabularyScorer:
+    """NAVSIM v1.1 PDM Score of one fixed set of ego-frame trajectories, scene after scene.
+
+    ``VocabularyScorer(vocab_poses, interval_s=0.1).score(context)`` gives the table
+    ``score_trajectories(vocab_poses, context, interval_s=0.1)`` gives, to the rounding stated in the
+    module docstring, in ~87 % of its time on the mini world (``benchmarks/bench_targets.py``).
+
+    Args:
+        trajectories: ``(N, K, 3)`` rear-axle poses (x, y, heading), ego frame, at ``interval_s,
+            2 interval_s, ..., K interval_s``; ``K * interval_s`` must be NAVSIM's horizon (4 s).
+        interval_s: pose spacing.
+        batch_size: trajectories per simulation and scoring batch (bounds memory).
+        max_plans: truncation patterns whose fixed work is kept (see the module docstring).
+        config: the PDMS constants; every scored context must carry the same.
+    """
+
+    def __init__(self, trajectories: np.ndarray, interval_s: float = 0.5, batch_size: int = 2048,
+                 max_plans: int = DEFAULT_MAX_PLANS, config: PDMSConfig = DEFAULT_CONFIG):
+        if batch_size < 1:
+            raise ValueError("batch_size: must be >= 1")
+        if max_plans < 1:
+            raise ValueError("max_plans: must be >= 1")
+        traj = validated_trajectories(trajectories, interval_s, config).copy()
+        traj.setflags(write=False)
+        self.trajectories = traj
+        self.interval_s = float(interval_s)
+        self.batch_size = int(batch_size)
+        self.max_plans = int(max_plans)
+        self.config = config
+        self._plans: OrderedDict[bytes, list[BatchLQRTracker]] = OrderedDict()
+        self.plans_built = 0  # how many plans were built (misses), for tests and benchmarks
+
+    def __len__(self) -> int:
+        return len(self.trajectories)
+
+    def pattern_key(self, timestamp_us: int) -> bytes:
+        """The knot and sample times relative to ``timestamp_us``: all the interpolation takes from it."""
+        ts = int(timestamp_us)
+        knots = knot_times_us(self.trajectories.shape[1], self.interval_s, ts)
+        samples = sample_times_us(ts, int(knots[-1]), self.config, ts)
+        return np.concatenate([knots - ts, samples - ts]).astype(np.int64).tobytes()
+
+    def _plan(self, timestamp_us: int) -> list[BatchLQRTracker]:
+        """The trackers of the trajectories interpolated from the origin, one per batch."""
+        key = self.pattern_key(timestamp_us)
+        plan = self._plans.get(key)
+        if plan is not None:
+            self._plans.move_to_end(key)
+            return plan
+        origin = np.zeros(len(State), dtype=np.float64)  # only the initial pose enters the interpolation
+        plan = []
+        for start in range(0, len(self.trajectories), self.batch_size):
+            refs = interpolate_poses(self.trajectories[start : start + self.batch_size], origin, self.interval_s,
+                                     int(timestamp_us), self.config)
+            plan.append(BatchLQRTracker(np.ascontiguousarray(refs), self.config))
+        self._plans[key] = plan
+        self.plans_built += 1
+        while len(self._plans) > self.max_plans:
+            self._plans.popitem(last=False)
+        return plan
+
+    def score(self, context: ScoringContext) -> pd.DataFrame:
+        """The table of :func:`~navsafe.pdms.api.score_trajectories` for this scene (same columns and rows)."""
+        cfg = self.config
+        if context.config != cfg:
+            raise ValueError("context: its PDMSConfig differs from the VocabularyScorer's; build a scorer with it")
+        if not len(self.trajectories):
+            return pd.DataFrame(np.zeros((0, len(RESULT_COLUMNS))), columns=pd.Index(RESULT_COLUMNS))
+        init = np.asarray(context.initial_state, dtype=np.float64)
+        hint_query_region(self.trajectories, context)
+        parts: list[dict[str, np.ndarray]] = []
+        with _blas_limit():
+            plan = self._plan(context.timestamp_us)
+            ref_states, ref_cos, ref_sin = simulate_with_trig(context.reference_states[None, :, : State.HEADING + 1],
+                                                              init, cfg)
+            origin_state = init.copy()
+            origin_state[list(_POSE_CHANNELS)] = 0.0
+            for tracker in plan:
+                steps, trig = rollout_steps(tracker, origin_state, cfg)
+                states, cos, sin = _placed(steps, trig, init, ref_states[0], ref_cos[0], ref_sin[0])
+                parts.append(aggregate(score_states(states, context.observation, context.map_context, cfg,
+                                                    (cos, sin)), cfg))
+        table = np.column_stack([np.concatenate([p[c] for p in parts]) for c in RESULT_COLUMNS])
+        return pd.DataFrame(table, columns=pd.Index(RESULT_COLUMNS))
+
+
+def _placed(steps: np.ndarray, trig: np.ndarray, init: np.ndarray, ref_states: np.ndarray, ref_cos: np.ndarray,
+            ref_sin: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rollouts from the origin moved onto the initial pose, with the reference in row 0.
+
+    Args:
+        steps: ``(9, T - 1, N)`` and ``trig (2, T, N)`` from :func:`rollout_steps`, origin frame.
+        init: ``(len(State),)`` the initial state, global frame.
+        ref_states: ``(T, len(State))`` the simulated reference and its ``ref_cos``, ``ref_sin`` ``(T,)``.
+    Returns:
+        ``states (N + 1, T, len(State))`` (a view of a channel-major array, as ``simulate_with_trig``
+        returns them), ``cos`` and ``sin`` ``(N + 1, T)`` of the headings, global frame.
+    """
+    n, t_len = steps.shape[2], trig.shape[1]
+    x0, y0, h0 = (float(init[c]) for c in _POSE_CHANNELS)
+    c0, s0 = np.cos(h0), np.sin(h0)
+    ex, ey = steps[0], steps[1]  # (T - 1, N), contiguous
+    gx = c0 * ex
+    gx -= s0 * ey
+    gx += x0
+    gy = s0 * ex
+    gy += c0 * ey
+    gy += y0
+    steps[0], steps[1] = gx, gy
+    steps[2] = wrap_angle(steps[2] + h0)
+    out = np.empty((len(State), n + 1, t_len), dtype=np.float64)
+    out[:, 0] = ref_states.T
+    out[:, 1:, 0] = init[:, None]
+    for column in _UNWRITTEN_COLUMNS:
+        out[column, 1:, 1:] = 0.0
+    for k, column in enumerate(_SCALAR_COLUMNS):
+        out[column, 1:, 1:] = steps[k].T
+    cos = np.empty((n + 1, t_len), dtype=np.float64)
+    sin = np.empty((n + 1, t_len), dtype=np.float64)
+    cos[0], sin[0] = ref_cos, ref_sin
+    ce, se = trig[0], trig[1]  # (T, N): cos(h + h0) = cos h cos h0 - sin h sin h0
+    cos[1:] = (ce * c0 - se * s0).T
+    sin[1:] = (se * c0 + ce * s0).T
+    return out.transpose(1, 2, 0), cos, sin
