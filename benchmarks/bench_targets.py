@@ -194,7 +194,7 @@ def stage_times(store, tokens: list[str], poses: np.ndarray, interval_s: float, 
         clock[0] = time.perf_counter()
         ctx = store.load(token).scoring_context()
         cfg, mc = ctx.config, ctx.map_context
-        hint_query_region(poses, ctx)
+        hint_query_region(scorer._hull_xy if path == "vocabulary" else poses, ctx)
         tick("read + context")
         for states, cos, sin in rollouts(ctx):
             footprint = ego_footprint(states, cfg, (cos, sin))

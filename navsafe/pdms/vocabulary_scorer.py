@@ -29,6 +29,7 @@ from collections import OrderedDict
 
 import numpy as np
 import pandas as pd
+import shapely
 
 from navsafe.geometry import wrap_angle
 from navsafe.pdms.api import ScoringContext, _blas_limit, hint_query_region, validated_trajectories
@@ -74,6 +75,9 @@ class VocabularyScorer:
         self.batch_size = int(batch_size)
         self.max_plans = int(max_plans)
         self.config = config
+        # the poses' convex hull: its corners bound the poses under any rigid motion (the map's query hint)
+        hull = shapely.convex_hull(shapely.multipoints(traj[..., :2].reshape(-1, 2))) if len(traj) else None
+        self._hull_xy = np.zeros((0, 2)) if hull is None else shapely.get_coordinates(hull)
         self._plans: OrderedDict[bytes, list[BatchLQRTracker]] = OrderedDict()
         self.plans_built = 0  # how many plans were built (misses), for tests and benchmarks
 
@@ -114,7 +118,7 @@ class VocabularyScorer:
         if not len(self.trajectories):
             return pd.DataFrame(np.zeros((0, len(RESULT_COLUMNS))), columns=pd.Index(RESULT_COLUMNS))
         init = np.asarray(context.initial_state, dtype=np.float64)
-        hint_query_region(self.trajectories, context)
+        hint_query_region(self._hull_xy, context)
         parts: list[dict[str, np.ndarray]] = []
         with _blas_limit():
             plan = self._plan(context.timestamp_us)
@@ -153,15 +157,14 @@ def _placed(steps: np.ndarray, trig: np.ndarray, init: np.ndarray, ref_states: n
     gy = s0 * ex
     gy += c0 * ey
     gy += y0
-    steps[0], steps[1] = gx, gy
-    steps[2] = wrap_angle(steps[2] + h0)
+    placed = {State.X: gx, State.Y: gy, State.HEADING: wrap_angle(steps[2] + h0)}
     out = np.empty((len(State), n + 1, t_len), dtype=np.float64)
     out[:, 0] = ref_states.T
     out[:, 1:, 0] = init[:, None]
     for column in _UNWRITTEN_COLUMNS:
         out[column, 1:, 1:] = 0.0
     for k, column in enumerate(_SCALAR_COLUMNS):
-        out[column, 1:, 1:] = steps[k].T
+        out[column, 1:, 1:] = placed.get(column, steps[k]).T
     cos = np.empty((n + 1, t_len), dtype=np.float64)
     sin = np.empty((n + 1, t_len), dtype=np.float64)
     cos[0], sin[0] = ref_cos, ref_sin
