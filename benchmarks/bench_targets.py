@@ -144,10 +144,10 @@ def stage_times(store, tokens: list[str], poses: np.ndarray, interval_s: float, 
     from navsafe.pdms.footprint import ego_footprint
     from navsafe.pdms.interpolation import interpolate_poses
     from navsafe.pdms.progress import raw_progress
-    from navsafe.pdms.simulation import rollout_steps, simulate_with_trig
-    from navsafe.pdms.states import BoxPoint, State
+    from navsafe.pdms.simulation import simulate_with_trig
+    from navsafe.pdms.states import BoxPoint
     from navsafe.pdms.ttc import time_to_collision
-    from navsafe.pdms.vocabulary_scorer import VocabularyScorer, _placed
+    from navsafe.pdms.vocabulary_scorer import VocabularyScorer
 
     scorer = VocabularyScorer(poses, interval_s, batch_size)
     if path == "vocabulary":  # its plan is built once per pattern (on the warm-up token in main): not timed
@@ -175,18 +175,8 @@ def stage_times(store, tokens: list[str], poses: np.ndarray, interval_s: float, 
             yield states, cos, sin
 
     def vocabulary_rollouts(ctx):
-        plan = scorer._plan(ctx.timestamp_us)
-        tick("plan lookup")
-        ref_states, ref_cos, ref_sin = simulate_with_trig(ctx.reference_states[None, :, : State.HEADING + 1],
-                                                          ctx.initial_state, ctx.config)
-        origin = ctx.initial_state.copy()
-        origin[[State.X, State.Y, State.HEADING]] = 0.0
-        tick("reference rollout")
-        for tracker in plan:
-            steps, trig = rollout_steps(tracker, origin, ctx.config)
-            tick("rollout (bicycle, origin frame)")
-            states, cos, sin = _placed(steps, trig, ctx.initial_state, ref_states[0], ref_cos[0], ref_sin[0])
-            tick("placing onto the initial pose")
+        for _rows, states, cos, sin in scorer.rollouts(ctx):
+            tick("rollouts (plan lookup, reference, bicycle, placing)")
             yield states, cos, sin
 
     rollouts = vocabulary_rollouts if path == "vocabulary" else api_rollouts

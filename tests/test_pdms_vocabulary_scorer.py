@@ -49,40 +49,52 @@ def test_scores_equal_score_trajectories_to_rounding(seed: int, vocab64: np.ndar
     np.testing.assert_allclose(got["progress_raw_m"], want["progress_raw_m"], atol=1e-2)
 
 
-def test_rollouts_moved_onto_the_initial_pose_are_the_global_rollouts(vocab64: np.ndarray):
-    """The placed states (reference row included) against simulating the interpolated poses in the global
-    frame. The global-frame arithmetic keeps ~10 fewer digits of nearby poses at ~3.7e5 m, and the
-    curvature fit amplifies that at low speed: rollouts that keep above 1 m/s agree to 1e-7 m, those
-    braking to a near stop (~0.1 m/s) to ~5e-5 m; all to 1e-3 m."""
-    from navsafe.pdms.simulation import rollout_steps
-    from navsafe.pdms.vocabulary_scorer import _placed
-
+def test_rollouts_are_the_global_rollouts(vocab64: np.ndarray):
+    """Every simulated row against simulating the interpolated poses in the global frame, as
+    ``score_trajectories`` does: the trajectories braking to a standstill (rolled out in the global
+    frame) bit for bit, the others (rolled out from the origin and moved) to 1e-7 m, headings and the
+    other channels to 1e-9."""
     ctx = _far_scene(7, timestamp_us=1_700_000_000_000_001)
     cfg, init = ctx.config, ctx.initial_state
     refs = interpolate_poses(vocab64, init, 0.1, ctx.timestamp_us, cfg)
     want, want_cos, want_sin = simulate_with_trig(with_reference(refs, ctx), init, cfg)
-    scorer = VocabularyScorer(vocab64, interval_s=0.1)
-    (tracker,) = scorer._plan(ctx.timestamp_us)
-    origin = init.copy()
-    origin[[State.X, State.Y, State.HEADING]] = 0.0
-    steps, trig = rollout_steps(tracker, origin, cfg)
-    ref_states, ref_cos, ref_sin = simulate_with_trig(ctx.reference_states[None, :, :3], init, cfg)
-    got, cos, sin = _placed(steps, trig, init, ref_states[0], ref_cos[0], ref_sin[0])
-    assert got.shape == want.shape == (len(vocab64) + 1, cfg.num_poses + 1, len(State))
-    position_error_m = np.hypot(*(got[..., :2] - want[..., :2]).transpose(2, 0, 1)).max(axis=1)  # (N + 1,)
-    moving = want[..., State.VELOCITY_X].min(axis=1) > 1.0
-    assert moving.sum() >= 10 and (~moving).sum() >= 1  # both kinds occur in this scene
-    assert position_error_m[moving].max() < 1e-7, position_error_m[moving].max()
-    assert position_error_m.max() < 1e-3, position_error_m.max()
-    assert np.median(position_error_m) < 1e-8
-    d_heading = np.abs(np.angle(np.exp(1j * (got[..., State.HEADING] - want[..., State.HEADING])))).max(axis=1)
-    assert d_heading[moving].max() < 1e-9 and d_heading.max() < 1e-4
-    np.testing.assert_allclose(got[moving][..., 3:], want[moving][..., 3:], rtol=0, atol=1e-8)
-    np.testing.assert_allclose(got[..., 3:], want[..., 3:], rtol=0, atol=1e-3)
-    np.testing.assert_allclose(cos, want_cos, atol=1e-4)
-    np.testing.assert_allclose(sin, want_sin, atol=1e-4)
-    np.testing.assert_allclose(cos[moving], want_cos[moving], atol=1e-9)
+    scorer = VocabularyScorer(vocab64, interval_s=0.1, batch_size=40)
+    got = np.full_like(want, np.nan)
+    cos, sin = np.full_like(want_cos, np.nan), np.full_like(want_sin, np.nan)
+    alone = simulate_with_trig(ctx.reference_states[None, :, :3], init, cfg)[0][0]  # as eval simulates it
+    for rows, states, c, s in scorer.rollouts(ctx):
+        assert states.shape == (len(rows) + 1, cfg.num_poses + 1, len(State))
+        np.testing.assert_array_equal(states[0], alone)
+        np.testing.assert_allclose(states[0], want[0], rtol=0, atol=1e-9)
+        got[rows + 1], cos[rows + 1], sin[rows + 1] = states[1:], c[1:], s[1:]
+    got[0], cos[0], sin[0] = want[0], want_cos[0], want_sin[0]
+    exact = scorer._plan(ctx.timestamp_us).exact_rows + 1
+    assert 1 <= len(exact) < len(vocab64) - 10  # both kinds occur in this vocabulary
+    np.testing.assert_array_equal(got[exact], want[exact])
+    np.testing.assert_array_equal(cos[exact], want_cos[exact])
+    moved = np.setdiff1d(np.arange(1, len(vocab64) + 1), exact)
+    position_error_m = np.hypot(*(got[moved, :, :2] - want[moved, :, :2]).transpose(2, 0, 1))
+    assert position_error_m.max() < 1e-7, position_error_m.max()
+    d_heading = np.angle(np.exp(1j * (got[moved][..., State.HEADING] - want[moved][..., State.HEADING])))
+    assert np.abs(d_heading).max() < 1e-9
+    np.testing.assert_allclose(got[moved][..., 3:], want[moved][..., 3:], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(cos, want_cos, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(sin, want_sin, rtol=0, atol=1e-9)
     np.testing.assert_array_equal(got[:, 0], np.broadcast_to(init, got[:, 0].shape))  # t = 0 is the logged state
+
+
+def test_only_trajectories_braking_to_a_standstill_are_kept_in_the_global_frame(vocab64: np.ndarray):
+    from navsafe.pdms.tracker import fit_profiles
+    from navsafe.pdms.vocabulary_scorer import EXACT_BELOW_MPS
+
+    scorer = VocabularyScorer(vocab64, interval_s=0.1, batch_size=25)
+    plan = scorer._plan(0)
+    refs = interpolate_poses(vocab64, np.zeros(len(State)), 0.1, 0, scorer.config)
+    v_min = fit_profiles(refs)[0].min(axis=1)
+    np.testing.assert_array_equal(plan.exact_rows, np.flatnonzero(v_min < EXACT_BELOW_MPS))
+    origin_rows = np.concatenate(plan.origin_rows)
+    assert all(len(r) <= 25 for r in plan.origin_rows)
+    np.testing.assert_array_equal(np.sort(np.concatenate([origin_rows, plan.exact_rows])), np.arange(len(vocab64)))
 
 
 def test_the_fixed_work_is_kept_per_truncation_pattern(vocab64: np.ndarray):

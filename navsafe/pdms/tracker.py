@@ -143,12 +143,16 @@ def _solve_curvature_structured(w: np.ndarray, u: np.ndarray, y: np.ndarray, con
 
 
 def fit_profiles(poses: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG,
-                 heading_trig: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+                 heading_trig: tuple[np.ndarray, np.ndarray] | None = None,
+                 structured: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Velocity and curvature profiles from reference poses.
 
     Args:
         poses: ``(N, T, 3)`` reference rear-axle poses (x, y, heading), global frame, ``T = num_poses + 1``.
         heading_trig: optional ``(cos, sin)`` of ``poses[:, :-1, 2]``, each ``(N, T - 1)`` (computed if absent).
+        structured: the curvature fit's solver: the O(M) structured solve (True) or batched LU (False);
+            by default the structured one from ``_STRUCTURED_SOLVE_MIN_BATCH`` proposals on (the two
+            give the same minimiser, rounded differently).
     Returns:
         ``velocity_mps (N, T - 1)`` and ``curvature_1pm (N, T - 1)``.
     """
@@ -176,7 +180,7 @@ def fit_profiles(poses: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG,
     w = velocity * dt
     u = velocity * dt**2
     u[:, 0] = 0.0  # row 0 has no curvature-rate terms
-    if n >= _STRUCTURED_SOLVE_MIN_BATCH:
+    if structured if structured is not None else n >= _STRUCTURED_SOLVE_MIN_BATCH:
         sol = _solve_curvature_structured(w, u, dheading, config)
     else:
         sol = _solve_curvature_dense(w, u, dheading, config)
@@ -231,8 +235,10 @@ class BatchLQRTracker:
     ``u = -(B^T Q x_free) / (B^T Q B + R)`` with ``Q = diag(1, 10, 0)``, as in NAVSIM.
     """
 
-    def __init__(self, reference_states: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG):
-        """``reference_states``: ``(N, T, len(State))`` interpolated reference (or its ``(N, T, 3)`` poses), global frame, rear axle."""
+    def __init__(self, reference_states: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG,
+                 structured_fit: bool | None = None):
+        """``reference_states``: ``(N, T, len(State))`` interpolated reference (or its ``(N, T, 3)`` poses), global
+        frame, rear axle; ``structured_fit``: the curvature fit's solver (see :func:`fit_profiles`)."""
         self.config = config
         poses = np.asarray(reference_states[..., :3], dtype=np.float64)
         self.poses = poses
@@ -247,7 +253,8 @@ class BatchLQRTracker:
         self._ref_h = poses[:, :num, 2].T.copy()
         self._sin_r = np.sin(self._ref_h)
         self._cos_r = np.cos(self._ref_h)
-        self.velocity_profile, self.curvature_profile = fit_profiles(poses, config, (self._cos_r.T, self._sin_r.T))
+        self.velocity_profile, self.curvature_profile = fit_profiles(poses, config, (self._cos_r.T, self._sin_r.T),
+                                                                     structured_fit)
         steps = np.arange(num)
         ref_idx = np.minimum(steps + h, num - 1)
         # per step, (N,) arrays: v_ref, and the five weighted sums of the curvature window

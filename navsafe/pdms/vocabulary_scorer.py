@@ -26,6 +26,8 @@ ill-conditioned at low speed); rollout positions typically within 2.4e-10 m (``d
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Iterator
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -38,12 +40,28 @@ from navsafe.pdms.interpolation import interpolate_poses, knot_times_us, sample_
 from navsafe.pdms.scorer import aggregate, score_states
 from navsafe.pdms.simulation import _SCALAR_COLUMNS, _UNWRITTEN_COLUMNS, rollout_steps, simulate_with_trig
 from navsafe.pdms.states import RESULT_COLUMNS, State
-from navsafe.pdms.tracker import BatchLQRTracker
+from navsafe.pdms.tracker import BatchLQRTracker, fit_profiles
 
-#: Plans (one per truncation pattern) kept by default; each holds ~6.4 kB per trajectory (52 MB for 8192).
+#: Plans (one per truncation pattern) kept by default; each holds ~5 kB per trajectory (42 MB for 8192).
 DEFAULT_MAX_PLANS = 6
+#: Trajectories whose fitted reference speed falls below this somewhere are rolled out in the global
+#: frame, as ``score_trajectories`` does: see :class:`VocabularyScorer`.
+EXACT_BELOW_MPS = 0.2
 
 _POSE_CHANNELS = (State.X, State.Y, State.HEADING)
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """The fixed work of one truncation pattern.
+
+    ``origin_rows``: index arrays into the vocabulary, one per batch, with their trackers
+    ``origin_trackers`` (references interpolated from the origin); ``exact_rows``: the trajectories
+    interpolated and tracked in each scene's own frame."""
+
+    origin_rows: list[np.ndarray]
+    origin_trackers: list[BatchLQRTracker]
+    exact_rows: np.ndarray
 
 
 class VocabularyScorer:
@@ -52,6 +70,12 @@ class VocabularyScorer:
     ``VocabularyScorer(vocab_poses, interval_s=0.1).score(context)`` gives the table
     ``score_trajectories(vocab_poses, context, interval_s=0.1)`` gives, to the rounding stated in the
     module docstring, in ~87 % of its time on the mini world (``benchmarks/bench_targets.py``).
+
+    Trajectories that brake to a standstill (fitted reference speed below ``EXACT_BELOW_MPS``; about
+    a quarter of ``hydra_mdp_8192``) are interpolated and tracked in the scene's frame as
+    ``score_trajectories`` does: near zero speed the curvature fit divides heading noise by the speed,
+    and the two frames' rounding then part by up to millimetres (0.22 m once), enough to move a
+    footprint corner across a lane edge. Above it they agree to ~1e-8 m.
 
     Args:
         trajectories: ``(N, K, 3)`` rear-axle poses (x, y, heading), ego frame, at ``interval_s,
@@ -78,7 +102,7 @@ class VocabularyScorer:
         # the poses' convex hull: its corners bound the poses under any rigid motion (the map's query hint)
         hull = shapely.convex_hull(shapely.multipoints(traj[..., :2].reshape(-1, 2))) if len(traj) else None
         self._hull_xy = np.zeros((0, 2)) if hull is None else shapely.get_coordinates(hull)
-        self._plans: OrderedDict[bytes, list[BatchLQRTracker]] = OrderedDict()
+        self._plans: OrderedDict[bytes, _Plan] = OrderedDict()
         self.plans_built = 0  # how many plans were built (misses), for tests and benchmarks
 
     def __len__(self) -> int:
@@ -91,56 +115,80 @@ class VocabularyScorer:
         samples = sample_times_us(ts, int(knots[-1]), self.config, ts)
         return np.concatenate([knots - ts, samples - ts]).astype(np.int64).tobytes()
 
-    def _plan(self, timestamp_us: int) -> list[BatchLQRTracker]:
-        """The trackers of the trajectories interpolated from the origin, one per batch."""
+    def _plan(self, timestamp_us: int) -> _Plan:
+        """The trackers of the trajectories interpolated from the origin, one per batch, and the rows
+        kept for the scene's frame."""
         key = self.pattern_key(timestamp_us)
         plan = self._plans.get(key)
         if plan is not None:
             self._plans.move_to_end(key)
             return plan
         origin = np.zeros(len(State), dtype=np.float64)  # only the initial pose enters the interpolation
-        plan = []
+        refs = np.empty(self.trajectories.shape[:1] + (self.config.num_poses + 1, 3), dtype=np.float64)
+        slow = np.zeros(len(self.trajectories), dtype=bool)
         for start in range(0, len(self.trajectories), self.batch_size):
-            refs = interpolate_poses(self.trajectories[start : start + self.batch_size], origin, self.interval_s,
-                                     int(timestamp_us), self.config)
-            plan.append(BatchLQRTracker(np.ascontiguousarray(refs), self.config))
+            chunk = slice(start, start + self.batch_size)
+            refs[chunk] = interpolate_poses(self.trajectories[chunk], origin, self.interval_s, int(timestamp_us),
+                                            self.config)
+            velocity_mps, _ = fit_profiles(refs[chunk], self.config)
+            slow[chunk] = velocity_mps.min(axis=1) < EXACT_BELOW_MPS
+        fast = np.flatnonzero(~slow)
+        rows = [fast[i : i + self.batch_size] for i in range(0, len(fast), self.batch_size)]
+        plan = _Plan(rows, [BatchLQRTracker(refs[r], self.config) for r in rows], np.flatnonzero(slow))
         self._plans[key] = plan
         self.plans_built += 1
         while len(self._plans) > self.max_plans:
             self._plans.popitem(last=False)
         return plan
 
+    def rollouts(self, context: ScoringContext) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        """The simulated batches of one scene: ``(rows, states, cos, sin)`` with ``rows (B,)`` indices
+        into the trajectories, ``states (B + 1, T, len(State))`` global frame, the PDM-Closed reference
+        in row 0 (as ``simulate_with_trig`` returns a batch of ``with_reference``), ``cos``, ``sin``
+        ``(B + 1, T)`` of the headings."""
+        cfg = self.config
+        init = np.asarray(context.initial_state, dtype=np.float64)
+        plan = self._plan(context.timestamp_us)
+        ref_states, ref_cos, ref_sin = simulate_with_trig(context.reference_states[None, :, : State.HEADING + 1],
+                                                          init, cfg)
+        reference = (ref_states[0], ref_cos[0], ref_sin[0])
+        origin_state = init.copy()
+        origin_state[list(_POSE_CHANNELS)] = 0.0
+        for rows, tracker in zip(plan.origin_rows, plan.origin_trackers):
+            steps, trig = rollout_steps(tracker, origin_state, cfg)
+            yield (rows, *_with_reference(steps, trig, init, *reference, from_origin=True))
+        for start in range(0, len(plan.exact_rows), self.batch_size):
+            rows = plan.exact_rows[start : start + self.batch_size]
+            refs = interpolate_poses(self.trajectories[rows], init, self.interval_s, context.timestamp_us, cfg)
+            # the structured curvature solve, as score_trajectories's batches of >= 63 trajectories use
+            tracker = BatchLQRTracker(refs, cfg, structured_fit=True)
+            steps, trig = rollout_steps(tracker, init, cfg)
+            yield (rows, *_with_reference(steps, trig, init, *reference, from_origin=False))
+
     def score(self, context: ScoringContext) -> pd.DataFrame:
         """The table of :func:`~navsafe.pdms.api.score_trajectories` for this scene (same columns and rows)."""
         cfg = self.config
         if context.config != cfg:
             raise ValueError("context: its PDMSConfig differs from the VocabularyScorer's; build a scorer with it")
-        if not len(self.trajectories):
-            return pd.DataFrame(np.zeros((0, len(RESULT_COLUMNS))), columns=pd.Index(RESULT_COLUMNS))
-        init = np.asarray(context.initial_state, dtype=np.float64)
-        hint_query_region(self._hull_xy, context)
-        parts: list[dict[str, np.ndarray]] = []
-        with _blas_limit():
-            plan = self._plan(context.timestamp_us)
-            ref_states, ref_cos, ref_sin = simulate_with_trig(context.reference_states[None, :, : State.HEADING + 1],
-                                                              init, cfg)
-            origin_state = init.copy()
-            origin_state[list(_POSE_CHANNELS)] = 0.0
-            for tracker in plan:
-                steps, trig = rollout_steps(tracker, origin_state, cfg)
-                states, cos, sin = _placed(steps, trig, init, ref_states[0], ref_cos[0], ref_sin[0])
-                parts.append(aggregate(score_states(states, context.observation, context.map_context, cfg,
-                                                    (cos, sin)), cfg))
-        table = np.column_stack([np.concatenate([p[c] for p in parts]) for c in RESULT_COLUMNS])
+        table = np.zeros((len(self.trajectories), len(RESULT_COLUMNS)), dtype=np.float64)
+        if len(self.trajectories):
+            hint_query_region(self._hull_xy, context)
+            with _blas_limit():
+                for rows, states, cos, sin in self.rollouts(context):
+                    part = aggregate(score_states(states, context.observation, context.map_context, cfg,
+                                                  (cos, sin)), cfg)
+                    table[rows] = np.column_stack([part[c] for c in RESULT_COLUMNS])
         return pd.DataFrame(table, columns=pd.Index(RESULT_COLUMNS))
 
 
-def _placed(steps: np.ndarray, trig: np.ndarray, init: np.ndarray, ref_states: np.ndarray, ref_cos: np.ndarray,
-            ref_sin: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rollouts from the origin moved onto the initial pose, with the reference in row 0.
+def _with_reference(steps: np.ndarray, trig: np.ndarray, init: np.ndarray, ref_states: np.ndarray,
+                    ref_cos: np.ndarray, ref_sin: np.ndarray,
+                    from_origin: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rollouts (moved from the origin onto the initial pose where ``from_origin``) with the reference in row 0.
 
     Args:
-        steps: ``(9, T - 1, N)`` and ``trig (2, T, N)`` from :func:`rollout_steps`, origin frame.
+        steps: ``(9, T - 1, N)`` and ``trig (2, T, N)`` from :func:`rollout_steps`, in the origin's frame
+            (``from_origin``) or already in the global frame.
         init: ``(len(State),)`` the initial state, global frame.
         ref_states: ``(T, len(State))`` the simulated reference and its ``ref_cos``, ``ref_sin`` ``(T,)``.
     Returns:
@@ -148,16 +196,20 @@ def _placed(steps: np.ndarray, trig: np.ndarray, init: np.ndarray, ref_states: n
         returns them), ``cos`` and ``sin`` ``(N + 1, T)`` of the headings, global frame.
     """
     n, t_len = steps.shape[2], trig.shape[1]
-    x0, y0, h0 = (float(init[c]) for c in _POSE_CHANNELS)
-    c0, s0 = np.cos(h0), np.sin(h0)
-    ex, ey = steps[0], steps[1]  # (T - 1, N), contiguous
-    gx = c0 * ex
-    gx -= s0 * ey
-    gx += x0
-    gy = s0 * ex
-    gy += c0 * ey
-    gy += y0
-    placed = {State.X: gx, State.Y: gy, State.HEADING: wrap_angle(steps[2] + h0)}
+    ce, se = trig[0], trig[1]  # (T, N)
+    placed: dict[int, np.ndarray] = {}
+    if from_origin:
+        x0, y0, h0 = (float(init[c]) for c in _POSE_CHANNELS)
+        c0, s0 = np.cos(h0), np.sin(h0)
+        ex, ey = steps[0], steps[1]  # (T - 1, N), contiguous
+        gx = c0 * ex
+        gx -= s0 * ey
+        gx += x0
+        gy = s0 * ex
+        gy += c0 * ey
+        gy += y0
+        placed = {State.X: gx, State.Y: gy, State.HEADING: wrap_angle(steps[2] + h0)}
+        ce, se = ce * c0 - se * s0, se * c0 + ce * s0  # cos, sin of h + h0
     out = np.empty((len(State), n + 1, t_len), dtype=np.float64)
     out[:, 0] = ref_states.T
     out[:, 1:, 0] = init[:, None]
@@ -168,7 +220,6 @@ def _placed(steps: np.ndarray, trig: np.ndarray, init: np.ndarray, ref_states: n
     cos = np.empty((n + 1, t_len), dtype=np.float64)
     sin = np.empty((n + 1, t_len), dtype=np.float64)
     cos[0], sin[0] = ref_cos, ref_sin
-    ce, se = trig[0], trig[1]  # (T, N): cos(h + h0) = cos h cos h0 - sin h sin h0
-    cos[1:] = (ce * c0 - se * s0).T
-    sin[1:] = (se * c0 + ce * s0).T
+    cos[1:] = ce.T
+    sin[1:] = se.T
     return out.transpose(1, 2, 0), cos, sin
