@@ -255,3 +255,23 @@ def test_comfort_filters_equal_scipy_savgol():
         ours = y @ savgol_matrix(41, window, poly, deriv, 0.1).T
         theirs = savgol_filter(y, window_length=window, polyorder=poly, deriv=deriv, delta=0.1, axis=-1)
         np.testing.assert_allclose(ours, theirs, atol=1e-9, rtol=0)
+
+
+def test_normalize_angle_is_the_principal_value_formula_bit_for_bit():
+    """``normalize_angle`` skips angles below 3 rad and, when few exceed it, computes only those: the same
+    bits as ``a - 2 pi round(a / 2 pi)`` over the whole array (NaN, -0.0 and 2-D input included)."""
+    rng = np.random.default_rng(0)
+    for trial in range(300):
+        n = int(rng.integers(1, 3000))
+        a = rng.normal(0.0, rng.choice([0.5, 2.0, 5.0, 50.0]), n)
+        if trial % 5 == 0:
+            a[rng.integers(0, n)] = np.nan
+        if trial % 3 == 0:
+            a[rng.integers(0, n, 5)] = -0.0
+        if trial % 11 == 0:
+            a = a.reshape(1, -1)
+        formula = a - 2.0 * np.pi * np.round(a * (1.0 / (2.0 * np.pi)))
+        want = formula if not np.abs(a).max() < 3.0 else a
+        got = tracker.normalize_angle(a)
+        assert got.shape == a.shape
+        assert np.array_equal(got, want, equal_nan=True) and np.array_equal(np.signbit(got), np.signbit(want)), trial

@@ -17,10 +17,16 @@ is kept per truncation pattern (a handful of patterns occur; 5 over 2,000 random
 
 Same mathematics, not the same last bits: NAVSIM computes in global coordinates (about 3.7e5 m in
 the world's maps), whose differences of nearby poses keep ~10 fewer significant digits than the same
-differences taken at the origin. On 40 tokens x 8192 trajectories of the mini world (327,680
-rollouts): every NC, DAC, DDC, TTC and C equal to ``score_trajectories``'s; EP within 1.7e-5, PDMS
-within 7.1e-6; raw progress within 2.1e-3 m (rollouts braking to a stop, where the curvature fit is
-ill-conditioned at low speed); rollout positions typically within 2.4e-10 m (``docs/metrics.md``).
+differences taken at the origin. For moving trajectories that changes rollouts by ~1e-9 m. For those
+braking to a standstill it does not stay small: near zero speed the curvature fit divides heading
+noise by the speed, and the two frames' rollouts part by up to millimetres (0.22 m once), enough to
+move a footprint corner across a lane edge (16 of 37.9 M target rows changed a subscore when every
+trajectory was rolled out from the origin). So trajectories whose fitted reference speed falls below
+``EXACT_BELOW_MPS`` (0.2 m/s; 24 % of ``hydra_mdp_8192``) are interpolated and tracked in the
+scene's frame each time, bit for bit as ``score_trajectories`` does, and only the others use the
+plan. Measured against ``score_trajectories`` on 40 tokens x 8192 trajectories of the mini world
+(327,680 rows): every NC, DAC, DDC, TTC and C equal; EP within 3.8e-10, PDMS within 1.6e-10, raw
+progress within 7.1e-9 m (``docs/metrics.md`` has the whole train split).
 """
 
 from __future__ import annotations
@@ -42,7 +48,8 @@ from navsafe.pdms.simulation import _SCALAR_COLUMNS, _UNWRITTEN_COLUMNS, rollout
 from navsafe.pdms.states import RESULT_COLUMNS, State
 from navsafe.pdms.tracker import BatchLQRTracker, fit_profiles
 
-#: Plans (one per truncation pattern) kept by default; each holds ~5 kB per trajectory (42 MB for 8192).
+#: Plans (one per truncation pattern) kept by default; each holds ~7 kB per planned trajectory (43 MB for
+#: hydra_mdp_8192, whose 6,257 trajectories above ``EXACT_BELOW_MPS`` are planned).
 DEFAULT_MAX_PLANS = 6
 #: Trajectories whose fitted reference speed falls below this somewhere are rolled out in the global
 #: frame, as ``score_trajectories`` does: see :class:`VocabularyScorer`.
@@ -69,13 +76,10 @@ class VocabularyScorer:
 
     ``VocabularyScorer(vocab_poses, interval_s=0.1).score(context)`` gives the table
     ``score_trajectories(vocab_poses, context, interval_s=0.1)`` gives, to the rounding stated in the
-    module docstring, in ~87 % of its time on the mini world (``benchmarks/bench_targets.py``).
-
-    Trajectories that brake to a standstill (fitted reference speed below ``EXACT_BELOW_MPS``; about
-    a quarter of ``hydra_mdp_8192``) are interpolated and tracked in the scene's frame as
-    ``score_trajectories`` does: near zero speed the curvature fit divides heading noise by the speed,
-    and the two frames' rounding then part by up to millimetres (0.22 m once), enough to move a
-    footprint corner across a lane edge. Above it they agree to ~1e-8 m.
+    module docstring, in less time (``benchmarks/bench_targets.py --compare``; ``docs/metrics.md``).
+    Trajectories braking to a standstill (fitted reference speed below ``EXACT_BELOW_MPS``) are
+    interpolated and tracked in each scene's frame, the others once from the origin (module docstring).
+    A plan holds ~7 kB per planned trajectory (43 MB for ``hydra_mdp_8192``).
 
     Args:
         trajectories: ``(N, K, 3)`` rear-axle poses (x, y, heading), ego frame, at ``interval_s,
