@@ -176,7 +176,7 @@ def stage_times(store, tokens: list[str], poses: np.ndarray, interval_s: float, 
 
     def vocabulary_rollouts(ctx):
         for _rows, states, cos, sin in scorer.rollouts(ctx):
-            tick("rollouts (plan lookup, reference, bicycle, placing)")
+            tick("rollouts (reference, planned + placed, standstill rows)")
             yield states, cos, sin
 
     rollouts = vocabulary_rollouts if path == "vocabulary" else api_rollouts

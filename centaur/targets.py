@@ -6,8 +6,9 @@ trajectory submitted alone: the PDMS of ``navsafe.pdms.score_trajectories`` on t
 trajectory of that sampling, EP normalised pairwise against the PDM-Closed reference. So
 ``targets[n, k, PDMS]`` is the PDMS ``navsafe eval`` would report for trajectory k on token n. Each worker
 scores with one :class:`~navsafe.pdms.vocabulary_scorer.VocabularyScorer`, which does the interpolation
-and the tracker's fits once for the whole vocabulary (at the origin) instead of once per token: the
-same subscores, EP and PDMS within ~2e-5 (that module's docstring says how close, measured).
+and the tracker's fits once for the whole vocabulary (at the origin) instead of once per token
+(trajectories braking to a standstill excepted): the same subscores, EP and PDMS within ~4e-10 (that
+module's docstring says how close, measured).
 
 Layout of a targets folder::
 
@@ -51,7 +52,8 @@ JOURNAL = "journal.jsonl"
 MANIFEST = "manifest.json"
 FAILURE = "_infrastructure_error"
 #: how the trajectories are scored (part of a folder's identity: parts of another scoring path are not mixed in)
-SCORING = "navsafe.pdms.vocabulary_scorer.VocabularyScorer/1 (interpolation and tracker fits once, at the origin)"
+SCORING = ("navsafe.pdms.vocabulary_scorer.VocabularyScorer/1 (interpolation and tracker fits once, at the origin; "
+           "trajectories braking to a standstill per token)")
 #: the PDMS a trajectory needs to count as good (the share per token measures difficulty)
 GOOD_PDMS = 0.8
 
