@@ -79,7 +79,8 @@ class VocabularyScorer:
     module docstring, in less time (``benchmarks/bench_targets.py --compare``; ``docs/metrics.md``).
     Trajectories braking to a standstill (fitted reference speed below ``EXACT_BELOW_MPS``) are
     interpolated and tracked in each scene's frame, the others once from the origin (module docstring).
-    A plan holds ~7 kB per planned trajectory (43 MB for ``hydra_mdp_8192``).
+    A plan holds ~7 kB per planned trajectory (43 MB for ``hydra_mdp_8192``). One scorer per process
+    or thread: its trackers keep scratch arrays (``navsafe.parallel`` workers each build their own).
 
     Args:
         trajectories: ``(N, K, 3)`` rear-axle poses (x, y, heading), ego frame, at ``interval_s,
