@@ -10,7 +10,8 @@ Each checkout runs in a process of its own (``PYTHONPATH`` = the checkout, pinne
 ``VocabularyScorer`` where the checkout has it (what its targets job runs), else ``score_trajectories``. Token ``i`` is
 scored by A then B (B then A for odd ``i``), so both see the same machine: on a shared VM whose speed
 drifts by 20 % within minutes, runs one after the other compare the drift, not the code. Tokens are
-``bench_targets.py``'s runs of 5, every second one; the first is a warm-up. Prints per-token means and
+``bench_targets.py``'s runs of 5, every second one (``--run-length``, ``--stride``; ``--run-length 1``:
+independent tokens); the first is a warm-up. Prints per-token means and
 the ratio B / A.
 """
 
@@ -38,7 +39,7 @@ from navsafe.vocab import load_vocabulary
 limit_blas_for_process()
 root = Path({root!r})
 store = MetricCacheStore(root / "metric_cache")
-tokens = _sample_runs([t for t in SceneLoader(root, {split!r}).tokens() if store.has(t)], {n}, 5, 2)
+tokens = _sample_runs([t for t in SceneLoader(root, {split!r}).tokens() if store.has(t)], {n}, {run_length}, {stride})
 vocab = load_vocabulary({vocab!r})
 poses = np.asarray(vocab.poses, dtype=np.float64)
 try:  # the targets job's scorer where the checkout has it
@@ -64,9 +65,12 @@ def main() -> None:
     ap.add_argument("--tokens", type=int, default=41)
     ap.add_argument("--vocab", default="hydra_mdp_8192")
     ap.add_argument("--core", type=int, default=0)
+    ap.add_argument("--run-length", type=int, default=5, help="consecutive tokens per run (1: independent tokens)")
+    ap.add_argument("--stride", type=int, default=2, help="take every STRIDE-th token within a run")
     args = ap.parse_args()
     code = _WORKER.format(bench=str(Path(__file__).resolve().parent), root=str(args.data_root.resolve()),
-                          split=args.split, n=args.tokens, vocab=args.vocab)
+                          split=args.split, n=args.tokens, vocab=args.vocab, run_length=max(1, args.run_length),
+                          stride=max(1, args.stride))
     pin = ["taskset", "-c", str(args.core)] if shutil.which("taskset") else []
     procs = {}
     for name, checkout in (("A", args.a), ("B", args.b)):

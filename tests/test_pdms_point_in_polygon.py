@@ -129,9 +129,10 @@ def test_map_membership_keeps_its_grid_for_queries_in_the_hinted_region(monkeypa
 
 
 def test_contexts_with_the_same_polygons_share_a_grid_and_answer_the_same(monkeypatch):
-    """The tokens of a log carry the same map patch: a grid laid for one context's hinted region (widened
-    by GRID_SHARE_MARGIN_M) serves the next context with equal polygons whose region lies on it; a
-    context with other polygons, or a region off the grid, builds its own. Answers equal GEOS either way."""
+    """The tokens of a log carry the same map patch: the first context of a polygon set gets a grid over
+    its hinted region; the second, whose region lies off it, one widened by GRID_SHARE_MARGIN_M, which
+    serves the next context with equal polygons whose region lies on it; a context with other polygons,
+    or a region off the grid, builds its own. Answers equal GEOS either way."""
     monkeypatch.setattr(map_context, "_SHARED_GRIDS", type(map_context._SHARED_GRIDS)())
     monkeypatch.setattr(map_context, "GRID_SHARE_MARGIN_M", 15.0)
     rng = np.random.default_rng(5)
@@ -144,8 +145,10 @@ def test_contexts_with_the_same_polygons_share_a_grid_and_answer_the_same(monkey
         np.testing.assert_array_equal(got, contains_masks(ctx.polygons, pts[:, 0], pts[:, 1]))
         return ctx.membership_grid
 
-    first = query(_context(polygons), 0.0)
-    assert not first.full
+    tight = query(_context(polygons), 0.0)
+    assert not tight.full
+    first = query(_context(polygons), 4.0)  # the same polygons again, off the tight grid: a widened one
+    assert first is not tight and first.region[2] - first.region[0] > tight.region[2] - tight.region[0] + 20.0
     assert query(_context([shapely.Polygon(p) for p in polygons]), 8.0) is first  # equal polygons, 8 m on
     assert query(_context(polygons), 80.0) is not first  # beyond the widened grid
     moved = [shapely.affinity.translate(polygons[0], 0.5, 0.0)] + polygons[1:]

@@ -35,9 +35,11 @@ GRID_REUSE_POINT_POLYGON_TESTS = 5_000
 GRID_REGION_MARGIN_M = 10.0
 GRID_REBUILD_OUTSIDE_SHARE = 0.02
 #: Grids are shared between map contexts with the same polygons (the tokens of one log carry the same
-#: map patch, and their egos are a few metres apart): a grid built for a hinted region is laid this
-#: much wider [m] on every side, and the next context with the same polygons whose region lies on it
-#: uses it instead of building its own. Answers are exact on any grid, so results do not change.
+#: map patch, and their egos are a few metres apart): from the second context with the same polygons
+#: on, a grid built for a hinted region is laid this much wider [m] on every side, and the next context
+#: with those polygons whose region lies on it uses it instead of building its own (the first gets a
+#: tight grid: tokens sampled across logs rarely meet their polygons again). Answers are exact on any
+#: grid, so results do not change.
 GRID_SHARE_MARGIN_M = 25.0
 #: At most this many shared grids are kept per process (least recently used first out).
 GRID_SHARED_MAX = 2
@@ -271,7 +273,9 @@ class MapContext:
                 _SHARED_GRIDS.move_to_end(key)
                 self.__dict__["_membership_grid"] = shared
                 return shared
-        if region is not None and "_membership_hint" in self.__dict__:
+        if region is not None and "_membership_hint" in self.__dict__ and key in _SHARED_GRIDS:
+            # a second context with these polygons (the next token of a log): more may follow, so the
+            # grid is laid wider for them; a first one (tokens sampled across logs) gets the tight grid
             wide = GRID_SHARE_MARGIN_M
             region = (region[0] - wide, region[1] - wide, region[2] + wide, region[3] + wide)
         grid = MembershipGrid(list(self.prepared_polygons), region=region)
