@@ -134,16 +134,24 @@ def rollout_steps(tracker: BatchLQRTracker, initial_state: np.ndarray,
     return steps, trig
 
 
-def _channel_major(steps: np.ndarray, init: np.ndarray, n: int, t_len: int) -> np.ndarray:
+def _channel_major(steps: np.ndarray, init: np.ndarray, n: int, t_len: int, reference: np.ndarray | None = None,
+                   replaced: dict[int, np.ndarray] | None = None) -> np.ndarray:
     """``(N, T, len(State))`` states from the ``(9, T - 1, N)`` written channels: a view of a
     channel-major ``(len(State), N, T)`` array, so that ``states[..., c]`` (what every metric reads)
-    is one contiguous ``(N, T)`` block rather than a stride-11 gather over the whole batch."""
-    out = np.empty((len(State), n, t_len), dtype=np.float64)
-    out[:, :, 0] = init[:, None]
+    is one contiguous ``(N, T)`` block rather than a stride-11 gather over the whole batch.
+
+    ``reference``: an optional ``(T, len(State))`` row put first (the result then has ``N + 1`` rows);
+    ``replaced``: ``{column: (T - 1, N)}`` written instead of that channel of ``steps``."""
+    first = 0 if reference is None else 1
+    out = np.empty((len(State), n + first, t_len), dtype=np.float64)
+    if reference is not None:
+        out[:, 0] = reference.T
+    body = out[:, first:]
+    body[:, :, 0] = init[:, None]
     for column in _UNWRITTEN_COLUMNS:  # 0 after step 0 (vy, ay)
-        out[column, :, 1:] = 0.0
+        body[column, :, 1:] = 0.0
     for k, column in enumerate(_SCALAR_COLUMNS):
-        out[column, :, 1:] = steps[k].T
+        body[column, :, 1:] = (replaced or {}).get(column, steps[k]).T
     return out.transpose(1, 2, 0)
 
 

@@ -44,7 +44,7 @@ from navsafe.pdms.api import ScoringContext, _blas_limit, hint_query_region, val
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.interpolation import interpolate_poses, knot_times_us, sample_times_us
 from navsafe.pdms.scorer import aggregate, score_states
-from navsafe.pdms.simulation import _SCALAR_COLUMNS, _UNWRITTEN_COLUMNS, rollout_steps, simulate_with_trig
+from navsafe.pdms.simulation import _channel_major, rollout_steps, simulate_with_trig
 from navsafe.pdms.states import RESULT_COLUMNS, State
 from navsafe.pdms.tracker import BatchLQRTracker, fit_profiles
 
@@ -215,16 +215,10 @@ def _with_reference(steps: np.ndarray, trig: np.ndarray, init: np.ndarray, ref_s
         gy += y0
         placed = {State.X: gx, State.Y: gy, State.HEADING: wrap_angle(steps[2] + h0)}
         ce, se = ce * c0 - se * s0, se * c0 + ce * s0  # cos, sin of h + h0
-    out = np.empty((len(State), n + 1, t_len), dtype=np.float64)
-    out[:, 0] = ref_states.T
-    out[:, 1:, 0] = init[:, None]
-    for column in _UNWRITTEN_COLUMNS:
-        out[column, 1:, 1:] = 0.0
-    for k, column in enumerate(_SCALAR_COLUMNS):
-        out[column, 1:, 1:] = placed.get(column, steps[k]).T
+    states = _channel_major(steps, init, n, t_len, reference=ref_states, replaced=placed)
     cos = np.empty((n + 1, t_len), dtype=np.float64)
     sin = np.empty((n + 1, t_len), dtype=np.float64)
     cos[0], sin[0] = ref_cos, ref_sin
     cos[1:] = ce.T
     sin[1:] = se.T
-    return out.transpose(1, 2, 0), cos, sin
+    return states, cos, sin
