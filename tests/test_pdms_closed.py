@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 import shapely
 
 from navsafe.agents import load_agent
 from navsafe.geometry import global_to_ego
-from navsafe.pdms.idm import DEFAULT_IDM, ProposalGenerator, ego_footprint, idm_step
+from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
+from navsafe.pdms.idm import DEFAULT_IDM, ProposalGenerator, ego_footprint, idm_step, leading_rows
 from navsafe.pdms.pdm_closed import ForecastObservation, PDMClosedAgent, TrackBoxes, run_pdm_closed
 from navsafe.pdms.route import PDMPath
 from tests.conftest import REALFORMAT_EXPECTED, REALFORMAT_LOCAL_ORIGIN
@@ -222,6 +226,79 @@ def test_ego_inside_a_red_light_marks_it_collided():
     partial = shapely.box(12.0, -3.0, 20.0, 3.0)  # touches the footprint only: not collided
     obs, _ = _unroll([], traffic_lights=[(64001, True)], route_polygons={"64001": partial})
     assert obs.collided_tokens == frozenset()
+
+
+# --------------------------------------------------------- NAVSIM's shared leading-agent row
+STALE = Path(__file__).parent / "fixtures" / "idm_stale_leader"
+
+
+def _navsim_leading_rows(progress, speed, writes_speed, led, rear_length):
+    """NAVSIM v1.1 ``_update_leading_agents``' loop as written: one array, reused per proposal."""
+    row = np.zeros(3)
+    out = []
+    for p, v, w, has_leader in zip(progress, speed, writes_speed, led):
+        row[0] = p
+        if has_leader:
+            if w:
+                row[1] = v
+        else:
+            row[2] = rear_length
+        out.append(row.copy())
+    return np.array(out).reshape(-1, 3)
+
+
+def test_leading_rows_keep_what_an_earlier_proposal_wrote():
+    rng = np.random.default_rng(5)
+    for n in (0, 1, 2, 5, 9):
+        for _ in range(40):
+            led = rng.random(n) < 0.5
+            writes = led & (rng.random(n) < 0.7)  # the rest of the led ones: red lights
+            progress, speed = rng.normal(30, 5, n), rng.normal(0, 6, n)
+            got = leading_rows(progress, speed, writes, led, 2.588)
+            assert np.array_equal(got, _navsim_leading_rows(progress, speed, writes, led, 2.588))
+            fresh = leading_rows(progress, speed, writes, led, 2.588, fresh=True)
+            assert np.array_equal(fresh[:, 1], np.where(writes, speed, 0.0))
+            assert np.array_equal(fresh[:, 2], np.where(led, 0.0, 2.588))
+    # hand-checked: led at -8 m/s, leaderless, red light, led again
+    got = leading_rows(np.array([20.0, 200.0, 15.0, 25.0]), np.array([-8.0, 0.0, 0.0, 3.0]),
+                       np.array([True, False, False, True]), np.array([True, False, True, True]), 2.5)
+    assert got.tolist() == [[20.0, -8.0, 0.0], [200.0, -8.0, 2.5], [15.0, -8.0, 2.5], [25.0, 3.0, 2.5]]
+
+
+def _stale_scene(name, fresh=False):
+    scene = json.loads((STALE / "scenes.json").read_text())[name]
+    rows = [(o["token"], o["type"], o["x"], o["y"], o["heading"], o["length"], o["width"], o["speed"])
+            for o in scene["objects"]]
+    config = PDMSConfig(fresh_leading_agent_row_per_proposal=True) if fresh else DEFAULT_CONFIG  # NAVSIM's
+    ego = np.asarray(scene["ego_rear_axle"], dtype=np.float64)
+    tracks = _tracks(rows)
+    tracks = TrackBoxes(tracks.tokens, tracks.types, tracks.centers_xy, tracks.headings_rad, tracks.lengths_m,
+                        tracks.widths_m, np.full(len(rows), 1.5), tracks.velocities_mps)
+    obs = ForecastObservation(tracks, ego, [], {}, config=config)
+    paths = [PDMPath(np.asarray(p, dtype=np.float64)) for p in scene["paths"]]
+    gen = ProposalGenerator(paths, DEFAULT_IDM.target_speeds_mps(scene["speed_limit_mps"]), obs, config=config)
+    gen.generate(ego, scene["ego_speed_mps"], 40)
+    proposals, leading = gen.poses[:, :41].copy(), gen.leading[:, :41].copy()
+    return scene, proposals, leading, gen.extend(scene["extend_proposal"])
+
+
+@pytest.mark.parametrize("name", sorted(json.loads((STALE / "scenes.json").read_text())))
+def test_stale_leader_speed_matches_navsims_generator(name):
+    """Golden scene built by hand, its plan from NAVSIM v1.1's own PDMGenerator (make_with_navsim.py)."""
+    want = json.loads((STALE / "navsim_plans.json").read_text())["scenes"][name]
+    scene, proposals, leading, extended = _stale_scene(name)
+    nav_leading = np.asarray(want["leading"])
+    # the case is there: a leaderless proposal carrying an earlier proposal's oncoming -8 m/s
+    leaderless = nav_leading[..., 2] > 0
+    assert np.any(leaderless & (nav_leading[..., 1] < -7.0))
+    assert np.abs(leading - nav_leading).max() < 1e-9
+    assert np.abs(proposals - np.asarray(want["proposals"])).max() < 1e-9
+    assert np.abs(extended - np.asarray(want["extended"])).max() < 1e-9
+    # the corrected behaviour is selectable and differs from NAVSIM's
+    _, fresh_proposals, fresh_leading, fresh_extended = _stale_scene(name, fresh=True)
+    assert np.all(fresh_leading[leaderless, 1] == 0.0)
+    assert np.abs(fresh_extended - np.asarray(want["extended"])).max() > 1e-6
+    assert np.abs(fresh_proposals - np.asarray(want["proposals"])).max() > 1e-6
 
 
 # ----------------------------------------------------------------------------- route correction

@@ -97,6 +97,12 @@ class PDMSConfig:
     vehicle_cog_position_from_rear_axle_m: float = 1.67
     vehicle_height_m: float = 1.777
 
+    # --- PDM-Closed's IDM leader rows: proposal/pdm_generator.py _update_leading_agents fills ONE
+    # leading-agent array per path and step and reuses it across the proposals, so fields a proposal
+    # does not write keep an earlier proposal's values (navsafe.pdms.idm.leading_rows). False is
+    # NAVSIM; True gives each proposal a fresh zero row (the corrected behaviour).
+    fresh_leading_agent_row_per_proposal: bool = False
+
     # --- metric cache: planning/metric_caching (drivable map queried +-100 m around the ego centre)
     map_radius_m: float = 100.0
 

@@ -16,9 +16,14 @@ makes the first IDM step brake with the full ``decel_max``:
   progress are candidates;
 * the leader is the candidate nearest (polygon distance) to the ego footprint at the previous step,
   at progress ``ego_progress + distance``; its speed is ``|v| cos(heading_track - heading_ego)`` of the
-  t = 0 object for agents, 0 for static objects and red lights; its rear length is 0;
-* with no candidate, the "leader" is the path end (progress = path length, speed 0) with rear length
-  half the ego length.
+  t = 0 object for agents, 0 for static objects, and a red light writes no speed; its rear length
+  is 0 (both as written: see the stale fields below);
+* with no candidate, the "leader" is the path end (progress = path length) with rear length half the
+  ego length;
+* the fields a proposal does not write keep what the previous proposal of the same path wrote at
+  that step (NAVSIM fills one array in its loop over the proposals, see :func:`leading_rows`): a
+  leaderless proposal after a led one drives towards the path end at its leader's speed, not 0.
+  ``PDMSConfig.fresh_leading_agent_row_per_proposal`` turns this off.
 
 IDM: ``s* = s0 + v T + v (v - v_lead) / (2 sqrt(a b))``, ``s = max(x_lead - x - l_rear, s0)``,
 ``dv = a (1 - (v / v0)^10 - (s* / s)^2)`` clipped to ``[-b, a]``, explicit Euler with dt = 0.1 s.
@@ -94,6 +99,50 @@ def idm_step(
         )
     accel = np.minimum(np.maximum(accel, -b), a)  # np.clip, without its dispatch overhead
     return progress_m + dt_s * speed_mps, speed_mps + dt_s * accel
+
+
+def leading_rows(
+    progress_m: np.ndarray,
+    speed_mps: np.ndarray,
+    writes_speed: np.ndarray,
+    led: np.ndarray,
+    rear_length_m: float,
+    fresh: bool = False,
+) -> np.ndarray:
+    """The ``(P, 3)`` leading-agent rows (progress, speed, rear length) of one path's proposals at one
+    update step, in NAVSIM's proposal order (ascending proposal index).
+
+    NAVSIM v1.1 ``PDMGenerator._update_leading_agents`` (``proposal/pdm_generator.py`` L256-312) makes
+    ONE ``leading_agent_array`` of zeros before its loop over the proposals of a path and writes only
+    some fields per proposal: a proposal with a leader writes progress, and speed unless the leader is a
+    red light (L296-303); a proposal without one writes progress = path length and rear length = half
+    the ego length (L306-310). Fields it does not write keep what an earlier proposal of the same loop
+    left there. So a leaderless proposal carries the speed of the last earlier proposal that wrote one
+    (an oncoming leader's -8 m/s, say), a red-light leader does too, and a led proposal after a
+    leaderless one carries rear length ``rear_length_m``. ``fresh=True`` (``PDMSConfig.
+    fresh_leading_agent_row_per_proposal``) gives every proposal a zero row of its own instead.
+
+    Args:
+        progress_m: ``(P,)`` the progress every proposal writes (leader distance or path length).
+        speed_mps: ``(P,)`` the speed of proposals with ``writes_speed``; ignored elsewhere.
+        writes_speed: ``(P,)`` bool, a leader that is not a red light.
+        led: ``(P,)`` bool, a leader (object, agent or red light) ahead.
+        rear_length_m: what a leaderless proposal writes as rear length.
+    """
+    n = len(progress_m)
+    rows = np.zeros((n, 3), dtype=np.float64)
+    rows[:, 0] = progress_m
+    if fresh:
+        rows[writes_speed, 1] = speed_mps[writes_speed]
+        rows[~led, 2] = rear_length_m
+        return rows
+    pos = np.arange(n)
+    last_speed_writer = np.maximum.accumulate(np.where(writes_speed, pos, -1)) if n else pos
+    has_speed = last_speed_writer >= 0
+    rows[has_speed, 1] = speed_mps[last_speed_writer[has_speed]]
+    rear_written = np.logical_or.accumulate(~led) if n else led
+    rows[rear_written, 2] = rear_length_m
+    return rows
 
 
 class ForecastOccupancy(Protocol):
@@ -260,7 +309,6 @@ class ProposalGenerator:
             path = self.paths[lateral]
             hits = obs.intersecting(time_idx, self.corridor(lateral))
             keep = np.array([int(j) for j in hits if tokens[int(j)] not in obs.collided_tokens], dtype=np.int64)
-            rows = np.zeros((len(sel), 3), dtype=np.float64)
             ego_progress = self.idm_states[sel, time_idx - 1, 0]
             if len(keep):
                 object_progress = shapely.line_locate_point(path.linestring, obs.centroids_at(time_idx)[keep])
@@ -268,17 +316,24 @@ class ProposalGenerator:
             else:
                 ahead = np.zeros((len(sel), 0), dtype=bool)
             led = ahead.any(axis=1)
-            rows[~led, 0] = self._path_length(lateral)
-            rows[~led, 2] = self.config.vehicle_length_m / 2
+            progress = np.full(len(sel), self._path_length(lateral))
+            # the speed a proposal writes: its leader's projected speed; red lights write none
+            speed = np.zeros(len(sel), dtype=np.float64)
+            writes_speed = np.zeros(len(sel), dtype=bool)
             if led.any():
                 poses = self.poses[sel[led], time_idx - 1]
                 footprints = ego_footprints(poses, self.config)
                 distances = shapely.distance(footprints[:, None], polygons[keep][None, :])
                 distances = np.where(ahead[led], distances, np.inf)
                 arg = np.argmin(distances, axis=1)  # the first nearest, in candidate order as NAVSIM
-                rows[led, 0] = ego_progress[led] + distances[np.arange(len(arg)), arg]
+                progress[led] = ego_progress[led] + distances[np.arange(len(arg)), arg]
                 for r, k, heading in zip(np.flatnonzero(led), arg, poses[:, 2]):
                     nearest = tokens[keep[k]]
                     if RED_LIGHT_TOKEN not in nearest:
-                        rows[r, 1] = obs.lead_speed_mps(nearest, float(heading))
-            self.leading[sel, time_idx] = rows
+                        speed[r] = obs.lead_speed_mps(nearest, float(heading))
+                        writes_speed[r] = True
+            self.leading[sel, time_idx] = leading_rows(
+                progress, speed, writes_speed, led, self.config.vehicle_length_m / 2,
+                fresh=self.config.fresh_leading_agent_row_per_proposal,
+            )
+
