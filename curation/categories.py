@@ -1,9 +1,12 @@
 """The scenario categories a curator can choose from, and the NHTSA pre-crash typology.
 
-The ten navsafe categories ship as data (``curation/resources/categories.yaml``, versioned), each
-with its code, full name, a one-line definition and the NHTSA pre-crash scenarios it maps to.
-``none`` (not safety-critical) is always offered. A queue may add its own categories, e.g. one taken
-from the NHTSA typology (:func:`category_from_nhtsa`); those live in the queue database.
+The ten navsafe categories are navsafe's own table (:mod:`navsafe.categories`,
+``navsafe/resources/categories.yaml``, versioned): each with its code, full name, a one-line
+definition and the NHTSA pre-crash scenarios it maps to. ``none`` (not safety-critical: the
+queue's answer for an ``ordinary`` frame, :data:`navsafe.categories.ORDINARY`) is always offered. A
+queue may add its own categories, e.g. one taken from the NHTSA typology
+(:func:`category_from_nhtsa`); they extend the same table
+(:meth:`navsafe.categories.CategoryTable.extend`) and live in the queue database.
 
 :func:`search_nhtsa` ranks the 37 scenarios of the typology (``resources/nhtsa``, see its
 SOURCE.md) by TF-IDF cosine similarity to a free-text description.
@@ -16,51 +19,27 @@ from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
 
-import yaml
+from navsafe.categories import Category, CategoryTable, navsafe_categories, validate_code
 
-#: The code of "not safety-critical".
+#: The code a curator answers for "not safety-critical" (an ordinary frame). Stored as such in queue
+#: databases; everything outside a queue reads it as ``ordinary`` (navsafe.categories.is_ordinary).
 NONE_CODE = "none"
-
-_CODE_RE = re.compile(r"^[A-Z][A-Z0-9]{1,7}$")
-
-
-@dataclass(frozen=True)
-class Category:
-    """One category: ``code`` (2-8 capitals/digits, e.g. ``RDBT``), ``name`` (as in the tables:
-    ``Roundabout``), a one-line ``definition``, the NHTSA scenario numbers it maps to, and where it
-    comes from (``builtin``, ``nhtsa`` or ``user``)."""
-
-    code: str
-    name: str
-    definition: str
-    nhtsa: tuple[int, ...] = ()
-    source: str = "builtin"
-
 
 NONE_CATEGORY = Category(NONE_CODE, "none", "Not safety-critical: an ordinary frame.", (), "builtin")
 
-
-def validate_code(code: str) -> str:
-    """``code`` if it is a valid new category code, else ValueError (one line)."""
-    if code == NONE_CODE or not _CODE_RE.match(code):
-        raise ValueError(f"category code {code!r}: use 2-8 capital letters or digits, starting with a letter "
-                         "(e.g. LTAP), not 'none'")
-    return code
+__all__ = ["NONE_CATEGORY", "NONE_CODE", "Category", "CategoryTable", "NhtsaMatch", "builtin_catalogue",
+           "builtin_categories", "category_from_nhtsa", "nhtsa_table", "search_nhtsa", "validate_code"]
 
 
-@lru_cache(maxsize=1)
 def builtin_catalogue() -> tuple[int, tuple[Category, ...]]:
-    """``(version, categories)`` of the shipped categories file."""
-    text = resources.files("curation").joinpath("resources/categories.yaml").read_text()
-    data = yaml.safe_load(text)
-    cats = tuple(Category(str(c["code"]), str(c["name"]), str(c["definition"]), tuple(int(n) for n in c["nhtsa"]))
-                 for c in data["categories"])
-    return int(data["version"]), cats
+    """``(version, categories)`` of navsafe's category table."""
+    table = navsafe_categories()
+    return table.version, table.categories
 
 
 def builtin_categories() -> tuple[Category, ...]:
     """The ten navsafe categories, in the paper's order."""
-    return builtin_catalogue()[1]
+    return navsafe_categories().categories
 
 
 @lru_cache(maxsize=1)

@@ -18,8 +18,9 @@ Items are frames (tokens), queued from the weakest clips first. An item's life::
   operation is either committed whole or not at all, whatever kills the process, and two
   curators never claim the same item (the claim's select and update run under the write lock).
 
-Categories are the shipped ten (:mod:`curation.categories`), ``none``, and the queue's own
-(``add_category``), stored in the database. ``meta`` holds the schema version, the split the queue
+Categories are navsafe's ten (:mod:`navsafe.categories`, copied in when the queue is made), ``none``,
+and the queue's own (``add_category``: they extend the same table,
+:meth:`navsafe.categories.CategoryTable.extend`), stored in the database. ``meta`` holds the schema version, the split the queue
 was built for and its data label (synthetic or real). Schema changes are numbered migrations
 (``MIGRATIONS``); opening an older file applies the missing ones, a newer one is refused.
 """
@@ -37,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from curation.categories import NONE_CATEGORY, NONE_CODE, Category, builtin_categories, validate_code
+from navsafe.categories import CategoryTable, navsafe_categories
 
 APP_ID = "navsafe-curation-queue"
 SCHEMA_VERSION = 2
@@ -218,6 +220,11 @@ class LabelQueue:
                                   "ORDER BY code = 'none', position").fetchall()
         return [Category(r[0], r[1], r[2], tuple(json.loads(r[3])), r[4]) for r in rows]
 
+    def table(self) -> CategoryTable:
+        """The queue's categories but ``none`` as one table: navsafe's (as the queue was made with
+        them), then the queue's own, in order."""
+        return CategoryTable(navsafe_categories().version, tuple(c for c in self.categories() if c.code != NONE_CODE))
+
     def category(self, code: str) -> Category:
         for cat in self.categories():
             if cat.code == code:
@@ -227,12 +234,15 @@ class LabelQueue:
                          "`navsafe curate category add`)")
 
     def add_category(self, category: Category, curator: str) -> None:
-        """Add a category; refused if its code or name is taken."""
+        """Add a category: the queue's table extended by it; refused if its code is not a valid new
+        code (ValueError) or its code or name is taken (QueueError)."""
         validate_code(category.code)
         with self._write() as conn:
-            if conn.execute("SELECT 1 FROM categories WHERE code = ? OR lower(name) = lower(?)",
-                            (category.code, category.name)).fetchone():
+            taken = conn.execute("SELECT 1 FROM categories WHERE code = ? OR lower(name) = lower(?)",
+                                 (category.code, category.name)).fetchone()
+            if taken:
                 raise QueueError(f"category {category.code} ({category.name}): code or name already in {self.path}")
+            self.table().extend(category)  # the same rules as navsafe's own table
             pos = conn.execute("SELECT COALESCE(MAX(position), 0) + 1 FROM categories").fetchone()[0]
             conn.execute("INSERT INTO categories VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
                          (category.code, category.name, category.definition, json.dumps(list(category.nhtsa)),

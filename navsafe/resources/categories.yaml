@@ -1,8 +1,12 @@
 # navsafe scenario categories (seed paper, Centaur, ICCV 2025, Sec. 4 and Table 4).
-# Categories are data: the label CLI offers these, then `none`, then those added per queue
-# (`navsafe curate category add`). `nhtsa` lists the pre-crash scenarios of the NHTSA typology
-# (nhtsa/precrash_typology.csv, numbers 1-37) that a category's frames most often lead into;
-# the mapping is ours (the paper gives none) and is a guide for curators, not a definition.
+# SOURCE: the ten codes, names and their order (the paper's Table 4 columns) are the paper's; the
+# one-line definitions and the `nhtsa` mapping are ours (the paper gives none). `nhtsa` lists the
+# pre-crash scenarios of the NHTSA typology (Najm et al. 2007, numbers 1-37; the table ships as
+# curation/resources/nhtsa/precrash_typology.csv) that a category's frames most often lead into: a
+# guide for curators, not a definition.
+# Read through navsafe.categories by the world, evaluate, curation, the leaderboard and centaur; a
+# label queue offers these, then its own (`navsafe curate category add`), then `none`.
+# A token in none of them is `ordinary`.
 version: 1
 categories:
   - code: RDBT
