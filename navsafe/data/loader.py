@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from navsafe.data.logs import LogFormatError, read_log
+from navsafe.data.root import DataRoot, DataRootError
 from navsafe.data.scene import (
     CAMERA_NAMES,
     NAVSIM_INTERVAL_S,
@@ -55,15 +56,9 @@ ProgressCallback = Callable[[int, int, str], None]
 """``progress(done, total, what)``: library functions report progress through this and never print."""
 
 
-class DataRootError(ValueError):
-    """A data root / split / token that cannot be used; the message says what to set."""
-
-
 def resolve_data_root(data_root: str | Path | None) -> Path:
-    root = data_root if data_root is not None else os.environ.get("OPENSCENE_DATA_ROOT")
-    if root is None:
-        raise DataRootError("no data root: pass --data-root or set OPENSCENE_DATA_ROOT")
-    return Path(root)
+    """``data_root``, else ``$OPENSCENE_DATA_ROOT`` (:meth:`DataRoot.resolve`)."""
+    return DataRoot.resolve(data_root).path
 
 
 def resolve_maps_root(maps_root: str | Path | None, data_root: Path | None) -> Path | None:
@@ -71,8 +66,8 @@ def resolve_maps_root(maps_root: str | Path | None, data_root: Path | None) -> P
         return Path(maps_root)
     if os.environ.get("NUPLAN_MAPS_ROOT"):
         return Path(os.environ["NUPLAN_MAPS_ROOT"])
-    if data_root is not None and (data_root / "maps").is_dir():
-        return data_root / "maps"
+    if data_root is not None and DataRoot(data_root).maps_dir.is_dir():
+        return DataRoot(data_root).maps_dir
     return None
 
 
@@ -139,12 +134,13 @@ class SceneLoader:
         self.scene_filter = scene_filter or SceneFilter(frame_interval=1)
         self.maps_root = resolve_maps_root(maps_root, self.data_root)
         self.sensor_config = sensor_config or SensorConfig.none()
-        self.logs_dir = self.data_root / "navsim_logs" / split
-        self.sensor_blobs_dir = self.data_root / "sensor_blobs" / split
+        root = DataRoot(self.data_root)
+        self.logs_dir = root.logs_dir(split)
+        self.sensor_blobs_dir = root.sensor_blobs_dir(split)
         if not self.logs_dir.is_dir():
-            available = sorted(p.name for p in (self.data_root / "navsim_logs").glob("*") if p.is_dir())
+            available = root.available_splits()
             raise DataRootError(
-                f"{self.logs_dir}: no such log folder (splits under {self.data_root / 'navsim_logs'}: "
+                f"{self.logs_dir}: no such log folder (splits under {root.logs_root}: "
                 f"{', '.join(available) or 'none'})"
             )
         self._log_frames: dict[str, list[dict[str, Any]]] = {}
@@ -365,5 +361,4 @@ def file_digest(path: str | Path) -> str:
 
 
 def available_splits(data_root: str | Path) -> list[str]:
-    root = Path(data_root) / "navsim_logs"
-    return sorted(p.name for p in root.iterdir() if p.is_dir()) if root.is_dir() else []
+    return DataRoot(data_root).available_splits()
