@@ -22,7 +22,7 @@ from navsafe import __version__
 
 #: Built-in sub-apps and commands of the navsafe package: name -> "module:attr".
 BUILTIN_COMMANDS: dict[str, str] = {
-    "scenes": "navsafe.data.cli:app",
+    "scenes": "navsafe.scenes_cli:app",
     "pdms": "navsafe.pdms.cli:app",
     "eval": "navsafe.evaluate.cli:eval_command",
     "world": "navsafe.world.cli:app",

@@ -78,9 +78,12 @@ class Step:
 
 
 def _paths(out: Path) -> dict[str, Path]:
-    w = out / "world"
-    return {"world": w, "test_filter": w / "scene_filters" / "navtest.yaml",
-            "train_filter": w / "scene_filters" / "navtrain.yaml", "train_sample": out / "filters" / "navtrain_sample.yaml",
+    from navsafe.data.root import DataRoot
+
+    world = DataRoot(out / "world")
+    w = world.path
+    return {"world": w, "test_filter": world.filter_path("navtest"),
+            "train_filter": world.filter_path("navtrain"), "train_sample": out / "filters" / "navtrain_sample.yaml",
             "runs": out / "runs", "targets": out / "targets", "models": out / "models", "cur": out / "curation",
             "split": out / "split", "board": out / "board", "report": out / "report"}
 
@@ -310,13 +313,18 @@ def write_index(cfg: DemoConfig) -> Path:
     """``OUT/index.html``: what the demo made, linked, with the steps and their times."""
     out = Path(cfg.out)
     journal = _journal(out)
-    from navsafe.world.labels import synthetic_label
+    from navsafe.data.root import DataRoot
 
-    label = synthetic_label(out / "world") if (out / "world").is_dir() else None
+    world = DataRoot(out / "world")
+    label = world.synthetic_label() if world.path.is_dir() else None
     label = label or "SYNTHETIC DATA (navsafe embedded world)"  # the demo only ever runs on the embedded world
+
+    def under_out(path: Path) -> str:
+        return path.relative_to(out).as_posix()
+
     sections = [
-        ("The world", [("world/SYNTHETIC.json", "what the world is"), ("world/scene_filters/navtest.yaml",
-                                                                       "filtered navtest (scene filter)")]),
+        ("The world", [(under_out(world.marker_path), "what the world is"),
+                       (under_out(world.filter_path("navtest")), "filtered navtest (scene filter)")]),
         ("Evaluations (per-category tables)",
          [(f"runs/{a}/categories.md", a) for a in ("human", "constant_velocity", "pdm_closed", "ego_status_mlp", "hydra",
                                                    "centaur", "hydra_se", "hydra_fallback")]),

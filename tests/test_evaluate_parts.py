@@ -65,7 +65,10 @@ def test_category_table_counts_invalid_as_zero():
     assert t.loc["Roundabout", "pdms"] == pytest.approx(0.75)
     assert t.loc["Yielding", "pdms"] == 0.0 and t.loc["Yielding", "n_invalid"] == 1
     assert t.loc[OVERALL, "pdms"] == pytest.approx((1.0 + 0.5 + 0.0 + 0.8) / 4)
-    assert t.loc["(uncategorised)", "n_tokens"] == 1
+    assert t.loc["ordinary", "n_tokens"] == 1 and "(uncategorised)" not in t.index
+    # tokens the map calls ordinary (or an older spelling of it) share the one ordinary row
+    merged = category_table(df, {**cats, "d": "(uncategorised)", "b": "ordinary"})
+    assert merged.loc["ordinary", "n_tokens"] == 2 and set(merged.index) == {"Roundabout", "Yielding", "ordinary", OVERALL}
     dropped = category_table(df, cats, invalid_as_zero=False)
     assert dropped.loc[OVERALL, "pdms"] == pytest.approx((1.0 + 0.5 + 0.8) / 3)
     md = to_markdown(t, title="x")
@@ -75,6 +78,11 @@ def test_category_table_counts_invalid_as_zero():
 def test_read_category_map_formats(tmp_path: Path):
     (tmp_path / "c.csv").write_text("token,category\nabc,Roundabout\n")
     assert read_category_map(tmp_path / "c.csv") == {"abc": "Roundabout"}
+    (tmp_path / "old.csv").write_text("token,category\nabc,Roundabout\ndef,(uncategorised)\nghi,none\njkl,\n")
+    assert read_category_map(tmp_path / "old.csv") == {"abc": "Roundabout", "def": "ordinary", "ghi": "ordinary",
+                                                       "jkl": "ordinary"}  # runs written before navsafe.categories
+    (tmp_path / "old.json").write_text('{"abc": "Yielding", "def": "(uncategorised)"}')
+    assert read_category_map(tmp_path / "old.json") == {"abc": "Yielding", "def": "ordinary"}
     (tmp_path / "bad.csv").write_text("tok,cat\nabc,Roundabout\n")
     with pytest.raises(ValueError, match="bad.csv.*token, category"):
         read_category_map(tmp_path / "bad.csv")

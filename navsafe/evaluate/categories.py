@@ -1,8 +1,10 @@
 """Per-category tables (the paper's Table 4): mean PDMS and each subscore per category.
 
 A token -> category mapping comes from a CSV/Parquet/JSON file with columns ``token, category``,
-or from the embedded world's sidecar manifest. Tokens without a category count as
-``(uncategorised)``; the overall row covers all tokens.
+or from the embedded world's ``navsafe_world/token_categories.csv``
+(:meth:`navsafe.data.root.DataRoot.token_categories`). Tokens without a category count as
+``ordinary`` (:data:`navsafe.categories.ORDINARY`; files that spell it ``(uncategorised)`` or
+``none`` read the same); the overall row covers all tokens.
 """
 
 from __future__ import annotations
@@ -12,17 +14,20 @@ from pathlib import Path
 
 import pandas as pd
 
+from navsafe.categories import ORDINARY, normalise
 from navsafe.evaluate.results import SHORT_NAMES, SUBSCORES
 
 OVERALL = "overall"
-UNCATEGORISED = "(uncategorised)"
+#: the row of tokens in no category (was "(uncategorised)" before navsafe.categories)
+UNCATEGORISED = ORDINARY
 #: every NAVSIM v1.1 subscore (DDC too: computed and reported by NAVSIM, weight 0 in the PDMS)
 TABLE_COLUMNS: tuple[str, ...] = ("no_at_fault_collisions", "drivable_area_compliance", "driving_direction_compliance",
                                   "ego_progress", "time_to_collision_within_bound", "comfort", "pdms")
 
 
 def read_category_map(path: str | Path) -> dict[str, str]:
-    """``token -> category`` from a CSV / Parquet (columns token, category) or a JSON object."""
+    """``token -> category`` from a CSV / Parquet (columns token, category) or a JSON object; every
+    spelling of "in no category" (missing, ``(uncategorised)``, ``none``) as ``ordinary``."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such category file")
@@ -30,12 +35,12 @@ def read_category_map(path: str | Path) -> dict[str, str]:
         data = json.loads(path.read_text())
         if isinstance(data, dict) and "tokens" in data:
             data = {t: v["category"] if isinstance(v, dict) else v for t, v in data["tokens"].items()}
-        return {str(k): str(v) for k, v in data.items()}
+        return {str(k): normalise(v) for k, v in data.items()}
     frame = pd.read_parquet(path) if path.suffix == ".parquet" else pd.read_csv(path, dtype=str)
     missing = {"token", "category"} - set(frame.columns)
     if missing:
         raise ValueError(f"{path}: missing column(s) {', '.join(sorted(missing))}; expected token, category")
-    return dict(zip(frame["token"].astype(str), frame["category"].astype(str)))
+    return {str(t): normalise(c) for t, c in zip(frame["token"], frame["category"])}
 
 
 def category_table(results: pd.DataFrame, categories: dict[str, str] | None = None,
@@ -46,7 +51,7 @@ def category_table(results: pd.DataFrame, categories: dict[str, str] | None = No
     default), or are dropped as NAVSIM does otherwise; ``n_invalid`` shows how many there were.
     """
     df = results.copy()
-    df["category"] = df["token"].map(categories or {}).astype(object).fillna(UNCATEGORISED)
+    df["category"] = df["token"].map(categories or {}).astype(object).map(normalise)
     if invalid_as_zero:
         df.loc[~df["valid"], list(SUBSCORES) + ["pdms"]] = 0.0
     else:

@@ -59,7 +59,7 @@ def eval_command(
 
     root = resolve_data_root(data_root)
     cats = read_category_map(categories) if categories else world_categories(root)
-    if cats is None:  # real data without labels: the table still comes, every token uncategorised
+    if cats is None:  # real data without labels: the table still comes, every token ordinary
         cats = {}
     agent_kwargs = parse_agent_args(agent_arg or [])
     config = EvalConfig(agent=agent, data_root=str(root), split=split,

@@ -196,11 +196,11 @@ def evaluate(config: EvalConfig, out_dir: str | Path, workers: int = 1, backend:
     import pyarrow.parquet as pq
 
     from navsafe.data.loader import SceneLoader
+    from navsafe.data.root import DataRoot
     from navsafe.data.scene_filter import read_scene_filter
     from navsafe.evaluate.categories import category_table
     from navsafe.parallel import map_tokens
     from navsafe.pdms.cache_store import MetricCacheStore
-    from navsafe.world.labels import synthetic_label
 
     out = Path(out_dir)
     if config.cache_dir is None:
@@ -263,7 +263,7 @@ def evaluate(config: EvalConfig, out_dir: str | Path, workers: int = 1, backend:
     write_table(out / RESULTS, table)
     write_table(out / TRAJECTORIES, trajectories_table(rows))
     results = pq.read_table(out / RESULTS).to_pandas()
-    label = synthetic_label(config.data_root)
+    label = DataRoot(config.data_root).synthetic_label()
     manifest = {
         "navsafe_version": __version__, "git_hash": git_hash(), "config_hash": config_hash, "config": identity,
         "agent": config.agent, "split": config.split, "scene_filter": config.scene_filter,
@@ -291,17 +291,17 @@ def default_cache_dir(data_root: str | Path, out_dir: str | Path) -> Path:
     """Where a run keeps its metric caches when none is given: the data root's own
     ``metric_cache/`` when it has one (an embedded world keeps the caches its split filtering
     built), else ``metric_cache/`` beside the run folder."""
-    own = Path(data_root) / "metric_cache"
-    if (own / "manifest.json").is_file():
-        return own
-    return Path(out_dir).parent / "metric_cache"
+    from navsafe.data.root import METRIC_CACHE_DIR, DataRoot
+
+    root = DataRoot(data_root)
+    if root.has_metric_cache():
+        return root.metric_cache_dir
+    return Path(out_dir).parent / METRIC_CACHE_DIR
 
 
 def world_categories(data_root: str | Path) -> dict[str, str] | None:
-    """The token -> category mapping of an embedded world, if ``data_root`` is one."""
-    path = Path(data_root) / "navsafe_world" / "token_categories.csv"
-    if not path.exists():
-        return None
-    from navsafe.evaluate.categories import read_category_map
+    """The token -> category mapping of an embedded world, if ``data_root`` is one
+    (:meth:`navsafe.data.root.DataRoot.token_categories`)."""
+    from navsafe.data.root import DataRoot
 
-    return read_category_map(path)
+    return DataRoot(data_root).token_categories()

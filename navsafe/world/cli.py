@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 from pathlib import Path
 
@@ -43,13 +42,13 @@ def generate_command(
 @domain_errors
 def stats_command(root: Path = typer.Argument(..., help="A folder written by 'navsafe world generate'.")) -> None:
     """Tokens per split and category, clip lengths and weather of a generated world."""
+    from navsafe.categories import ORDINARY
     from navsafe.data.loader import SceneLoader
+    from navsafe.data.root import DataRoot
     from navsafe.data.scene_filter import read_scene_filter
 
-    path = root / "navsafe_world" / "scenarios.json"
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: not a world written by 'navsafe world generate'")
-    manifest = json.loads(path.read_text())
+    world = DataRoot(root)
+    manifest = world.scenarios()
     console.print(styled(("SYNTHETIC DATA", "bold yellow"), f" ({manifest['generator']}, seed {manifest['seed']}, "
                          f"preset {manifest['preset']['name']})"))
     rows = []
@@ -57,14 +56,14 @@ def stats_command(root: Path = typer.Argument(..., help="A folder written by 'na
         logs = [r for r in manifest["logs"] if r["split"] == split]
         if not logs:
             continue
-        loader = SceneLoader(root, split, read_scene_filter(root / "scene_filters" / f"{filt}.yaml"))
-        all_yaml = root / "scene_filters" / f"{filt}_all.yaml"
+        loader = SceneLoader(root, split, read_scene_filter(world.filter_path(filt)))
+        all_yaml = world.all_filter_path(filt)
         every = SceneLoader(root, split, read_scene_filter(all_yaml)) if all_yaml.exists() else loader
         token_cat = {}
         for r in logs:
             t0, t1 = r["event_window_s"]
             for tok, t in zip(r["tokens"], r["token_times_s"]):
-                token_cat[tok] = r["category"] if (r["category"] != "ordinary" and t0 <= t <= t1) else "ordinary"
+                token_cat[tok] = r["category"] if (r["category"] != ORDINARY and t0 <= t <= t1) else ORDINARY
         counts = Counter(token_cat[t] for t in loader.tokens())
         candidates = Counter(token_cat[t] for t in every.tokens())
         log_counts = Counter(r["category"] for r in logs)

@@ -1,4 +1,7 @@
-"""``navsafe scenes``: list the scenes of a NAVSIM data root and render them."""
+"""``navsafe scenes``: list the scenes of a NAVSIM data root and render them.
+
+A top-level module, not ``navsafe.data.cli``: ``scenes show`` draws with :mod:`navsafe.render`,
+which sits above :mod:`navsafe.data` (``docs/architecture.md``)."""
 
 from __future__ import annotations
 
@@ -31,17 +34,16 @@ def ls_command(
     tokens: bool = typer.Option(False, "--tokens", metavar="", help="Also list every selected token."),
 ) -> None:
     """Logs, per-split counts and (with --tokens) the selected tokens."""
-    from navsafe.data.loader import available_splits, resolve_data_root
-    from navsafe.world.labels import synthetic_label
+    from navsafe.data.root import DataRoot
 
-    root = resolve_data_root(data_root)
-    label = synthetic_label(root)
+    root = DataRoot.resolve(data_root)
+    label = root.synthetic_label()
     if label:
         console.print(styled((label, "bold yellow")))
-    counts = ", ".join(f"{name}: {len(list((root / 'navsim_logs' / name).glob('*.pkl')))} logs"
-                       for name in available_splits(root))
-    console.print(f"splits under {root / 'navsim_logs'}: {counts or 'none'}")
-    loader = make_loader(root, split, scene_filter, maps_root)
+    counts = ", ".join(f"{name}: {len(list(root.logs_dir(name).glob('*.pkl')))} logs"
+                       for name in root.available_splits())
+    console.print(f"splits under {root.logs_root}: {counts or 'none'}")
+    loader = make_loader(root.path, split, scene_filter, maps_root)
     table = Table(title=f"split '{split}': {len(loader)} selected scenes")
     for col in ("log", "map", "frames", "selected tokens"):
         table.add_column(col, overflow="fold")
@@ -66,16 +68,11 @@ def show_command(
 ) -> None:
     """Render a bird's-eye view of TOKEN (map, boxes, lights, ego history, human future, route)
     with the front camera beside it when present."""
+    from navsafe.data.root import DataRoot
     from navsafe.data.scene import SensorConfig
     from navsafe.render.bev import render_scene
 
     loader = make_loader(data_root, split, scene_filter, maps_root)
     scene = loader.load(token, sensor_config=SensorConfig(cam_f0=True), with_map=loader.maps_root is not None)
-    path = render_scene(scene, out, radius_m=radius_m, synthetic_note=_note(loader.data_root))
+    path = render_scene(scene, out, radius_m=radius_m, synthetic_note=DataRoot(loader.data_root).synthetic_label())
     console.print(f"wrote {path}")
-
-
-def _note(root: Path) -> str | None:
-    from navsafe.world.labels import synthetic_label
-
-    return synthetic_label(root)
