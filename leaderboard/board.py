@@ -6,7 +6,8 @@ Layout of a board ``B/``::
                                  (sha256 of the sorted token list), categories file sha256,
                                  pdms_config hash, navsafe version, synthetic label (or null)
     B/categories.csv             token, category (the category names of the board's split;
-                                 'ordinary' / 'none' / missing = not in a navsafe category)
+                                 'ordinary' = not in a navsafe category; older boards'
+                                 'none' / '(uncategorised)' / missing read as ordinary)
     B/entries/<name>/seed-<n>/   one evaluation of one submission: a `navsafe eval` run folder
         results.parquet          per-token scores (navsafe.evaluate.results.RESULT_SCHEMA)
         trajectories.parquet     token, poses (K x [x, y, heading], ego frame, 0.5 s)
@@ -29,12 +30,15 @@ from typing import Any
 
 import pandas as pd
 
+from navsafe.categories import LEGACY_ORDINARY, ORDINARY, normalise
+
 BOARD_FILE = "board.json"
 CATEGORIES_FILE = "categories.csv"
 ENTRIES = "entries"
 ENTRY_FILE = "entry.json"
-#: Category values that mean "not in a navsafe category".
-NOT_A_CATEGORY = ("ordinary", "none", "(uncategorised)")
+#: Category values that mean "not in a navsafe category" (navsafe.categories.is_ordinary decides;
+#: kept for old imports).
+NOT_A_CATEGORY = (ORDINARY, *LEGACY_ORDINARY)
 
 
 class BoardError(ValueError):
@@ -93,7 +97,7 @@ def load_board(path: str | Path) -> Board:
     categories: dict[str, str] = {}
     if cats_path.is_file():
         frame = pd.read_csv(cats_path, dtype=str)
-        categories = dict(zip(frame["token"], frame["category"]))
+        categories = {str(t): normalise(c) for t, c in zip(frame["token"], frame["category"])}
     entries: dict[str, list[EntryRun]] = {}
     stale: dict[str, list[EntryRun]] = {}
     root = path / ENTRIES

@@ -19,7 +19,7 @@ Per (entry, category, metric):
 Overall, three numbers (:data:`OVERALL_ROWS`):
 
 * **navsafe micro** (``overall (navsafe micro)``): the mean over the tokens of all categories, as
-  the paper's "Overall" column; ordinary tokens (``NOT_A_CATEGORY``) are *not* included;
+  the paper's "Overall" column; ordinary tokens (:func:`navsafe.categories.is_ordinary`) are *not* included;
 * **macro** (``overall (macro)``): the mean over categories of the category means (each category
   weighs the same, whatever its size);
 * **all tokens** (``all tokens (micro)``): the mean over every token of the split, ordinary ones
@@ -44,7 +44,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from leaderboard.board import NOT_A_CATEGORY, EntryRun
+from leaderboard.board import EntryRun
+from navsafe.categories import is_ordinary, navsafe_categories
 from navsafe.evaluate.results import SHORT_NAMES
 
 #: PDMS first, then the subscores in the order of the paper's tables (NC, DAC, DDC, TTC, EP, C).
@@ -52,12 +53,8 @@ METRICS: tuple[str, ...] = ("pdms", "no_at_fault_collisions", "drivable_area_com
                             "driving_direction_compliance", "time_to_collision_within_bound", "ego_progress", "comfort")
 SHORT: dict[str, str] = {m: SHORT_NAMES[m] for m in METRICS}
 #: The ten navsafe categories (names as the world and the paper's Table 4 give them) -> codes, in
-#: the paper's column order.
-NAVSAFE_CODES: dict[str, str] = {
-    "Roundabout": "RDBT", "Yellow light": "YLLT", "Exit ramp": "EXR", "Unprotected left": "UNPL", "Enter ramp": "ENR",
-    "Uncommon traffic sign": "UNTS", "Overtaking with lane change": "OTLC", "No lane area": "NLA",
-    "Bad weather": "BWTH", "Yielding": "YLD",
-}
+#: the paper's column order (navsafe.categories).
+NAVSAFE_CODES: dict[str, str] = {c.name: c.code for c in navsafe_categories()}
 MICRO = "overall (navsafe micro)"
 MACRO = "overall (macro)"
 ALL_TOKENS = "all tokens (micro)"
@@ -98,20 +95,18 @@ class StatsConfig:
 
 
 def in_category(category: str | None) -> bool:
-    """Whether a category value names a navsafe category (not ordinary / none / missing)."""
-    return category is not None and not pd.isna(category) and str(category) not in NOT_A_CATEGORY and str(category) != ""
+    """Whether a category value names a navsafe category (not ordinary, an older spelling of it, or missing)."""
+    return not is_ordinary(category)
 
 
 def category_order(names: Iterable[str]) -> list[str]:
     """The navsafe categories in the paper's order, then any others by name."""
-    names = set(names)
-    known = [n for n in NAVSAFE_CODES if n in names]
-    return known + sorted(names - set(known))
+    return navsafe_categories().sort(names)
 
 
 def category_code(name: str) -> str:
     """``RDBT`` ... for the ten navsafe names; any other category keeps its name."""
-    return NAVSAFE_CODES.get(name, name)
+    return navsafe_categories().code_of(name)
 
 
 def board_categories(categories: Mapping[str, str]) -> list[str]:

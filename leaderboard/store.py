@@ -48,23 +48,26 @@ def split_tokens(data_root: Path, scene_filter: Path | None, split: str = "test"
 
 def default_filter(data_root: Path) -> Path | None:
     """The embedded world's filtered navtest, where there is one."""
-    candidate = Path(data_root) / "scene_filters" / "navtest.yaml"
+    from navsafe.data.root import DataRoot
+
+    candidate = DataRoot(data_root).filter_path("navtest")
     return candidate if candidate.is_file() else None
 
 
 def board_info(data_root: Path, scene_filter: Path | None, categories: Path | None, name: str) -> tuple[dict, dict]:
     """What a board of this split is: its board.json content and token -> category map."""
     from navsafe import __version__
+    from navsafe.categories import ORDINARY
+    from navsafe.data.root import DataRoot
     from navsafe.evaluate.categories import read_category_map
-    from navsafe.evaluate.run import world_categories
     from navsafe.pdms.config import DEFAULT_CONFIG
-    from navsafe.world.labels import synthetic_label
 
     tokens = split_tokens(data_root, scene_filter)
     if not tokens:
         raise BoardError(f"the split of {data_root} with filter {scene_filter} holds no token")
-    cats = read_category_map(categories) if categories else (world_categories(data_root) or {})
-    cats = {t: cats.get(t, "ordinary") for t in tokens}
+    root = DataRoot(data_root)
+    cats = read_category_map(categories) if categories else (root.token_categories() or {})
+    cats = {t: cats.get(t, ORDINARY) for t in tokens}
     cat_bytes = "\n".join(f"{t},{c}" for t, c in sorted(cats.items())).encode()
     info = {
         "name": name, "data_root": str(Path(data_root).resolve()), "split": "test",
@@ -72,7 +75,7 @@ def board_info(data_root: Path, scene_filter: Path | None, categories: Path | No
         "scene_filter_sha256": _sha256_bytes(Path(scene_filter).read_bytes()) if scene_filter else None,
         "split_hash": _sha256_bytes("\n".join(sorted(tokens)).encode()), "n_tokens": len(tokens),
         "categories_sha256": _sha256_bytes(cat_bytes), "pdms_config": DEFAULT_CONFIG.config_hash(),
-        "navsafe_version": __version__, "synthetic_label": synthetic_label(data_root),
+        "navsafe_version": __version__, "synthetic_label": root.synthetic_label(),
         "categories_source": str(categories) if categories else "the world's manifest" if cats else None,
     }
     return info, cats

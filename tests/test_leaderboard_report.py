@@ -150,6 +150,20 @@ def test_ranking_human_stale_and_num_scenarios(hand):
     assert report.n_scenarios == {"Roundabout": 4, "Yielding": 2, MICRO: 6, MACRO: 6, ALL_TOKENS: 8}
 
 
+def test_old_board_spellings_of_ordinary_still_load(tmp_path):
+    """Boards written before navsafe.categories said '(uncategorised)' or 'none': still ordinary."""
+    from leaderboard.report import build_report
+
+    path = write_board(tmp_path / "old", {**HAND_CATEGORIES, "o0": "(uncategorised)", "o1": "none"})
+    tokens = RDBT + YLD + ORD
+    write_entry(path, "multi", 0, results_frame(dict.fromkeys(tokens, 0.7)))
+    board = load_board(path)
+    assert board.categories["o0"] == board.categories["o1"] == "ordinary"
+    report = build_report(board, FAST)
+    assert report.categories == ["Roundabout", "Yielding"]
+    assert report.n_scenarios[MICRO] == 6 and report.n_scenarios[ALL_TOKENS] == 8
+
+
 def test_interval_contains_mean_and_shrinks_with_tokens():
     def summary(n_rep: int) -> pd.Series:
         tokens = [f"t{i}" for i in range(20 * n_rep)]
