@@ -62,7 +62,7 @@ def rank_command(
     """Rank clips and frames weakest first by the runs' mean PDMS and/or the vocabulary difficulty."""
     from curation.rank import DIFFICULTY, category_recall, rank, read_run, vocabulary_difficulty, write_ranking
     from navsafe.data.loader import SceneLoader, resolve_data_root
-    from navsafe.world.labels import synthetic_label
+    from navsafe.data.root import synthetic_label
 
     t0 = time.perf_counter()
     runs = [*(runs or []), *(more_runs or [])]
@@ -95,9 +95,9 @@ def rank_command(
     console.print(f"{len(ranking.clips)} clips, {len(ranking.frames)} frames of split {ranking.split} ranked "
                   f"weakest first -> {paths['ranking']}, {paths['markdown']}")
     if root is not None:
-        from navsafe.evaluate.run import world_categories
+        from navsafe.data.root import DataRoot
 
-        truth = world_categories(root)
+        truth = DataRoot(root).token_categories()
         if truth is not None:
             recall = category_recall(ranking, truth)
             lines = ["| weakest clips | clips | frames held | recall of category frames | precision |", "|---|---|---|---|---|"]

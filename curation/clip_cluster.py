@@ -18,12 +18,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from navsafe.categories import LEGACY_ORDINARY, ORDINARY, is_ordinary
+from navsafe.categories import navsafe_categories as category_table
 from navsafe.render.figures import save_figure
 
 ProgressCallback = Callable[[int, int, str], None]
 
-NOT_NAVSAFE = frozenset({"", "none", "nan", "ordinary", "(uncategorised)"})
-"""Category values that mean "not a navsafe frame" (compared lower-case)."""
+NOT_NAVSAFE = frozenset({"", "nan", ORDINARY, *LEGACY_ORDINARY})
+"""Category values that mean "not a navsafe frame" (compared lower-case): those of
+:func:`navsafe.categories.is_ordinary`, kept for old imports."""
 N_INIT = 10
 CLUSTERS_FILE = "clusters.parquet"
 PERIPHERY_FILE = "periphery.md"
@@ -98,12 +101,13 @@ def distance_percentile(distance: np.ndarray) -> np.ndarray:
 
 # ---------------------------------------------------------------------------------- periphery
 def navsafe_categories(tokens: list[str] | np.ndarray, categories: Mapping[str, str] | None) -> np.ndarray:
-    """``(N,)`` object: each token's navsafe category, or None (missing, ``none``, ``ordinary``)."""
+    """``(N,)`` object: each token's navsafe category, or None (missing, ``ordinary`` or an older
+    spelling of it: :func:`navsafe.categories.is_ordinary`)."""
     cats = categories or {}
     out = np.empty(len(tokens), dtype=object)
     for i, t in enumerate(tokens):
         c = cats.get(str(t))
-        out[i] = None if c is None or str(c).strip().lower() in NOT_NAVSAFE else str(c)
+        out[i] = None if is_ordinary(c) else str(c)
     return out
 
 
@@ -214,11 +218,7 @@ def periphery_markdown(stats: PeripheryStats | None, *, k: int, seed: int, heade
 
 # ------------------------------------------------------------------------------------ picture
 def _category_code(name: str) -> str:
-    try:
-        from navsafe.world.scenarios import CATEGORY_CODES
-    except ImportError:  # pragma: no cover
-        return name
-    return CATEGORY_CODES.get(name, name)
+    return category_table().code_of(name)
 
 
 def draw_fig3(pca_xy: np.ndarray, tsne_xy: np.ndarray, categories: np.ndarray, out: str | Path,
@@ -290,13 +290,14 @@ class ClusterReport:
 
 def _default_categories(manifest: dict[str, Any] | None) -> tuple[Path | None, bool]:
     """The ground-truth ``token_categories.csv`` of the embedded world the embeddings came from."""
-    from navsafe.world.labels import synthetic_label
+    from navsafe.data.root import DataRoot
 
     root = (manifest or {}).get("data_root")
     if not root:
         return None, False
-    path = Path(root) / "navsafe_world" / "token_categories.csv"
-    return (path, True) if path.is_file() and synthetic_label(root) is not None else (None, False)
+    world = DataRoot(root)
+    path = world.token_categories_path
+    return (path, True) if path.is_file() and world.is_synthetic else (None, False)
 
 
 def cluster_to_folder(embeddings: Path, out: Path, categories: Path | None = None, k: int = 20, seed: int = 0,
@@ -314,8 +315,8 @@ def cluster_to_folder(embeddings: Path, out: Path, categories: Path | None = Non
 
     import navsafe
     from curation.clip_embed import _atomic_write_bytes, file_sha256, read_embeddings, write_json_atomic
+    from navsafe.data.root import synthetic_label
     from navsafe.evaluate.categories import read_category_map
-    from navsafe.world.labels import synthetic_label
 
     t0 = time.monotonic()
     steps = 5

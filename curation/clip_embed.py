@@ -538,7 +538,7 @@ def embed_to_folder(loader, spec: ClipSpec, out: Path, cache_dir: Path, batch_si
     import torch
 
     import navsafe
-    from navsafe.world.labels import synthetic_label
+    from navsafe.data.root import synthetic_label
 
     t0 = time.monotonic()
     images = frame_images(loader)

@@ -478,7 +478,7 @@ def label_command(
 
 def _prefetcher(queue: LabelQueue, root: Path, out_dir: Path) -> Prefetcher:
     """A prefetcher whose loader (built in its worker) reads only the logs of the queue's items."""
-    from navsafe.world.labels import synthetic_label
+    from navsafe.data.root import synthetic_label
 
     split = queue.split
     log_names = tuple(sorted({it.log_name for it in queue.items()}))

@@ -303,11 +303,13 @@ def _pct(x: float) -> str:
 
 # ------------------------------------------------------------------------- recall on the embedded world
 def category_recall(ranking: Ranking, categories: dict[str, str], fractions=(0.1, 0.2, 0.5)) -> pd.DataFrame:
-    """Share of the category frames (``categories``: token -> category, ``ordinary``/``none`` not
-    counted) that lie in the weakest ``fraction`` of clips, per fraction; with the share of all
+    """Share of the category frames (``categories``: token -> category; ``ordinary`` and its older
+    spellings, :func:`navsafe.categories.is_ordinary`, not counted) that lie in the weakest ``fraction`` of clips, per fraction; with the share of all
     frames those clips hold (what a random clip order would recall on average)."""
     frames = ranking.frames
-    is_cat = frames["token"].map(categories).fillna("ordinary").pipe(lambda s: ~s.isin(["ordinary", "none"]))
+    from navsafe.categories import is_ordinary
+
+    is_cat = ~frames["token"].map(categories).map(is_ordinary).astype(bool)
     n_cat = int(is_cat.sum())
     rows = []
     for f in fractions:

@@ -202,16 +202,18 @@ def _fmt(x: float) -> str:
 
 # ------------------------------------------------------------------------- simulated curator
 def world_truth(data_root: str | Path) -> dict[str, str]:
-    """``token -> category code`` (``none`` for ordinary frames) from an embedded world's manifest."""
-    from curation.categories import builtin_categories
-    from navsafe.evaluate.run import world_categories
+    """``token -> category code`` (``none``, the queue's answer, for ordinary frames) from an embedded
+    world's ``token_categories.csv``."""
+    from navsafe.categories import navsafe_categories
+    from navsafe.data.root import DataRoot
 
-    names = world_categories(data_root)
+    world = DataRoot(data_root)
+    names = world.token_categories()
     if names is None:
-        raise QueueError(f"{data_root}: not an embedded world (no navsafe_world/token_categories.csv): the "
-                         "simulated curator labels from that ground truth")
-    code = {c.name: c.code for c in builtin_categories()}
-    return {t: code.get(n, NONE_CODE) for t, n in names.items()}
+        raise QueueError(f"{data_root}: not an embedded world (no {world.token_categories_path.relative_to(world.path)}): "
+                         "the simulated curator labels from that ground truth")
+    table = navsafe_categories()
+    return {t: (cat.code if (cat := table.find(n)) is not None else NONE_CODE) for t, n in names.items()}
 
 
 @dataclass(frozen=True)
