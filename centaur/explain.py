@@ -86,12 +86,12 @@ def explain_token(agent: Any, data_root: str | Path, token: str, split: str = "t
 
     from centaur.hydra import aggregate
     from centaur.targets import SCORE_COLUMNS
+    from navsafe.categories import ORDINARY
     from navsafe.data.loader import SceneLoader
+    from navsafe.data.root import DataRoot
     from navsafe.data.scene_filter import read_scene_filter
-    from navsafe.evaluate.run import world_categories
     from navsafe.pdms.api import score_trajectories
     from navsafe.pdms.cache_store import MetricCacheStore
-    from navsafe.world.labels import synthetic_label
 
     for attr in ("features", "predict_scores", "predict_logits", "vocab"):
         if not hasattr(agent, attr):
@@ -102,7 +102,8 @@ def explain_token(agent: Any, data_root: str | Path, token: str, split: str = "t
     if token not in set(loader.tokens()):
         raise ExplainError(f"token {token} is not in split '{split}' of {data_root}"
                            + (f" (filter {scene_filter})" if scene_filter else ""))
-    store = MetricCacheStore(cache_dir or Path(data_root) / "metric_cache")
+    root = DataRoot(data_root)
+    store = MetricCacheStore(cache_dir or root.metric_cache_dir)
     inputs = store.inputs_of(loader, token)
     if not store.has(token, inputs):
         if loader.maps_root is None:
@@ -122,14 +123,14 @@ def explain_token(agent: Any, data_root: str | Path, token: str, split: str = "t
     batch = {k: v[None] for k, v in feats.items()}
     logits = agent.predict_logits(batch)
     agg = aggregate(logits, getattr(agent, "model_cfg", None) and agent.model_cfg.weights)[0]
-    categories = world_categories(data_root)
+    categories = root.token_categories()
     return Explanation(
         token=token, log_name=loader.log_of(token),
-        category=None if categories is None else categories.get(token, "ordinary"),
+        category=None if categories is None else categories.get(token, ORDINARY),
         vocab_poses=poses, predicted=agent.predict_scores(batch)[0],
         aggregate=agg.detach().cpu().numpy().astype(np.float64) if isinstance(agg, torch.Tensor) else np.asarray(agg),
         truth=truth, human_poses=np.asarray(human.poses, dtype=np.float64), human_pdms=human_pdms,
-        synthetic_label=synthetic_label(data_root))
+        synthetic_label=root.synthetic_label())
 
 
 def draw_explanation(e: Explanation, out: str | Path) -> Path:

@@ -25,14 +25,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from navsafe.categories import ORDINARY, navsafe_categories
+from navsafe.data.root import DataRoot
 from navsafe.evaluate.results import SUBSCORES
 
 COLS = ("NC", "DAC", "EP", "C", "TTC", "PDMS")  # the paper's column order
 RESULT_COL = {"NC": "no_at_fault_collisions", "DAC": "drivable_area_compliance", "EP": "ego_progress",
               "C": "comfort", "TTC": "time_to_collision_within_bound", "PDMS": "pdms"}
-CATEGORY_CODES = {"Roundabout": "RDBT", "Yellow light": "YLLT", "Exit ramp": "EXR", "Unprotected left": "UNPL",
-                  "Enter ramp": "ENR", "Uncommon traffic sign": "UNTS", "Overtaking with lane change": "OTLC",
-                  "No lane area": "NLA", "Bad weather": "BWTH", "Yielding": "YLD"}
+#: category name -> code, in the paper's Table 4 column order (navsafe.categories)
+CATEGORY_CODES = {c.name: c.code for c in navsafe_categories()}
 
 #: the paper's numbers (real navtest / navsafe, Hydra-MDP V2-99 + ResNet-34 on 8 A100s)
 PAPER_T1 = {
@@ -138,8 +139,8 @@ def _stage(progress: Progress | None, stage: str) -> Progress | None:
 
 
 def _filters(root: Path) -> tuple[str | None, str | None]:
-    sf = root / "scene_filters"
-    test, train = sf / "navtest.yaml", sf / "navtrain.yaml"
+    data = DataRoot(root)
+    test, train = data.filter_path("navtest"), data.filter_path("navtrain")
     return (str(test) if test.is_file() else None, str(train) if train.is_file() else None)
 
 
@@ -257,7 +258,7 @@ def kl_threshold_from_train(cfg: ReproduceConfig, hydra_s0: Path, log: Callable[
     pick = sorted(np.random.default_rng(0).choice(tokens, min(cfg.train_sample, len(tokens)), replace=False).tolist())
     sample_filter = out / "train_sample.yaml"
     write_scene_filter(sample_filter, dataclasses.replace(base, tokens=tuple(pick)) if base else
-                       dataclasses.replace(read_scene_filter(root / "scene_filters" / "navtrain_all.yaml"),
+                       dataclasses.replace(read_scene_filter(DataRoot(root).all_filter_path("navtrain")),
                                            tokens=tuple(pick)))
     log(f"KL threshold: hydra on {len(pick)} train tokens")
     res = evaluate(EvalConfig("hydra", str(root), "trainval", str(sample_filter),
@@ -290,8 +291,7 @@ def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print, progress
     stage's tokens (targets, training steps, each evaluated row), ``what`` naming the stage."""
     import torch  # noqa: F401 - before the first worker pool: its fork server then preloads torch for every row
 
-    from navsafe.evaluate.run import EvalConfig, evaluate, world_categories
-    from navsafe.world.labels import synthetic_label
+    from navsafe.evaluate.run import EvalConfig, evaluate
 
     t_start = time.perf_counter()
     root, out = Path(cfg.data_root), Path(cfg.out)
@@ -306,7 +306,7 @@ def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print, progress
         kl_path.write_text(json.dumps({"threshold": kl_t, "rule": "KL quantile matching Cluster Entropy's flag rate "
                                        "at 0.8 on a sample of train tokens"}))
     rows = rows_for(cfg, hydra, ego, kl_t) + regression_rows(cfg, regression)
-    categories = world_categories(root)
+    categories = DataRoot(root).token_categories()
     results: dict[str, dict[int | None, pd.DataFrame]] = {}
     timings: dict[str, float] = {}
     for i, row in enumerate(rows):
@@ -323,7 +323,7 @@ def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print, progress
                        progress=_stage(progress, row.name)).results
         timings[row.folder] = time.perf_counter() - t0
         results.setdefault(row.name, {})[row.seed] = _scores(res)
-    label = synthetic_label(root)
+    label = DataRoot(root).synthetic_label()
     text = [f"# Centaur reproduced on {'the embedded world' if label else root}\n"]
     if label:
         text.append(f"_{label}_\n")
@@ -438,9 +438,9 @@ def _table4(results, cfg, categories) -> list[str]:
              "| row | " + " | ".join(CATEGORY_CODES[c] for c in cats) + " | Overall | ordinary |",
              "|---" * (len(cats) + 3) + "|"]
     any_df = next(iter(results["Human"].values()))
-    cat = cat_of.reindex(any_df.index).fillna("ordinary")
+    cat = cat_of.reindex(any_df.index).fillna(ORDINARY)
     lines.append("| Num. scenarios (ours) | " + " | ".join(str(int((cat == c).sum())) for c in cats)
-                 + f" | {int(cat.isin(cats).sum())} | {int((cat == 'ordinary').sum())} |")
+                 + f" | {int(cat.isin(cats).sum())} | {int((cat == ORDINARY).sum())} |")
     lines.append("| Num. scenarios (paper) | " + " | ".join(map(str, PAPER_T4_COUNTS)) + " | - |")
     paper4 = {**PAPER_T4, **PAPER_T4_REGRESSION}
     for name in ("Constant velocity", "Ego Status MLP", LTF, TF, TF_SE, "Hydra (base)", "Hydra-SE (TTT, Semantic Entropy)",
@@ -449,9 +449,9 @@ def _table4(results, cfg, categories) -> list[str]:
             continue
         per_seed = []
         for df in results[name].values():
-            c = cat_of.reindex(df.index).fillna("ordinary")
+            c = cat_of.reindex(df.index).fillna(ORDINARY)
             per_seed.append([df["pdms"][c == k].mean() * 100 for k in cats] + [df["pdms"][c.isin(cats)].mean() * 100,
-                                                                            df["pdms"][c == "ordinary"].mean() * 100])
+                                                                            df["pdms"][c == ORDINARY].mean() * 100])
         v = np.array(per_seed)
         m = v.mean(axis=0)
         cells = ["-" if np.isnan(x) else f"{x:.1f}" for x in m]

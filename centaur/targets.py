@@ -191,12 +191,12 @@ def compute_targets(config: TargetsConfig, workers: int = 1, backend: str = "pro
     """
     import shutil
 
+    from navsafe.data.root import DataRoot
     from navsafe.evaluate.results import Journal, stable_hash, write_json
     from navsafe.parallel import map_tokens
     from navsafe.pdms.cache_store import MetricCacheStore
     from navsafe.pdms.metric_cache import cache_config_hash
     from navsafe.vocab import load_vocabulary
-    from navsafe.world.labels import synthetic_label
 
     out = Path(config.out_dir)
     vocab = load_vocabulary(config.vocab)
@@ -251,7 +251,7 @@ def compute_targets(config: TargetsConfig, workers: int = 1, backend: str = "pro
                                "the others are kept; fix the cause and run again")
     score_s = time.perf_counter() - t_score
     _write_summaries(out, [done[t] for t in tokens], vocab.size)
-    label = synthetic_label(config.data_root)
+    label = DataRoot(config.data_root).synthetic_label()
     write_json(out / MANIFEST, {
         **identity, "config_hash": config_hash, "vocab": vocab.name, "vocab_source": vocab.source,
         "vocab_size": vocab.size, "vocab_num_poses": vocab.num_poses, "vocab_interval_s": vocab.interval_s,
