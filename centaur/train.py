@@ -27,6 +27,7 @@ from torch import nn
 
 from centaur.features import FEATURE_KEYS
 from navsafe import __version__
+from navsafe.data.root import DataRoot
 
 MODELS = ("hydra", "ego_status_mlp", "transfuser", "ltf")
 #: the trajectory-regression planners (evidential heads; centaur.transfuser)
@@ -262,7 +263,7 @@ def train(config: TrainConfig, progress=None, log=print) -> Path:
     if not tokens:
         raise TrainError(f"split '{config.split}' selects 0 tokens: nothing to train on")
     feat_cfg = FeatureConfig()
-    feat_root = Path(config.features) if config.features else Path(config.data_root) / "feature_cache"
+    feat_root = Path(config.features) if config.features else DataRoot(config.data_root).feature_cache_dir
     t0 = time.perf_counter()
     features = build_feature_cache(config.data_root, config.split, tokens, feat_root, config.scene_filter, feat_cfg,
                                    workers=config.workers, progress=progress)

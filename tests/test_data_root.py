@@ -31,6 +31,7 @@ def test_layout(tmp_path: Path):
     assert root.filter_path("navtest") == tmp_path / "scene_filters" / "navtest.yaml"
     assert root.all_filter_path("navtrain") == tmp_path / "scene_filters" / "navtrain_all.yaml"
     assert root.metric_cache_dir == tmp_path / "metric_cache" and not root.has_metric_cache()
+    assert root.feature_cache_dir == tmp_path / "feature_cache"
     assert root.token_categories_path == tmp_path / "navsafe_world" / "token_categories.csv"
     assert root.scenarios_path == tmp_path / "navsafe_world" / "scenarios.json"
     assert root.marker_path == tmp_path / "SYNTHETIC.json"

@@ -9,6 +9,7 @@ Layout::
     ROOT/scene_filters/<name>.yaml               NAVSIM scene filters: navtest, navtrain, navsafe,
                                                  navval; NAME_all.yaml = every candidate token
     ROOT/metric_cache/                           PDMS metric caches (manifest.json when built)
+    ROOT/feature_cache/                          planners' cached input features (centaur's default)
     ROOT/navsafe_world/token_categories.csv      embedded world: token -> category
     ROOT/navsafe_world/scenarios.json            embedded world: category and event window per log
     ROOT/SYNTHETIC.json                          the marker of synthetic data
@@ -33,6 +34,7 @@ SENSOR_BLOBS_DIR = "sensor_blobs"
 MAPS_DIR = "maps"
 SCENE_FILTERS_DIR = "scene_filters"
 METRIC_CACHE_DIR = "metric_cache"
+FEATURE_CACHE_DIR = "feature_cache"
 WORLD_DIR = "navsafe_world"
 TOKEN_CATEGORIES_FILE = "token_categories.csv"
 SCENARIOS_FILE = "scenarios.json"
@@ -145,6 +147,11 @@ class DataRoot:
     def has_metric_cache(self) -> bool:
         """Whether ``metric_cache/`` holds a built cache (its ``manifest.json``)."""
         return (self.metric_cache_dir / "manifest.json").is_file()
+
+    @property
+    def feature_cache_dir(self) -> Path:
+        """``feature_cache/``: where planners cache their input features unless told otherwise."""
+        return self.path / FEATURE_CACHE_DIR
 
     # ------------------------------------------------------------------ embedded world sidecars
     @property
