@@ -57,10 +57,11 @@ def measure_seed(preset: str, seed: int, workers: int, out: Path, keep: bool) ->
         info["frames"] = sum(len(r["tokens"]) for r in manifest["logs"])
         info["size_mb"] = _dir_size_mb(root)
     table = read_filter_table(root)
-    for name in ("navtest", "navtrain"):
+    for name in ("navtest", "navtrain", "navval"):
         part = table[table["split"] == name]
         info[f"{name}_candidates"] = len(part)
         info[f"{name}_kept"] = int(part["kept"].sum())
+    info["tail"] = tail_table(root)
     cats = world_categories(root)
     info["results"], info["tables"] = {}, {}
     for agent in AGENTS:
@@ -91,6 +92,25 @@ def _printer(label: str, stages: dict | None = None):
     return progress
 
 
+def tail_table(root: Path):
+    """Per category and split (navtest, navtrain, navval): filtered tokens, their share of the split,
+    and the mean seconds between the cause becoming visible and the labelled frame."""
+    import pandas as pd
+
+    from navsafe.world.filtering import read_filter_table
+
+    table = read_filter_table(root)
+    tc = pd.read_csv(root / "navsafe_world" / "token_categories.csv", dtype={"token": str})
+    kept = table[table["kept"]].merge(tc[["token", "since_cause_s"]], on="token", how="left")
+    rows = []
+    for (split, category), part in kept.groupby(["split", "category"]):
+        total = int((kept["split"] == split).sum())
+        rows.append({"split": split, "category": category, "tokens": len(part),
+                     "share_pct": 100.0 * len(part) / max(total, 1),
+                     "since_cause_s": float(part["since_cause_s"].mean()) if category != "ordinary" else float("nan")})
+    return pd.DataFrame(rows)
+
+
 def check_lines(info: dict, cats: dict[str, str]) -> list[str]:
     lines = []
     human, cv = info["results"]["human"], info["results"]["constant_velocity"]
@@ -114,7 +134,19 @@ def check_lines(info: dict, cats: dict[str, str]) -> list[str]:
     lines.append(f"filtered navtest: {len(human)} tokens ({info['navtest_candidates']} candidates), "
                  f"{int(is_cat.sum())} in categories ({100 * is_cat.mean():.1f} %); fewest in a category: "
                  f"{counts.idxmin()} {counts.min()} (goal >= 20)")
-    lines.append(f"filtered navtrain: {info['navtrain_kept']} tokens of {info['navtrain_candidates']} (goal >= 4000)")
+    lines.append(f"filtered navtrain: {info['navtrain_kept']} tokens of {info['navtrain_candidates']} (goal >= 4000); "
+                 f"navval (held-out train logs): {info['navval_kept']} of {info['navval_candidates']}")
+    tail = info["tail"]
+    for split in ("navtrain", "navval", "navtest"):
+        part = tail[(tail["split"] == split) & (tail["category"] != "ordinary")]
+        share = part["share_pct"].sum()
+        fewest = part.sort_values("tokens").head(1)
+        missing = sorted(set(categories) - set(part["category"])) if split != "navtest" else []
+        lines.append(f"{split}: categories {share:.2f} % of the filtered tokens"
+                     + (" (goal <= 3 %, each >= 0.1 %)" if split != "navtest" else "")
+                     + (f", fewest {fewest['category'].iloc[0]} {int(fewest['tokens'].iloc[0])} tokens "
+                        f"({fewest['share_pct'].iloc[0]:.2f} %)" if len(fewest) else "")
+                     + (f", missing: {', '.join(missing)}" if missing else ""))
     bad = human[(human["no_at_fault_collisions"] < 1) | (human["drivable_area_compliance"] < 1)]
     lines.append(f"human at-fault collision or off drivable area on the filtered navtest: {len(bad)} of {len(human)} "
                  f"tokens ({100 * len(bad) / max(len(human), 1):.2f} %, goal <= 0.5 %; 0 by construction: such a "
@@ -138,6 +170,20 @@ def check_lines(info: dict, cats: dict[str, str]) -> list[str]:
                         + (" - " + ", ".join(f"{k} {v:.0f} s" for k, v in info["stages_s"].items())
                            if info.get("stages_s") else ""))
     return lines
+
+
+def tail_markdown(tail) -> str:
+    """The per-category table: filtered tokens per split and seconds since the cause was visible."""
+    if tail is None or not len(tail):
+        return ""
+    wide = tail.pivot_table(index="category", columns="split", values="tokens", aggfunc="sum").fillna(0).astype(int)
+    since = tail[tail["split"] == "navtest"].set_index("category")["since_cause_s"]
+    lines = ["| category | navtest | navtrain | navval | s since the cause (navtest, mean) |", "|---|---|---|---|---|"]
+    for cat in wide.index:
+        s = since.get(cat, float("nan"))
+        lines.append(f"| {cat} | " + " | ".join(str(int(wide.loc[cat].get(c, 0))) for c in ("navtest", "navtrain", "navval"))
+                     + f" | {'' if s != s else f'{s:.1f}'} |")
+    return "\n".join(lines) + "\n"
 
 
 def futures_picture(root: Path, path: Path) -> None:
@@ -196,7 +242,7 @@ def main() -> None:
         cats = world_categories(info["root"])
         lines = check_lines(info, cats)
         report.append(f"### preset '{args.preset}', seed {seed}\n\n" + "\n".join(
-            ln if ln.startswith("  ") else f"- {ln}" for ln in lines) + "\n")
+            ln if ln.startswith("  ") else f"- {ln}" for ln in lines) + "\n\n" + tail_markdown(info["tail"]))
         print(report[-1], flush=True)
         first = first or info
     for agent, title in zip(AGENTS, ("human (log replay)", "constant velocity", "PDM-Closed (privileged)")):

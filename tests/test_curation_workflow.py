@@ -29,17 +29,20 @@ def world(tmp_path_factory):
     base = tmp_path_factory.mktemp("cur")
     root = base / "world"
     generate_world(root, "tiny", seed=2, split_filter=False)
-    # the tiny preset has ordinary logs only: make two of its test clips category clips in its
-    # manifest (the ground truth the simulated curator and the recall read)
-    path = root / "navsafe_world" / "token_categories.csv"
-    truth = pd.read_csv(path, dtype=str)
-    logs = sorted(truth.loc[truth["split"] == "test", "log_name"].unique())
-    truth.loc[truth["log_name"] == logs[0], "category"] = "Roundabout"
-    truth.loc[truth["log_name"] == logs[1], "category"] = "Yielding"
-    truth.to_csv(path, index=False)
     runs = {}
     for agent in ("constant_velocity", "human"):
         runs[agent] = evaluate(EvalConfig(agent, str(root), "test"), base / "runs" / agent, workers=1).run_dir
+    # the tiny preset has ordinary logs only: make the two test clips that hold most of constant
+    # velocity's weakest frames category clips in its manifest (the ground truth the simulated
+    # curator and the recall read), so that the queue of the weakest frames meets both kinds
+    path = root / "navsafe_world" / "token_categories.csv"
+    truth = pd.read_csv(path, dtype=str)
+    cv = pd.read_parquet(runs["constant_velocity"] / "results.parquet").sort_values(["pdms", "token"])
+    weakest = truth.set_index("token").loc[cv["token"].head(12), "log_name"]
+    logs = list(weakest.value_counts().index[:2])
+    truth.loc[truth["log_name"] == logs[0], "category"] = "Roundabout"
+    truth.loc[truth["log_name"] == logs[-1], "category"] = "Yielding"
+    truth.to_csv(path, index=False)
     return {"root": root, "base": base, "runs": runs}
 
 

@@ -175,6 +175,111 @@ def test_event_window_by_place():
     assert _window_by_place([0.0, 9.0, 12.0, 12.1, 16.0], (8.0, 21.0), [5.0, 4.0, 1.6, 0.1, 3.0]) == (0.5, 1.5)
 
 
+def test_ego_status_dynamics_look_only_back():
+    from navsafe.world.generate import instantaneous_dynamics
+
+    track = np.array([[10.0, 0.0], [10.0, 0.0], [9.7, 0.01], [9.1, 0.03], [9.1, 0.03]])
+    accel, yaw = instantaneous_dynamics(track)
+    assert np.allclose(accel, [0.0, 0.0, -3.0, -6.0, 0.0]) and np.allclose(yaw, [0.0, 0.0, 0.1, 0.2, 0.0])
+    # what a frame says never depends on what comes after it
+    changed = track.copy()
+    changed[4] = [5.0, 0.5]
+    assert np.array_equal(instantaneous_dynamics(changed)[0][:4], accel[:4])
+
+
+def test_reaction_onset_is_the_first_braking_once_the_cause_is_there():
+    from navsafe.world.generate import REACTION_BRAKE_MPS2, reaction_onset_s
+
+    a = np.zeros(60)
+    a[10:15] = -1.0  # braking before the cause: not a reaction to it
+    a[32:40] = -(REACTION_BRAKE_MPS2 + 0.1)
+    assert reaction_onset_s(a, 2.0) == pytest.approx(3.2)
+    assert reaction_onset_s(a, 1.2) == pytest.approx(1.2)  # braking when the cause appears: at once
+    a[32:40] = -REACTION_BRAKE_MPS2  # easing off at the threshold is not braking
+    assert reaction_onset_s(a, 2.0) == math.inf
+    assert reaction_onset_s(a, 1.2, reacts=False) == math.inf and reaction_onset_s(a, -1.0) == math.inf
+    # slowing as the road asks (a turn the route takes) is no reaction; braking beyond it is
+    a[32:40] = -2.0
+    road = np.zeros(60)
+    road[30:40] = -1.8
+    assert reaction_onset_s(a, 2.0, road_accel10=road) == math.inf
+    road[36:40] = -1.0
+    assert reaction_onset_s(a, 2.0, road_accel10=road) == pytest.approx(3.6)
+    assert reaction_onset_s(a, 2.0) == pytest.approx(3.2)  # where the road is the cause, all braking counts
+
+
+@pytest.mark.parametrize("reaction_s", [0.0, 1.0])
+def test_the_driver_acts_on_a_sudden_stop_after_its_reaction_time(reaction_s: float):
+    from navsafe.world.traffic import Hold
+
+    world = build_world(0)
+    spec = SCENARIOS["YLD"]
+    rng = np.random.default_rng(3)
+    setup = spec.setup(world.networks[spec.pick_location(rng)], rng)
+    sim, ego = setup.sim, setup.ego
+    for actor in sim.actors:
+        actor.active = actor is ego
+    ego.speed_mps = 10.0
+    ego.params.reaction_time_s = reaction_s
+    ego.holds = [Hold(ego.s_m + 0.5 * ego.size_m[0] + 25.0, lambda sim_, me: sim_.t_s >= 1.0 - 1e-9)]
+    first_brake = None
+    for _ in range(40):
+        v = ego.speed_mps
+        sim.step()
+        if first_brake is None and ego.speed_mps < v - 0.1 * 1.0:
+            first_brake = round(sim.t_s - 0.1, 1)
+    assert first_brake == pytest.approx(1.0 + reaction_s)
+
+
+def test_validation_logs_are_every_tenth_of_each_kind():
+    from navsafe.world.generate import validation_logs
+
+    recs = [{"split": "trainval", "log_name": f"o{i:03d}", "category": "ordinary"} for i in range(40)]
+    recs += [{"split": "trainval", "log_name": f"c{i:03d}", "category": "YLD"} for i in range(20)]
+    recs += [{"split": "test", "log_name": f"t{i:03d}", "category": "ordinary"} for i in range(30)]
+    val = validation_logs(recs)
+    assert val == {"o009", "o019", "o029", "o039", "c009", "c019"}
+
+
+ROAD_IS_CAUSE = ("EXR", "ENR", "RDBT")  # there all braking is the reaction: none in the labelled frames
+
+
+def test_category_tokens_come_before_the_reaction_and_the_splits_nest(small_world: Path):
+    from navsafe.world.generate import REACTION_BRAKE_MPS2
+
+    manifest = json.loads((small_world / "navsafe_world" / "scenarios.json").read_text())
+    logs = {r["log_name"]: r for r in manifest["logs"]}
+    rows = list(csv.DictReader((small_world / "navsafe_world" / "token_categories.csv").open()))
+    labelled = [r for r in rows if r["category"] != "ordinary"]
+    assert labelled
+    by_log: dict[str, list[dict]] = {}
+    for r in labelled:
+        by_log.setdefault(r["log_name"], []).append(r)
+    for log_name, toks in by_log.items():
+        rec = logs[log_name]
+        t0, _ = rec["event_window_s"]
+        from navsafe.data.logs import read_log
+
+        frames = read_log(small_world / "navsim_logs" / rec["split"] / f"{log_name}.pkl")
+        accel = {f["token"]: float(f["ego_dynamic_state"][2]) for f in frames}
+        times = dict(zip(rec["tokens"], rec["token_times_s"]))
+        for r in toks:
+            t = times[r["token"]]
+            assert t < rec["reaction_s"] and float(r["since_cause_s"]) == pytest.approx(t - t0, abs=0.05)
+            # the ego status of the frame and of its history since the cause shows no braking
+            k = rec["tokens"].index(r["token"])
+            for j in range(max(0, k - 3), k + 1):
+                if times[rec["tokens"][j]] >= t0 and rec["category"] in ROAD_IS_CAUSE:
+                    assert accel[rec["tokens"][j]] >= -REACTION_BRAKE_MPS2 - 1e-6, (log_name, r["token"])
+    # navsafe.yaml: the navtest tokens with a category; navval and navtrain never share a log
+    navtest = read_scene_filter(small_world / "scene_filters" / "navtest.yaml")
+    navsafe = read_scene_filter(small_world / "scene_filters" / "navsafe.yaml")
+    cats = {r["token"]: r["category"] for r in rows}
+    assert set(navsafe.tokens) == {t for t in navtest.tokens if cats[t] != "ordinary"}
+    splits = {r["log_name"]: r["scene_split"] for r in rows}
+    assert {s for s in splits.values()} <= {"navtest", "navtrain", "navval"}
+
+
 def test_every_scenario_module_registers_its_generators():
     import pkgutil
 

@@ -20,8 +20,10 @@ What it writes into a world ``DIR``:
 * ``DIR/navsafe_world/filter_scores.parquet``: every subscore of both agents per candidate token;
 * ``DIR/navsafe_world/split_filter.csv``: one row per candidate token: split, log, category,
   human and constant-velocity PDMS, ``kept`` and the reason it was dropped;
-* ``DIR/scene_filters/navtest.yaml`` / ``navtrain.yaml``: the kept tokens (and their logs), as
-  NAVSIM's own filters list them; ``navtest_all.yaml`` / ``navtrain_all.yaml`` stay unfiltered.
+* ``DIR/scene_filters/navtest.yaml`` / ``navtrain.yaml`` / ``navval.yaml``: the kept tokens (and
+  their logs), as NAVSIM's own filters list them; ``*_all.yaml`` stay unfiltered; ``navval`` is the
+  train logs held out for validation (never in navtrain);
+* ``DIR/scene_filters/navsafe.yaml``: the kept navtest tokens that carry a category.
 """
 
 from __future__ import annotations
@@ -33,12 +35,17 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from navsafe.categories import ORDINARY, is_ordinary
+from navsafe.data.root import METRIC_CACHE_DIR, SPLIT_LOGS, DataRoot
 from navsafe.data.scene_filter import read_scene_filter, write_scene_filter
 
 #: split name -> log folder under navsim_logs/
-SPLITS: dict[str, str] = {"navtest": "test", "navtrain": "trainval"}
+#: (navval: train logs held out for choosing hyperparameters, thresholds, epochs; never navtest)
+SPLITS: dict[str, str] = {name: SPLIT_LOGS[name] for name in ("navtest", "navtrain", "navval")}
+#: the navsafe split: the filtered navtest tokens in a category (a subset of navtest, as in NAVSIM)
+NAVSAFE_SPLIT = "navsafe"
 FILTER_TABLE = "split_filter.csv"
-CACHE_DIR = "metric_cache"
+CACHE_DIR = METRIC_CACHE_DIR
 FILTER_COLUMNS = ("token", "split", "log_name", "category", "human_pdms", "constant_velocity_pdms", "kept", "reason")
 
 ProgressCallback = Callable[[int, int, str], None]
@@ -70,7 +77,7 @@ DEFAULT_RULE = SplitFilterRule()
 
 
 def all_filter_path(root: Path, name: str) -> Path:
-    return Path(root) / "scene_filters" / f"{name}_all.yaml"
+    return DataRoot(root).all_filter_path(name)
 
 
 AGENTS = ("human", "constant_velocity")
@@ -99,7 +106,7 @@ def filter_world(root: str | Path, workers: int = 1, rule: SplitFilterRule = DEF
             h, c = rec["human"], rec["constant_velocity"]
             kept, reason = rule.verdict(_num(h["pdms"]), _num(c["pdms"]), h["error"], c["error"])
             rows.append({"token": token, "split": name, "log_name": rec["log_name"],
-                         "category": (categories or {}).get(token, "ordinary"), "human_pdms": _num(h["pdms"]),
+                         "category": (categories or {}).get(token, ORDINARY), "human_pdms": _num(h["pdms"]),
                          "constant_velocity_pdms": _num(c["pdms"]), "kept": kept, "reason": reason})
             for agent in AGENTS:
                 scores.append({"token": token, "split": name, "log_name": rec["log_name"], "agent": agent,
@@ -111,6 +118,7 @@ def filter_world(root: str | Path, workers: int = 1, rule: SplitFilterRule = DEF
         write_scene_filter(root / "scene_filters" / f"{name}.yaml",
                            dataclasses.replace(read_scene_filter(all_yaml), log_names=tuple(sorted(kept_logs)),
                                                tokens=tuple(sorted(kept_tokens))))
+    _write_navsafe_filter(root, categories or {})
     rows.sort(key=lambda r: (r["split"], r["log_name"], r["token"]))
     with (side / FILTER_TABLE).open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=FILTER_COLUMNS)
@@ -123,6 +131,22 @@ def filter_world(root: str | Path, workers: int = 1, rule: SplitFilterRule = DEF
     table = pd.DataFrame(scores).sort_values(["split", "log_name", "token", "agent"], kind="mergesort")
     table.to_parquet(side / SCORES_TABLE, index=False)
     return rows
+
+
+def _write_navsafe_filter(root: Path, categories: dict[str, str]) -> None:
+    """``navsafe.yaml``: the kept navtest tokens with a category (and their logs)."""
+    navtest = DataRoot(root).filter_path("navtest")
+    if not navtest.exists():
+        return
+    sf = read_scene_filter(navtest)
+    tokens = tuple(t for t in (sf.tokens or ()) if not is_ordinary(categories.get(t)))
+    token_logs = {}
+    if tokens:
+        with DataRoot(root).token_categories_path.open() as fh:
+            token_logs = {row["token"]: row["log_name"] for row in csv.DictReader(fh)}
+    logs = tuple(sorted({token_logs[t] for t in tokens if t in token_logs}))
+    write_scene_filter(DataRoot(root).filter_path(NAVSAFE_SPLIT),
+                       dataclasses.replace(sf, log_names=logs, tokens=tuple(sorted(tokens))))
 
 
 def _score_split(root: Path, name: str, split: str, all_yaml: Path, workers: int,

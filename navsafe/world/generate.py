@@ -7,7 +7,7 @@ Output (``--out DIR``)::
     DIR/navsim_logs/{trainval,test}/<log>.pkl       OpenScene logs
     DIR/sensor_blobs/{trainval,test}/<log>/CAM_F0/<token>.jpg, MergedPointCloud/<token>.pcd
     DIR/scene_filters/{navtrain,navtest}.yaml       NAVSIM scene filters: the tokens that pass NAVSIM's filtering
-    DIR/scene_filters/{navtrain,navtest}_all.yaml   every token (unfiltered)
+    DIR/scene_filters/{navtrain,navval,navtest}_all.yaml   every token (unfiltered); navsafe.yaml the categories
     DIR/metric_cache/                               the metric caches the filtering built (reused by eval)
     DIR/navsafe_world/split_filter.csv              per token: human and constant-velocity PDMS, kept, why not
     DIR/navsafe_world/filter_runs/<split>.jsonl     the filtering's journal (resumable)
@@ -39,7 +39,8 @@ from navsafe.data.frame_builder import build_frame
 from navsafe.data.logs import write_log
 from navsafe.data.scene_filter import SceneFilter, write_scene_filter
 from navsafe.data.sensors import write_image, write_pcd
-from navsafe.world.labels import write_marker
+from navsafe.categories import ORDINARY
+from navsafe.data.root import DataRoot, write_marker
 from navsafe.world.network import RoadNetwork
 from navsafe.world.traffic import DT_S, REAR_AXLE_TO_CENTER_M, TrafficSim
 
@@ -54,9 +55,9 @@ class Preset:
     """Sizes of a world: logs per split and per category, clip lengths, sensor resolution."""
 
     name: str
-    test_logs_per_category: int
+    test_logs_per_category: float
     test_ordinary_logs: int
-    train_logs_per_category: int
+    train_logs_per_category: float
     train_ordinary_logs: int
     camera_px: tuple[int, int] = (384, 216)
     max_clip_s: float = 24.0
@@ -74,9 +75,11 @@ PRESETS: dict[str, Preset] = {
     "quick": Preset("quick", 1, 3, 0, 6, camera_px=(256, 144), max_clip_s=16.0, ordinary_mix=ORDINARY_MIX,
                     max_log_weight=2.0),
     # logs per category are scaled by each category's log_weight (few kept tokens, more clips)
-    "mini": Preset("mini", 2, 12, 4, 225, max_clip_s=30.0, ordinary_mix=ORDINARY_MIX),
+    # train: the long tail (every category, but few logs of each: a few % of the tokens), 10 % of
+    # the train logs held out as navval; test: enriched in categories (>= 20 tokens each, mini)
+    "mini": Preset("mini", 2, 12, 0.3, 280, max_clip_s=30.0, ordinary_mix=ORDINARY_MIX),
     "navtest": Preset("navtest", 1, 850, 0, 0, max_clip_s=40.0, ordinary_mix=ORDINARY_MIX),
-    "navtrain": Preset("navtrain", 0, 0, 10, 5000, max_clip_s=40.0, ordinary_mix=ORDINARY_MIX),
+    "navtrain": Preset("navtrain", 0, 0, 1.5, 1700, max_clip_s=30.0, ordinary_mix=ORDINARY_MIX),
 }
 
 #: Map locations of the world and their road parameters (lane widths, speeds, signal timing).
@@ -128,6 +131,8 @@ class LogRecord:
     tokens: list[str]
     token_times_s: list[float]
     notes: dict = field(default_factory=dict)
+    #: when the human's reaction to the cause first shows in the ego status (s; inf: never)
+    reaction_s: float = float("inf")
 
 
 def _simulate_and_write(world: World, out: Path, split: str, index: int, scenario: str, preset: Preset,
@@ -149,13 +154,16 @@ def _simulate_and_write(world: World, out: Path, split: str, index: int, scenari
     n_steps = int(min(preset.max_clip_s, setup.max_duration_s) / DT_S)
     # record the 10 Hz ego track to get accelerations and yaw rates, key frames every 0.5 s
     samples = []
+    track10 = []  # (speed, heading) of the ego at every 10 Hz step
     for step in range(n_steps + 1):
+        track10.append((ego.speed_mps, float(ego.pose()[2]), getattr(ego, "road_accel_mps2", 0.0)))
         if step % KEYFRAME_EVERY == 0:
             samples.append(_snapshot(sim))
         if not ego.active or ego.s_m >= ego.path.length_m - 1.0:
             break
         sim.step()
     ego_track = np.array([s["ego"] for s in samples])  # (K, 4): x, y, heading (centre), speed
+    accel10, yaw_rate10 = instantaneous_dynamics(np.array(track10)[:, :2])
     frames = []
     tokens = [token_hex(seed, split, index, k) for k in range(len(samples))]
     weather = setup.weather
@@ -168,10 +176,8 @@ def _simulate_and_write(world: World, out: Path, split: str, index: int, scenari
         cx, cy, _, v = ego_track[k]
         h = headings[k]
         rear = np.array([cx - REAR_AXLE_TO_CENTER_M * math.cos(h), cy - REAR_AXLE_TO_CENTER_M * math.sin(h), h])
-        k0, k1 = max(0, k - 1), min(len(samples) - 1, k + 1)
-        dt = (k1 - k0) * 0.5 if k1 > k0 else 0.5
-        accel = (ego_track[k1, 3] - ego_track[k0, 3]) / dt
-        yaw_rate = (headings[k1] - headings[k0]) / dt
+        # what the ego's IMU says at the frame (no look into the future)
+        accel, yaw_rate = accel10[k * KEYFRAME_EVERY], yaw_rate10[k * KEYFRAME_EVERY]
         boxes, names, vels, tracks = [], [], [], []
         for a in snap["actors"]:
             if np.hypot(a["box"][0] - cx, a["box"][1] - cy) > ANNOTATION_RADIUS_M:
@@ -205,8 +211,57 @@ def _simulate_and_write(world: World, out: Path, split: str, index: int, scenari
     if setup.event_path_s_m is not None:
         t0, t1 = _window_by_place([s["ego_s"] for s in samples], setup.event_path_s_m,
                                   [s["ego"][3] for s in samples] if setup.event_ends_at_standstill else None)
+    road10 = np.array(track10)[:, 2]  # what the road alone asked of the ego at each step
+    t_react = reaction_onset_s(accel10, t0, setup.reacts, None if setup.road_is_cause else road10)
+    if setup.reaction_path_s_m is not None:  # a reaction by steering: from where the manoeuvre begins
+        passed = [0.5 * k for k, snap in enumerate(samples) if snap["ego_s"] >= setup.reaction_path_s_m]
+        if passed:
+            t_react = min(t_react, passed[0])
     return LogRecord(log_name, split, location, spec.category, setup.site, (t0, t1), weather, tokens,
-                     [0.5 * k for k in range(len(tokens))], setup.notes)
+                     [0.5 * k for k in range(len(tokens))], setup.notes, reaction_s=t_react)
+
+
+#: the ego's braking that counts as its reaction to the category's cause (m/s^2): gentler speed
+#: control (closing a gap, easing off) stays below it
+REACTION_BRAKE_MPS2 = 0.5
+
+
+def instantaneous_dynamics(track10: np.ndarray, dt_s: float = DT_S) -> tuple[np.ndarray, np.ndarray]:
+    """Per 10 Hz step the ego's longitudinal acceleration and yaw rate as an IMU reads them then:
+    backward differences over the last step (the first step takes the forward one).
+
+    Args:
+        track10: ``(N, 2)`` speed (m/s) and heading (rad) at 0.1 s steps.
+    Returns:
+        ``accel_mps2 (N,)``, ``yaw_rate_radps (N,)``.
+    """
+    v = track10[:, 0]
+    h = np.unwrap(track10[:, 1])
+    if len(v) < 2:
+        return np.zeros(len(v)), np.zeros(len(v))
+    dv, dh = np.diff(v) / dt_s, np.diff(h) / dt_s
+    return np.concatenate([dv[:1], dv]), np.concatenate([dh[:1], dh])
+
+
+def reaction_onset_s(accel10: np.ndarray, window_start_s: float, reacts: bool = True,
+                     road_accel10: np.ndarray | None = None, dt_s: float = DT_S) -> float:
+    """When the logged human's reaction to the category's cause first shows in its ego status: the
+    first 10 Hz time at or after ``window_start_s`` (the cause visible) with braking beyond
+    :data:`REACTION_BRAKE_MPS2`, or at once if it is braking then already; ``inf`` when it never
+    brakes, or when the category has no reaction to wait for (``reacts`` False: bad weather).
+
+    With ``road_accel10`` (per step what the road alone asked for: desired speed, curves), braking
+    counts only where it is also that much harder than the road asks: slowing for the turn that the
+    route takes (and the driving command announces) is not a reaction to oncoming traffic. Without
+    it, as where the road is the cause (a ramp, the ring of a roundabout), all braking counts."""
+    if not reacts or window_start_s < 0:
+        return float("inf")
+    first = max(0, int(round(window_start_s / dt_s)))
+    brake = accel10[first:] < -REACTION_BRAKE_MPS2
+    if road_accel10 is not None:
+        brake &= accel10[first:] < road_accel10[first:len(accel10)] - REACTION_BRAKE_MPS2
+    braking = np.flatnonzero(brake)
+    return float((first + braking[0]) * dt_s) if braking.size else float("inf")
 
 
 #: below this speed the ego has (all but) stopped: the decision a category tests has been made,
@@ -312,7 +367,10 @@ def plan_jobs(preset: Preset, seed: int) -> list[tuple[str, int, str, Preset, in
     jobs = []
     for split, per_cat, ordinary in (("test", preset.test_logs_per_category, preset.test_ordinary_logs),
                                      ("trainval", preset.train_logs_per_category, preset.train_ordinary_logs)):
-        names = [c for c in CATEGORY_SCENARIOS for _ in range(round(per_cat * weight[c]))]
+        # every category at least once where the split has categories at all (the long tail of
+        # navtrain: few logs of each, but none missing)
+        names = [c for c in CATEGORY_SCENARIOS
+                 for _ in range(max(1, round(per_cat * weight[c])) if per_cat > 0 else 0)]
         names += [preset.ordinary_mix[i % len(preset.ordinary_mix)] for i in range(ordinary)]
         jobs += [(split, i, name, preset, seed) for i, name in enumerate(names)]
     return jobs
@@ -366,34 +424,64 @@ def generate_world(out: str | Path, preset: str | Preset = "mini", seed: int = 0
         filter_world(out, workers=workers, categories=categories, progress=progress)
     else:  # unfiltered splits: NAME.yaml is NAME_all.yaml
         for name in SPLITS:
-            (out / "scene_filters" / f"{name}.yaml").write_bytes(all_filter_path(out, name).read_bytes())
+            if all_filter_path(out, name).exists():
+                (out / "scene_filters" / f"{name}.yaml").write_bytes(all_filter_path(out, name).read_bytes())
     return manifest
 
 
 def _write_sidecars(out: Path, records: list[dict], preset: Preset, seed: int) -> tuple[dict, dict[str, str]]:
-    side = out / "navsafe_world"
+    root = DataRoot(out)
+    side = root.world_dir
     side.mkdir(exist_ok=True)
     token_rows = []
+    val_logs = validation_logs(records)
     for rec in records:
+        rec["scene_split"] = ("navtest" if rec["split"] == "test"
+                              else "navval" if rec["log_name"] in val_logs else "navtrain")
         t0, t1 = rec["event_window_s"]
+        t_react = rec.get("reaction_s", float("inf"))
         for tok, t in zip(rec["tokens"], rec["token_times_s"]):
-            in_event = rec["category"] != "ordinary" and t0 <= t <= t1
-            token_rows.append((tok, rec["split"], rec["log_name"], rec["category"] if in_event else "ordinary",
-                               rec["category"], in_event))
+            in_event = rec["category"] != ORDINARY and t0 <= t <= t1
+            # a category token: the cause is there and the human's reaction has not shown yet
+            labelled = in_event and t < t_react
+            token_rows.append((tok, rec["split"], rec["log_name"], rec["category"] if labelled else ORDINARY,
+                               rec["category"], in_event, f"{t - t0:.1f}" if labelled else "",
+                               rec["scene_split"]))
     manifest = {"generator": GENERATOR, "seed": seed, "preset": asdict(preset), "logs": records}
-    (side / "scenarios.json").write_text(json.dumps(manifest, indent=1, sort_keys=True, default=_json) + "\n")
-    with (side / "token_categories.csv").open("w", newline="") as fh:
+    root.scenarios_path.write_text(json.dumps(manifest, indent=1, sort_keys=True, default=_json) + "\n")
+    with root.token_categories_path.open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["token", "split", "log_name", "category", "log_category", "in_event_window"])
+        w.writerow(["token", "split", "log_name", "category", "log_category", "in_event_window",
+                    "since_cause_s", "scene_split"])
         w.writerows(token_rows)
     from navsafe.world.filtering import SPLITS, all_filter_path
 
-    for name, split in SPLITS.items():
-        logs = sorted(r["log_name"] for r in records if r["split"] == split)
+    for name in SPLITS:
+        logs = sorted(r["log_name"] for r in records if r["scene_split"] == name)
+        if not logs and name == "navval":
+            continue  # no held-out logs: no navval filter (an empty log list would mean every log)
         sf = SceneFilter(frame_interval=1, log_names=tuple(logs) or None)
         write_scene_filter(all_filter_path(out, name), sf)  # every token; NAME.yaml comes after filtering
     write_marker(out, {"generator": GENERATOR, "seed": seed, "preset": preset.name})
     return manifest, {row[0]: row[3] for row in token_rows}
+
+
+#: share of the train logs held out as the validation split (navval)
+VALIDATION_SHARE = 0.1
+
+
+def validation_logs(records: list[dict]) -> set[str]:
+    """The train logs held out as ``navval``: every 10th of each kind (category logs by category,
+    then ordinary logs), in log order, so that navval has navtrain's category share."""
+    train = sorted((r for r in records if r["split"] == "trainval"), key=lambda r: r["log_name"])
+    by_kind: dict[str, list[str]] = {}
+    for r in train:
+        by_kind.setdefault(ORDINARY if r["category"] == ORDINARY else "category", []).append(r["log_name"])
+    out: set[str] = set()
+    for names in by_kind.values():
+        # the k-th held out where the running count of 10 % passes a whole number
+        out.update(n for i, n in enumerate(names) if int((i + 1) * VALIDATION_SHARE) > int(i * VALIDATION_SHARE))
+    return out
 
 
 def _json(obj: Any) -> Any:

@@ -80,6 +80,9 @@ class DriverParams:
     lateral_offset_m: float = 0.0
     yellow_go_margin_s: float = 0.0
     pedestrian_margin_m: float = 0.6
+    #: how long after a light changes, or a conditional stop (a hold: someone stepping onto the
+    #: crosswalk, a gap closing) becomes needed, the driver acts on it (s; 0: at once)
+    reaction_time_s: float = 0.0
 
 
 @dataclass
@@ -140,6 +143,9 @@ class Hold:
     min_wait_s: float = 0.0
     waited_s: float = 0.0
     released: bool = False
+    #: since when ``blocked`` has been true without a break (s; None: not blocked): the driver
+    #: acts on a hold only ``reaction_time_s`` after it became blocked
+    blocked_since_s: float | None = None
 
 
 class SignalPlan:
@@ -292,6 +298,9 @@ class TrafficSim:
         free = 1.0 - (v / v0) ** 4
         inter = (s_star / max(gap, 0.1)) ** 2 if gap < 200 else 0.0
         acc = p.accel_mps2 * (free - inter)
+        # what the road alone asks for (desired speed, curves, the path's end): no leader, light or hold
+        a.road_accel_mps2 = float(np.clip(min(p.accel_mps2 * free, 0.0) if a.is_ego and path.length_m - a.s_m < 15.0
+                                          else p.accel_mps2 * free, -6.0, p.accel_mps2))
         if hold_gap is not None:
             # yielding (holds): brake late, as people do, at the constant deceleration that stops
             # half a metre before the point, once that deceleration reaches 2 m/s^2
@@ -354,6 +363,12 @@ class TrafficSim:
             if not blocked and h.waited_s >= h.min_wait_s and dist < 1.5:
                 h.released = True
                 continue
+            if not blocked:
+                h.blocked_since_s = None
+            elif h.blocked_since_s is None:  # blocked from the clip's start: known all along
+                h.blocked_since_s = self.t_s if self.t_s > 0.0 else -math.inf
+            if blocked and self.t_s - h.blocked_since_s < a.params.reaction_time_s:
+                continue  # not yet acted on
             if blocked:
                 best = max(dist, 0.0) if best is None else min(best, max(dist, 0.0))
         return best
@@ -378,6 +393,9 @@ class TrafficSim:
             state = self.signals.state(nxt.light_group, self.t_s)
             if state == "green":
                 return None
+            if a.params.reaction_time_s > 0 and self.signals.state(
+                    nxt.light_group, self.t_s - a.params.reaction_time_s) == "green":
+                return None  # the change is not yet acted on (what is left of the yellow is real)
             if state == "yellow":
                 # dilemma zone (permissive yellow): go if the stop line is reached before red or a
                 # comfortable stop is impossible, else stop

@@ -30,9 +30,10 @@ def bad_weather(net: RoadNetwork, rng: np.random.Generator) -> Setup:
             a.speed_mps *= 0.85
     base.weather = weather
     base.event_window_s = (0.0, base.max_duration_s)
+    base.reacts = False  # the weather is the cause, all clip long
     base.notes = {**base.notes, "weather": kind}
     return base
 
 
 
-SPECS = [ScenarioSpec("BWTH", "Bad weather", bad_weather, rank=8, log_weight=3.0)]
+SPECS = [ScenarioSpec("BWTH", "Bad weather", bad_weather, rank=8, log_weight=1.0)]

@@ -52,6 +52,14 @@ class Setup:
     #: with ``event_path_s_m``: the event also ends when the ego first comes to a standstill in it
     #: (the decision to stop has been made; waiting and moving off again follow)
     event_ends_at_standstill: bool = False
+    #: whether the human reacts to the cause (by braking, or from ``reaction_path_s_m``); a
+    #: category token is an event frame before the reaction shows. False: the cause stays (weather)
+    reacts: bool = True
+    #: where (ego path arc length, m) a steering reaction begins (the pull-out of an overtake)
+    reaction_path_s_m: float | None = None
+    #: the road itself is the cause (a ramp's curve, a roundabout's ring): slowing for it is the
+    #: reaction. Elsewhere braking counts only beyond what the road asks (a turn the route takes)
+    road_is_cause: bool = False
 
 
 @dataclass(frozen=True)
@@ -185,6 +193,8 @@ def ego_actor(sim: TrafficSim, net: RoadNetwork, path: Path, s0: float, rng: np.
          speed_scale: float = 1.0, speed0: float | None = None) -> Actor:
     params = human_params(rng, net.edges[path.edge_ids[0]].speed_limit_mps * speed_scale)
     v0 = params.desired_speed_mps * float(rng.uniform(0.75, 1.0)) if speed0 is None else speed0
+    # people see a light change 0.7-1.5 s before they act on it
+    params.reaction_time_s = float(rng.uniform(0.7, 1.5))
     return sim.add(Actor("ego", "vehicle", EGO_SIZE_M, path, s0, v0, params, is_ego=True))
 
 

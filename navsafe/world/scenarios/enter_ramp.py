@@ -50,7 +50,7 @@ def enter_ramp(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     clear_around(sim, ego)
     t_merge = (ramp_len - s0) / max(ego.speed_mps, 1.0)
     return Setup(sim, ego, roadblocks_of(net, full), "highway", max_duration_s=20.0,
-                 event_window_s=(max(0.0, t_merge - 5.0), t_merge + 4.0))
+                 event_window_s=(max(0.0, t_merge - 5.0), t_merge + 4.0), road_is_cause=True)
 
 
 

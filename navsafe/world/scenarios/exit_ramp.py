@@ -40,8 +40,8 @@ def exit_ramp(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     clear_around(sim, ego)
     t_exit = (s_exit - s0) / max(ego.speed_mps, 1.0)
     return Setup(sim, ego, roadblocks_of(net, full), "highway", max_duration_s=22.0,
-                 event_window_s=(max(0.0, t_exit - 3.0), t_exit + 9.0))
+                 event_window_s=(max(0.0, t_exit - 8.0), t_exit + 9.0), road_is_cause=True)
 
 
 
-SPECS = [ScenarioSpec("EXR", "Exit ramp", exit_ramp, rank=2, log_weight=1.0)]
+SPECS = [ScenarioSpec("EXR", "Exit ramp", exit_ramp, rank=2, log_weight=5.0)]

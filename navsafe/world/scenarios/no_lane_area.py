@@ -100,4 +100,4 @@ def no_lane_area(net: RoadNetwork, rng: np.random.Generator) -> Setup:
                  event_window_s=(0.0, 28.0))
 
 
-SPECS = [ScenarioSpec("NLA", "No lane area", no_lane_area, rank=7, log_weight=1.5)]
+SPECS = [ScenarioSpec("NLA", "No lane area", no_lane_area, rank=7, log_weight=1.0)]

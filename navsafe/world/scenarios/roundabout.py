@@ -78,8 +78,8 @@ def roundabout(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     spawn_pedestrians(sim, net, rng, int(rng.integers(1, 4)), site.center, 60.0)
     t_enter = max(0.0, (entry_len - s0 - 25.0) / max(ego.speed_mps, 1.0))
     return Setup(sim, ego, roadblocks_of(net, edges), "roundabout", max_duration_s=22.0,
-                 event_window_s=(t_enter, t_enter + 12.0))
+                 event_window_s=(max(0.0, t_enter - 5.0), t_enter + 12.0), road_is_cause=True)
 
 
 
-SPECS = [ScenarioSpec("RDBT", "Roundabout", roundabout, rank=0, log_weight=1.0)]
+SPECS = [ScenarioSpec("RDBT", "Roundabout", roundabout, rank=0, log_weight=3.0)]

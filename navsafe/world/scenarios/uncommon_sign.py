@@ -104,7 +104,7 @@ def uncommon_sign(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     return Setup(sim, ego, roadblocks_of(net, [right]), "arterial", max_duration_s=26.0,
                  # from the ego's front 38 m (about 3 s) before the works to 50 m into them; a stop
                  # (behind the flagger, for a gap to merge into) ends it
-                 event_path_s_m=(s_zone - 38.0 - 0.5 * ego.size_m[0], s_zone + 50.0), event_ends_at_standstill=True,
+                 event_path_s_m=(s_zone - 55.0 - 0.5 * ego.size_m[0], s_zone + 50.0), event_ends_at_standstill=True,
                  notes={"variant": variant})
 
 
@@ -116,4 +116,4 @@ def _shift_profile(s: np.ndarray, s_from: float, s_to: float, shift_m: float, ra
     return shift_m * (0.5 - 0.5 * np.cos(math.pi * np.minimum(up, down)))
 
 
-SPECS = [ScenarioSpec("UNTS", "Uncommon traffic sign", uncommon_sign, rank=5, log_weight=3.5)]
+SPECS = [ScenarioSpec("UNTS", "Uncommon traffic sign", uncommon_sign, rank=5, log_weight=4.0)]

@@ -50,6 +50,7 @@ def yellow_light(net: RoadNetwork, rng: np.random.Generator) -> Setup:
         lead = vehicle(sim, net, edges, s_lead, rng, f"lead{i}", path=path, speed0=ego.speed_mps)
         lead.params.desired_speed_mps = ego.params.desired_speed_mps * float(rng.uniform(0.97, 1.03))
         lead.params.yellow_go_margin_s = float(rng.uniform(-1.0, 0.0))  # a cautious driver
+        lead.params.reaction_time_s = float(rng.uniform(0.5, 1.2))
         leads.append(lead)
     first = leads[-1] if leads else ego
     t_to_stop = (stop_line_s - first.s_m - 0.5 * first.size_m[0]) / max(first.speed_mps, 1.0)
@@ -78,8 +79,8 @@ def yellow_light(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     clear_around(sim, ego)
     spawn_pedestrians(sim, net, rng, 3, site.center, 60.0)
     return Setup(sim, ego, roadblocks_of(net, edges), "signal_junction", max_duration_s=22.0,
-                 event_window_s=(t_yellow - 1.0, t_red + 4.0),
+                 event_window_s=(t_yellow, t_red + 4.0),
                  notes={"t_yellow_s": t_yellow, "turn": turn, "cars_ahead": len(leads)})
 
 
-SPECS = [ScenarioSpec("YLLT", "Yellow light", yellow_light, rank=1, log_weight=2.5)]
+SPECS = [ScenarioSpec("YLLT", "Yellow light", yellow_light, rank=1, log_weight=10.0)]

@@ -99,9 +99,9 @@ def yielding(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     return Setup(sim, ego, roadblocks_of(net, edges), site.name, max_duration_s=22.0,
                  # the yielding: from 35 m out until the ego's front is 3 m from the crosswalk (where
                  # it stops if someone is crossing; moving off again is no longer yielding)
-                 event_path_s_m=(cw_s - 35.0, cw_s - 4.5 - 0.5 * ego.size_m[0]), event_ends_at_standstill=True,
+                 event_path_s_m=(cw_s - 55.0, cw_s - 4.5 - 0.5 * ego.size_m[0]), event_ends_at_standstill=True,
                  notes={"turn": turn})
 
 
 
-SPECS = [ScenarioSpec("YLD", "Yielding", yielding, rank=9, log_weight=5.5)]
+SPECS = [ScenarioSpec("YLD", "Yielding", yielding, rank=9, log_weight=10.0)]
