@@ -4,8 +4,10 @@ Usage::
 
     .venv/bin/python benchmarks/world_pictures.py WORLD_DIR [--out docs/img/world]
 
-Picks, for every category, the middle one of its tokens that pass NAVSIM's filtering in the first
-test log that has any (the scenes a planner is scored on).
+Picks, for every category, the last of its tokens that pass NAVSIM's filtering in the first test
+log that has any (the scenes a planner is scored on): the labelled frame nearest the human's
+reaction, with the cause in view and the reaction not yet in the ego status. The title says how
+long the cause has been there and when the human reacts.
 """
 
 from __future__ import annotations
@@ -26,8 +28,10 @@ def main() -> None:
     from navsafe.data.scene import SensorConfig
     from navsafe.data.scene_filter import read_scene_filter
     from navsafe.render.bev import render_scene
-    from navsafe.world.labels import synthetic_label
-    from navsafe.world.scenarios import CATEGORY_CODES
+    from navsafe.categories import navsafe_categories
+    from navsafe.data.root import synthetic_label
+
+    CATEGORY_CODES = {c.name: c.code for c in navsafe_categories()}
 
     manifest = json.loads((args.world / "navsafe_world" / "scenarios.json").read_text())
     rows = list(csv.DictReader((args.world / "navsafe_world" / "token_categories.csv").open()))
@@ -45,9 +49,15 @@ def main() -> None:
         if not toks:
             print(f"{category}: no token")
             continue
-        token = toks[len(toks) // 2]
+        token = toks[-1]
+        rec = next(r for r in manifest["logs"] if r["log_name"] == log)
+        t = rec["token_times_s"][rec["tokens"].index(token)]
+        since = t - rec["event_window_s"][0]
+        react = rec.get("reaction_s", float("inf"))
+        when = f"reacts {react - t:.1f} s later" if react != float("inf") else "no reaction to wait for"
         scene = loader.load(token, sensor_config=SensorConfig(cam_f0=True))
-        path = render_scene(scene, args.out / f"{code}.png", radius_m=40.0, synthetic_note=f"{category} ({code}) - {note}",
+        path = render_scene(scene, args.out / f"{code}.png", radius_m=40.0,
+                            synthetic_note=f"{category} ({code}): cause in view {since:.1f} s, human {when} - {note}",
                             dpi=70)
         print(f"{category}: {path}")
 

@@ -221,7 +221,7 @@ def test_the_driver_acts_on_a_sudden_stop_after_its_reaction_time(reaction_s: fl
         actor.active = actor is ego
     ego.speed_mps = 10.0
     ego.params.reaction_time_s = reaction_s
-    ego.holds = [Hold(ego.s_m + 0.5 * ego.size_m[0] + 25.0, lambda sim_, me: sim_.t_s >= 1.0 - 1e-9)]
+    ego.holds = [Hold(ego.s_m + 0.5 * ego.size_m[0] + 25.0, lambda sim_, me: sim_.t_s >= 1.0 - 1e-9, sudden=True)]
     first_brake = None
     for _ in range(40):
         v = ego.speed_mps

@@ -44,7 +44,7 @@ def stats_command(root: Path = typer.Argument(..., help="A folder written by 'na
     """Tokens per split and category, clip lengths and weather of a generated world."""
     from navsafe.categories import ORDINARY
     from navsafe.data.loader import SceneLoader
-    from navsafe.data.root import DataRoot
+    from navsafe.data.root import SPLIT_LOGS, DataRoot
     from navsafe.data.scene_filter import read_scene_filter
 
     world = DataRoot(root)
@@ -52,30 +52,30 @@ def stats_command(root: Path = typer.Argument(..., help="A folder written by 'na
     console.print(styled(("SYNTHETIC DATA", "bold yellow"), f" ({manifest['generator']}, seed {manifest['seed']}, "
                          f"preset {manifest['preset']['name']})"))
     rows = []
-    for split, filt in (("test", "navtest"), ("trainval", "navtrain")):
-        logs = [r for r in manifest["logs"] if r["split"] == split]
-        if not logs:
+    # the labels the world wrote (category tokens: event frames before the human's reaction)
+    token_cat = world.token_categories() or {}
+    for filt in ("navtest", "navtrain", "navval"):
+        split = SPLIT_LOGS[filt]
+        # worlds written before navval existed have no scene_split: their split is the log folder's
+        logs = [r for r in manifest["logs"]
+                if r.get("scene_split", "navtest" if r["split"] == "test" else "navtrain") == filt]
+        if not logs or not world.filter_path(filt).exists():
             continue
         loader = SceneLoader(root, split, read_scene_filter(world.filter_path(filt)))
         all_yaml = world.all_filter_path(filt)
         every = SceneLoader(root, split, read_scene_filter(all_yaml)) if all_yaml.exists() else loader
-        token_cat = {}
-        for r in logs:
-            t0, t1 = r["event_window_s"]
-            for tok, t in zip(r["tokens"], r["token_times_s"]):
-                token_cat[tok] = r["category"] if (r["category"] != ORDINARY and t0 <= t <= t1) else ORDINARY
-        counts = Counter(token_cat[t] for t in loader.tokens())
-        candidates = Counter(token_cat[t] for t in every.tokens())
+        counts = Counter(token_cat.get(t, ORDINARY) for t in loader.tokens())
+        candidates = Counter(token_cat.get(t, ORDINARY) for t in every.tokens())
         log_counts = Counter(r["category"] for r in logs)
         for cat in sorted(set(counts) | set(log_counts)):
-            rows.append((split, cat, str(log_counts.get(cat, 0)), str(candidates.get(cat, 0)), str(counts.get(cat, 0))))
+            rows.append((filt, cat, str(log_counts.get(cat, 0)), str(candidates.get(cat, 0)), str(counts.get(cat, 0))))
         lengths = [len(r["tokens"]) * 0.5 for r in logs]
-        rows.append((split, styled(("all", "bold")), str(len(logs)), str(len(every)), styled((str(len(loader)), "bold"))))
-        console.print(f"{split}: clip length {min(lengths):.1f}-{max(lengths):.1f} s (mean {sum(lengths) / len(lengths):.1f} s); "
+        rows.append((filt, styled(("all", "bold")), str(len(logs)), str(len(every)), styled((str(len(loader)), "bold"))))
+        console.print(f"{filt}: clip length {min(lengths):.1f}-{max(lengths):.1f} s (mean {sum(lengths) / len(lengths):.1f} s); "
                       "weather " + ", ".join(f"{k}: {v}" for k, v in Counter(_weather(r) for r in logs).items()))
     table = Table(title="scene tokens (4 history + 10 future frames, interval 1) per split and category: "
                         "candidates (NAME_all.yaml) and kept by NAVSIM's filtering (NAME.yaml)")
-    for col in ("split", "category", "logs", "candidates", "kept"):
+    for col in ("split", "category", "logs", "candidates", "kept"):  # a category's logs: its clips (labelled or not)
         table.add_column(col)
     for row in rows:
         table.add_row(*row)

@@ -143,8 +143,11 @@ class Hold:
     min_wait_s: float = 0.0
     waited_s: float = 0.0
     released: bool = False
-    #: since when ``blocked`` has been true without a break (s; None: not blocked): the driver
-    #: acts on a hold only ``reaction_time_s`` after it became blocked
+    #: the stop becomes needed all of a sudden (someone stepping onto the crosswalk): the driver acts
+    #: on it only ``reaction_time_s`` after it became blocked. Gap acceptance (roundabouts, merges,
+    #: yields) is watched for, and acted on at once
+    sudden: bool = False
+    #: since when ``blocked`` has been true without a break (s; None: not blocked)
     blocked_since_s: float | None = None
 
 
@@ -303,11 +306,13 @@ class TrafficSim:
                                           else p.accel_mps2 * free, -6.0, p.accel_mps2))
         if hold_gap is not None:
             # yielding (holds): brake late, as people do, at the constant deceleration that stops
-            # half a metre before the point, once that deceleration reaches 2 m/s^2
+            # half a metre before the point, once that deceleration reaches 2 m/s^2; up to 4 m/s^2,
+            # and up to 6 (an emergency stop) when a late reaction left less room
             room = max(hold_gap - 0.5, 0.05)
             need = v * v / (2.0 * room)
+            cap = 6.0 if p.reaction_time_s > 0.0 and any(h.sudden for h in a.holds) else 4.0
             if need > 2.0 or hold_gap < 1.0:
-                acc = min(acc, -min(need, 4.0) if v > 0.05 else -v / DT_S)
+                acc = min(acc, -min(need, cap) if v > 0.05 else -v / DT_S)
         if a.is_ego and path.length_m - a.s_m < 15.0:
             acc = min(acc, 0.0)
         return float(np.clip(acc, -6.0, p.accel_mps2))
@@ -367,7 +372,7 @@ class TrafficSim:
                 h.blocked_since_s = None
             elif h.blocked_since_s is None:  # blocked from the clip's start: known all along
                 h.blocked_since_s = self.t_s if self.t_s > 0.0 else -math.inf
-            if blocked and self.t_s - h.blocked_since_s < a.params.reaction_time_s:
+            if blocked and h.sudden and self.t_s - h.blocked_since_s < a.params.reaction_time_s:
                 continue  # not yet acted on
             if blocked:
                 best = max(dist, 0.0) if best is None else min(best, max(dist, 0.0))
@@ -400,7 +405,8 @@ class TrafficSim:
                 # dilemma zone (permissive yellow): go if the stop line is reached before red or a
                 # comfortable stop is impossible, else stop
                 t_left = self.signals.time_to_change(nxt.light_group, self.t_s)
-                can_stop = a.speed_mps**2 / (2 * 3.0) < dist
+                # who sees the yellow late brakes harder to stop (4.5 m/s^2 instead of 3)
+                can_stop = a.speed_mps**2 / (2 * (4.5 if a.params.reaction_time_s > 0 else 3.0)) < dist
                 will_clear = dist / max(a.speed_mps, 0.1) < t_left + a.params.yellow_go_margin_s
                 if will_clear or not can_stop:
                     return None

@@ -89,7 +89,8 @@ def yielding(net: RoadNetwork, rng: np.random.Generator) -> Setup:
 
         return False
 
-    ego.holds.append(Hold(cw_s - 2.0, someone_crossing, min_wait_s=1.0 if site.name == "stop_junction" else 0.0))
+    ego.holds.append(Hold(cw_s - 2.0, someone_crossing, min_wait_s=1.0 if site.name == "stop_junction" else 0.0,
+                          sudden=True))
     exit_arm = {"right": (arm + 1) % 4, "straight": (arm + 2) % 4}[turn]
     spawn_background(sim, net, site, rng, 3, avoid=(arm, k), avoid_arms=(exit_arm,))
     clear_around(sim, ego)
