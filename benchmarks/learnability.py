@@ -47,8 +47,10 @@ def _eval(world: Path, agent: str, split: str, out: Path, workers: int, log: Pat
     run = out / "runs" / split / (agent + "".join(f"-{a.split('=')[-1].rsplit('/', 1)[-1]}" for a in args))
     if not (run / "results.parquet").exists():
         extra = [x for a in args for x in ("--agent-arg", a)]
-        _run(["eval", "--agent", agent, "--data-root", str(world), "--filter", str(world / "scene_filters" / f"{split}.yaml"),
-              "--out", str(run), "--workers", str(workers), *extra], log)
+        from navsafe.data.root import SPLIT_LOGS
+
+        _run(["eval", "--agent", agent, "--data-root", str(world), "--split", SPLIT_LOGS[split],
+              "--filter", str(world / "scene_filters" / f"{split}.yaml"), "--out", str(run), "--workers", str(workers), *extra], log)
     return run
 
 
@@ -108,8 +110,8 @@ def main() -> None:
 
 
 def _hydra_targets(world, out, workers, log, timings, rows, cats) -> None:
-    """Targets on navtrain (hydra's training data), navval and navtest (the oracle rows)."""
-    for split, name in (("navtrain", "targets_train"), ("navval", "targets_val"), ("navtest", "targets_test")):
+    """Targets on navtrain (hydra's training data) and navtest (the oracle row)."""
+    for split, name in (("navtrain", "targets_train"), ("navtest", "targets_test")):
         target_dir = out / name
         if not (target_dir / "manifest.json").exists():
             t0 = time.perf_counter()
@@ -117,8 +119,7 @@ def _hydra_targets(world, out, workers, log, timings, rows, cats) -> None:
                   "--filter", str(world / "scene_filters" / f"{split}.yaml"), "--out", str(target_dir),
                   "--workers", str(workers)], log)
             timings[f"targets {split}"] = time.perf_counter() - t0
-    for split, name in (("navtest", "targets_test"), ("navval", "targets_val")):
-        rows[f"vocabulary oracle ({split})"] = summarise(_oracle(out / name), cats)
+    rows["vocabulary oracle (navtest)"] = summarise(_oracle(out / "targets_test"), cats)
 
 
 def _train_and_eval(model, world, out, seeds, workers, log, timings, rows, splits) -> None:
