@@ -105,8 +105,8 @@ def main() -> None:
     for model in a.models:
         if model == "hydra":
             _hydra_targets(world, out, a.workers, log, timings, rows, cats)
-        _train_and_eval(model, world, out, a.seeds, a.workers, log, timings, rows, splits)
-        write_report(out, world, rows, a.models, a.seeds, timings)
+        _train_and_eval(model, world, out, a.seeds, a.workers, log, timings, rows, splits,
+                        report=lambda: write_report(out, world, rows, a.models, a.seeds, timings))
 
 
 def _hydra_targets(world, out, workers, log, timings, rows, cats) -> None:
@@ -122,7 +122,7 @@ def _hydra_targets(world, out, workers, log, timings, rows, cats) -> None:
     rows["vocabulary oracle (navtest)"] = summarise(_oracle(out / "targets_test"), cats)
 
 
-def _train_and_eval(model, world, out, seeds, workers, log, timings, rows, splits) -> None:
+def _train_and_eval(model, world, out, seeds, workers, log, timings, rows, splits, report=lambda: None) -> None:
     import pandas as pd
 
     from navsafe.data.root import DataRoot
@@ -140,6 +140,7 @@ def _train_and_eval(model, world, out, seeds, workers, log, timings, rows, split
         for split in splits:
             run = _eval(world, model, split, out, workers, log, [f"checkpoint={ckpt}"])
             rows[f"{model} s{seed} ({split})"] = summarise(pd.read_parquet(run / "results.parquet"), cats)
+        report()  # after every seed: a stopped run still leaves its table
 
 
 def write_report(out: Path, world: Path, rows: dict, models: list[str], seeds: list[int], timings: dict) -> None:

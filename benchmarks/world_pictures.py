@@ -24,12 +24,12 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("docs/img/world"))
     args = ap.parse_args()
 
+    from navsafe.categories import navsafe_categories
     from navsafe.data.loader import SceneLoader
+    from navsafe.data.root import synthetic_label
     from navsafe.data.scene import SensorConfig
     from navsafe.data.scene_filter import read_scene_filter
     from navsafe.render.bev import render_scene
-    from navsafe.categories import navsafe_categories
-    from navsafe.data.root import synthetic_label
 
     CATEGORY_CODES = {c.name: c.code for c in navsafe_categories()}
 

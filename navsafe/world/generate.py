@@ -35,12 +35,12 @@ from typing import Any
 import numpy as np
 
 from navsafe import __version__
+from navsafe.categories import ORDINARY
 from navsafe.data.frame_builder import build_frame
 from navsafe.data.logs import write_log
+from navsafe.data.root import DataRoot, write_marker
 from navsafe.data.scene_filter import SceneFilter, write_scene_filter
 from navsafe.data.sensors import write_image, write_pcd
-from navsafe.categories import ORDINARY
-from navsafe.data.root import DataRoot, write_marker
 from navsafe.world.network import RoadNetwork
 from navsafe.world.traffic import DT_S, REAR_AXLE_TO_CENTER_M, TrafficSim
 
