@@ -118,7 +118,7 @@ def filter_world(root: str | Path, workers: int = 1, rule: SplitFilterRule = DEF
         write_scene_filter(root / "scene_filters" / f"{name}.yaml",
                            dataclasses.replace(read_scene_filter(all_yaml), log_names=tuple(sorted(kept_logs)),
                                                tokens=tuple(sorted(kept_tokens))))
-    _write_navsafe_filter(root, categories or {})
+    _write_navsafe_filter(root, rows)
     rows.sort(key=lambda r: (r["split"], r["log_name"], r["token"]))
     with (side / FILTER_TABLE).open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=FILTER_COLUMNS)
@@ -133,20 +133,15 @@ def filter_world(root: str | Path, workers: int = 1, rule: SplitFilterRule = DEF
     return rows
 
 
-def _write_navsafe_filter(root: Path, categories: dict[str, str]) -> None:
-    """``navsafe.yaml``: the kept navtest tokens with a category (and their logs)."""
+def _write_navsafe_filter(root: Path, rows: list[dict]) -> None:
+    """``navsafe.yaml``: the kept navtest tokens with a category (and their logs), from the verdict rows."""
     navtest = DataRoot(root).filter_path("navtest")
     if not navtest.exists():
         return
-    sf = read_scene_filter(navtest)
-    tokens = tuple(t for t in (sf.tokens or ()) if not is_ordinary(categories.get(t)))
-    token_logs = {}
-    if tokens:
-        with DataRoot(root).token_categories_path.open() as fh:
-            token_logs = {row["token"]: row["log_name"] for row in csv.DictReader(fh)}
-    logs = tuple(sorted({token_logs[t] for t in tokens if t in token_logs}))
+    kept = [r for r in rows if r["split"] == "navtest" and r["kept"] and not is_ordinary(r["category"])]
     write_scene_filter(DataRoot(root).filter_path(NAVSAFE_SPLIT),
-                       dataclasses.replace(sf, log_names=logs, tokens=tuple(sorted(tokens))))
+                       dataclasses.replace(read_scene_filter(navtest), log_names=tuple(sorted({r["log_name"] for r in kept})),
+                                           tokens=tuple(sorted(r["token"] for r in kept))))
 
 
 def _score_split(root: Path, name: str, split: str, all_yaml: Path, workers: int,
