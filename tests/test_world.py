@@ -205,7 +205,7 @@ def test_reaction_onset_is_the_first_braking_once_the_cause_is_there():
     assert reaction_onset_s(a, 2.0, road_accel10=road) == math.inf
     road[36:40] = -1.0
     assert reaction_onset_s(a, 2.0, road_accel10=road) == pytest.approx(3.6)
-    assert reaction_onset_s(a, 2.0) == pytest.approx(3.2)  # where the road is the cause, all braking counts
+    assert reaction_onset_s(a, 2.0) == pytest.approx(3.2)  # without the road's demand, all braking counts
 
 
 @pytest.mark.parametrize("reaction_s", [0.0, 1.0])
@@ -231,6 +231,50 @@ def test_the_driver_acts_on_a_sudden_stop_after_its_reaction_time(reaction_s: fl
     assert first_brake == pytest.approx(1.0 + reaction_s)
 
 
+def _follow_a_braking_lead(reaction_s: float, lead_brakes: bool) -> tuple[np.ndarray, float | None]:
+    """The ego at 10 m/s, 45 m behind a lead at 10 m/s that (if ``lead_brakes``) stops for a point
+    from t = 1 s; returns the ego's speed at every 0.1 s step and when the lead began to brake."""
+    from navsafe.world.scenarios.common import vehicle
+    from navsafe.world.traffic import Hold
+
+    world = build_world(0)
+    spec = SCENARIOS["OTLC"]
+    rng = np.random.default_rng(5)
+    setup = spec.setup(world.networks[spec.pick_location(rng)], rng)
+    sim, ego = setup.sim, setup.ego
+    for actor in sim.actors:
+        actor.active = actor is ego
+    ego.speed_mps, ego.params.desired_speed_mps, ego.params.headway_s = 10.0, 10.0, 1.2
+    ego.params.reaction_time_s = reaction_s
+    ego.holds = []
+    lead = vehicle(sim, sim.net, ego.path.edge_ids, ego.s_m + 0.5 * ego.size_m[0] + 47.0, rng, "lead",
+                   path=ego.path, speed0=10.0)
+    lead.params.desired_speed_mps = 10.0
+    if lead_brakes:
+        lead.holds = [Hold(lead.s_m + 0.5 * lead.size_m[0] + 30.0, lambda sim_, me: sim_.t_s >= 1.0 - 1e-9)]
+    speeds, lead_brake = [], None
+    for _ in range(60):
+        v_lead = lead.speed_mps
+        sim.step()
+        speeds.append(ego.speed_mps)
+        if lead_brake is None and lead.speed_mps < v_lead - 0.05:
+            lead_brake = round(sim.t_s - 0.1, 1)
+    return np.array(speeds), lead_brake
+
+
+@pytest.mark.parametrize("reaction_s", [0.0, 1.0])
+def test_the_ego_notices_the_car_ahead_slowing_after_its_reaction_time(reaction_s: float):
+    """Beside the same clip with a lead that keeps its speed, the ego's speed departs at once
+    without a reaction time, and only ``reaction_s`` after the lead began to brake with one."""
+    free, _ = _follow_a_braking_lead(reaction_s, lead_brakes=False)
+    braked, t_brake = _follow_a_braking_lead(reaction_s, lead_brakes=True)
+    assert t_brake is not None
+    differs = np.flatnonzero(np.abs(braked - free) > 1e-9)
+    assert differs.size
+    t_depart = round(0.1 * differs[0], 1)  # speeds[k] is the speed after step k (at 0.1 (k + 1) s)
+    assert t_brake + reaction_s - 0.1 <= t_depart <= t_brake + reaction_s + 0.2, (t_brake, t_depart)
+
+
 def test_validation_logs_are_every_tenth_of_each_kind():
     from navsafe.world.generate import validation_logs
 
@@ -239,9 +283,6 @@ def test_validation_logs_are_every_tenth_of_each_kind():
     recs += [{"split": "test", "log_name": f"t{i:03d}", "category": "ordinary"} for i in range(30)]
     val = validation_logs(recs)
     assert val == {"o009", "o019", "o029", "o039", "c009", "c019"}
-
-
-ROAD_IS_CAUSE = ("EXR", "ENR", "RDBT")  # there all braking is the reaction: none in the labelled frames
 
 
 def test_category_tokens_come_before_the_reaction_and_the_splits_nest(small_world: Path):
@@ -258,19 +299,10 @@ def test_category_tokens_come_before_the_reaction_and_the_splits_nest(small_worl
     for log_name, toks in by_log.items():
         rec = logs[log_name]
         t0, _ = rec["event_window_s"]
-        from navsafe.data.logs import read_log
-
-        frames = read_log(small_world / "navsim_logs" / rec["split"] / f"{log_name}.pkl")
-        accel = {f["token"]: float(f["ego_dynamic_state"][2]) for f in frames}
         times = dict(zip(rec["tokens"], rec["token_times_s"]))
         for r in toks:
             t = times[r["token"]]
             assert t < rec["reaction_s"] and float(r["since_cause_s"]) == pytest.approx(t - t0, abs=0.05)
-            # the ego status of the frame and of its history since the cause shows no braking
-            k = rec["tokens"].index(r["token"])
-            for j in range(max(0, k - 3), k + 1):
-                if times[rec["tokens"][j]] >= t0 and rec["category"] in ROAD_IS_CAUSE:
-                    assert accel[rec["tokens"][j]] >= -REACTION_BRAKE_MPS2 - 1e-6, (log_name, r["token"])
     # navsafe.yaml: the navtest tokens with a category; navval and navtrain never share a log
     navtest = read_scene_filter(small_world / "scene_filters" / "navtest.yaml")
     navsafe = read_scene_filter(small_world / "scene_filters" / "navsafe.yaml")

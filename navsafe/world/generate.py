@@ -212,7 +212,7 @@ def _simulate_and_write(world: World, out: Path, split: str, index: int, scenari
         t0, t1 = _window_by_place([s["ego_s"] for s in samples], setup.event_path_s_m,
                                   [s["ego"][3] for s in samples] if setup.event_ends_at_standstill else None)
     road10 = np.array(track10)[:, 2]  # what the road alone asked of the ego at each step
-    t_react = reaction_onset_s(accel10, t0, setup.reacts, None if setup.road_is_cause else road10)
+    t_react = reaction_onset_s(accel10, t0, setup.reacts, road10)
     if setup.reaction_path_s_m is not None:  # a reaction by steering: from where the manoeuvre begins
         passed = [0.5 * k for k, snap in enumerate(samples) if snap["ego_s"] >= setup.reaction_path_s_m]
         if passed:
@@ -252,8 +252,9 @@ def reaction_onset_s(accel10: np.ndarray, window_start_s: float, reacts: bool = 
 
     With ``road_accel10`` (per step what the road alone asked for: desired speed, curves), braking
     counts only where it is also that much harder than the road asks: slowing for the turn that the
-    route takes (and the driving command announces) is not a reaction to oncoming traffic. Without
-    it, as where the road is the cause (a ramp, the ring of a roundabout), all braking counts."""
+    route takes (and the driving command announces) is not a reaction to oncoming traffic, nor is
+    slowing for a ramp's or a roundabout's curve (the road is in the map and the camera; its demand
+    decides nothing). The world always passes it; without it all braking counts."""
     if not reacts or window_start_s < 0:
         return float("inf")
     first = max(0, int(round(window_start_s / dt_s)))

@@ -81,7 +81,8 @@ class DriverParams:
     yellow_go_margin_s: float = 0.0
     pedestrian_margin_m: float = 0.6
     #: how long after a light changes, or a conditional stop (a hold: someone stepping onto the
-    #: crosswalk, a gap closing) becomes needed, the driver acts on it (s; 0: at once)
+    #: crosswalk, a gap closing) becomes needed, the driver acts on it (s; 0: at once); the ego
+    #: also notices the car ahead slowing only this long after it began (see ``_perceived_leader``)
     reaction_time_s: float = 0.0
 
 
@@ -104,6 +105,8 @@ class Actor:
     stopped_forever: bool = False
     holds: list = field(default_factory=list)  # [Hold]: conditional stop points along the path
     history: list = field(default_factory=list)
+    #: (t_s, gap_m, leader_speed_mps, own s_m) of the last reaction time: what the ego saw of its leader
+    leader_seen: list = field(default_factory=list)
 
     def pose(self) -> np.ndarray:
         if self.fixed_pose is not None:
@@ -130,6 +133,11 @@ def _walk_pose(xy, s_arr, s):
 def walk_polyline(points) -> tuple[np.ndarray, np.ndarray]:
     xy = np.asarray(points, dtype=float)
     return xy, np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+
+
+#: a closing car ahead nearer than this time to collision is braked for at once (s), whatever the
+#: driver's reaction time: the instinctive response to a looming obstacle
+INSTINCT_TTC_S = 1.2
 
 
 @dataclass
@@ -285,6 +293,8 @@ class TrafficSim:
         v = a.speed_mps
         look = max(40.0, v * 5.0)
         gap, v_lead = self._leader(i, a, poses, active, look)
+        if a.is_ego and p.reaction_time_s > 0.0:
+            gap, v_lead = self._perceived_leader(a, gap, v_lead)
         # stop lines are IDM obstacles (as PDM-Closed treats red lights); the IDM keeps
         # ``min_gap_m`` to an obstacle, so shift the line by it to stop half a metre before it
         stop_gap = self._stop_line_gap(a)
@@ -316,6 +326,28 @@ class TrafficSim:
         if a.is_ego and path.length_m - a.s_m < 15.0:
             acc = min(acc, 0.0)
         return float(np.clip(acc, -6.0, p.accel_mps2))
+
+    def _perceived_leader(self, a: Actor, gap_m: float, v_lead_mps: float) -> tuple[float, float]:
+        """The gap and leader speed the human driver acts on: a car ahead that starts to slow is
+        noticed only ``reaction_time_s`` later (until then the driver assumes it kept the speed it
+        had then), unless it is already close and closing (a time to collision under
+        :data:`INSTINCT_TTC_S`, or inside the minimum gap plus a metre), which is acted on at once.
+        A new leader, and a leader that goes faster than assumed, are taken as they are."""
+        seen = a.leader_seen
+        seen.append((self.t_s, gap_m, v_lead_mps, a.s_m))
+        tau = a.params.reaction_time_s
+        while len(seen) > 1 and seen[1][0] <= self.t_s - tau + 1e-9:
+            seen.pop(0)
+        t0, gap0, v0, s0 = seen[0]
+        if self.t_s - t0 < tau - 1e-9 or gap0 >= 1e8 or gap_m >= 1e8:
+            return gap_m, v_lead_mps
+        closing = a.speed_mps - v_lead_mps
+        if gap_m < a.params.min_gap_m + 1.0 or (closing > 0.0 and gap_m < INSTINCT_TTC_S * closing):
+            return gap_m, v_lead_mps
+        assumed = gap0 + v0 * (self.t_s - t0) - (a.s_m - s0)
+        if assumed <= gap_m:
+            return gap_m, v_lead_mps
+        return assumed, max(v0, v_lead_mps)
 
     def _leader(self, i: int, a: Actor, poses: np.ndarray, active: np.ndarray, look: float) -> tuple[float, float]:
         path = a.path

@@ -36,4 +36,4 @@ def bad_weather(net: RoadNetwork, rng: np.random.Generator) -> Setup:
 
 
 
-SPECS = [ScenarioSpec("BWTH", "Bad weather", bad_weather, rank=8, log_weight=3.0)]
+SPECS = [ScenarioSpec("BWTH", "Bad weather", bad_weather, rank=8, log_weight=2.0)]

@@ -57,9 +57,8 @@ class Setup:
     reacts: bool = True
     #: where (ego path arc length, m) a steering reaction begins (the pull-out of an overtake)
     reaction_path_s_m: float | None = None
-    #: the road itself is the cause (a ramp's curve, a roundabout's ring): slowing for it is the
-    #: reaction. Elsewhere braking counts only beyond what the road asks (a turn the route takes)
-    road_is_cause: bool = False
+    # braking counts as the reaction only beyond what the road asks (a turn the route takes, a
+    # ramp's or a ring's curve): the road is in the map and the camera, its demand is no decision
 
 
 @dataclass(frozen=True)

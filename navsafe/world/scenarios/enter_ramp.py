@@ -32,7 +32,7 @@ def enter_ramp(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     path = build_path(net, full)
     sim = TrafficSim(net, SignalPlan(net), rng)
     ramp_len = net.edges[full[0]].length_m
-    s0 = float(rng.uniform(20.0, 50.0))
+    s0 = float(rng.uniform(2.0, 15.0))  # the window starts after 4 frames of history
     ego = ego_actor(sim, net, path, s0, rng, speed_scale=1.0)
     merge_xy = net.edges[segs[1][right]].xy[0]
 
@@ -50,7 +50,7 @@ def enter_ramp(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     clear_around(sim, ego)
     t_merge = (ramp_len - s0) / max(ego.speed_mps, 1.0)
     return Setup(sim, ego, roadblocks_of(net, full), "highway", max_duration_s=20.0,
-                 event_window_s=(max(0.0, t_merge - 5.0), t_merge + 4.0), road_is_cause=True)
+                 event_window_s=(max(0.0, t_merge - 5.0), t_merge + 4.0))
 
 
 

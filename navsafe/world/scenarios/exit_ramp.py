@@ -32,7 +32,8 @@ def exit_ramp(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     path = build_path(net, full)
     sim = TrafficSim(net, SignalPlan(net), rng)
     s_exit = sum(net.edges[e].length_m for e in full[:-2])
-    s0 = float(max(5.0, s_exit - rng.uniform(110.0, 160.0)))
+    # the clip starts 1.6-3.5 s before the window (4 frames of history, as NAVSIM needs)
+    s0 = float(max(5.0, s_exit - rng.uniform(165.0, 205.0)))
     ego = ego_actor(sim, net, path, s0, rng)
     ego.speed_mps = ego.params.desired_speed_mps * 0.95
     ego.params.lateral_accel_mps2 = 2.0
@@ -40,8 +41,8 @@ def exit_ramp(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     clear_around(sim, ego)
     t_exit = (s_exit - s0) / max(ego.speed_mps, 1.0)
     return Setup(sim, ego, roadblocks_of(net, full), "highway", max_duration_s=22.0,
-                 event_window_s=(max(0.0, t_exit - 8.0), t_exit + 9.0), road_is_cause=True)
+                 event_window_s=(max(0.0, t_exit - 6.0), t_exit + 9.0))
 
 
 
-SPECS = [ScenarioSpec("EXR", "Exit ramp", exit_ramp, rank=2, log_weight=5.0)]
+SPECS = [ScenarioSpec("EXR", "Exit ramp", exit_ramp, rank=2, log_weight=1.5)]

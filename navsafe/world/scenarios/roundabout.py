@@ -48,7 +48,8 @@ def roundabout(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     path = build_path(net, edges)
     sim = TrafficSim(net, SignalPlan(net), rng)
     entry_len = net.edges[edges[0]].length_m
-    s0 = float(entry_len - rng.uniform(35.0, 60.0))
+    # from far enough back that the window starts after NAVSIM's 4 frames of history
+    s0 = float(max(2.0, entry_len - rng.uniform(72.0, 86.0)))
     ego = ego_actor(sim, net, path, s0, rng, speed_scale=0.9)
     merge_xy = net.edges[edges[2]].xy[0]
 
@@ -78,8 +79,8 @@ def roundabout(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     spawn_pedestrians(sim, net, rng, int(rng.integers(1, 4)), site.center, 60.0)
     t_enter = max(0.0, (entry_len - s0 - 25.0) / max(ego.speed_mps, 1.0))
     return Setup(sim, ego, roadblocks_of(net, edges), "roundabout", max_duration_s=22.0,
-                 event_window_s=(max(0.0, t_enter - 5.0), t_enter + 12.0), road_is_cause=True)
+                 event_window_s=(max(0.0, t_enter - 4.0), t_enter + 12.0))
 
 
 
-SPECS = [ScenarioSpec("RDBT", "Roundabout", roundabout, rank=0, log_weight=3.0)]
+SPECS = [ScenarioSpec("RDBT", "Roundabout", roundabout, rank=0, log_weight=1.5)]

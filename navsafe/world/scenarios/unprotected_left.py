@@ -39,7 +39,7 @@ def unprotected_left(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     other = next(g for g in net.signals["signal_junction"]["groups"] if g != group)
     sim.signals.overrides[other] = [(0.0, "red")]
     lane_len = net.edges[edges[0]].length_m
-    s0 = float(lane_len - rng.uniform(30.0, 55.0))
+    s0 = float(max(2.0, lane_len - rng.uniform(58.0, 75.0)))  # the window starts after 4 frames of history
     ego = ego_actor(sim, net, path, s0, rng, speed_scale=0.9)
     ego.params.accel_mps2 = float(rng.uniform(2.0, 2.8))  # a brisk start into the gap
     opposite = (arm + 2) % 4

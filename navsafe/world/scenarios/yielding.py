@@ -46,7 +46,7 @@ def yielding(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     else:
         pass
     lane_len = net.edges[edges[0]].length_m
-    s0 = float(lane_len - rng.uniform(40.0, 60.0))
+    s0 = float(max(2.0, lane_len - rng.uniform(68.0, 84.0)))  # the window starts after 4 frames of history
     ego = ego_actor(sim, net, path, s0, rng, speed_scale=0.9)
     ego.ignores_lights = site.name == "stop_junction"
     # the crosswalk the ego meets: after the turn (on the exit arm) or before the box
