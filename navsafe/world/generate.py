@@ -472,9 +472,10 @@ VALIDATION_SHARE = 0.1
 
 
 def validation_logs(records: list[dict]) -> set[str]:
-    """The train logs held out as ``navval``: every 10th of each kind (category logs by category,
-    then ordinary logs), in log order, so that navval has navtrain's category share."""
-    train = sorted((r for r in records if r["split"] == "trainval"), key=lambda r: r["log_name"])
+    """The train logs held out as ``navval``: every 10th of each kind (category logs, ordered by
+    category then log name, so that the held-out ones are of different categories; then ordinary
+    logs, in log order), so that navval has navtrain's category share."""
+    train = sorted((r for r in records if r["split"] == "trainval"), key=lambda r: (r["category"], r["log_name"]))
     by_kind: dict[str, list[str]] = {}
     for r in train:
         by_kind.setdefault(ORDINARY if r["category"] == ORDINARY else "category", []).append(r["log_name"])
