@@ -231,6 +231,40 @@ def test_the_driver_acts_on_a_sudden_stop_after_its_reaction_time(reaction_s: fl
     assert first_brake == pytest.approx(1.0 + reaction_s)
 
 
+@pytest.mark.parametrize("reaction_s", [0.0, 1.0])
+def test_the_ego_notices_a_stopped_car_coming_into_view_after_its_reaction_time(reaction_s: float):
+    """A car stands 90 m ahead, beyond the ego's look-ahead (50 m at 10 m/s): it comes into the
+    path ahead at about 4 s; the ego's speed departs from the empty road's at once without a
+    reaction time, ``reaction_s`` later with one."""
+    from navsafe.world.scenarios.common import vehicle
+
+    def run(with_car: bool) -> np.ndarray:
+        world = build_world(0)
+        spec = SCENARIOS["OTLC"]
+        rng = np.random.default_rng(5)
+        setup = spec.setup(world.networks[spec.pick_location(rng)], rng)
+        sim, ego = setup.sim, setup.ego
+        for actor in sim.actors:
+            actor.active = actor is ego
+        ego.speed_mps, ego.params.desired_speed_mps = 10.0, 10.0
+        ego.params.reaction_time_s = reaction_s
+        ego.holds = []
+        if with_car:
+            car = vehicle(sim, sim.net, ego.path.edge_ids, ego.s_m + 90.0, rng, "parked", path=ego.path, speed0=0.0)
+            car.stopped_forever = True
+        speeds = []
+        for _ in range(70):
+            sim.step()
+            speeds.append(ego.speed_mps)
+        return np.array(speeds)
+
+    differs = np.flatnonzero(np.abs(run(True) - run(False)) > 1e-9)
+    assert differs.size
+    t_depart = 0.1 * differs[0]
+    t_seen = (90.0 - 50.0 - 0.5 * 4.7 - 0.5 * 4.7) / 10.0  # gap within the 50 m look-ahead (about)
+    assert t_seen - 0.6 + reaction_s <= t_depart <= t_seen + 0.6 + reaction_s, t_depart
+
+
 def _follow_a_braking_lead(reaction_s: float, lead_brakes: bool) -> tuple[np.ndarray, float | None]:
     """The ego at 10 m/s, 45 m behind a lead at 10 m/s that (if ``lead_brakes``) stops for a point
     from t = 1 s; returns the ego's speed at every 0.1 s step and when the lead began to brake."""

@@ -330,20 +330,24 @@ class TrafficSim:
     def _perceived_leader(self, a: Actor, gap_m: float, v_lead_mps: float) -> tuple[float, float]:
         """The gap and leader speed the human driver acts on: a car ahead that starts to slow is
         noticed only ``reaction_time_s`` later (until then the driver assumes it kept the speed it
-        had then), unless it is already close and closing (a time to collision under
-        :data:`INSTINCT_TTC_S`, or inside the minimum gap plus a metre), which is acted on at once.
-        A new leader, and a leader that goes faster than assumed, are taken as they are."""
+        had then), and so is something that comes into the path ahead where there was nothing
+        (the end of a queue, a stopped car, the cones of road works), unless it is already close
+        and closing (a time to collision under :data:`INSTINCT_TTC_S`, or inside the minimum gap
+        plus a metre), which is acted on at once. A leader that goes faster than assumed is taken
+        as it is."""
         seen = a.leader_seen
         seen.append((self.t_s, gap_m, v_lead_mps, a.s_m))
         tau = a.params.reaction_time_s
         while len(seen) > 1 and seen[1][0] <= self.t_s - tau + 1e-9:
             seen.pop(0)
         t0, gap0, v0, s0 = seen[0]
-        if self.t_s - t0 < tau - 1e-9 or gap0 >= 1e8 or gap_m >= 1e8:
+        if self.t_s - t0 < tau - 1e-9 or gap_m >= 1e8:
             return gap_m, v_lead_mps
         closing = a.speed_mps - v_lead_mps
         if gap_m < a.params.min_gap_m + 1.0 or (closing > 0.0 and gap_m < INSTINCT_TTC_S * closing):
             return gap_m, v_lead_mps
+        if gap0 >= 1e8:  # nothing was ahead a reaction time ago: not noticed yet
+            return 1e9, 0.0
         assumed = gap0 + v0 * (self.t_s - t0) - (a.s_m - s0)
         if assumed <= gap_m:
             return gap_m, v_lead_mps
