@@ -79,7 +79,7 @@ PRESETS: dict[str, Preset] = {
     # the train logs held out as navval; test: enriched in categories (>= 20 tokens each, mini)
     "mini": Preset("mini", 2, 12, 0.5, 300, max_clip_s=30.0, ordinary_mix=ORDINARY_MIX),
     "navtest": Preset("navtest", 1, 850, 0, 0, max_clip_s=40.0, ordinary_mix=ORDINARY_MIX),
-    "navtrain": Preset("navtrain", 0, 0, 1.5, 1700, max_clip_s=30.0, ordinary_mix=ORDINARY_MIX),
+    "navtrain": Preset("navtrain", 0, 0, 1.5, 2000, max_clip_s=30.0, ordinary_mix=ORDINARY_MIX),
 }
 
 #: Map locations of the world and their road parameters (lane widths, speeds, signal timing).
