@@ -320,8 +320,6 @@ def test_validation_logs_are_every_tenth_of_each_kind():
 
 
 def test_category_tokens_come_before_the_reaction_and_the_splits_nest(small_world: Path):
-    from navsafe.world.generate import REACTION_BRAKE_MPS2
-
     manifest = json.loads((small_world / "navsafe_world" / "scenarios.json").read_text())
     logs = {r["log_name"]: r for r in manifest["logs"]}
     rows = list(csv.DictReader((small_world / "navsafe_world" / "token_categories.csv").open()))
