@@ -208,19 +208,27 @@ def test_reaction_onset_is_the_first_braking_once_the_cause_is_there():
     assert reaction_onset_s(a, 2.0) == pytest.approx(3.2)  # without the road's demand, all braking counts
 
 
-@pytest.mark.parametrize("reaction_s", [0.0, 1.0])
-def test_the_driver_acts_on_a_sudden_stop_after_its_reaction_time(reaction_s: float):
-    from navsafe.world.traffic import Hold
-
+def _lone_ego(code: str, seed: int, reaction_s: float, speed_mps: float = 10.0):
+    """A category clip's simulation with every other actor removed and no holds: ``(sim, ego, rng)``,
+    the ego at ``speed_mps`` (also its desired speed) with reaction time ``reaction_s``."""
     world = build_world(0)
-    spec = SCENARIOS["YLD"]
-    rng = np.random.default_rng(3)
+    spec = SCENARIOS[code]
+    rng = np.random.default_rng(seed)
     setup = spec.setup(world.networks[spec.pick_location(rng)], rng)
     sim, ego = setup.sim, setup.ego
     for actor in sim.actors:
         actor.active = actor is ego
-    ego.speed_mps = 10.0
+    ego.speed_mps, ego.params.desired_speed_mps = speed_mps, speed_mps
     ego.params.reaction_time_s = reaction_s
+    ego.holds = []
+    return sim, ego, rng
+
+
+@pytest.mark.parametrize("reaction_s", [0.0, 1.0])
+def test_the_driver_acts_on_a_sudden_stop_after_its_reaction_time(reaction_s: float):
+    from navsafe.world.traffic import Hold
+
+    sim, ego, _ = _lone_ego("YLD", 3, reaction_s)
     ego.holds = [Hold(ego.s_m + 0.5 * ego.size_m[0] + 25.0, lambda sim_, me: sim_.t_s >= 1.0 - 1e-9, sudden=True)]
     first_brake = None
     for _ in range(40):
@@ -239,16 +247,7 @@ def test_the_ego_notices_a_stopped_car_coming_into_view_after_its_reaction_time(
     from navsafe.world.scenarios.common import vehicle
 
     def run(with_car: bool) -> np.ndarray:
-        world = build_world(0)
-        spec = SCENARIOS["OTLC"]
-        rng = np.random.default_rng(5)
-        setup = spec.setup(world.networks[spec.pick_location(rng)], rng)
-        sim, ego = setup.sim, setup.ego
-        for actor in sim.actors:
-            actor.active = actor is ego
-        ego.speed_mps, ego.params.desired_speed_mps = 10.0, 10.0
-        ego.params.reaction_time_s = reaction_s
-        ego.holds = []
+        sim, ego, rng = _lone_ego("OTLC", 5, reaction_s)
         if with_car:
             car = vehicle(sim, sim.net, ego.path.edge_ids, ego.s_m + 90.0, rng, "parked", path=ego.path, speed0=0.0)
             car.stopped_forever = True
@@ -271,16 +270,8 @@ def _follow_a_braking_lead(reaction_s: float, lead_brakes: bool) -> tuple[np.nda
     from navsafe.world.scenarios.common import vehicle
     from navsafe.world.traffic import Hold
 
-    world = build_world(0)
-    spec = SCENARIOS["OTLC"]
-    rng = np.random.default_rng(5)
-    setup = spec.setup(world.networks[spec.pick_location(rng)], rng)
-    sim, ego = setup.sim, setup.ego
-    for actor in sim.actors:
-        actor.active = actor is ego
-    ego.speed_mps, ego.params.desired_speed_mps, ego.params.headway_s = 10.0, 10.0, 1.2
-    ego.params.reaction_time_s = reaction_s
-    ego.holds = []
+    sim, ego, rng = _lone_ego("OTLC", 5, reaction_s)
+    ego.params.headway_s = 1.2
     lead = vehicle(sim, sim.net, ego.path.edge_ids, ego.s_m + 0.5 * ego.size_m[0] + 47.0, rng, "lead",
                    path=ego.path, speed0=10.0)
     lead.params.desired_speed_mps = 10.0
