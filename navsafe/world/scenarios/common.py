@@ -57,8 +57,6 @@ class Setup:
     reacts: bool = True
     #: where (ego path arc length, m) a steering reaction begins (the pull-out of an overtake)
     reaction_path_s_m: float | None = None
-    # braking counts as the reaction only beyond what the road asks (a turn the route takes, a
-    # ramp's or a ring's curve): the road is in the map and the camera, its demand is no decision
 
 
 @dataclass(frozen=True)
