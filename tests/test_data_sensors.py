@@ -57,3 +57,33 @@ def test_bad_image_inputs(tmp_path: Path):
     (tmp_path / "broken.jpg").write_bytes(b"not a jpeg")
     with pytest.raises(SensorFormatError, match="broken.jpg"):
         read_image(tmp_path / "broken.jpg")
+
+
+def test_fog_hides_objects_beyond_the_visibility_from_camera_and_lidar():
+    """With ``visibility_m`` in the weather a car's camera contrast falls with distance (5 % at the
+    visibility) and the lidar returns no point of it beyond; without, both see it at 50 m."""
+    import numpy as np
+
+    from navsafe.world.generate import build_world
+    from navsafe.world.sensors_render import GroundScene, render_front_camera, render_lidar
+
+    net = build_world(0).networks["us-ma-boston"]
+    ground = GroundScene(net)
+    ego = np.array([0.0, 0.0, 0.0])
+    car = ("vehicle", np.array([50.0, 0.0, 0.8, 4.6, 1.9, 1.6, 0.0]))
+    fog = {"fog": 0.8, "visibility_m": 30.0}
+    clear_pts = render_lidar(ego, [car], np.random.default_rng(0), {})
+    fog_pts = render_lidar(ego, [car], np.random.default_rng(0), fog)
+    assert (np.abs(clear_pts[0] - 50.0) < 3).sum() > 3 and (np.abs(fog_pts[0] - 50.0) < 3).sum() == 0
+    near_pts = render_lidar(ego, [("vehicle", np.array([25.0, 0.0, 0.8, 4.6, 1.9, 1.6, 0.0]))],
+                            np.random.default_rng(0), fog)
+    assert (np.abs(near_pts[0] - 25.0) < 3).sum() > 3
+
+    def car_contrast(x: float, weather: dict) -> float:
+        box = ("vehicle", np.array([x, 0.0, 0.8, 4.6, 1.9, 1.6, 0.0]))
+        with_car = render_front_camera(ground, ego, [box], [], (256, 144), weather).astype(float)
+        without = render_front_camera(ground, ego, [], [], (256, 144), weather).astype(float)
+        return float(np.abs(with_car - without).max())
+
+    assert car_contrast(20.0, fog) > 3 * car_contrast(40.0, fog)
+    assert car_contrast(40.0, {"fog": 0.8}) > 3 * car_contrast(40.0, fog)

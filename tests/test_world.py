@@ -469,3 +469,74 @@ def test_human_trajectory_from_poses_equals_the_human_agent(small_world):
         fast = loader.human_trajectory(token)
         full = human.compute_trajectory(loader.agent_input(token), loader.load(token))
         assert fast.poses.tobytes() == full.poses.tobytes() and fast.sampling == full.sampling
+
+
+def test_event_window_by_sight():
+    from navsafe.world.generate import _window_by_sight
+
+    def snap(ego_x: float, speed: float, car_x: float | None) -> dict:
+        actors = [] if car_x is None else [{"box": np.array([car_x, 0.0, 0.8, 4.0, 1.9, 1.6, 0.0]), "track": "car"}]
+        return {"ego": np.array([ego_x, 0.0, 0.0, speed]), "actors": actors}
+
+    # gap = centre distance - (4 + 4) / 2: none, 56, 46, 36, 26, 26 (within 40 m from frame 3, t = 1.5 s)
+    samples = [snap(0.0, 10.0, None), snap(0.0, 10.0, 60.0), snap(10.0, 10.0, 60.0), snap(20.0, 10.0, 60.0),
+               snap(30.0, 1.0, 60.0), snap(30.0, 0.0, 60.0)]
+    assert _window_by_sight(samples, "car", 40.0, ego_length_m=4.0) == (1.5, 2.0)  # ends at the standstill
+    assert _window_by_sight(samples[:4], "car", 40.0, ego_length_m=4.0) == (1.5, 1.5)  # or the clip's end
+    assert _window_by_sight(samples, "car", 20.0, ego_length_m=4.0) == (-1.0, -1.0)
+    assert _window_by_sight(samples, "other", 40.0, ego_length_m=4.0) == (-1.0, -1.0)
+
+
+@pytest.mark.parametrize("sight_m", [math.inf, 35.0])
+def test_the_ego_sees_a_stopped_car_only_within_its_visibility(sight_m: float):
+    """A car stands 90 m ahead: with unlimited sight the ego slows for it from the 50 m look-ahead
+    on (after its reaction time), in fog of 35 m visibility only once it is within 35 m."""
+    from navsafe.world.scenarios.common import vehicle
+
+    def run(with_car: bool) -> np.ndarray:
+        sim, ego, rng = _lone_ego("OTLC", 5, reaction_s=1.0, speed_mps=8.0)
+        ego.params.visibility_m = sight_m
+        if with_car:
+            car = vehicle(sim, sim.net, ego.path.edge_ids, ego.s_m + 90.0, rng, "parked", path=ego.path, speed0=0.0)
+            car.stopped_forever = True
+        speeds = []
+        for _ in range(120):
+            sim.step()
+            speeds.append(ego.speed_mps)
+        return np.array(speeds)
+
+    differs = np.flatnonzero(np.abs(run(True) - run(False)) > 1e-9)
+    assert differs.size
+    look_m = 40.0 if math.isinf(sight_m) else sight_m  # max(40, 5 v) at 8 m/s
+    t_seen = (90.0 - look_m - 4.7) / 8.0
+    assert t_seen + 1.0 - 0.6 <= 0.1 * differs[0] <= t_seen + 1.0 + 0.6, 0.1 * differs[0]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, 5])
+def test_bad_weather_hides_a_hazard_that_the_human_stops_for_in_time(seed: int):
+    """Bad weather: a stopped or crawling car in the ego's lane, visible from the weather's
+    visibility on; the human drives slow enough for it to stop without hitting it, and labels
+    begin when it comes within sight, at least four key frames into the clip."""
+    from navsafe.world.generate import KEYFRAME_EVERY, _snapshot, _window_by_sight
+    from navsafe.world.scenarios.bad_weather import visibility_m
+
+    world = build_world(0)
+    rng = np.random.default_rng(seed)
+    spec = SCENARIOS["BWTH"]
+    setup = spec.setup(world.networks[spec.pick_location(rng)], rng)
+    sim, ego = setup.sim, setup.ego
+    track, sight = setup.event_visible
+    assert sight == pytest.approx(visibility_m(setup.weather)) and 15.0 < sight < 75.0
+    assert ego.params.visibility_m == sight and setup.weather["visibility_m"] == pytest.approx(sight, abs=0.05)
+    hazard = next(a for a in sim.actors if a.track_token == track)
+    assert hazard.path is ego.path and hazard.s_m > ego.s_m  # ahead in the ego's lane
+    samples, min_gap = [], math.inf
+    for step in range(int(setup.max_duration_s / 0.1)):
+        if step % KEYFRAME_EVERY == 0:
+            samples.append(_snapshot(sim))
+        sim.step()
+        p, q = ego.pose(), hazard.pose()
+        min_gap = min(min_gap, float(np.hypot(p[0] - q[0], p[1] - q[1])) - 0.5 * (ego.size_m[0] + hazard.size_m[0]))
+    t0, _ = _window_by_sight(samples, track, sight, ego.size_m[0])
+    assert t0 >= 2.0
+    assert min_gap > 0.5  # stopped (or following) behind it, no collision

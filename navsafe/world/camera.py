@@ -94,9 +94,15 @@ def render_camera(
     boxes: Sequence[Box3D] = (),
     sky_rgb: tuple[int, int, int] = (150, 185, 225),
     ground_rgb: tuple[int, int, int] = (95, 110, 85),
+    haze: tuple[tuple[float, float, float], float] | None = None,
 ) -> np.ndarray:
     """Render ``(height_px, width_px, 3)`` uint8: sky, ground plane, ground polygons in the given
-    order (later on top), then box faces far to near with simple shading."""
+    order (later on top), then box faces far to near with simple shading.
+
+    ``haze`` = ``(rgb, visibility_m)``: fog or rain between the camera and what it sees, by
+    Koschmieder's law: a surface at distance ``d`` keeps ``exp(-3 d / visibility)`` of its colour
+    (5 % at the visibility) and takes the rest from ``rgb``; the sky is all haze. The ground's
+    distance is per pixel (the ray's meeting with the ground plane), a box face's its mean depth."""
     from PIL import Image, ImageDraw
 
     rot = np.asarray(sensor2lidar_rotation, dtype=np.float64)
@@ -111,6 +117,19 @@ def render_camera(
     for poly in ground:
         pts = np.column_stack([poly.xy, np.zeros(len(poly.xy))])
         _fill(draw, pts, rot, trans, K, poly.rgb)
+    haze_rgb, keep_of = None, None
+    if haze is not None:
+        haze_rgb = np.asarray(haze[0], dtype=np.float64)
+        visibility = float(haze[1])
+
+        def keep_of(dist):
+            return np.exp(-3.0 * np.asarray(dist) / visibility)
+
+        ground_dist = _ground_distance_m(width_px, height_px, K, rot, trans)
+        keep = keep_of(ground_dist)[..., None]
+        hazed = np.asarray(img, dtype=np.float64) * keep + haze_rgb * (1.0 - keep)
+        img = Image.fromarray(np.clip(hazed, 0, 255).astype(np.uint8))
+        draw = ImageDraw.Draw(img)
     faces = []
     light = np.array([0.3, 0.5, 0.8])
     light /= np.linalg.norm(light)
@@ -121,10 +140,25 @@ def render_camera(
             normal = np.cross(face[1] - face[0], face[2] - face[0])
             n = np.linalg.norm(normal)
             shade = 0.55 + 0.45 * abs(float(normal @ light)) / n if n > 0 else 1.0
-            faces.append((depth, face, tuple(int(min(255, ch * shade)) for ch in box.rgb)))
+            rgb = np.minimum(255.0, np.asarray(box.rgb, dtype=np.float64) * shade)
+            if keep_of is not None:
+                k = float(keep_of(max(depth, 0.0)))
+                rgb = rgb * k + haze_rgb * (1.0 - k)
+            faces.append((depth, face, tuple(int(ch) for ch in rgb)))
     for _, face, rgb in sorted(faces, key=lambda f: -f[0]):
         _fill(draw, face, rot, trans, K, rgb)
     return np.asarray(img)
+
+
+def _ground_distance_m(width_px: int, height_px: int, K: np.ndarray, rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
+    """``(H, W)`` distance (m) from the camera to where each pixel's ray meets the ground plane
+    (z = 0 of the ego frame); ``inf`` at and above the horizon."""
+    u, v = np.meshgrid(np.arange(width_px) + 0.5, np.arange(height_px) + 0.5)
+    rays_cam = np.linalg.solve(K, np.stack([u.ravel(), v.ravel(), np.ones(u.size)]))
+    rays = rot @ rays_cam  # ego frame
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(rays[2] < -1e-9, -trans[2] / rays[2], np.inf)
+    return (t * np.linalg.norm(rays, axis=0)).reshape(height_px, width_px)
 
 
 def _fill(draw, poly_ego: np.ndarray, rot, trans, K, rgb) -> None:

@@ -211,6 +211,8 @@ def _simulate_and_write(world: World, out: Path, split: str, index: int, scenari
     if setup.event_path_s_m is not None:
         t0, t1 = _window_by_place([s["ego_s"] for s in samples], setup.event_path_s_m,
                                   [s["ego"][3] for s in samples] if setup.event_ends_at_standstill else None)
+    if setup.event_visible is not None:
+        t0, t1 = _window_by_sight(samples, *setup.event_visible, ego_length_m=ego.size_m[0])
     road10 = np.array(track10)[:, 2]  # what the road alone asked of the ego at each step
     t_react = reaction_onset_s(accel10, t0, setup.reacts, road10)
     if setup.reaction_path_s_m is not None:  # a reaction by steering: from where the manoeuvre begins
@@ -285,6 +287,28 @@ def _window_by_place(ego_s_m: list[float], span_m: tuple[float, float],
         still = np.flatnonzero(np.asarray(speeds_mps)[first:last + 1] < NEAR_STANDSTILL_MPS)
         if still.size:
             last = first + int(still[0])
+    return 0.5 * first, 0.5 * last
+
+
+def _window_by_sight(samples: list[dict], track: str, gap_m: float, ego_length_m: float) -> tuple[float, float]:
+    """Key-frame times (s) from the first at which actor ``track`` is within ``gap_m`` of the ego's
+    front (centre distance less both half lengths) to the first standstill after it (below
+    :data:`NEAR_STANDSTILL_MPS`) or the clip's last frame; (-1, -1) when it never comes that close."""
+    first = None
+    for k, snap in enumerate(samples):
+        box = next((a["box"] for a in snap["actors"] if a["track"] == track), None)
+        if box is None:
+            continue
+        gap = float(np.hypot(box[0] - snap["ego"][0], box[1] - snap["ego"][1])) - 0.5 * (ego_length_m + box[3])
+        if gap <= gap_m:
+            first = k
+            break
+    if first is None:
+        return -1.0, -1.0
+    last = len(samples) - 1
+    still = [k for k in range(first, len(samples)) if samples[k]["ego"][3] < NEAR_STANDSTILL_MPS]
+    if still:
+        last = still[0]
     return 0.5 * first, 0.5 * last
 
 

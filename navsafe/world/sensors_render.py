@@ -5,6 +5,8 @@ Everything is rendered from the ego frame of the key frame; deterministic for a 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import shapely
 import shapely.ops
@@ -19,6 +21,9 @@ CLASS_RGB = {
     "traffic_cone": (255, 120, 0), "barrier": (230, 200, 40), "czone_sign": (255, 140, 0),
     "generic_object": (120, 120, 120), "ego": (255, 180, 0),
 }
+#: the distance from the lidar (rear axle) to an object's centre beyond the gap from the ego's
+#: front bumper to the object's rear (m): the ego's front overhang and half a car
+SIGHT_SLACK_M = 6.0
 LIGHT_RGB = {"green": (40, 220, 60), "yellow": (250, 200, 20), "red": (230, 30, 30)}
 
 
@@ -60,7 +65,8 @@ def render_front_camera(ground: GroundScene, ego_pose_global: np.ndarray, boxes:
     Args:
         boxes: ``(class, (7,) x, y, z, l, w, h, yaw global)``.
         lights: ``(xy global, state)`` traffic-light heads to draw on poles.
-        weather: ``{"fog": 0..1, "rain": 0..1, "night": 0..1}`` degradations.
+        weather: ``{"fog": 0..1, "rain": 0..1, "night": 0..1}`` degradations, and optionally
+            ``visibility_m``: haze by distance (see :func:`render_camera`), nothing drawn beyond.
     """
     w, h = size_px
     cal = camera_calibration("CAM_F0", w, h)
@@ -71,9 +77,15 @@ def render_front_camera(ground: GroundScene, ego_pose_global: np.ndarray, boxes:
             local = global_to_ego(np.column_stack([xy, np.zeros(len(xy))]), ego_pose_global)[:, :2]
             gpolys.append(GroundPolygon(local, rgb))
     boxes3d = []
+    visibility = float(weather.get("visibility_m", math.inf))
+    night = float(weather.get("night", 0.0))
+    # fog and rain: the haze takes the colour of the sky's light (dark at night); contrast falls
+    # to 5 % at the visibility (the old whole-image veil only where no visibility is given)
+    haze = ((200.0 * (1.0 - 0.85 * night),) * 3, visibility) if math.isfinite(visibility) else None
     for cls, b in boxes:
         local = global_to_ego(b[[0, 1, 6]], ego_pose_global)
-        if local[0] < -5 or np.hypot(local[0], local[1]) > 90:
+        dist = float(np.hypot(local[0], local[1]))
+        if local[0] < -5 or dist > 90 or dist > visibility + SIGHT_SLACK_M + 10.0:
             continue
         boxes3d.append(Box3D((local[0], local[1], b[5] / 2), (b[3], b[4], b[5]), local[2], CLASS_RGB.get(cls, (128, 128, 128))))
     for xy, state in lights:
@@ -82,13 +94,12 @@ def render_front_camera(ground: GroundScene, ego_pose_global: np.ndarray, boxes:
             continue
         boxes3d.append(Box3D((local[0], local[1], 2.5), (0.15, 0.15, 5.0), 0.0, (60, 60, 60)))
         boxes3d.append(Box3D((local[0], local[1], 5.3), (0.4, 0.4, 0.9), 0.0, LIGHT_RGB[state]))
-    night = float(weather.get("night", 0.0))
     sky = tuple(int(c * (1 - 0.85 * night)) for c in (150, 185, 225))
     img = render_camera(w, h, cal["cam_intrinsic"], cal["sensor2lidar_rotation"], cal["sensor2lidar_translation"],
-                        gpolys, boxes3d, sky_rgb=sky, ground_rgb=(95, 110, 85)).astype(np.float32)
+                        gpolys, boxes3d, sky_rgb=sky, ground_rgb=(95, 110, 85), haze=haze).astype(np.float32)
     img *= 1.0 - 0.7 * night
     fog = float(weather.get("fog", 0.0))
-    if fog > 0:
+    if fog > 0 and haze is None:
         rows = np.linspace(1.0, 0.0, h)[:, None, None]
         alpha = np.clip(fog * (1.0 - 0.6 * rows), 0, 1)
         img = img * (1 - alpha) + 200.0 * alpha
@@ -110,10 +121,11 @@ def render_lidar(ego_pose_global: np.ndarray, boxes: list[tuple[str, np.ndarray]
     r = rng.uniform(3.0, 40.0, n_ground)
     a = rng.uniform(-np.pi, np.pi, n_ground)
     pts.append(np.column_stack([r * np.cos(a), r * np.sin(a), np.zeros(n_ground), rng.uniform(5, 20, n_ground)]))
+    visibility = float(weather.get("visibility_m", math.inf))
     for _, b in boxes:
         local = global_to_ego(b[[0, 1, 6]], ego_pose_global)
         dist = float(np.hypot(local[0], local[1]))
-        if dist > 60:
+        if dist > 60 or dist > visibility + SIGHT_SLACK_M:  # fog and heavy rain scatter the beam
             continue
         n = int(np.clip(400 / max(dist, 4.0) ** 1.2 * b[3] * b[5], 4, 200))
         u = rng.uniform(-0.5, 0.5, (n, 3)) * np.array([b[3], b[4], b[5]])

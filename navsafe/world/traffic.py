@@ -84,6 +84,9 @@ class DriverParams:
     #: crosswalk, a gap closing) becomes needed, the driver acts on it (s; 0: at once); the ego
     #: also notices the car ahead slowing only this long after it began (see ``_perceived_leader``)
     reaction_time_s: float = 0.0
+    #: how far ahead the driver sees (m of gap; fog, heavy rain, night): a car on the path beyond
+    #: it is not there to them, and one coming within it is noticed ``reaction_time_s`` later
+    visibility_m: float = math.inf
 
 
 @dataclass
@@ -293,6 +296,8 @@ class TrafficSim:
         v = a.speed_mps
         look = max(40.0, v * 5.0)
         gap, v_lead = self._leader(i, a, poses, active, look)
+        if gap > p.visibility_m:
+            gap, v_lead = 1e9, 0.0
         if a.is_ego and p.reaction_time_s > 0.0:
             gap, v_lead = self._perceived_leader(a, gap, v_lead)
         # stop lines are IDM obstacles (as PDM-Closed treats red lights); the IDM keeps

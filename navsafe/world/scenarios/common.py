@@ -57,6 +57,10 @@ class Setup:
     reacts: bool = True
     #: where (ego path arc length, m) a steering reaction begins (the pull-out of an overtake)
     reaction_path_s_m: float | None = None
+    #: the event defined by sight instead: ``(track token, gap m)``, from the first key frame at
+    #: which that actor is within this gap of the ego's front (bad weather: the hazard comes out of
+    #: the fog) to the clip's end or the ego's first standstill; replaces ``event_window_s``
+    event_visible: tuple[str, float] | None = None
 
 
 @dataclass(frozen=True)
