@@ -34,6 +34,22 @@ def test_written_pickle_uses_numpy1_names(tmp_path: Path):
     assert not any(n.startswith("numpy._core") for n in names)
 
 
+def test_fast_numpy1_pickle_is_byte_identical_to_the_pure_python_one_and_leaves_numpy_as_it_was():
+    import io
+
+    from numpy._core import multiarray
+
+    from navsafe.data.logs import _dumps_numpy1, _Numpy1CompatPickler
+
+    frames = straight_log_frames(n=4)
+    frames[0]["extra"] = [np.float32(1.5), np.int64(3), np.zeros((2, 3), dtype=np.float16)]
+    buffer = io.BytesIO()
+    _Numpy1CompatPickler(buffer, protocol=4).dump(frames)
+    assert _dumps_numpy1(frames) == buffer.getvalue()
+    assert multiarray._reconstruct.__module__ == multiarray.scalar.__module__ == "numpy._core.multiarray"
+    assert b"numpy._core" in pickle.dumps(np.zeros(2), protocol=4)  # other pickles untouched
+
+
 def test_reads_the_real_format_sample():
     frames = read_log(next((REALFORMAT / "navsim_logs" / "test").glob("*.pkl")))
     assert len(frames) == 28
