@@ -87,3 +87,58 @@ def test_fog_hides_objects_beyond_the_visibility_from_camera_and_lidar():
 
     assert car_contrast(20.0, fog) > 3 * car_contrast(40.0, fog)
     assert car_contrast(40.0, {"fog": 0.8}) > 3 * car_contrast(40.0, fog)
+
+
+def _reference_camera(w, h, K, rot, trans, ground, boxes):
+    """The renderer as first written: every ground polygon and box face transformed, clipped and
+    drawn on its own (the batched renderer must give the same pixels)."""
+    import numpy as np
+    from PIL import Image, ImageDraw
+
+    from navsafe.world.camera import _fill, box_faces
+
+    img = Image.new("RGB", (w, h), (150, 185, 225))
+    draw = ImageDraw.Draw(img)
+    _fill(draw, np.array([[0.6, -400, 0], [400, -400, 0], [400, 400, 0], [0.6, 400, 0]], dtype=float),
+          rot, trans, K, (95, 110, 85))
+    for poly in ground:
+        _fill(draw, np.column_stack([poly.xy, np.zeros(len(poly.xy))]), rot, trans, K, poly.rgb)
+    light = np.array([0.3, 0.5, 0.8]) / np.linalg.norm([0.3, 0.5, 0.8])
+    faces = []
+    for box in boxes:
+        for face in box_faces(box):
+            depth = float(np.mean(((face - trans) @ rot)[:, 2]))
+            normal = np.cross(face[1] - face[0], face[2] - face[0])
+            shade = 0.55 + 0.45 * abs(float(normal @ light)) / np.linalg.norm(normal)
+            faces.append((depth, face, tuple(int(min(255, ch * shade)) for ch in box.rgb)))
+    for _, face, rgb in sorted(faces, key=lambda f: -f[0]):
+        _fill(draw, face, rot, trans, K, rgb)
+    return np.asarray(img)
+
+
+def test_batched_camera_renders_the_same_pixels_as_polygon_by_polygon():
+    import numpy as np
+
+    from navsafe.data.frame_builder import camera_calibration
+    from navsafe.world.camera import Box3D, GroundPolygon, render_camera
+    from navsafe.world.generate import build_world
+    from navsafe.world.sensors_render import GroundScene
+
+    net = build_world(0).networks["sg-one-north"]
+    scene = GroundScene(net)
+    cal = camera_calibration("CAM_F0", 384, 216)
+    K, rot, trans = cal["cam_intrinsic"], cal["sensor2lidar_rotation"], cal["sensor2lidar_translation"]
+    rng = np.random.default_rng(4)
+    for _ in range(4):  # poses on the lanes, so that polygons cross the near plane and the image edges
+        e = list(net.edges.values())[int(rng.integers(len(net.edges)))]
+        k = int(rng.integers(len(e.xy) - 1))
+        heading = float(np.arctan2(*(e.xy[k + 1] - e.xy[k])[::-1]))
+        pose = np.array([*e.xy[k], heading])
+        batch = scene.near(pose, 90.0)
+        polys = [GroundPolygon(batch.xy[a:b], batch.rgb[i])
+                 for i, (a, b) in enumerate(zip(batch.starts[:-1], batch.starts[1:]))]
+        boxes = [Box3D((float(rng.uniform(-3, 40)), float(rng.uniform(-8, 8)), 0.8), (4.5, 1.9, 1.6),
+                       float(rng.uniform(-3, 3)), (40, 70, 160)) for _ in range(6)]
+        ref = _reference_camera(384, 216, K, rot, trans, polys, boxes)
+        assert np.array_equal(render_camera(384, 216, K, rot, trans, batch, boxes), ref)
+        assert np.array_equal(render_camera(384, 216, K, rot, trans, polys, boxes), ref)

@@ -34,6 +34,28 @@ class Box3D:
     rgb: tuple[int, int, int]
 
 
+@dataclass(frozen=True)
+class GroundBatch:
+    """Ground polygons (z = 0) in one array, drawn in order: ``xy`` ``(N, 2)`` ego-frame vertices
+    (m), polygon ``i`` is ``xy[starts[i]:starts[i + 1]]``, ``starts`` ``(P + 1,)``, ``rgb`` ``P``
+    colours."""
+
+    xy: np.ndarray
+    starts: np.ndarray
+    rgb: Sequence[tuple[int, int, int]]
+
+    @staticmethod
+    def of(polygons: Sequence[GroundPolygon]) -> GroundBatch:
+        sizes = [len(p.xy) for p in polygons]
+        xy = np.concatenate([np.asarray(p.xy, dtype=np.float64).reshape(-1, 2) for p in polygons]) if polygons \
+            else np.zeros((0, 2))
+        return GroundBatch(xy, np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64), [p.rgb for p in polygons])
+
+
+#: corner indices of a box's 6 faces (corners 0-3 the bottom, 4-7 the top, in box_faces' order)
+_FACE_CORNERS = np.array([[4, 5, 6, 7], [3, 2, 1, 0], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]])
+
+
 def _to_camera(points_ego: np.ndarray, rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
     """``(n, 3)`` ego points -> camera frame (x right, y down, z forward)."""
     return (points_ego - translation) @ rotation
@@ -67,21 +89,9 @@ def _project(poly_cam: np.ndarray, intrinsics: np.ndarray) -> list[tuple[float, 
 
 
 def box_faces(box: Box3D) -> list[np.ndarray]:
-    """The 6 faces of a box as ``(4, 3)`` ego-frame polygons."""
-    (cx, cy, cz), (length, width, height) = box.center, box.size
-    c, s = np.cos(box.yaw_rad), np.sin(box.yaw_rad)
-    dx = np.array([length / 2, length / 2, -length / 2, -length / 2])
-    dy = np.array([width / 2, -width / 2, -width / 2, width / 2])
-    x = cx + c * dx - s * dy
-    y = cy + s * dx + c * dy
-    z0, z1 = cz - height / 2, cz + height / 2
-    bottom = np.stack([x, y, np.full(4, z0)], 1)
-    top = np.stack([x, y, np.full(4, z1)], 1)
-    faces = [top, bottom[::-1]]
-    for i in range(4):
-        j = (i + 1) % 4
-        faces.append(np.array([bottom[i], bottom[j], top[j], top[i]]))
-    return faces
+    """The 6 faces of a box as ``(4, 3)`` ego-frame polygons: top, bottom, then the sides."""
+    corners = _box_corners(box)
+    return [corners[idx] for idx in _FACE_CORNERS]
 
 
 def render_camera(
@@ -90,7 +100,7 @@ def render_camera(
     intrinsics: np.ndarray,
     sensor2lidar_rotation: np.ndarray,
     sensor2lidar_translation: np.ndarray,
-    ground: Sequence[GroundPolygon] = (),
+    ground: Sequence[GroundPolygon] | GroundBatch = (),
     boxes: Sequence[Box3D] = (),
     sky_rgb: tuple[int, int, int] = (150, 185, 225),
     ground_rgb: tuple[int, int, int] = (95, 110, 85),
@@ -112,11 +122,9 @@ def render_camera(
     draw = ImageDraw.Draw(img)
     # ground plane: a big square around the camera
     plane = np.array([[0.6, -400, 0], [400, -400, 0], [400, 400, 0], [0.6, 400, 0]], dtype=np.float64)
-    plane[:, :2] += 0.0
     _fill(draw, plane, rot, trans, K, ground_rgb)
-    for poly in ground:
-        pts = np.column_stack([poly.xy, np.zeros(len(poly.xy))])
-        _fill(draw, pts, rot, trans, K, poly.rgb)
+    batch = ground if isinstance(ground, GroundBatch) else GroundBatch.of(list(ground))
+    _fill_ground(draw, batch, rot, trans, K, width_px, height_px)
     haze_rgb, keep_of = None, None
     if haze is not None:
         haze_rgb = np.asarray(haze[0], dtype=np.float64)
@@ -130,24 +138,76 @@ def render_camera(
         hazed = np.asarray(img, dtype=np.float64) * keep + haze_rgb * (1.0 - keep)
         img = Image.fromarray(np.clip(hazed, 0, 255).astype(np.uint8))
         draw = ImageDraw.Draw(img)
-    faces = []
-    light = np.array([0.3, 0.5, 0.8])
-    light /= np.linalg.norm(light)
-    for box in boxes:
-        for face in box_faces(box):
-            cam = _to_camera(face, rot, trans)
-            depth = float(np.mean(cam[:, 2]))
-            normal = np.cross(face[1] - face[0], face[2] - face[0])
-            n = np.linalg.norm(normal)
-            shade = 0.55 + 0.45 * abs(float(normal @ light)) / n if n > 0 else 1.0
-            rgb = np.minimum(255.0, np.asarray(box.rgb, dtype=np.float64) * shade)
-            if keep_of is not None:
-                k = float(keep_of(max(depth, 0.0)))
-                rgb = rgb * k + haze_rgb * (1.0 - k)
-            faces.append((depth, face, tuple(int(ch) for ch in rgb)))
-    for _, face, rgb in sorted(faces, key=lambda f: -f[0]):
-        _fill(draw, face, rot, trans, K, rgb)
+    if boxes:
+        faces = np.concatenate([_box_corners(b)[_FACE_CORNERS] for b in boxes])  # (6 B, 4, 3) ego frame
+        cams = _to_camera(faces.reshape(-1, 3), rot, trans).reshape(-1, 4, 3)
+        depth = cams[:, :, 2].mean(axis=1)
+        normal = np.cross(faces[:, 1] - faces[:, 0], faces[:, 2] - faces[:, 0])
+        n = np.linalg.norm(normal, axis=1)
+        light = np.array([0.3, 0.5, 0.8])
+        light /= np.linalg.norm(light)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            shade = np.where(n > 0, 0.55 + 0.45 * np.abs(normal @ light) / n, 1.0)
+        rgb = np.minimum(255.0, np.repeat(np.array([b.rgb for b in boxes], dtype=np.float64), 6, axis=0) * shade[:, None])
+        if keep_of is not None:
+            k = keep_of(np.maximum(depth, 0.0))[:, None]
+            rgb = rgb * k + haze_rgb * (1.0 - k)
+        colours = [tuple(c) for c in rgb.astype(np.int64).tolist()]
+        in_front = cams[:, :, 2].min(axis=1) >= NEAR_M
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uvw = cams @ K.T
+            flat = np.clip(uvw[:, :, :2] / uvw[:, :, 2:3], -1e5, 1e5).reshape(len(cams), 8).tolist()
+        for i in np.argsort(-depth, kind="stable").tolist():
+            if in_front[i]:
+                draw.polygon(flat[i], fill=colours[i])
+                continue
+            cam = _clip_near(cams[i])
+            if len(cam) >= 3:
+                draw.polygon(_project(cam, K), fill=colours[i])
     return np.asarray(img)
+
+
+def _box_corners(box: Box3D) -> np.ndarray:
+    """``(8, 3)`` ego-frame corners: the bottom's 4 (front left, front right, rear right, rear
+    left), then the top's in the same order (the vertices of :func:`box_faces`)."""
+    (cx, cy, cz), (length, width, height) = box.center, box.size
+    c, s = np.cos(box.yaw_rad), np.sin(box.yaw_rad)
+    dx = np.array([length / 2, length / 2, -length / 2, -length / 2])
+    dy = np.array([width / 2, -width / 2, -width / 2, width / 2])
+    x = cx + c * dx - s * dy
+    y = cy + s * dx + c * dy
+    return np.concatenate([np.stack([x, y, np.full(4, cz - height / 2)], 1),
+                           np.stack([x, y, np.full(4, cz + height / 2)], 1)])
+
+
+def _fill_ground(draw, batch: GroundBatch, rot, trans, K, width_px: int, height_px: int) -> None:
+    """Draw ``batch``'s polygons in order: one transform and projection for every vertex, the near
+    clip only for polygons that cross the near plane, none drawn that lies wholly behind the camera
+    or wholly outside the image (PIL would draw nothing of those)."""
+    if len(batch.starts) < 2:
+        return
+    cam = _to_camera(np.column_stack([batch.xy, np.zeros(len(batch.xy))]), rot, trans)
+    heads = batch.starts[:-1]
+    z = cam[:, 2]
+    zmin, zmax = np.minimum.reduceat(z, heads), np.maximum.reduceat(z, heads)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uvw = cam @ K.T
+        uv = np.clip(uvw[:, :2] / uvw[:, 2:3], -1e5, 1e5)
+    umin, umax = np.minimum.reduceat(uv[:, 0], heads), np.maximum.reduceat(uv[:, 0], heads)
+    vmin, vmax = np.minimum.reduceat(uv[:, 1], heads), np.maximum.reduceat(uv[:, 1], heads)
+    in_front = zmin >= NEAR_M
+    outside = in_front & ((umax < 0) | (umin > width_px) | (vmax < 0) | (vmin > height_px))
+    flat = uv.ravel().tolist()
+    for i in np.flatnonzero((zmax >= NEAR_M) & ~outside):
+        a, b = int(batch.starts[i]), int(batch.starts[i + 1])
+        rgb = tuple(int(c) for c in batch.rgb[i])
+        if in_front[i]:
+            if b - a >= 3:
+                draw.polygon(flat[2 * a:2 * b], fill=rgb)
+        else:
+            clipped = _clip_near(cam[a:b])
+            if len(clipped) >= 3:
+                draw.polygon(_project(clipped, K), fill=rgb)
 
 
 def _ground_distance_m(width_px: int, height_px: int, K: np.ndarray, rot: np.ndarray, trans: np.ndarray) -> np.ndarray:

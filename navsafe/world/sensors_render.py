@@ -13,7 +13,7 @@ import shapely.ops
 
 from navsafe.data.frame_builder import camera_calibration
 from navsafe.geometry import global_to_ego
-from navsafe.world.camera import Box3D, GroundPolygon, render_camera
+from navsafe.world.camera import Box3D, GroundBatch, render_camera
 from navsafe.world.network import RoadNetwork
 
 CLASS_RGB = {
@@ -54,8 +54,25 @@ class GroundScene:
             polys.append((np.asarray(strip.exterior.coords)[:, :2], (150, 150, 140), 0))
         polys.sort(key=lambda p: p[2])
         self.polys = polys
+        # every vertex in one array, for one transform per frame (see ``near``)
+        sizes = np.array([len(p[0]) for p in polys], dtype=np.int64)
+        self._xy = np.concatenate([p[0] for p in polys]) if polys else np.zeros((0, 2))
+        self._poly_of_vertex = np.repeat(np.arange(len(polys)), sizes)
+        self._sizes = sizes
+        self._rgb = [p[1] for p in polys]
         self.centers = np.array([p[0].mean(axis=0) for p in polys]) if polys else np.zeros((0, 2))
         self.radii = np.array([np.max(np.hypot(*(p[0] - p[0].mean(axis=0)).T)) for p in polys]) if polys else np.zeros(0)
+
+
+    def near(self, pose_global: np.ndarray, radius_m: float) -> GroundBatch:
+        """The polygons reaching within ``radius_m`` of ``pose_global`` (x, y, heading), in that
+        pose's frame, in drawing order."""
+        keep = np.hypot(*(self.centers - pose_global[:2]).T) - self.radii < radius_m
+        xy = self._xy[keep[self._poly_of_vertex]] - pose_global[:2]
+        c, s = math.cos(pose_global[2]), math.sin(pose_global[2])
+        local = np.column_stack([c * xy[:, 0] + s * xy[:, 1], -s * xy[:, 0] + c * xy[:, 1]])
+        starts = np.concatenate([[0], np.cumsum(self._sizes[keep])]).astype(np.int64)
+        return GroundBatch(local, starts, [rgb for rgb, k in zip(self._rgb, keep) if k])
 
 
 def render_front_camera(ground: GroundScene, ego_pose_global: np.ndarray, boxes: list[tuple[str, np.ndarray]],
@@ -70,12 +87,7 @@ def render_front_camera(ground: GroundScene, ego_pose_global: np.ndarray, boxes:
     """
     w, h = size_px
     cal = camera_calibration("CAM_F0", w, h)
-    near = np.hypot(*(ground.centers - ego_pose_global[:2]).T) - ground.radii < 90.0
-    gpolys = []
-    for keep, (xy, rgb, _) in zip(near, ground.polys):
-        if keep:
-            local = global_to_ego(np.column_stack([xy, np.zeros(len(xy))]), ego_pose_global)[:, :2]
-            gpolys.append(GroundPolygon(local, rgb))
+    gpolys = ground.near(ego_pose_global, 90.0)
     boxes3d = []
     visibility = float(weather.get("visibility_m", math.inf))
     night = float(weather.get("night", 0.0))
@@ -96,7 +108,10 @@ def render_front_camera(ground: GroundScene, ego_pose_global: np.ndarray, boxes:
         boxes3d.append(Box3D((local[0], local[1], 5.3), (0.4, 0.4, 0.9), 0.0, LIGHT_RGB[state]))
     sky = tuple(int(c * (1 - 0.85 * night)) for c in (150, 185, 225))
     img = render_camera(w, h, cal["cam_intrinsic"], cal["sensor2lidar_rotation"], cal["sensor2lidar_translation"],
-                        gpolys, boxes3d, sky_rgb=sky, ground_rgb=(95, 110, 85), haze=haze).astype(np.float32)
+                        gpolys, boxes3d, sky_rgb=sky, ground_rgb=(95, 110, 85), haze=haze)
+    if not (night > 0 or float(weather.get("fog", 0.0)) > 0 or float(weather.get("rain", 0.0)) > 0):
+        return img  # clear weather: nothing to degrade
+    img = img.astype(np.float32)
     img *= 1.0 - 0.7 * night
     fog = float(weather.get("fog", 0.0))
     if fog > 0 and haze is None:
