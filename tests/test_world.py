@@ -540,3 +540,16 @@ def test_bad_weather_hides_a_hazard_that_the_human_stops_for_in_time(seed: int):
     t0, _ = _window_by_sight(samples, track, sight, ego.size_m[0])
     assert t0 >= 2.0
     assert min_gap > 0.5  # stopped (or following) behind it, no collision
+
+
+def test_path_pose_of_one_arc_length_has_the_bits_of_the_array_path():
+    from navsafe.world.traffic import Path
+
+    rng = np.random.default_rng(0)
+    xy = np.cumsum(rng.normal(size=(50, 2)), axis=0)
+    xy[10] = xy[9]  # a segment of zero length
+    path = Path(xy, ["a"], np.array([0.0]))
+    arcs = [*rng.uniform(-5.0, path.length_m + 5.0, 300), *path.s, 0, path.length_m]
+    for s in arcs:
+        for lateral in (0.0, 0.3, -1.2):
+            assert np.array_equal(path.pose(float(s), lateral), path.pose(np.array(s), np.array(lateral)))

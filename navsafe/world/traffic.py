@@ -8,6 +8,7 @@ path (m/s). The ego's logged pose is its rear axle, 1.461 m behind the centre (n
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -37,6 +38,7 @@ class Path:
         self.heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
         dh = np.gradient(self.heading) / np.maximum(np.gradient(self.s), 1e-6)
         self.curvature = np.abs(dh)
+        self._knots = (self.s.tolist(), self.xy[:, 0].tolist(), self.xy[:, 1].tolist(), self.heading.tolist())
 
     @property
     def length_m(self) -> float:
@@ -44,11 +46,29 @@ class Path:
 
     def pose(self, s: float | np.ndarray, lateral_m: float | np.ndarray = 0.0) -> np.ndarray:
         """``(..., 3)`` x, y, heading at arc length ``s`` offset ``lateral_m`` to the left."""
+        if isinstance(s, float | int) and isinstance(lateral_m, float | int):
+            return self._pose_at(float(s), float(lateral_m))
         s = np.clip(s, 0.0, self.length_m)
         x = np.interp(s, self.s, self.xy[:, 0])
         y = np.interp(s, self.s, self.xy[:, 1])
         h = np.interp(s, self.s, self.heading)
         return np.stack([x - np.sin(h) * lateral_m, y + np.cos(h) * lateral_m, h], axis=-1)
+
+    def _pose_at(self, s: float, lateral_m: float) -> np.ndarray:
+        """:meth:`pose` of one arc length without arrays: the same arithmetic as ``np.interp``
+        (``slope * (s - s_j) + v_j`` on the segment with ``s_j <= s < s_j+1``), so the same bits."""
+        knots, xs, ys, hs = self._knots
+        s = min(max(s, 0.0), knots[-1])
+        j = bisect.bisect_right(knots, s) - 1
+        if j >= len(knots) - 1:
+            x, y, h = xs[-1], ys[-1], hs[-1]
+        else:
+            d = s - knots[j]
+            span = knots[j + 1] - knots[j]
+            x = (xs[j + 1] - xs[j]) / span * d + xs[j]
+            y = (ys[j + 1] - ys[j]) / span * d + ys[j]
+            h = (hs[j + 1] - hs[j]) / span * d + hs[j]
+        return np.array([x - math.sin(h) * lateral_m, y + math.cos(h) * lateral_m, h])
 
     def edge_at(self, s: float) -> int:
         return int(np.searchsorted(self.edge_start_s, s, side="right") - 1)
