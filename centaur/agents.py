@@ -86,7 +86,9 @@ class HydraAgent:
 
     def __init__(self, checkpoint: str | None = None, device: str = "cpu", threads: str | int | None = None,
                  measure: str = "cluster", candidates: str | int = 100, candidate_seed: str | int = 0,
-                 targets: str | None = None, tau: str | float = 0.06) -> None:
+                 targets: str | None = None, tau: str | float = 0.06, clusters: str = "directional") -> None:
+        from centaur.uncertainty import CLUSTERINGS
+
         self.checkpoint = checkpoint
         self.device_name = device
         self.threads = int(threads) if threads else None
@@ -95,6 +97,9 @@ class HydraAgent:
         self.candidate_seed = _int(candidate_seed, "candidate_seed", self.agent_name)
         self.targets = targets
         self.tau = _float(tau, "tau", self.agent_name)
+        if clusters not in CLUSTERINGS:
+            raise AgentError(f"agent {self.agent_name}: clusters={clusters!r}: expected one of {', '.join(CLUSTERINGS)}")
+        self.clusters = clusters
         self.model = None
         self.unc = None
         self.last_extras: dict[str, float] = {}
@@ -138,7 +143,7 @@ class HydraAgent:
             m = min(self.n_candidates, int((self.vocab_average[:, -1] > 0).sum()))
             self.candidates_idx = sample_candidates(self.vocab_average[:, -1], m, self.candidate_seed)
             self.unc = UncertaintyModel(self.model, self._vocab_t, self.candidates_idx, self.model_cfg.weights,
-                                        self.measure, self.tau)
+                                        self.measure, self.tau, self.clusters)
 
     def features(self, agent_input: AgentInput) -> dict[str, np.ndarray]:
         from centaur.features import build_features
@@ -252,9 +257,10 @@ class CentaurAgent(HydraAgent):
                  measure: str | None = None, frames: str | int = 4, lr: str | float = 1e-4,
                  strict: str | bool = False, selective: str | float | None = None, svd: str | bool = False,
                  asynchronous: str | bool = False, candidates: str | int = 100, candidate_seed: str | int = 0,
-                 targets: str | None = None, tau: str | float = 0.06, record_base: str | bool = True) -> None:
+                 targets: str | None = None, tau: str | float = 0.06, record_base: str | bool = True,
+                 clusters: str = "directional") -> None:
         super().__init__(checkpoint, device, threads, measure or self.default_measure, candidates, candidate_seed,
-                         targets, tau)
+                         targets, tau, clusters)
         from centaur.ttt import TTTConfig
 
         try:
@@ -263,7 +269,7 @@ class CentaurAgent(HydraAgent):
                 lr=_float(lr, "lr", self.agent_name), strict=_bool(strict, "strict", self.agent_name),
                 selective_threshold=_float(selective, "selective", self.agent_name),
                 svd=_bool(svd, "svd", self.agent_name), asynchronous=_bool(asynchronous, "asynchronous", self.agent_name),
-                tau=self.tau, record_base=_bool(record_base, "record_base", self.agent_name))
+                tau=self.tau, clusters=self.clusters, record_base=_bool(record_base, "record_base", self.agent_name))
         except ValueError as exc:
             raise AgentError(f"agent {self.agent_name}: {exc}") from None
         self.planner = None
@@ -348,8 +354,8 @@ class HydraFallbackAgent(HydraAgent):
     def __init__(self, checkpoint: str | None = None, device: str = "cpu", threads: str | int | None = None,
                  measure: str = "cluster", threshold: str | float | None = None, fallbacks: str | int = 20,
                  candidates: str | int = 100, candidate_seed: str | int = 0, targets: str | None = None,
-                 tau: str | float = 0.06, replay: str | None = None) -> None:
-        super().__init__(checkpoint, device, threads, measure, candidates, candidate_seed, targets, tau)
+                 tau: str | float = 0.06, replay: str | None = None, clusters: str = "directional") -> None:
+        super().__init__(checkpoint, device, threads, measure, candidates, candidate_seed, targets, tau, clusters)
         self.replay = replay or None
         self._replayed: dict[str, tuple[int, float]] | None = None
         if self.replay:
@@ -391,9 +397,10 @@ class HydraFallbackAgent(HydraAgent):
             raise AgentError(f"{where}: a run of agent {manifest.get('agent')!r}, not of 'hydra'")
         theirs = (str(Path(kw.get("checkpoint", "")).resolve()), _int(kw.get("candidates", 100), "candidates", "hydra"),
                   _int(kw.get("candidate_seed", 0), "candidate_seed", "hydra"), _float(kw.get("tau", 0.06), "tau", "hydra"),
-                  kw.get("targets"))
-        ours = (str(Path(self.checkpoint).resolve()), self.n_candidates, self.candidate_seed, self.tau, self.targets)
-        for name, a, b in zip(("checkpoint", "candidates", "candidate_seed", "tau", "targets"), theirs, ours):
+                  kw.get("targets"), kw.get("clusters", "directional"))
+        ours = (str(Path(self.checkpoint).resolve()), self.n_candidates, self.candidate_seed, self.tau, self.targets,
+                self.clusters)
+        for name, a, b in zip(("checkpoint", "candidates", "candidate_seed", "tau", "targets", "clusters"), theirs, ours):
             if a != b:
                 raise AgentError(f"{where}: that run's {name} is {a!r}, this agent's {b!r}")
         col = f"agent_uncertainty_{self.measure}"

@@ -250,7 +250,7 @@ def ttt_effect(agent: Any, agent_input: Any, token: str) -> TTTEffect:
                 p.copy_(s)
     idx = planner.unc.cand_idx.numpy()
     poses = np.asarray(agent.vocab.poses, dtype=np.float64)
-    clusters = nearest_anchor(planner.unc.candidates, planner.unc.anchors).numpy()
+    clusters = nearest_anchor(planner.unc.candidates, planner.unc.anchors, planner.unc.clusters).numpy()
     return TTTEffect(token, poses[idx], clusters, pd_before[idx], pd_after[idx], poses[best_before], poses[best_after],
                      float(pd_before[best_before]), float(pd_after[best_after]), h_before, h_after)
 

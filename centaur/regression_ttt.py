@@ -50,7 +50,7 @@ class RegressionUncertainty:
     """A TransFuser model and its candidates ``(M, 8, 3)`` (ego frame, m / rad): ``H`` of frames."""
 
     def __init__(self, model: Any, candidates: torch.Tensor, measure: str = "semantic", tau: float = TAU_REGRESSION,
-                 samples: int = 16, seed: int = 0) -> None:
+                 samples: int = 16, seed: int = 0, clusters: str = "directional") -> None:
         from centaur.uncertainty import select_anchors
 
         if measure not in REGRESSION_MEASURES:
@@ -61,7 +61,8 @@ class RegressionUncertainty:
         self.candidates = torch.as_tensor(candidates, dtype=torch.float32)
         if self.candidates.dim() != 3 or self.candidates.shape[1:] != (8, 3):
             raise ValueError(f"candidates: expected (M, 8, 3), got {tuple(self.candidates.shape)}")
-        self.anchors = select_anchors(self.candidates)
+        self.clusters = clusters
+        self.anchors = select_anchors(self.candidates, clusters)
         self.measure = measure
         self.tau = tau
         self.samples = samples
@@ -101,7 +102,8 @@ class RegressionUncertainty:
         if measure == "evidential":
             return evidential_uncertainty(self.model.nig(raw)[1].flatten(1))
         weights, feats = self.features(raw)
-        return semantic_entropy(weights, feats, self.candidates.to(torch.float64), self.anchors, tau=self.tau)
+        return semantic_entropy(weights, feats, self.candidates.to(torch.float64), self.anchors, tau=self.tau,
+                                clusters=self.clusters)
 
     def __call__(self, scene: torch.Tensor, ego: torch.Tensor) -> torch.Tensor:
         """``(B,)`` for scene tokens ``(B, S, d)``; differentiable in the decoder's parameters."""

@@ -32,8 +32,9 @@ class TransFuserAgent:
     def __init__(self, checkpoint: str | None = None, device: str = "cpu", threads: str | int | None = None,
                  measure: str | None = None, candidates: str | int = 100, candidate_seed: str | int = 0,
                  targets: str | None = None, tau: str | float = 0.02, samples: str | int = 16,
-                 vocab: str | None = None) -> None:
+                 vocab: str | None = None, clusters: str = "directional") -> None:
         from centaur.regression_ttt import REGRESSION_MEASURES
+        from centaur.uncertainty import CLUSTERINGS
 
         self.checkpoint = checkpoint
         self.device_name = device
@@ -47,6 +48,9 @@ class TransFuserAgent:
         self.targets = targets
         self.tau = _float(tau, "tau", self.agent_name)
         self.samples = _int(samples, "samples", self.agent_name)
+        if clusters not in CLUSTERINGS:
+            raise AgentError(f"agent {self.agent_name}: clusters={clusters!r}: expected one of {', '.join(CLUSTERINGS)}")
+        self.clusters = clusters
         self.vocab_name = vocab
         self.model = None
         self.unc = None
@@ -86,7 +90,8 @@ class TransFuserAgent:
             self.candidates_idx = sample_candidates(self.vocab_average[:, -1], m, self.candidate_seed)
             try:
                 self.unc = RegressionUncertainty(self.model, torch.from_numpy(self._navsim[self.candidates_idx]),
-                                                 self.measure, self.tau, self.samples, self.candidate_seed)
+                                                 self.measure, self.tau, self.samples, self.candidate_seed,
+                                                 clusters=self.clusters)
             except ValueError as exc:
                 raise AgentError(f"agent {self.agent_name}: {exc}") from None
 
@@ -159,8 +164,10 @@ class TransFuserSEAgent(TransFuserAgent):
                  measure: str | None = None, frames: str | int = 4, lr: str | float = 1e-4,
                  strict: str | bool = False, selective: str | float | None = None, svd: str | bool = False,
                  candidates: str | int = 100, candidate_seed: str | int = 0, targets: str | None = None,
-                 tau: str | float = 0.02, samples: str | int = 16, vocab: str | None = None) -> None:
-        super().__init__(checkpoint, device, threads, measure, candidates, candidate_seed, targets, tau, samples, vocab)
+                 tau: str | float = 0.02, samples: str | int = 16, vocab: str | None = None,
+                 clusters: str = "directional") -> None:
+        super().__init__(checkpoint, device, threads, measure, candidates, candidate_seed, targets, tau, samples, vocab,
+                         clusters)
         from centaur.regression_ttt import RegressionTTTConfig
 
         try:
@@ -185,7 +192,7 @@ class TransFuserSEAgent(TransFuserAgent):
                              f"candidates: {self.checkpoint} holds no vocab_average.npy; pass --agent-arg targets=DIR "
                              "(a `navsafe centaur targets` folder) or train with --targets")
         unc = RegressionUncertainty(self.model, self.unc.candidates, self.measure, self.tau, self.samples,
-                                    self.candidate_seed)
+                                    self.candidate_seed, clusters=self.clusters)
         self.planner = RegressionTTTPlanner(self.model, unc, self.ttt_config)
 
     def compute_trajectory(self, agent_input: AgentInput, scene=None) -> Trajectory:
@@ -220,8 +227,10 @@ class TransFuserFallbackAgent(TransFuserAgent):
     def __init__(self, checkpoint: str | None = None, device: str = "cpu", threads: str | int | None = None,
                  measure: str | None = None, threshold: str | float | None = None, fallbacks: str | int = 20,
                  candidates: str | int = 100, candidate_seed: str | int = 0, targets: str | None = None,
-                 tau: str | float = 0.02, samples: str | int = 16, vocab: str | None = None) -> None:
-        super().__init__(checkpoint, device, threads, measure, candidates, candidate_seed, targets, tau, samples, vocab)
+                 tau: str | float = 0.02, samples: str | int = 16, vocab: str | None = None,
+                 clusters: str = "directional") -> None:
+        super().__init__(checkpoint, device, threads, measure, candidates, candidate_seed, targets, tau, samples, vocab,
+                         clusters)
         from centaur.uncertainty import HALF_LN5
 
         self.threshold = _float(threshold, "threshold", self.agent_name)

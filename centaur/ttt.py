@@ -45,6 +45,8 @@ class TTTConfig:
     svd: bool = False
     asynchronous: bool = False
     tau: float = 0.06
+    #: how candidates are clustered (``centaur.uncertainty.CLUSTERINGS``: directional, literal)
+    clusters: str = "directional"
     #: also plan under theta, to record whether the step changed the choice (``base_choice``,
     #: ``ttt_changed_choice``): one more forward pass over the whole vocabulary per token, after
     #: the plan and outside its latency. A caller with the base planner's run at hand (e.g.
@@ -58,6 +60,10 @@ class TTTConfig:
             raise ValueError(f"frames: expected 1..4 (NAVSIM gives 4 frames), got {self.frames}")
         if self.lr < 0:
             raise ValueError(f"lr: must be >= 0, got {self.lr}")
+        from centaur.uncertainty import CLUSTERINGS
+
+        if self.clusters not in CLUSTERINGS:
+            raise ValueError(f"clusters={self.clusters!r}: expected one of {', '.join(CLUSTERINGS)}")
         if self.asynchronous and not self.strict:
             raise ValueError("asynchronous TTT needs strict=True (the current frame cannot feed its own step)")
 
@@ -78,14 +84,15 @@ class UncertaintyModel:
     """A Hydra model, its vocabulary and candidates: the uncertainty of a batch of frames."""
 
     def __init__(self, model: Any, vocab: torch.Tensor, candidates_idx: np.ndarray, weights: dict,
-                 measure: str = "cluster", tau: float = 0.06) -> None:
+                 measure: str = "cluster", tau: float = 0.06, clusters: str = "directional") -> None:
         from centaur.uncertainty import select_anchors
 
         self.model = model
         self.vocab = vocab
         self.cand_idx = torch.as_tensor(np.asarray(candidates_idx), dtype=torch.long)
         self.candidates = vocab[self.cand_idx].to(torch.float64)
-        self.anchors = select_anchors(self.candidates)
+        self.clusters = clusters
+        self.anchors = select_anchors(self.candidates, clusters)
         self.weights = weights
         self.measure = measure
         self.tau = tau
@@ -106,11 +113,11 @@ class UncertaintyModel:
             return kl_divergence(torch.sigmoid((full_logits if full_logits is not None else cand_logits)[..., 1:]))
         scores = torch.softmax(aggregate(cand_logits, self.weights).to(torch.float64), dim=1)
         if measure == "cluster":
-            return cluster_entropy(scores, self.candidates, self.anchors)
+            return cluster_entropy(scores, self.candidates, self.anchors, self.clusters)
         if measure == "full":
             return full_entropy(scores)
         return semantic_entropy(scores, torch.sigmoid(cand_logits[..., 1:]).to(torch.float64), self.candidates,
-                                self.anchors, tau=self.tau)
+                                self.anchors, tau=self.tau, clusters=self.clusters)
 
     def of_vocabulary(self, full_logits: torch.Tensor, measure: str | None = None) -> torch.Tensor:
         """``(B,)`` the measure from logits over the whole vocabulary ``(B, K, 6)`` (the candidates'
@@ -169,7 +176,7 @@ class TTTPlanner:
         self.config = config
         self.vocab = vocab
         self.weights = weights
-        self.unc = UncertaintyModel(model, vocab, candidates_idx, weights, config.measure, config.tau)
+        self.unc = UncertaintyModel(model, vocab, candidates_idx, weights, config.measure, config.tau, config.clusters)
         for p in model.perception.parameters():
             p.requires_grad_(False)
 

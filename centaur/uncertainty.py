@@ -13,6 +13,8 @@ Entropies use the natural log: a uniform 5-way distribution has ``ln 5``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 
@@ -35,7 +37,29 @@ def sample_candidates(average_pdms: np.ndarray, m: int = 100, seed: int = 0) -> 
     return np.sort(idx)
 
 
-def select_anchors(candidates: torch.Tensor) -> torch.Tensor:
+#: how candidates are clustered: ``directional`` (the default) by the direction they go, among
+#: the candidates that move; ``literal`` the first rule (anchors among all, nearest by L2 over the
+#: poses), which on a Hydra vocabulary makes speed classes (see :func:`select_anchors`)
+CLUSTERINGS = ("directional", "literal")
+#: a moving candidate makes at least this share of the median candidate's progress
+MOVING_SHARE = 0.5
+#: below this distance (m) from the start a candidate's end point has no direction: forward
+NO_DIRECTION_M = 0.5
+
+
+def _check_clusters(clusters: str) -> None:
+    if clusters not in CLUSTERINGS:
+        raise ValueError(f"clusters={clusters!r}: expected one of {', '.join(CLUSTERINGS)}")
+
+
+def progress_m(candidates: torch.Tensor) -> torch.Tensor:
+    """``(M,)`` arc length (m) of each candidate's ``(x, y)`` poses, from the origin (the ego)."""
+    xy = torch.as_tensor(candidates)[..., :2].detach().to(torch.float64)
+    xy = torch.cat([torch.zeros_like(xy[:, :1]), xy], dim=1)
+    return (xy[:, 1:] - xy[:, :-1]).norm(dim=-1).sum(dim=1)
+
+
+def select_anchors(candidates: torch.Tensor, clusters: str = "directional") -> torch.Tensor:
     """``(5,)`` indices into ``candidates`` ``(M, T, 3)``: sharp left, slight left, forward, slight
     right, sharp right (DriveLM's rule, paper Sec. 3.1).
 
@@ -43,21 +67,59 @@ def select_anchors(candidates: torch.Tensor) -> torch.Tensor:
     the largest offset to each side (the largest and the smallest y); slight left / right: the
     candidate whose offset is closest to half of that side's sharp offset; forward: the smallest
     ``|offset|``. Ties go to the lower index.
+
+    ``directional``: all five among the *moving* candidates, those with at least
+    :data:`MOVING_SHARE` of the median candidate's progress (:func:`progress_m`). ``literal``: among
+    all, which on hydra_mdp_8192 makes "forward" a standstill (100 candidates drawn from it: 48-50
+    of 50 draws), since a standstill ends nearest y = 0.
     """
+    _check_clusters(clusters)
     y = torch.as_tensor(candidates)[:, -1, 1].detach().to(torch.float64)
-    sharp_left, sharp_right = int(torch.argmax(y)), int(torch.argmin(y))
-    slight_left = int(torch.argmin((y - 0.5 * y[sharp_left]).abs()))
-    slight_right = int(torch.argmin((y - 0.5 * y[sharp_right]).abs()))
-    forward = int(torch.argmin(y.abs()))
+    if clusters == "directional":
+        prog = progress_m(candidates)
+        moving = prog >= MOVING_SHARE * prog.median()
+        y_left = torch.where(moving, y, torch.tensor(-math.inf, dtype=y.dtype))
+        y_right = torch.where(moving, y, torch.tensor(math.inf, dtype=y.dtype))
+        off = torch.where(moving, torch.zeros_like(y), torch.tensor(math.inf, dtype=y.dtype))
+    else:
+        y_left, y_right, off = y, y, torch.zeros_like(y)
+    sharp_left, sharp_right = int(torch.argmax(y_left)), int(torch.argmin(y_right))
+    slight_left = int(torch.argmin((y - 0.5 * y[sharp_left]).abs() + off))
+    slight_right = int(torch.argmin((y - 0.5 * y[sharp_right]).abs() + off))
+    forward = int(torch.argmin(y.abs() + off))
     return torch.tensor([sharp_left, slight_left, forward, slight_right, sharp_right], dtype=torch.long)
 
 
-def nearest_anchor(candidates: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
-    """``(M,)`` the cluster (0..4) of each candidate: its nearest anchor by L2 distance over the
-    trajectory's (x, y) poses (Frobenius norm of the ``(T, 2)`` difference)."""
+def bearing_rad(candidates: torch.Tensor) -> torch.Tensor:
+    """``(M,)`` the direction of each candidate's end point seen from the ego (rad, left positive);
+    0 (forward) for end points within :data:`NO_DIRECTION_M` of it (a standstill goes nowhere)."""
+    end = torch.as_tensor(candidates)[:, -1, :2].detach().to(torch.float64)
+    angle = torch.atan2(end[:, 1], end[:, 0])
+    return torch.where(end.norm(dim=1) < NO_DIRECTION_M, torch.zeros_like(angle), angle)
+
+
+def nearest_anchor(candidates: torch.Tensor, anchors: torch.Tensor, clusters: str = "directional") -> torch.Tensor:
+    """``(M,)`` the cluster (0..4) of each candidate.
+
+    ``directional``: the anchor whose direction (:func:`bearing_rad`) is nearest the candidate's, so
+    that how far a trajectory goes does not decide where it belongs. ``literal``: its nearest anchor
+    by L2 distance over the trajectory's (x, y) poses (Frobenius norm of the ``(T, 2)`` difference).
+    Ties go to the lower cluster."""
+    _check_clusters(clusters)
+    if clusters == "directional":
+        b = bearing_rad(candidates)
+        return torch.argmin((b[:, None] - b[anchors][None, :]).abs(), dim=1)
     xy = torch.as_tensor(candidates)[..., :2].detach().to(torch.float64)
     d = torch.cdist(xy.reshape(len(xy), -1), xy[anchors].reshape(len(anchors), -1))
     return torch.argmin(d, dim=1)
+
+
+def cluster_purity(candidates: torch.Tensor, anchors: torch.Tensor, clusters: str = "directional") -> float:
+    """The share of candidates whose cluster is the one their lateral end point implies: the anchor
+    whose lateral end offset (y of the last pose) is nearest theirs."""
+    y = torch.as_tensor(candidates)[:, -1, 1].detach().to(torch.float64)
+    implied = torch.argmin((y[:, None] - y[anchors][None, :]).abs(), dim=1)
+    return float((nearest_anchor(candidates, anchors, clusters) == implied).to(torch.float64).mean())
 
 
 def _entropy(p: torch.Tensor) -> torch.Tensor:
@@ -81,18 +143,21 @@ def _check_scores(scores: torch.Tensor, m: int | None = None) -> None:
         raise ValueError("scores: must be non-negative (pass softmax of the aggregate, see candidate_scores)")
 
 
-def cluster_entropy(scores: torch.Tensor, candidates: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
-    """``(B,)`` Cluster Entropy (the paper's H): every candidate goes to its nearest anchor (L2 over
-    the trajectory), the scores of a cluster are summed, normalised over the 5 clusters, and the
-    Shannon entropy taken (natural log; uniform -> ln 5, one cluster -> 0).
+def cluster_entropy(scores: torch.Tensor, candidates: torch.Tensor, anchors: torch.Tensor,
+                    clusters: str = "directional") -> torch.Tensor:
+    """``(B,)`` Cluster Entropy (the paper's H): every candidate goes to its anchor's cluster
+    (:func:`nearest_anchor`: by direction, or ``literal`` by L2 over the trajectory), the scores of
+    a cluster are summed, normalised over the 5 clusters, and the Shannon entropy taken (natural
+    log; uniform -> ln 5, one cluster -> 0).
 
     Args:
         scores: ``(B, M)`` non-negative candidate scores (see the module).
         candidates: ``(M, T, 3)`` the candidate trajectories, ego frame.
-        anchors: ``(5,)`` indices into the candidates (:func:`select_anchors`).
+        anchors: ``(5,)`` indices into the candidates (:func:`select_anchors`, same ``clusters``).
+        clusters: one of :data:`CLUSTERINGS`.
     """
     _check_scores(scores, len(candidates))
-    return _cluster_entropy_from(scores, nearest_anchor(candidates, anchors), len(anchors))
+    return _cluster_entropy_from(scores, nearest_anchor(candidates, anchors, clusters), len(anchors))
 
 
 def full_entropy(scores: torch.Tensor) -> torch.Tensor:
@@ -102,7 +167,7 @@ def full_entropy(scores: torch.Tensor) -> torch.Tensor:
 
 
 def semantic_entropy(scores: torch.Tensor, features: torch.Tensor, candidates: torch.Tensor, anchors: torch.Tensor,
-                     tau: float = 0.06) -> torch.Tensor:
+                     tau: float = 0.06, clusters: str = "directional") -> torch.Tensor:
     """``(B,)`` Semantic Entropy (supp. B.3): clusters in the space of the predicted score features.
 
     A candidate goes to the anchor whose score features ``(S,)`` are nearest (L2), if that distance
@@ -115,12 +180,13 @@ def semantic_entropy(scores: torch.Tensor, features: torch.Tensor, candidates: t
             sigmoid subscores NC, DAC, EP, TTC, C).
         candidates, anchors: as :func:`cluster_entropy`.
         tau: the clustering threshold (the paper's 0.06).
+        clusters: the default clusters' rule (:func:`nearest_anchor`).
     """
     _check_scores(scores, len(candidates))
     f = features.detach()
     d = torch.cdist(f, f[:, anchors])  # (B, M, 5)
     near, which = d.min(dim=2)
-    default = nearest_anchor(candidates, anchors).to(which.device).expand_as(which)
+    default = nearest_anchor(candidates, anchors, clusters).to(which.device).expand_as(which)
     clusters = torch.where(near < tau, which, default)
     return _cluster_entropy_from(scores, clusters, len(anchors))
 

@@ -168,3 +168,15 @@ def test_record_base_off_plans_the_same_and_the_shared_forward_gives_the_same_un
             again = float(p.unc(scene, f["ego"][3:4])[0])
         assert again == pytest.approx(off.uncertainty_after, rel=1e-6, abs=1e-9)
     assert on.uncertainty_after != on.uncertainty  # the step did something, so the checks can fail
+
+
+def test_clusters_reach_the_uncertainty_and_a_bad_name_is_refused(parts):
+    directional = planner(parts)
+    literal = planner(parts, clusters="literal")
+    assert directional.unc.clusters == "directional" and literal.unc.clusters == "literal"
+    from centaur.uncertainty import select_anchors
+
+    assert directional.unc.anchors.equal(select_anchors(directional.unc.candidates, "directional"))
+    assert literal.unc.anchors.equal(select_anchors(literal.unc.candidates, "literal"))
+    with pytest.raises(ValueError, match="clusters"):
+        TTTConfig(clusters="speed")

@@ -172,3 +172,56 @@ def test_threshold_sweep_counts_flags_at_each_threshold():
     assert t.loc[0.2, "flagged"] == 75.0 and t.loc[0.2, "TPR"] == 100.0 and t.loc[0.2, "accuracy"] == 75.0
     assert t.loc[0.5, "TPR"] == 50.0 and t.loc[0.5, "accuracy"] == 50.0
     assert t.loc[1.2, "flagged"] == 25.0 and t.loc[1.2, "accuracy"] == 75.0
+
+
+def _with_standstills(moving: torch.Tensor, n_still: int) -> torch.Tensor:
+    """``moving`` plus ``n_still`` trajectories that stay within centimetres of the origin."""
+    still = torch.zeros(n_still, moving.shape[1], 3, dtype=moving.dtype)
+    still[:, :, 0] = torch.linspace(0.0, 0.03, moving.shape[1], dtype=moving.dtype)
+    still[:, -1, 1] = torch.linspace(-0.01, 0.01, n_still, dtype=moving.dtype)
+    return torch.cat([still, moving])
+
+
+def test_directional_anchors_are_among_moving_candidates_and_literal_ones_are_not():
+    cand = _with_standstills(FAN, 4)
+    literal = select_anchors(cand, "literal").tolist()
+    directional = select_anchors(cand, "directional").tolist()
+    assert literal[2] < 4  # "forward" is a standstill: it ends nearest y = 0
+    assert directional == [4 + i for i in [1, 2, 4, 5, 6]]  # the fan's own anchors
+    with pytest.raises(ValueError, match="clusters"):
+        select_anchors(cand, "speed")
+
+
+def test_directional_clusters_do_not_depend_on_how_far_a_candidate_goes():
+    anchors = select_anchors(FAN)
+    ends = [6.0, -3.5, 0.5, 11.0, -8.0]
+    reference = nearest_anchor(torch.cat([FAN, fan(ends)]), anchors, "directional")[len(FAN):]
+    assert len(set(reference.tolist())) >= 4  # the directions span the clusters
+    for length in (5.0, 60.0):  # the same directions, a quarter and three times as far
+        scaled = fan([y * length / 20.0 for y in ends], length_m=length)
+        assert nearest_anchor(torch.cat([FAN, scaled]), anchors, "directional")[len(FAN):].equal(reference)
+    # literal clusters follow the distance: the short ones all go to the anchor nearest the origin
+    short = fan([y * 5.0 / 20.0 for y in ends], length_m=5.0)
+    assert not nearest_anchor(torch.cat([FAN, short]), anchors, "literal")[len(FAN):].equal(reference)
+    # standstills have no direction: forward
+    still = _with_standstills(FAN, 3)
+    assert nearest_anchor(still, select_anchors(still), "directional")[:3].tolist() == [2, 2, 2]
+
+
+def test_directional_clusters_on_the_shipped_vocabulary_are_directions_not_speed_classes():
+    from centaur.uncertainty import cluster_purity, progress_m
+    from tests.conftest import SHARED
+
+    path = SHARED / "vocab" / "hydra_mdp_8192.npy"
+    if not path.exists():
+        pytest.skip(f"{path} absent")
+    vocab = torch.from_numpy(np.load(path)).to(torch.float64)
+    purity = {"literal": [], "directional": []}
+    for seed in range(10):
+        cand = vocab[sample_candidates(np.ones(len(vocab)), 100, seed)]
+        for clusters in purity:
+            anchors = select_anchors(cand, clusters)
+            purity[clusters].append(cluster_purity(cand, anchors, clusters))
+            if clusters == "directional":
+                assert float(progress_m(cand)[anchors[2]]) > 1.0  # forward moves
+    assert np.mean(purity["directional"]) > 0.8 > np.mean(purity["literal"]) + 0.1
