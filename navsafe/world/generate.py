@@ -77,7 +77,7 @@ PRESETS: dict[str, Preset] = {
     # logs per category are scaled by each category's log_weight (few kept tokens, more clips)
     # train: the long tail (every category, but few logs of each: a few % of the tokens), 10 % of
     # the train logs held out as navval; test: enriched in categories (>= 20 tokens each, mini)
-    "mini": Preset("mini", 2, 12, 0.5, 300, max_clip_s=30.0, ordinary_mix=ORDINARY_MIX),
+    "mini": Preset("mini", 2, 12, 0.5, 320, max_clip_s=30.0, ordinary_mix=ORDINARY_MIX),
     "navtest": Preset("navtest", 1, 850, 0, 0, max_clip_s=40.0, ordinary_mix=ORDINARY_MIX),
     "navtrain": Preset("navtrain", 0, 0, 1.5, 2000, max_clip_s=30.0, ordinary_mix=ORDINARY_MIX),
 }

@@ -83,4 +83,4 @@ def yellow_light(net: RoadNetwork, rng: np.random.Generator) -> Setup:
                  notes={"t_yellow_s": t_yellow, "turn": turn, "cars_ahead": len(leads)})
 
 
-SPECS = [ScenarioSpec("YLLT", "Yellow light", yellow_light, rank=1, log_weight=10.0)]
+SPECS = [ScenarioSpec("YLLT", "Yellow light", yellow_light, rank=1, log_weight=14.0)]
