@@ -3,7 +3,7 @@
     python benchmarks/regression_report.py --runs RUNS --data-root W --out report.md [--hydra-runs H]
 
 ``RUNS`` holds run folders named ``<row>-s<seed>``: ``transfuser-s0``, ``ltf-s0``,
-``transfuser_se-s0``, and for seed 0 the supp. Table 6 block ``tf_fallback_evidential-s0``,
+``transfuser_se-s0``, and for seed 0 the supp. Table 7 block ``tf_fallback_evidential-s0``,
 ``tf_fallback_semantic-s0``, ``tf_ttt_evidential-s0``, ``tf_se_svd-s0``. ``--hydra-runs`` (optional)
 a folder with ``hydra-s<seed>`` runs of the same test split, for the TransFuser-vs-hydra rows.
 The tables are those of ``navsafe centaur reproduce`` (same code: ``centaur.reproduce``).
@@ -68,8 +68,8 @@ def main(argv: list[str] | None = None) -> int:
             "navtest / navsafe, A100s) in the `paper` columns.\n"]
     text += rp._table2(results, cfg)
     text += rp._table4(results, cfg, world_categories(a.data_root))
-    text += rp._table5(results, cfg)
-    text += rp._table6(results, cfg)
+    text += rp._supp_table6(results, cfg)
+    text += rp._supp_table7(results, cfg)
     text += rp._table8_regression(results, cfg, a.out.parent)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text("\n".join(text))

@@ -218,7 +218,7 @@ def reproduce_command(
     models: Path = typer.Option(None, "--models", help="A folder holding hydra-s<seed>/ and ego-s<seed>/ to reuse."),
     preset: str = typer.Option("mini", "--preset", help="Training preset: tiny (tests) | mini."),
     supplementary: bool = typer.Option(True, "--supplementary/--no-supplementary",
-                                       help="Also supp. Table 6 (frames, SVD, selective, asynchronous)."),
+                                       help="Also supp. Table 7 (frames, SVD, selective, asynchronous)."),
     regression: bool = typer.Option(True, "--regression/--no-regression",
                                     help="Also the regression planners: TransFuser, LTF, TransFuser-SE (Tables 2, 4; "
                                          "supp. 5, 6, 8)."),

@@ -4,7 +4,7 @@ Trains what is missing (targets, Hydra per seed, the Ego Status MLP), evaluates 
 ``navsafe eval`` (resumable run folders under ``OUT/runs/``), and writes ``OUT/tables.md`` and one
 CSV per table: Table 1 (navtest ablation: base, fallback x 4 uncertainties, TTT x 4, human), Table 2
 (mean +- std over seeds), Table 3 (failure identification), Table 4 (per navsafe category, with
-the Num. Scenarios row), supp. Table 6 (F = 1..4, SVD, selective, asynchronous, latency). Beside
+the Num. Scenarios row), supp. Table 7 (F = 1..4, SVD, selective, asynchronous, latency). Beside
 each of our numbers: the paper's, from real navtest on A100s, labelled as the paper's.
 
 Thresholds are never set on the test split: the fallback layer and failure identification use the
@@ -66,7 +66,7 @@ PAPER_T6 = {  # PDMS, amortised latency ms (A100); Hydra-SE^f = semantic entropy
     "Hydra (base)": (90.3, 243.9), "Fallback, KL Divergence": (63.1, 263.2), "TTT, KL Divergence": (91.5, 357.1),
     "Hydra-SE (TTT, Semantic Entropy)": (91.8, 312.5), "Fallback, Semantic Entropy": (65.3, 256.4),
 }
-#: the paper's supp. Table 6 varies Hydra-SE; we vary Centaur (PDMS of Hydra-SE^f and its selective row)
+#: the paper's supp. Table 7 varies Hydra-SE; we vary Centaur (PDMS of Hydra-SE^f and its selective row)
 PAPER_T6_VARIANTS = {"Centaur, F=3": "Hydra-SE^3: 91.5", "Centaur, F=2": "Hydra-SE^2: 91.3",
                      "Centaur, F=1": "Hydra-SE^1: 91.4", "Centaur, selective": "Hydra-SE^4 selective: 91.3, 279.6 ms"}
 #: the regression rows (seed paper Tables 2, 4; supp. Tables 5, 6, 8)
@@ -76,7 +76,7 @@ PAPER_T4_REGRESSION = {
     LTF: (42.8, 70.2, 43.8, 59.4, 70.6, 55.3, 55.8, 31.5, 62.8, 47.5, 53.74),
     TF: (47.3, 55.1, 35.6, 55.7, 66.3, 51.7, 56.2, 42.7, 55.2, 61.6, 51.87),
 }
-#: supp. Table 5 (NAVSIM v1.0, one seed): NC, DAC, EP, C, TTC, PDMS
+#: supp. Table 6 (NAVSIM v1.0, one seed): NC, DAC, EP, C, TTC, PDMS
 PAPER_T5 = {TF: (97.1, 91.9, 79.3, 100.0, 91.9, 83.4), TF_SE: (97.9, 92.9, 80.1, 100.0, 94.1, 85.7)}
 PAPER_T6_REGRESSION = {  # PDMS, latency ms (A100)
     TF: (83.4, 103.1), "TransFuser, Fallback, Evidential": (60.6, 108.7),
@@ -196,7 +196,7 @@ def _ensure_models(cfg: ReproduceConfig, log: Callable[[str], None], progress: P
 
 
 def regression_rows(cfg: ReproduceConfig, regression: dict[str, dict[int, Path]]) -> list[Row]:
-    """TransFuser, LTF and TransFuser-SE per seed; supp. Table 6's TransFuser block on the first."""
+    """TransFuser, LTF and TransFuser-SE per seed; supp. Table 7's TransFuser block on the first."""
     rows = []
     for s in sorted(regression.get("transfuser", {})):
         ck = {"checkpoint": str(regression["transfuser"][s]), "threads": "1"}
@@ -334,9 +334,9 @@ def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print, progress
     text += _table3(results, cfg, kl_t, out)
     text += _table4(results, cfg, categories)
     if TF in results:
-        text += _table5(results, cfg)
+        text += _supp_table6(results, cfg)
     if cfg.supplementary:
-        text += _table6(results, cfg)
+        text += _supp_table7(results, cfg)
     if TF in results:
         text += _table8_regression(results, cfg, out)
     text += _figures(cfg, results, out, hydra[cfg.seeds[0]], test_filter)
@@ -464,9 +464,10 @@ def _table4(results, cfg, categories) -> list[str]:
     return lines
 
 
-def _table6(results, cfg) -> list[str]:
+def _supp_table7(results, cfg) -> list[str]:
     s = cfg.seeds[0]
-    lines = ["\n## Supp. Table 6: frames, SVD, selective, asynchronous; latency on this CPU (1 torch thread)\n",
+    lines = ["\n## Supp. Table 7: Ablations on navtest (frames, SVD, selective, asynchronous; latency on this CPU, "
+             "1 torch thread)\n",
              "| row | " + " | ".join(COLS) + " | latency ms (median) | x base | amortised ms (strict) | x base | "
              "TTT steps % | paper PDMS | paper latency ms (amortised) |",
              "|---" * (len(COLS) + 8) + "|"]
@@ -524,9 +525,10 @@ def _pooled_diff(a: dict[int | None, pd.DataFrame], b: dict[int | None, pd.DataF
     return m, lo, hi, len(seeds)
 
 
-def _table5(results, cfg) -> list[str]:
-    """Supp. Table 5's regression rows, and the paired differences the report asks for."""
-    lines = [f"\n## Supp. Table 5: TransFuser and TransFuser-SE (mean over {len(cfg.seeds)} seed(s))\n",
+def _supp_table6(results, cfg) -> list[str]:
+    """Supp. Table 6's regression rows, and the paired differences the report asks for."""
+    lines = [f"\n## Supp. Table 6: NAVSIM v1.0 comparison to state-of-the-art (here TransFuser and TransFuser-SE, "
+             f"mean over {len(cfg.seeds)} seed(s))\n",
              "| row | " + " | ".join(COLS) + " | paper (NAVSIM v1.0, one seed) |", "|---" * (len(COLS) + 2) + "|"]
     for name in (TF, LTF, TF_SE):
         if name in results:
@@ -537,8 +539,8 @@ def _table5(results, cfg) -> list[str]:
     lines += ["\nPaired PDMS differences over the same test tokens (per token the mean over the seeds both rows "
               "have; percentile bootstrap over tokens, 95 %):\n", "| difference | PDMS points [95 % CI] | seeds | paper |",
               "|---|---|---|---|"]
-    pairs = ((TF_SE, TF, "+2.3 (supp. Table 5)"), (TF, LTF, "+0.36 (Table 2)"), ("Hydra (base)", TF, "+6.9 (supp. Table 6)"),
-             ("TransFuser, TTT, Evidential", TF, "+0.8 (supp. Table 6)"))
+    pairs = ((TF_SE, TF, "+2.3 (supp. Table 6)"), (TF, LTF, "+0.36 (Table 2)"), ("Hydra (base)", TF, "+6.9 (supp. Table 7)"),
+             ("TransFuser, TTT, Evidential", TF, "+0.8 (supp. Table 7)"))
     for a, b, paper in pairs:
         if a in results and b in results:
             m, lo, hi, k = _pooled_diff(results[a], results[b], cfg.bootstrap)
@@ -555,7 +557,7 @@ def _table8_regression(results, cfg, out: Path) -> list[str]:
     fail = base["pdms"].to_numpy() == 0.0
     sweep = pd.concat([threshold_sweep(base, EVIDENTIAL_SWEEP, ("evidential",)),
                        threshold_sweep(base, (0.8,), ("semantic",))], ignore_index=True)
-    lines = [f"\n## Supp. Table 8: failure identification for TransFuser (seed {s0}; failures = PDMS 0: "
+    lines = [f"\n## Supp. Table 8: Failure identification for TransFuser (seed {s0}; failures = PDMS 0: "
              f"{int(fail.sum())} of {len(base)})\n",
              "| uncertainty | threshold | TPR | accuracy | flagged | paper TPR | paper acc. |", "|---|---|---|---|---|---|---|"]
     for _, r in sweep.iterrows():

@@ -1,4 +1,4 @@
-"""Test-time training of the score decoder (seed paper Sec. 3.2, supp. Table 6).
+"""Test-time training of the score decoder (seed paper Sec. 3.2, supp. Table 7).
 
 For one token, with the F frames of its agent input (NAVSIM gives 4: three history frames and the
 current one, last), each frame's features in its own ego frame:
@@ -14,7 +14,7 @@ current one, last), each frame's features in its own ego frame:
 Options: ``frames`` (F, the last F frames of the input); ``strict`` (gradients only from frames
 before the current one: at most 3 of NAVSIM's 4, as the deployment paragraph describes, the
 current frame's sensors are only used to plan); ``selective_threshold`` (TTT only when the current
-frame's uncertainty under ``theta`` exceeds it, supp. Table 6's last row); ``svd`` (TTT*: the
+frame's uncertainty under ``theta`` exceeds it, supp. Table 7's last row); ``svd`` (TTT*: the
 history gradients combined by their first singular direction instead of their mean);
 ``asynchronous`` (with ``strict``: the history gradients are computed in a background thread while
 the perception of the current frame runs).

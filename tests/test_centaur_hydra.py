@@ -349,14 +349,14 @@ def test_reproduce_writes_every_table_on_a_tiny_world(setup, tmp_path: Path):
     stages = {what.split("  ")[0] for _, _, what in seen}
     assert {"Hydra (base)", "Centaur (TTT, Cluster Entropy)", "training ego_status_mlp seed 0"} <= stages, stages
     assert any(done == total and what.split("  ")[0] == "Hydra (base)" for done, total, what in seen)
-    for part in ("## Table 1", "## Table 2", "## Table 3", "## Table 4", "## Supp. Table 6", "Centaur (TTT, Cluster",
-                 "Num. scenarios (paper)", "SYNTHETIC DATA", "## Supp. Table 5", "## Supp. Table 8: failure "
+    for part in ("## Table 1", "## Table 2", "## Table 3", "## Table 4", "## Supp. Table 7", "Centaur (TTT, Cluster",
+                 "Num. scenarios (paper)", "SYNTHETIC DATA", "## Supp. Table 6", "## Supp. Table 8: Failure "
                  "identification for TransFuser", "| TransFuser-SE (TTT, Semantic Entropy) - TransFuser |",
                  "| LTF |", "_TransFuser, paper_", "TransFuser, Fallback, Evidential", "TransFuser-SE, TTT* (SVD)"):
         assert part in text, part
     assert (models / "transfuser-s0" / "vocab_average.npy").is_file() and (models / "ltf-s0" / "model.pt").is_file()
-    # the TransFuser block of supp. Table 6 is timed against TransFuser, the hydra block against hydra
-    t6 = text.split("## Supp. Table 6")[1].split("\n## ")[0]
+    # the TransFuser block of supp. Table 7 is timed against TransFuser, the hydra block against hydra
+    t6 = text.split("## Supp. Table 7")[1].split("\n## ")[0]
     tf_row = next(line for line in t6.splitlines() if line.startswith("| TransFuser |"))
     assert tf_row.split(" | ")[8] == "1.00"
     assert (tmp_path / "rep" / "roc.png").is_file() and (models / "ego-s0" / "model.pt").is_file()
