@@ -175,6 +175,7 @@ def train_command(
     features: Path = typer.Option(None, "--features", help="Feature-cache folder; default DATA_ROOT/feature_cache."),
     workers: int = typer.Option(1, "--workers", min=1, help="Worker processes for building the feature cache."),
     threads: int = typer.Option(None, "--threads", min=1, help="torch threads for training (default: torch's)."),
+    devices: int = typer.Option(1, "--devices", min=1, help="Data-parallel processes (DDP: gloo on CPU, NCCL on CUDA); spawned here, or one per torchrun process."),
 ) -> None:
     """Train a planner; resumable from its last finished epoch (run the same command again)."""
     from centaur.train import TrainConfig, train
@@ -184,7 +185,8 @@ def train_command(
     config = TrainConfig(model=model, data_root=str(root), out=str(out), seed=seed, preset=preset, epochs=epochs,
                          device=device, split=split, scene_filter=str(scene_filter) if scene_filter else None,
                          targets=str(targets) if targets else None, vocab=vocab,
-                         features=str(features) if features else None, workers=workers, threads=threads)
+                         features=str(features) if features else None, workers=workers, threads=threads,
+                         devices=devices)
     with progress_bars("features + training") as (progress,):
         folder = train(config, progress=progress, log=lambda m: console.print(m))
     console.print(f"checkpoint: {folder} (model.pt, config.json, loss_curve.png)")

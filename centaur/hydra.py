@@ -42,6 +42,11 @@ class HydraConfig:
     backbone: str = "small"  # small | resnet18 | resnet34
     vocab_poses: int = 40
     max_points_per_px: int = 5
+    #: a bias on the small CNN's convolutions, each of which feeds a batch norm that removes it (no
+    #: effect but Adam's amplified noise on a near-zero gradient: a run's weights then depend on
+    #: rounding, e.g. across data-parallel ranks). False since 2026-12-24; checkpoints without the
+    #: field have them
+    conv_bias: bool = False
     #: Hydra-MDP aggregation weights (see :func:`aggregate`)
     weights: dict = field(default_factory=lambda: {"imitation": 0.05, "NC": 0.5, "DAC": 0.5, "tpc": 8.0,
                                                     "TTC": 5.0, "C": 2.0, "EP": 5.0})
@@ -55,15 +60,16 @@ class HydraConfig:
     def from_json(cls, d: dict) -> HydraConfig:
         d = dict(d)
         d["image_hw"] = tuple(d["image_hw"])
+        d.setdefault("conv_bias", True)  # written before the field existed
         return cls(**d)
 
 
-def _small_cnn(in_ch: int, d: int) -> nn.Sequential:
-    """Four stride-2 conv blocks: (in_ch, H, W) -> (d, H/16, W/16)."""
+def _small_cnn(in_ch: int, d: int, bias: bool = False) -> nn.Sequential:
+    """Four stride-2 conv blocks (convolution, batch norm, ReLU): (in_ch, H, W) -> (d, H/16, W/16)."""
     chans = [in_ch, 16, 32, 48, d]
     layers: list[nn.Module] = []
     for a, b in zip(chans[:-1], chans[1:]):
-        layers += [nn.Conv2d(a, b, 3, stride=2, padding=1), nn.BatchNorm2d(b), nn.ReLU(inplace=True)]
+        layers += [nn.Conv2d(a, b, 3, stride=2, padding=1, bias=bias), nn.BatchNorm2d(b), nn.ReLU(inplace=True)]
     return nn.Sequential(*layers)
 
 
@@ -82,7 +88,8 @@ class Perception(nn.Module):
 
     def __init__(self, cfg: HydraConfig) -> None:
         super().__init__()
-        make = _small_cnn if cfg.backbone == "small" else (lambda i, d: _resnet(cfg.backbone, i, d))
+        make = ((lambda i, d: _small_cnn(i, d, cfg.conv_bias)) if cfg.backbone == "small"
+                else (lambda i, d: _resnet(cfg.backbone, i, d)))
         self.image_encoder = make(3, cfg.d_model)
         self.bev_encoder = make(2, cfg.d_model)
         self.ego_encoder = nn.Sequential(nn.Linear(8, cfg.d_model), nn.ReLU(), nn.Linear(cfg.d_model, cfg.d_model))

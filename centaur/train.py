@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from centaur.distributed import SINGLE, Rank, all_reduce_mean, loss_scale
 from centaur.features import FEATURE_KEYS
 from navsafe import __version__
 from navsafe.data.root import DataRoot
@@ -168,6 +169,8 @@ class TrainConfig:
     features: str | None = None
     workers: int = 1
     threads: int | None = None
+    #: data-parallel processes (``centaur.distributed``): 1 trains in this process
+    devices: int = 1
     extra: dict = field(default_factory=dict)
 
 
@@ -210,8 +213,34 @@ def load_state_dict(path: Path) -> dict:
                          f"{str(exc).splitlines()[0][:160]})") from None
 
 
-def train(config: TrainConfig, progress=None, log=print) -> Path:
-    """Train one model; resumable from its last finished epoch. Returns the checkpoint folder."""
+def train(config: TrainConfig, progress=None, log=print, rank: Rank | None = None, init_file: str | None = None) -> Path:
+    """Train one model; resumable from its last finished epoch. Returns the checkpoint folder.
+
+    ``config.devices`` > 1: data-parallel (:mod:`centaur.distributed`). Under ``torchrun`` this
+    process is the rank its environment names; otherwise the ranks are spawned here, and only
+    rank 0 logs (plain lines) and writes the checkpoint."""
+    from centaur.distributed import launch, rank_from_env
+
+    if config.devices < 1:
+        raise TrainError(f"--devices must be >= 1, got {config.devices}")
+    if rank is None and config.devices > 1:
+        rank = rank_from_env()
+        if rank is None:
+            launch(_train_spawned, config.devices, config)
+            return Path(config.out)
+        if rank.world_size != config.devices:
+            raise TrainError(f"--devices {config.devices}, but torchrun started {rank.world_size} processes")
+        if not rank.is_main:  # one log and one progress display: rank 0's
+            progress, log = None, (lambda m: None)
+    return _train(config, progress, log, rank or SINGLE, init_file)
+
+
+def _train_spawned(config: TrainConfig, rank: Rank, init_file: str) -> None:
+    _train(config, None, lambda m: print(m, flush=True) if rank.is_main else None, rank, init_file)
+
+
+def _train(config: TrainConfig, progress, log, rank: Rank, init_file: str | None) -> Path:
+    from centaur.distributed import barrier, device_of, global_batchnorm, init_process_group, shard
     from centaur.features import FeatureCache, FeatureConfig, build_feature_cache
     from navsafe.data.loader import SceneLoader
     from navsafe.data.scene_filter import read_scene_filter
@@ -225,6 +254,12 @@ def train(config: TrainConfig, progress=None, log=print) -> Path:
     if epochs < 1:
         raise TrainError(f"--epochs must be >= 1, got {epochs}")
     device = resolve_device(config.device)
+    if rank.distributed:
+        device = device_of(device, rank)
+        init_process_group(rank, device, init_file)
+        if rank.is_main:
+            log(f"data-parallel: {rank.world_size} processes ({device.type}, "
+                f"{'nccl' if device.type == 'cuda' else 'gloo'})")
     if config.threads:
         torch.set_num_threads(config.threads)
     out = Path(config.out)
@@ -265,8 +300,10 @@ def train(config: TrainConfig, progress=None, log=print) -> Path:
     feat_cfg = FeatureConfig()
     feat_root = Path(config.features) if config.features else DataRoot(config.data_root).feature_cache_dir
     t0 = time.perf_counter()
-    features = build_feature_cache(config.data_root, config.split, tokens, feat_root, config.scene_filter, feat_cfg,
-                                   workers=config.workers, progress=progress)
+    if rank.is_main:  # one writer; the other ranks read what it built
+        build_feature_cache(config.data_root, config.split, tokens, feat_root, config.scene_filter, feat_cfg,
+                            workers=config.workers, progress=progress)
+    barrier(rank)
     features = FeatureCache(feat_root, feat_cfg)
     feature_s = time.perf_counter() - t0
 
@@ -293,6 +330,12 @@ def train(config: TrainConfig, progress=None, log=print) -> Path:
         model = EgoStatusMLP()
         model_json = {"hidden": 512}
     model.to(device)
+    net: nn.Module = model  # what the training steps call: the model itself, or its DDP wrapper
+    if rank.distributed:
+        from torch.nn.parallel import DistributedDataParallel
+
+        global_batchnorm(model)
+        net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
     opt = torch.optim.AdamW(model.parameters(), lr=preset.lr, weight_decay=0.0)
     identity = {"model": config.model, "model_config": model_json, "features": asdict(feat_cfg), "seed": config.seed,
                 "preset": asdict(preset), "epochs": epochs, "split": config.split,
@@ -301,13 +344,15 @@ def train(config: TrainConfig, progress=None, log=print) -> Path:
                 "vocab_sha256": vocab.sha256 if vocab is not None else None,
                 "targets": str(Path(config.targets).resolve()) if config.targets else None,
                 "n_tokens": len(tokens), "navsafe_version": __version__}
-    out.mkdir(parents=True, exist_ok=True)
+    if rank.is_main:
+        out.mkdir(parents=True, exist_ok=True)
+    barrier(rank)
     history: list[dict[str, float]] = []
     start_epoch = 0
     cfg_path = out / "config.json"
     if (out / "last.pt").is_file() and cfg_path.is_file():
         old = json.loads(cfg_path.read_text())
-        same = {k: v for k, v in old.items() if k not in ("epochs", "finished", "timing_s")}
+        same = {k: v for k, v in old.items() if k not in ("epochs", "finished", "timing_s", "devices")}
         now = json.loads(json.dumps({k: v for k, v in identity.items() if k != "epochs"}))
         if same != now:
             raise TrainError(f"{out}: holds a run with other settings; use a new --out")
@@ -318,10 +363,12 @@ def train(config: TrainConfig, progress=None, log=print) -> Path:
         history = json.loads((out / "losses.json").read_text()) if (out / "losses.json").is_file() else []
         torch.set_rng_state(state["torch_rng"])
         log(f"resuming {out} after epoch {start_epoch}")
-    cfg_path.write_text(json.dumps({**identity, "finished": False}, indent=2))
-    for t in (targets, targets_avg):  # the candidates and fallbacks need it at inference
-        if t is not None:
-            np.save(out / VOCAB_AVERAGE, t.average(), allow_pickle=False)
+    barrier(rank)  # every rank has read the old config before rank 0 rewrites it
+    if rank.is_main:
+        cfg_path.write_text(json.dumps({**identity, "finished": False}, indent=2))
+        for t in (targets, targets_avg):  # the candidates and fallbacks need it at inference
+            if t is not None:
+                np.save(out / VOCAB_AVERAGE, t.average(), allow_pickle=False)
 
     if config.model in ("hydra",) + tuple(REGRESSION_MODELS):
         ds = PlannerDataset(features, tokens, targets)
@@ -341,27 +388,41 @@ def train(config: TrainConfig, progress=None, log=print) -> Path:
         steps = 0
         t_epoch = time.perf_counter()
         for start in range(0, len(order), preset.batch_size):
-            batch = _collate([ds[int(i)] for i in order[start : start + preset.batch_size]])
-            batch = {k: v.to(device) for k, v in batch.items()}
+            items = order[start : start + preset.batch_size]
+            mine = shard(items, rank)
+            # a rank without items this batch still runs the (empty) forward: batch norm's global
+            # statistics and DDP's gradient average need every rank
+            batch = _collate([ds[int(i)] for i in (mine if len(mine) else items[:1])])
+            batch = {k: (v if len(mine) else v[:0]).to(device) for k, v in batch.items()}
             if config.model == "hydra":
                 from centaur.hydra import hydra_loss
 
                 human_xy = batch["human"][..., :2]
-                items = order[start : start + preset.batch_size]
+                # the queries of the whole global batch, the same draw on every rank
                 nearest, best = nearest_all[items].reshape(-1), best_all[items].reshape(-1)
                 idx = torch.from_numpy(select_queries(rng, vocab.size, preset.queries, nearest, best)).to(device)
-                logits = model(batch["image"], batch["bev"], batch["ego"], vocab_t[idx])
-                loss, parts = hydra_loss(logits, vocab_xy[idx], human_xy, batch["targets"][:, idx])
+                logits = net(batch["image"], batch["bev"], batch["ego"], vocab_t[idx])
+                if len(mine):
+                    loss, parts = hydra_loss(logits, vocab_xy[idx], human_xy, batch["targets"][:, idx])
             elif config.model in REGRESSION_MODELS:
                 from centaur.evidential import evidential_loss
 
-                raw = model(batch["image"], batch["bev"], batch["ego"])
-                loss, parts = evidential_loss(model.normalise(batch["human"]), raw,
-                                              float(config.extra.get("evidential_coeff", EVIDENTIAL_COEFF)))
+                raw = net(batch["image"], batch["bev"], batch["ego"])
+                if len(mine):
+                    loss, parts = evidential_loss(model.normalise(batch["human"]), raw,
+                                                  float(config.extra.get("evidential_coeff", EVIDENTIAL_COEFF)))
+                logits = raw
             else:
-                pred = model(batch["ego"])
-                loss = torch.nn.functional.l1_loss(pred, batch["human"])
-                parts = {"l1": float(loss.detach()), "total": float(loss.detach())}
+                pred = net(batch["ego"])
+                logits = pred
+                if len(mine):
+                    loss = torch.nn.functional.l1_loss(pred, batch["human"])
+                    parts = {"l1": float(loss.detach()), "total": float(loss.detach())}
+            if not len(mine):
+                loss, parts = logits.sum() * 0.0, dict.fromkeys(_loss_parts(config.model), 0.0)
+            if rank.distributed:
+                loss = loss * loss_scale(len(mine), len(items), rank)
+                parts = all_reduce_mean(parts, float(len(mine)), rank)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -374,17 +435,37 @@ def train(config: TrainConfig, progress=None, log=print) -> Path:
         record = {"epoch": epoch + 1, **{k: v / steps for k, v in sums.items()},
                   "seconds": time.perf_counter() - t_epoch, "steps": steps}
         history.append(record)
-        _atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch + 1,
-                      "torch_rng": torch.get_rng_state()}, out / "last.pt")
-        _atomic_save(model.state_dict(), out / "model.pt")
-        (out / "losses.json").write_text(json.dumps(history, indent=1))
+        if rank.is_main:
+            _atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch + 1,
+                          "torch_rng": torch.get_rng_state()}, out / "last.pt")
+            _atomic_save(model.state_dict(), out / "model.pt")
+            (out / "losses.json").write_text(json.dumps(history, indent=1))
+        barrier(rank)
         log(f"epoch {epoch + 1}/{epochs}: " + ", ".join(f"{k} {v:.4f}" for k, v in record.items()
                                                         if k not in ("epoch", "steps")))
-    _plot_losses(history, out / "loss_curve.png")
-    cfg_path.write_text(json.dumps({**identity, "finished": True,
-                                    "timing_s": {"features": feature_s, "training": time.perf_counter() - t_train,
-                                                 "epochs": [h["seconds"] for h in history]}}, indent=2))
+    if rank.is_main:
+        _plot_losses(history, out / "loss_curve.png")
+        cfg_path.write_text(json.dumps({**identity, "finished": True,
+                                        "timing_s": {"features": feature_s, "training": time.perf_counter() - t_train,
+                                                     "epochs": [h["seconds"] for h in history]},
+                                        "devices": rank.world_size}, indent=2))
+    if rank.distributed:
+        import torch.distributed as dist
+
+        barrier(rank)
+        dist.destroy_process_group()
     return out
+
+
+def _loss_parts(model: str) -> tuple[str, ...]:
+    """The names of the loss parts a model's training step reports (every rank reduces the same)."""
+    if model == "hydra":
+        from centaur.hydra import HEADS
+
+        return (*HEADS[1:], "imitation", "kd", "total")
+    if model in REGRESSION_MODELS:
+        return ("nll", "regulariser", "total")
+    return ("l1", "total")
 
 
 def _required_queries(ds: PlannerDataset, vocab_xy: torch.Tensor, device: torch.device,

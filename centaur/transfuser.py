@@ -47,6 +47,8 @@ class TransFuserConfig:
     backbone: str = "small"  # small | resnet18 | resnet34
     max_points_per_px: int = 5
     latent: bool = False  # True: LTF (camera only)
+    #: see :attr:`centaur.hydra.HydraConfig.conv_bias`
+    conv_bias: bool = False
 
     def to_json(self) -> dict:
         d = asdict(self)
@@ -57,11 +59,12 @@ class TransFuserConfig:
     def from_json(cls, d: dict) -> TransFuserConfig:
         d = dict(d)
         d["image_hw"] = tuple(d["image_hw"])
+        d.setdefault("conv_bias", True)  # written before the field existed
         return cls(**d)
 
     def perception_config(self) -> HydraConfig:
         return HydraConfig(d_model=self.d_model, num_heads=self.num_heads, image_hw=self.image_hw, bev_px=self.bev_px,
-                           backbone=self.backbone, max_points_per_px=self.max_points_per_px)
+                           backbone=self.backbone, max_points_per_px=self.max_points_per_px, conv_bias=self.conv_bias)
 
 
 class FusedPerception(nn.Module):

@@ -385,3 +385,50 @@ def test_ttt_effect_reads_scores_before_and_after_the_step_and_restores_theta(se
     assert e.uncertainty_after < e.uncertainty_before  # a large step down the entropy's gradient
     assert all(torch.equal(before[k], v) for k, v in agent.model.state_dict().items())
     assert draw_ttt_effect(e, tmp_path / "f.png").stat().st_size > 20000
+
+
+@pytest.mark.parametrize("devices", [2, 3])
+def test_data_parallel_training_gives_the_weights_of_one_process(setup, tmp_path: Path, devices: int):
+    """``--devices N`` (DDP on gloo, spawned here): the same weights as one process with the same
+    global batch (4 tokens: 2 + 2, and 2 + 1 + 1 with 3 ranks, where the loss scaling matters),
+    batch norm included, within float tolerance but for the elements whose gradient is rounding
+    noise (see below); the same scores on test tokens, and the loss log agrees as well."""
+    common = dict(model="hydra", data_root=str(setup["root"]), seed=5, preset="tiny", targets=str(setup["targets"]),
+                  vocab=str(setup["vocab"]), features=str(setup["base"] / "features"), epochs=2)
+    one = train(TrainConfig(out=str(tmp_path / "one"), **common), log=lambda m: None)
+    many = train(TrainConfig(out=str(tmp_path / "many"), devices=devices, **common), log=lambda m: None)
+    w1, wn = load_state_dict(one / "model.pt"), load_state_dict(many / "model.pt")
+    assert set(w1) == set(wn)
+    bad = {k: torch.nonzero(~torch.isclose(w1[k], wn[k], rtol=1e-4, atol=1e-5)).flatten().tolist()
+           for k in w1 if w1[k].is_floating_point()}
+    bad = {k: v for k, v in bad.items() if v}
+    # the only ones allowed to differ get no gradient by construction, so Adam's step on them is
+    # rounding noise: the key bias of attention (a shift of every key's logit for a query, which the
+    # softmax removes) and the imitation head's bias (the same shift of every query's logit)
+    d = json.loads((one / "config.json").read_text())["model_config"]["d_model"]
+    redundant = {k: v for k, v in bad.items()
+                 if (k.endswith("in_proj_bias") and all(d <= i < 2 * d for i in v))
+                 or (k == "decoder.heads.bias" and v == [0])}
+    others = {k: v for k, v in bad.items() if k not in redundant}
+    n_params = sum(w1[k].numel() for k in w1 if w1[k].is_floating_point())
+    # Adam divides by the root of the squared gradient: an element whose gradient is as small as
+    # rounding (a few of the ~50,000) takes a full step of either sign; allow those, not more
+    assert sum(len(v) for v in others.values()) <= 1e-3 * n_params, others
+    # and so both models score alike
+    loader = SceneLoader(setup["root"], "test", sensor_config=sensor_config())
+    agents = []
+    for folder in (one, many):
+        agent = HydraAgent(checkpoint=str(folder))
+        agent.initialize()
+        agents.append(agent)
+    for token in loader.tokens()[:4]:
+        f = {k: v[None] for k, v in agents[0].features(loader.agent_input(token)).items()}
+        assert np.allclose(agents[0].predict_scores(f), agents[1].predict_scores(f), rtol=1e-3, atol=1e-5)
+    l1 = json.loads((one / "losses.json").read_text())
+    ln = json.loads((many / "losses.json").read_text())
+    assert [r["total"] for r in ln] == pytest.approx([r["total"] for r in l1], rel=1e-4)
+    assert json.loads((many / "config.json").read_text())["devices"] == devices
+    # a different seed differs by far more than the tolerance (the comparison can fail)
+    other = load_state_dict(train(TrainConfig(out=str(tmp_path / "other"), **{**common, "seed": 6}),
+                                  log=lambda m: None) / "model.pt")
+    assert not all(torch.allclose(w1[k], other[k], rtol=1e-4, atol=1e-5) for k in w1 if w1[k].is_floating_point())
