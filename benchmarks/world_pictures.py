@@ -6,8 +6,9 @@ Usage::
 
 Picks, for every category, the last of its tokens that pass NAVSIM's filtering in the first test
 log that has any (the scenes a planner is scored on): the labelled frame nearest the human's
-reaction, with the cause in view and the reaction not yet in the ego status. The title says how
-long the cause has been there and when the human reacts.
+reaction, with the cause in view and the reaction not yet in the ego status (logs by day before
+logs at night, where the camera shows little). The title says how long the cause has been there
+and when the human reacts.
 """
 
 from __future__ import annotations
@@ -40,7 +41,9 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     note = synthetic_label(args.world)
     for category, code in CATEGORY_CODES.items():
-        logs = [r["log_name"] for r in manifest["logs"] if r["split"] == "test" and r["category"] == category]
+        # daylight first: at night (bad weather) the camera shows what the headlights reach, little
+        recs = [r for r in manifest["logs"] if r["split"] == "test" and r["category"] == category]
+        logs = [r["log_name"] for r in sorted(recs, key=lambda r: float((r.get("weather") or {}).get("night", 0.0)) > 0)]
         toks = []
         for log in logs:
             toks = [r["token"] for r in rows if r["log_name"] == log and r["category"] == category and r["token"] in selected]
