@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from navsafe.evaluate.stats import FAILURE_DEFINITIONS, auroc, failures, precision_recall, roc
+
 MEASURE_NAMES = {"evidential": "Evidential", "kl": "KL Divergence", "full": "Full Entropy", "semantic": "Semantic Entropy",
                  "cluster": "Cluster Entropy"}
 #: evidential (regression planners): the middle of supp. Table 8's sweep, where epistemic = aleatoric variance
@@ -31,35 +33,10 @@ class FailureError(ValueError):
     """A run that cannot be analysed (no uncertainty columns, no tokens); the message says which."""
 
 
-def _auroc(score: np.ndarray, positive: np.ndarray) -> float:
-    """Area under the ROC curve (Mann-Whitney, ties counted half); nan without both classes."""
-    pos, neg = score[positive], score[~positive]
-    if len(pos) == 0 or len(neg) == 0:
-        return float("nan")
-    order = np.argsort(np.concatenate([pos, neg]), kind="stable")
-    ranks = np.empty(len(order), dtype=np.float64)
-    allv = np.concatenate([pos, neg])[order]
-    # average ranks for ties
-    _, start, counts = np.unique(allv, return_index=True, return_counts=True)
-    avg = start + (counts - 1) / 2.0 + 1.0
-    ranks[order] = np.repeat(avg, counts)
-    return float((ranks[: len(pos)].sum() - len(pos) * (len(pos) + 1) / 2.0) / (len(pos) * len(neg)))
-
-
-def roc_curve(score: np.ndarray, positive: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(fpr, tpr)`` over every threshold (flag when ``score > t``), from (0, 0) to (1, 1)."""
-    order = np.argsort(-score, kind="stable")
-    s, p = score[order], positive[order]
-    distinct = np.r_[np.flatnonzero(np.diff(s)), len(s) - 1]
-    tp = np.cumsum(p)[distinct]
-    fp = np.cumsum(~p)[distinct]
-    tpr = np.r_[0.0, tp / max(1, p.sum())]
-    fpr = np.r_[0.0, fp / max(1, (~p).sum())]
-    return fpr, tpr
-
-
-def failure_table(results: pd.DataFrame) -> pd.DataFrame:
-    """The Table 3 rows for a run: ``method, threshold, TPR, accuracy, flagged, AUROC`` (percent)."""
+def failure_table(results: pd.DataFrame, definition: str = "pdms0") -> pd.DataFrame:
+    """The Table 3 rows for a run: ``method, threshold, TPR, accuracy, flagged, AUROC, AP`` (percent;
+    AP the average precision), failures by ``definition`` (``navsafe.evaluate.stats.
+    FAILURE_DEFINITIONS``: PDMS = 0, the paper's, or below 0.5 or 0.8)."""
     cols = {m: f"agent_uncertainty_{m}" for m in MEASURE_NAMES if f"agent_uncertainty_{m}" in results}
     if not cols:
         raise FailureError("the run's results hold no agent_uncertainty_<measure> columns: evaluate the base "
@@ -67,13 +44,14 @@ def failure_table(results: pd.DataFrame) -> pd.DataFrame:
     df = results[results["valid"]].copy() if "valid" in results else results.copy()
     if df.empty:
         raise FailureError("the run holds no valid tokens")
-    failure = (df["pdms"].to_numpy() == 0.0)
+    failure = failures(df["pdms"].to_numpy(), definition)
     n = len(df)
     rows = [
         {"method": "Select None", "threshold": np.nan, "TPR": 0.0, "accuracy": 100.0 * (~failure).mean(),
-         "flagged": 0.0, "AUROC": np.nan},
+         "flagged": 0.0, "AUROC": np.nan, "AP": np.nan},
         {"method": "Select All", "threshold": np.nan, "TPR": 100.0 if failure.any() else np.nan,
-         "accuracy": 100.0 * failure.mean(), "flagged": 100.0, "AUROC": np.nan},
+         "accuracy": 100.0 * failure.mean(), "flagged": 100.0, "AUROC": np.nan,
+         "AP": 100.0 * failure.mean() if failure.any() else np.nan},
     ]
     cluster_rate = None
     if "cluster" in cols:
@@ -93,9 +71,9 @@ def failure_table(results: pd.DataFrame) -> pd.DataFrame:
         rows.append({"method": MEASURE_NAMES[m], "threshold": t,
                      "TPR": 100.0 * (flag & failure).sum() / failure.sum() if failure.any() else np.nan,
                      "accuracy": 100.0 * ((flag == failure).sum() / n), "flagged": 100.0 * flag.mean(),
-                     "AUROC": 100.0 * _auroc(u, failure)})
+                     "AUROC": 100.0 * auroc(u, failure), "AP": 100.0 * precision_recall(u, failure)[2]})
     table = pd.DataFrame(rows)
-    table.attrs.update(n_tokens=n, n_failures=int(failure.sum()))
+    table.attrs.update(n_tokens=n, n_failures=int(failure.sum()), definition=definition)
     return table
 
 
@@ -103,41 +81,43 @@ def to_markdown(table: pd.DataFrame, label: str | None = None) -> str:
     lines = []
     if label:
         lines.append(f"_{label}_\n")
-    lines.append(f"Failures (PDMS 0) among {table.attrs.get('n_tokens')} tokens: {table.attrs.get('n_failures')}. "
-                 "TPR, accuracy, share flagged and AUROC in percent; KL's threshold flags as many tokens as "
-                 "Cluster Entropy at 0.5 ln 5.\n")
-    lines.append("| method | threshold | TPR | accuracy | flagged | AUROC |")
-    lines.append("|---|---|---|---|---|---|")
+    what = FAILURE_DEFINITIONS[table.attrs.get("definition", "pdms0")][0]
+    lines.append(f"Failures ({what}) among {table.attrs.get('n_tokens')} tokens: {table.attrs.get('n_failures')}. "
+                 "TPR, accuracy, share flagged, AUROC and average precision (AP) in percent; KL's threshold "
+                 "flags as many tokens as Cluster Entropy at 0.5 ln 5.\n")
+    lines.append("| method | threshold | TPR | accuracy | flagged | AUROC | AP |")
+    lines.append("|---|---|---|---|---|---|---|")
     for _, r in table.iterrows():
         def f(v, d=1):
             return "-" if pd.isna(v) else f"{v:.{d}f}"
         lines.append(f"| {r['method']} | {f(r['threshold'], 3)} | {f(r['TPR'])} | {f(r['accuracy'])} | "
-                     f"{f(r['flagged'])} | {f(r['AUROC'])} |")
+                     f"{f(r['flagged'])} | {f(r['AUROC'])} | {f(r.get('AP', np.nan))} |")
     return "\n".join(lines) + "\n"
 
 
-def draw_failures(results: pd.DataFrame, out_dir: str | Path, label: str | None = None) -> list[Path]:
+def draw_failures(results: pd.DataFrame, out_dir: str | Path, label: str | None = None,
+                  definition: str = "pdms0") -> list[Path]:
     """``roc.png`` (ROC per measure) and ``uncertainty_hist.png`` (failures vs successes per measure)."""
     from centaur.plots import _figure, save_figure
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     df = results[results["valid"]] if "valid" in results else results
-    failure = df["pdms"].to_numpy() == 0.0
+    failure = failures(df["pdms"].to_numpy(), definition)
     measures = [m for m in ("cluster", "semantic", "full", "kl", "evidential") if f"agent_uncertainty_{m}" in df]
     plt, fig = _figure(5.5, 5.0)
     ax = fig.add_subplot(1, 1, 1)
     for m in measures:
         u = df[f"agent_uncertainty_{m}"].to_numpy(dtype=np.float64)
-        fpr, tpr = roc_curve(u, failure)
-        ax.plot(fpr, tpr, label=f"{MEASURE_NAMES[m]} (AUROC {100 * _auroc(u, failure):.1f})")
+        fpr, tpr, _ = roc(u, failure)
+        ax.plot(fpr, tpr, label=f"{MEASURE_NAMES[m]} (AUROC {100 * auroc(u, failure):.1f})")
     ax.plot([0, 1], [0, 1], color="grey", linestyle=":", linewidth=0.8)
     ax.set_xlabel("false-positive rate")
     ax.set_ylabel("true-positive rate (failures flagged)")
-    ax.set_title((label + "\n" if label else "") + f"failure identification: {failure.sum()} failures / {len(df)}",
-                 fontsize=8)
+    ax.set_title((label + "\n" if label else "") + f"failure identification ({FAILURE_DEFINITIONS[definition][0]}): "
+                 f"{failure.sum()} failures / {len(df)}", fontsize=8)
     ax.legend(fontsize=7, loc="lower right")
-    roc = save_figure(plt, fig, out_dir / "roc.png")
+    roc_path = save_figure(plt, fig, out_dir / "roc.png")
     plt, fig = _figure(4.0 * max(1, len(measures)), 3.6)
     for i, m in enumerate(measures):
         ax = fig.add_subplot(1, len(measures), i + 1)
@@ -150,11 +130,14 @@ def draw_failures(results: pd.DataFrame, out_dir: str | Path, label: str | None 
         ax.set_xlabel(MEASURE_NAMES[m])
         ax.legend(fontsize=6)
     hist = save_figure(plt, fig, out_dir / "uncertainty_hist.png")
-    return [roc, hist]
+    return [roc_path, hist]
 
 
-def analyse_run(run_dir: str | Path, out_dir: str | Path) -> tuple[pd.DataFrame, list[Path]]:
-    """Table 3 for the run in ``run_dir``: writes ``failures.md``, ``failures.csv`` and the pictures."""
+def analyse_run(run_dir: str | Path, out_dir: str | Path,
+                definitions: tuple[str, ...] = tuple(FAILURE_DEFINITIONS)) -> tuple[pd.DataFrame, list[Path]]:
+    """Table 3 for the run in ``run_dir``, once per failure definition (the first, by default the
+    paper's PDMS = 0, is returned and drawn): writes ``failures.md`` (a table per definition),
+    ``failures.csv`` (every row, with its ``definition``) and the pictures."""
     import json
 
     from navsafe.evaluate.results import MANIFEST, read_results
@@ -162,12 +145,15 @@ def analyse_run(run_dir: str | Path, out_dir: str | Path) -> tuple[pd.DataFrame,
     results = read_results(run_dir)
     manifest = Path(run_dir) / MANIFEST
     label = json.loads(manifest.read_text()).get("data_label") if manifest.is_file() else None
-    table = failure_table(results)
+    tables = [failure_table(results, d) for d in definitions]
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "failures.md").write_text(to_markdown(table, label))
-    table.to_csv(out_dir / "failures.csv", index=False)
-    return table, [out_dir / "failures.md", out_dir / "failures.csv", *draw_failures(results, out_dir, label)]
+    (out_dir / "failures.md").write_text("\n".join(to_markdown(t, label if i == 0 else None)
+                                                   for i, t in enumerate(tables)))
+    pd.concat([t.assign(definition=d) for t, d in zip(tables, definitions)]).to_csv(out_dir / "failures.csv",
+                                                                                    index=False)
+    return tables[0], [out_dir / "failures.md", out_dir / "failures.csv",
+                       *draw_failures(results, out_dir, label, definitions[0])]
 
 
 #: supp. Table 8's thresholds for the 5-way entropies
@@ -179,11 +165,11 @@ EVIDENTIAL_SWEEP = (0.1, 0.3, 0.5, 0.7, 0.9)
 
 
 def threshold_sweep(results: pd.DataFrame, thresholds: tuple[float, ...] = SWEEP,
-                    measures: tuple[str, ...] = ("semantic", "cluster")) -> pd.DataFrame:
+                    measures: tuple[str, ...] = ("semantic", "cluster"), definition: str = "pdms0") -> pd.DataFrame:
     """Supp. Table 8: TPR, accuracy and share flagged of each measure (default the 5-way
     entropies) at several thresholds."""
     df = results[results["valid"]] if "valid" in results else results
-    failure = df["pdms"].to_numpy() == 0.0
+    failure = failures(df["pdms"].to_numpy(), definition)
     rows = []
     for m in measures:
         col = f"agent_uncertainty_{m}"

@@ -10,7 +10,8 @@ each of our numbers: the paper's, from real navtest on A100s, labelled as the pa
 Thresholds are never set on the test split: the fallback layer and failure identification use the
 paper's 0.8 = 0.5 ln 5 for the entropies; KL's threshold is the one that flags, on a sample of the
 *train* split, as many tokens as Cluster Entropy does there at 0.8 (no label involved).
-Differences to the base planner carry paired bootstrap 95 % intervals over the test tokens.
+Differences to the base planner are pooled over the seeds (paired by token and seed) with 95 %
+intervals that resample whole logs (``navsafe.evaluate.stats``).
 """
 
 from __future__ import annotations
@@ -270,14 +271,6 @@ def kl_threshold_from_train(cfg: ReproduceConfig, hydra_s0: Path, log: Callable[
     return float(np.quantile(kl, 1.0 - rate)) if rate > 0 else float(kl.max())
 
 
-def _bootstrap_diff(a: np.ndarray, b: np.ndarray, n: int, seed: int = 0) -> tuple[float, float, float]:
-    """Mean of ``a - b`` (paired, same tokens) and its percentile 95 % interval."""
-    d = a - b
-    rng = np.random.default_rng(seed)
-    means = d[rng.integers(0, len(d), size=(n, len(d)))].mean(axis=1)
-    return float(d.mean()), float(np.quantile(means, 0.025)), float(np.quantile(means, 0.975))
-
-
 def _scores(df: pd.DataFrame) -> pd.DataFrame:
     """Invalid tokens score 0 on every column (navsafe's convention)."""
     df = df.set_index("token").sort_index()
@@ -367,10 +360,8 @@ def _table1(results, cfg) -> list[str]:
         if name in ("Hydra (base)", "Human"):
             ci = "-"
         else:
-            s0 = cfg.seeds[0]
-            d, lo, hi = _bootstrap_diff(results[name][s0]["pdms"].to_numpy(), base[s0]["pdms"].to_numpy(),
-                                        cfg.bootstrap)
-            ci = f"{100 * d:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}] (seed {s0})"
+            d, lo, hi, k = _pooled_diff(results[name], base, cfg.bootstrap)
+            ci = f"{100 * d:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}] ({k} seed{'s' if k > 1 else ''})"
         paper = PAPER_T1.get(name)
         lines.append(f"| {name} | " + " | ".join(f"{v:.1f}" for v in mean) + f" | {ci} | "
                      f"{'-' if paper is None else paper[5]} | {'-' if paper is None else paper[2]} |")
@@ -517,12 +508,19 @@ def _supp_table7(results, cfg) -> list[str]:
 
 def _pooled_diff(a: dict[int | None, pd.DataFrame], b: dict[int | None, pd.DataFrame], n: int,
                  col: str = "pdms") -> tuple[float, float, float, int]:
-    """Paired difference ``a - b`` of ``col`` over the seeds both have: per token the mean over seeds,
-    its mean and percentile-bootstrap 95 % interval over the tokens; and the number of seeds."""
+    """Paired difference ``a - b`` of ``col`` over the seeds both have (paired by token and seed:
+    per token the mean over seeds), its mean and by-log percentile-bootstrap 95 % interval
+    (``navsafe.evaluate.stats.paired_difference``: whole logs resampled, since a clip's frames
+    are not independent); and the number of seeds."""
+    from navsafe.evaluate.stats import paired_difference
+
     seeds = [s for s in a if s in b]
-    d = np.mean([a[s][col].to_numpy() - b[s][col].reindex(a[s].index).to_numpy() for s in seeds], axis=0)
-    m, lo, hi = _bootstrap_diff(d, np.zeros_like(d), n)
-    return m, lo, hi, len(seeds)
+    ref = a[seeds[0]]
+    d_a = np.stack([a[s][col].reindex(ref.index).to_numpy() for s in seeds])
+    d_b = np.stack([b[s][col].reindex(ref.index).to_numpy() for s in seeds])
+    logs = ref["log_name"].astype(str).tolist() if "log_name" in ref else [str(t) for t in ref.index]
+    iv = paired_difference(d_a, d_b, logs, resamples=n)
+    return iv.mean, iv.low, iv.high, len(seeds)
 
 
 def _supp_table6(results, cfg) -> list[str]:
@@ -537,7 +535,7 @@ def _supp_table6(results, cfg) -> list[str]:
             lines.append(f"| {name} | " + " | ".join(f"{v:.1f}" for v in mean) + " | "
                          + ("-" if paper is None else ", ".join(f"{c} {v}" for c, v in zip(COLS, paper))) + " |")
     lines += ["\nPaired PDMS differences over the same test tokens (per token the mean over the seeds both rows "
-              "have; percentile bootstrap over tokens, 95 %):\n", "| difference | PDMS points [95 % CI] | seeds | paper |",
+              "have; percentile bootstrap over logs, 95 %):\n", "| difference | PDMS points [95 % CI] | seeds | paper |",
               "|---|---|---|---|"]
     pairs = ((TF_SE, TF, "+2.3 (supp. Table 6)"), (TF, LTF, "+0.36 (Table 2)"), ("Hydra (base)", TF, "+6.9 (supp. Table 7)"),
              ("TransFuser, TTT, Evidential", TF, "+0.8 (supp. Table 7)"))

@@ -139,7 +139,8 @@ def test_candidates_are_weighted_by_average_pdms_and_seeded():
 def test_failure_table_counts_tpr_accuracy_and_auroc_by_hand(tmp_path):
     import pandas as pd
 
-    from centaur.failures import _auroc, draw_failures, failure_table, roc_curve
+    from centaur.failures import draw_failures, failure_table
+    from navsafe.evaluate.stats import auroc, roc
 
     # 6 tokens, 2 failures (PDMS 0); cluster entropy flags tokens 0, 1, 2 (> 0.8): both failures + 1 success
     df = pd.DataFrame({"token": list("abcdef"), "valid": True, "pdms": [0.0, 0.0, 0.9, 0.8, 1.0, 0.7],
@@ -154,9 +155,14 @@ def test_failure_table_counts_tpr_accuracy_and_auroc_by_hand(tmp_path):
     assert c["AUROC"] == pytest.approx(100 * 7 / 8)
     k = t.loc["KL Divergence"]
     assert k["flagged"] == pytest.approx(50.0)  # matched to cluster entropy's flag rate
-    assert _auroc(np.array([1.0, 1.0]), np.array([True, False])) == 0.5  # a tie counts half
-    fpr, tpr = roc_curve(np.array([3.0, 2.0, 1.0]), np.array([True, False, True]))
+    assert auroc(np.array([1.0, 1.0]), np.array([True, False])) == 0.5  # a tie counts half
+    fpr, tpr, _ = roc(np.array([3.0, 2.0, 1.0]), np.array([True, False, True]))
     assert fpr.tolist() == [0.0, 0.0, 1.0, 1.0] and tpr.tolist() == [0.0, 0.5, 0.5, 1.0]
+    # the other failure definitions: PDMS < 0.8 adds token f (0.7) to the failures
+    t80 = failure_table(df, "below80").set_index("method")
+    assert t80.attrs["n_failures"] == 3 and t80.loc["Cluster Entropy", "TPR"] == pytest.approx(100 * 2 / 3)
+    # AP: flags ranked 1.2 (fail), 1.0 (ok), 0.9 (fail): precision 1 at recall 1/2, 2/3 at recall 1
+    assert c["AP"] == pytest.approx(100 * (0.5 * 1.0 + 0.5 * 2 / 3))
     paths = draw_failures(df, tmp_path)
     assert all(p.stat().st_size > 5000 for p in paths)
 
