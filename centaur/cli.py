@@ -176,6 +176,9 @@ def train_command(
     workers: int = typer.Option(1, "--workers", min=1, help="Worker processes for building the feature cache."),
     threads: int = typer.Option(None, "--threads", min=1, help="torch threads for training (default: torch's)."),
     devices: int = typer.Option(1, "--devices", min=1, help="Data-parallel processes (DDP: gloo on CPU, NCCL on CUDA); spawned here, or one per torchrun process."),
+    val_filter: Path = typer.Option(None, "--val-filter", help="Validation tokens (e.g. DATA_ROOT/scene_filters/navval.yaml): their loss every epoch; model.pt is the best epoch's."),
+    val_targets: Path = typer.Option(None, "--val-targets", help="hydra: targets of the validation tokens (`navsafe centaur targets` on them): the epoch with the best validation PDMS is kept."),
+    patience: int = typer.Option(None, "--patience", min=1, help="Stop after this many epochs without a better validation score."),
 ) -> None:
     """Train a planner; resumable from its last finished epoch (run the same command again)."""
     from centaur.train import TrainConfig, train
@@ -186,7 +189,8 @@ def train_command(
                          device=device, split=split, scene_filter=str(scene_filter) if scene_filter else None,
                          targets=str(targets) if targets else None, vocab=vocab,
                          features=str(features) if features else None, workers=workers, threads=threads,
-                         devices=devices)
+                         devices=devices, val_filter=str(val_filter) if val_filter else None,
+                         val_targets=str(val_targets) if val_targets else None, patience=patience)
     with progress_bars("features + training") as (progress,):
         folder = train(config, progress=progress, log=lambda m: console.print(m))
     console.print(f"checkpoint: {folder} (model.pt, config.json, loss_curve.png)")

@@ -171,6 +171,14 @@ class TrainConfig:
     threads: int | None = None
     #: data-parallel processes (``centaur.distributed``): 1 trains in this process
     devices: int = 1
+    #: validation tokens (a scene filter of the same split, e.g. the world's ``navval.yaml``): their
+    #: loss after every epoch, and ``model.pt`` is the best epoch's (early stopping)
+    val_filter: str | None = None
+    #: hydra: targets of the validation tokens (``navsafe centaur targets`` on them), for their loss
+    #: and the PDMS of the trajectory the planner picks; the epoch with the best PDMS is kept
+    val_targets: str | None = None
+    #: stop after this many epochs without a better validation score (None: run every epoch)
+    patience: int | None = None
     extra: dict = field(default_factory=dict)
 
 
@@ -185,6 +193,8 @@ def resolve_device(name: str) -> torch.device:
 
 
 def _plot_losses(history: list[dict[str, float]], path: Path) -> None:
+    """Training (solid) and validation (dashed) losses per epoch, log scale; the validation PDMS
+    (hydra) on the right axis."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -194,13 +204,21 @@ def _plot_losses(history: list[dict[str, float]], path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
     epochs = [h["epoch"] for h in history]
-    for key in [k for k in history[0] if k not in ("epoch", "seconds", "steps")]:
-        ax.plot(epochs, [h[key] for h in history], marker="o", label=key)
+    keys = [k for k in history[0] if k not in ("epoch", "seconds", "steps", "val_pdms")]
+    for key in keys:
+        ax.plot(epochs, [h.get(key, float("nan")) for h in history], marker="o", markersize=3,
+                linestyle="--" if key.startswith("val_") else "-", label=key)
     ax.set_xlabel("epoch")
-    ax.set_ylabel("training loss (mean over the epoch)")
+    ax.set_ylabel("loss (mean over the epoch / the validation tokens)")
     ax.set_yscale("log")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=6, ncol=2)
     ax.grid(alpha=0.3)
+    if any("val_pdms" in h for h in history):
+        right = ax.twinx()
+        right.plot(epochs, [100 * h.get("val_pdms", float("nan")) for h in history], color="black", marker="s",
+                   label="validation PDMS")
+        right.set_ylabel("validation PDMS of the pick")
+        right.legend(fontsize=6, loc="lower right")
     save_figure(plt, fig, path)
 
 
@@ -343,7 +361,9 @@ def _train(config: TrainConfig, progress, log, rank: Rank, init_file: str | None
                 "vocab": config.vocab if vocab is not None else None,
                 "vocab_sha256": vocab.sha256 if vocab is not None else None,
                 "targets": str(Path(config.targets).resolve()) if config.targets else None,
-                "n_tokens": len(tokens), "navsafe_version": __version__}
+                "n_tokens": len(tokens), "navsafe_version": __version__,
+                "val_filter": config.val_filter, "val_targets": str(Path(config.val_targets).resolve())
+                if config.val_targets else None, "patience": config.patience}
     if rank.is_main:
         out.mkdir(parents=True, exist_ok=True)
     barrier(rank)
@@ -352,7 +372,7 @@ def _train(config: TrainConfig, progress, log, rank: Rank, init_file: str | None
     cfg_path = out / "config.json"
     if (out / "last.pt").is_file() and cfg_path.is_file():
         old = json.loads(cfg_path.read_text())
-        same = {k: v for k, v in old.items() if k not in ("epochs", "finished", "timing_s", "devices")}
+        same = {k: v for k, v in old.items() if k not in ("epochs", "finished", "timing_s", "devices", "selected")}
         now = json.loads(json.dumps({k: v for k, v in identity.items() if k != "epochs"}))
         if same != now:
             raise TrainError(f"{out}: holds a run with other settings; use a new --out")
@@ -374,12 +394,20 @@ def _train(config: TrainConfig, progress, log, rank: Rank, init_file: str | None
         ds = PlannerDataset(features, tokens, targets)
     else:  # the Ego Status MLP reads the ego status only (and its L1 target, the human future)
         ds = PlannerDataset(features, tokens, targets, keys=("ego", "human"))
+    val = _validation_set(config, features, feat_root, feat_cfg, vocab, rank, progress)
     if vocab is not None and config.model == "hydra":
         vocab_t = torch.from_numpy(np.array(vocab.poses)).to(device)
         vocab_xy = torch.from_numpy(np.array(vocab.navsim_poses()[..., :2])).to(device)
         nearest_all, best_all = _required_queries(ds, vocab_xy, device, preset.batch_size)
+    selected = {"epoch": 0, "score": None, "by": None, "since": 0}
+    if start_epoch and (out / "last.pt").is_file():
+        selected = state.get("best", selected)
     t_train = time.perf_counter()
     for epoch in range(start_epoch, epochs):
+        if config.patience is not None and val is not None and selected["since"] >= config.patience:
+            log(f"early stop: no better validation {selected['by']} for {selected['since']} epochs "
+                f"(best epoch {selected['epoch']})")
+            break
         # the order and the query draws of an epoch depend on (seed, epoch) only: a resumed run is the same
         rng = np.random.default_rng([config.seed, epoch])
         order = rng.permutation(len(ds))
@@ -434,11 +462,19 @@ def _train(config: TrainConfig, progress, log, rank: Rank, init_file: str | None
                          f"epoch {epoch + 1}/{epochs} loss {parts['total']:.4f}")
         record = {"epoch": epoch + 1, **{k: v / steps for k, v in sums.items()},
                   "seconds": time.perf_counter() - t_epoch, "steps": steps}
+        improved = True
+        if val is not None:
+            record.update(_validate(model, val, config, preset, vocab, device))
+            by, score = ("val_pdms", record["val_pdms"]) if "val_pdms" in record else ("val_total", -record["val_total"])
+            improved = selected["score"] is None or score > selected["score"]
+            selected = ({"epoch": epoch + 1, "score": score, "by": by, "since": 0} if improved
+                        else {**selected, "since": selected["since"] + 1})
         history.append(record)
         if rank.is_main:
             _atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch + 1,
-                          "torch_rng": torch.get_rng_state()}, out / "last.pt")
-            _atomic_save(model.state_dict(), out / "model.pt")
+                          "torch_rng": torch.get_rng_state(), "best": selected}, out / "last.pt")
+            if improved:  # model.pt: the best epoch by validation (without validation: the last)
+                _atomic_save(model.state_dict(), out / "model.pt")
             (out / "losses.json").write_text(json.dumps(history, indent=1))
         barrier(rank)
         log(f"epoch {epoch + 1}/{epochs}: " + ", ".join(f"{k} {v:.4f}" for k, v in record.items()
@@ -448,12 +484,104 @@ def _train(config: TrainConfig, progress, log, rank: Rank, init_file: str | None
         cfg_path.write_text(json.dumps({**identity, "finished": True,
                                         "timing_s": {"features": feature_s, "training": time.perf_counter() - t_train,
                                                      "epochs": [h["seconds"] for h in history]},
-                                        "devices": rank.world_size}, indent=2))
+                                        "devices": rank.world_size,
+                                        "selected": ({"epoch": selected["epoch"], "by": selected["by"]} if val is not None
+                                                     else {"epoch": len(history) and history[-1]["epoch"],
+                                                           "by": "last epoch"})}, indent=2))
     if rank.distributed:
         import torch.distributed as dist
 
         barrier(rank)
         dist.destroy_process_group()
+    return out
+
+
+@dataclass
+class _Validation:
+    dataset: PlannerDataset
+    tokens: list[str]
+    has_targets: bool
+
+
+def _validation_set(config: TrainConfig, features, feat_root: Path, feat_cfg, vocab, rank: Rank,
+                    progress) -> _Validation | None:
+    """The validation tokens' dataset (features built when missing), or None without ``val_filter``."""
+    if config.val_filter is None:
+        if config.val_targets is not None or config.patience is not None:
+            raise TrainError("--val-targets and --patience need --val-filter (the validation tokens)")
+        return None
+    from centaur.distributed import barrier
+    from centaur.features import FeatureCache, build_feature_cache
+    from navsafe.data.loader import SceneLoader
+    from navsafe.data.scene_filter import read_scene_filter
+
+    tokens = SceneLoader(config.data_root, config.split, read_scene_filter(config.val_filter)).tokens()
+    if not tokens:
+        raise TrainError(f"--val-filter {config.val_filter}: selects no token of split '{config.split}'")
+    if rank.is_main:
+        build_feature_cache(config.data_root, config.split, tokens, feat_root, config.val_filter, feat_cfg,
+                            workers=config.workers, progress=progress)
+    barrier(rank)
+    features = FeatureCache(feat_root, feat_cfg)
+    targets = None
+    if config.model == "hydra":
+        from centaur.targets import Targets
+
+        if config.val_targets is None:
+            raise TrainError("--model hydra with --val-filter needs --val-targets (run `navsafe centaur targets` "
+                             "on the validation tokens): its loss and PDMS read them")
+        targets = Targets(config.val_targets)
+        if targets.vocab_sha256 != vocab.sha256:
+            raise TrainError(f"{config.val_targets}: targets of another vocabulary than {config.vocab}")
+        missing = [t for t in tokens if t not in targets]
+        if missing:
+            raise TrainError(f"{len(missing)} of {len(tokens)} validation tokens have no targets in "
+                             f"{config.val_targets} (first {missing[0]})")
+    keys = FEATURE_KEYS if config.model in ("hydra",) + tuple(REGRESSION_MODELS) else ("ego", "human")
+    return _Validation(PlannerDataset(features, tokens, targets, keys=keys), tokens, targets is not None)
+
+
+@torch.no_grad()
+def _validate(model: nn.Module, val: _Validation, config: TrainConfig, preset, vocab, device) -> dict[str, float]:
+    """``val_<part>`` losses (the training loss on the validation tokens; hydra's queries one fixed
+    draw) and, for hydra, ``val_pdms``: the mean true PDMS (from the targets) of the vocabulary
+    trajectory the planner picks on each token."""
+    was_training = model.training
+    model.eval()
+    sums: dict[str, float] = {}
+    pdms: list[float] = []
+    n = 0
+    rng = np.random.default_rng([config.seed, 987_654])
+    if config.model == "hydra":
+        from centaur.hydra import aggregate, hydra_loss
+
+        vocab_t = torch.from_numpy(np.array(vocab.poses)).to(device)
+        vocab_xy = torch.from_numpy(np.array(vocab.navsim_poses()[..., :2])).to(device)
+    for start in range(0, len(val.dataset), preset.batch_size):
+        items = list(range(start, min(start + preset.batch_size, len(val.dataset))))
+        batch = {k: v.to(device) for k, v in _collate([val.dataset[i] for i in items]).items()}
+        if config.model == "hydra":
+            logits = model(batch["image"], batch["bev"], batch["ego"], vocab_t)  # the whole vocabulary
+            idx = torch.from_numpy(np.sort(rng.choice(vocab.size, size=min(preset.queries, vocab.size),
+                                                      replace=False))).to(device)
+            _, parts = hydra_loss(logits[:, idx], vocab_xy[idx], batch["human"][..., :2], batch["targets"][:, idx])
+            choice = aggregate(logits).argmax(dim=1)
+            pdms += batch["targets"][torch.arange(len(items)), choice, -1].tolist()
+        elif config.model in REGRESSION_MODELS:
+            from centaur.evidential import evidential_loss
+
+            _, parts = evidential_loss(model.normalise(batch["human"]), model(batch["image"], batch["bev"], batch["ego"]),
+                                       float(config.extra.get("evidential_coeff", EVIDENTIAL_COEFF)))
+        else:
+            loss = torch.nn.functional.l1_loss(model(batch["ego"]), batch["human"])
+            parts = {"l1": float(loss), "total": float(loss)}
+        for k, v in parts.items():
+            sums[k] = sums.get(k, 0.0) + v * len(items)
+        n += len(items)
+    model.train(was_training)
+    out = {f"val_{k}": v / n for k, v in sums.items()}
+    if pdms:
+        out["val_pdms"] = float(np.mean(pdms))
     return out
 
 

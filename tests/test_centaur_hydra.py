@@ -432,3 +432,41 @@ def test_data_parallel_training_gives_the_weights_of_one_process(setup, tmp_path
     other = load_state_dict(train(TrainConfig(out=str(tmp_path / "other"), **{**common, "seed": 6}),
                                   log=lambda m: None) / "model.pt")
     assert not all(torch.allclose(w1[k], other[k], rtol=1e-4, atol=1e-5) for k in w1 if w1[k].is_floating_point())
+
+
+def test_validation_keeps_the_best_epoch_and_stops_early(setup, tmp_path: Path):
+    """With validation tokens: losses and the validation PDMS of the pick per epoch in
+    losses.json; model.pt is the best epoch's by that PDMS (not the last), and patience stops."""
+    from navsafe.data.scene_filter import SceneFilter, write_scene_filter
+
+    tokens = SceneLoader(setup["root"], "trainval").tokens()
+    val = write_scene_filter(tmp_path / "val.yaml", SceneFilter(frame_interval=1, tokens=tuple(tokens[::3])))
+    common = dict(model="hydra", data_root=str(setup["root"]), seed=0, preset="tiny", targets=str(setup["targets"]),
+                  vocab=str(setup["vocab"]), features=str(setup["base"] / "features"), epochs=4,
+                  val_filter=str(val), val_targets=str(setup["targets"]))
+    ckpt = train(TrainConfig(out=str(tmp_path / "v"), **common), log=lambda m: None)
+    history = json.loads((ckpt / "losses.json").read_text())
+    assert len(history) == 4 and all({"val_total", "val_pdms", "total"} <= set(h) for h in history)
+    cfg = json.loads((ckpt / "config.json").read_text())
+    best = max(history, key=lambda h: h["val_pdms"])  # the first of the best (strictly better replaces)
+    assert cfg["selected"] == {"epoch": best["epoch"], "by": "val_pdms"}
+    # model.pt scores the validation tokens as the selected epoch did
+    from centaur.train import _validate, _validation_set, PRESETS
+    from centaur.hydra import HydraConfig, HydraModel
+    from centaur.features import FeatureCache, FeatureConfig
+
+    model = HydraModel(HydraConfig.from_json(cfg["model_config"]))
+    model.load_state_dict(load_state_dict(ckpt / "model.pt"))
+    config = TrainConfig(out=str(ckpt), **common)
+    vset = _validation_set(config, None, Path(common["features"]), FeatureConfig(), load_vocabulary(setup["vocab"]),
+                           __import__("centaur.distributed", fromlist=["SINGLE"]).SINGLE, None)
+    again = _validate(model, vset, config, PRESETS["tiny"], load_vocabulary(setup["vocab"]), torch.device("cpu"))
+    assert again["val_pdms"] == pytest.approx(best["val_pdms"], abs=1e-6)
+    # patience 1: stops once an epoch brings no better validation PDMS
+    short = train(TrainConfig(out=str(tmp_path / "p"), patience=1, **{**common, "epochs": 12}), log=lambda m: None)
+    h = json.loads((short / "losses.json").read_text())
+    scores = [r["val_pdms"] for r in h]
+    stop = next((i for i in range(1, len(scores)) if scores[i] <= max(scores[:i])), None)
+    assert len(h) == (12 if stop is None else stop + 1)
+    with pytest.raises(TrainError, match="needs --val-targets"):
+        train(TrainConfig(out=str(tmp_path / "x"), **{**common, "val_targets": None}), log=lambda m: None)
