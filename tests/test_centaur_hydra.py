@@ -451,15 +451,15 @@ def test_validation_keeps_the_best_epoch_and_stops_early(setup, tmp_path: Path):
     best = max(history, key=lambda h: h["val_pdms"])  # the first of the best (strictly better replaces)
     assert cfg["selected"] == {"epoch": best["epoch"], "by": "val_pdms"}
     # model.pt scores the validation tokens as the selected epoch did
-    from centaur.train import _validate, _validation_set, PRESETS
-    from centaur.hydra import HydraConfig, HydraModel
-    from centaur.features import FeatureCache, FeatureConfig
+    from centaur.distributed import SINGLE
+    from centaur.hydra import HydraModel
+    from centaur.train import PRESETS, _validate, _validation_set
 
     model = HydraModel(HydraConfig.from_json(cfg["model_config"]))
     model.load_state_dict(load_state_dict(ckpt / "model.pt"))
     config = TrainConfig(out=str(ckpt), **common)
     vset = _validation_set(config, None, Path(common["features"]), FeatureConfig(), load_vocabulary(setup["vocab"]),
-                           __import__("centaur.distributed", fromlist=["SINGLE"]).SINGLE, None)
+                           SINGLE, None)
     again = _validate(model, vset, config, PRESETS["tiny"], load_vocabulary(setup["vocab"]), torch.device("cpu"))
     assert again["val_pdms"] == pytest.approx(best["val_pdms"], abs=1e-6)
     # patience 1: stops once an epoch brings no better validation PDMS

@@ -425,6 +425,12 @@ def test_no_lane_area_path_swerves_clear_of_what_stands_in_the_aisle(seed: int):
     lateral = setup.ego.path.xy - setup.ego.path.xy[0]
     assert np.abs(lateral @ np.array([-(straight[1] - straight[0])[1], (straight[1] - straight[0])[0]])
                   / np.hypot(*(straight[1] - straight[0]))).max() > 0.8
+    # the reaction is the first swerve: the line runs straight until that arc length, then leaves it
+    path, swerve = setup.ego.path, setup.reaction_path_s_m
+    assert swerve is not None and 10.0 < swerve < 40.0
+    along = (path.xy[1] - path.xy[0]) / np.hypot(*(path.xy[1] - path.xy[0]))
+    off = np.abs((path.xy - path.xy[0]) @ np.array([-along[1], along[0]]))
+    assert off[path.s <= swerve].max() < 1e-6 and off[path.s <= swerve + 6.0].max() > 1e-3
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3, 4, 5, 6])

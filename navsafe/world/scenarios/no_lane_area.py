@@ -50,7 +50,10 @@ def no_lane_area(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     x_aisle = np.arange(0.0, L - 6.0, 1.0)
     lateral = np.zeros_like(x_aisle)
     obstacles = []  # (x from, x to) of each aisle obstacle, kept clear of parking
-    x = float(rng.uniform(14.0, 24.0))
+    # the first obstacle 30-40 m in: in view (lidar, camera) from the start, swerved round only
+    # after some seconds of driving straight at it
+    x = float(rng.uniform(30.0, 40.0))
+    swerve_at = None
     while x < L - 20.0:
         side = 1.0 if rng.uniform() < 0.5 else -1.0
         edge_m = float(rng.uniform(0.4, 0.9))  # the obstacle's aisle-side edge, from the aisle centre
@@ -68,9 +71,11 @@ def no_lane_area(net: RoadNetwork, rng: np.random.Generator) -> Setup:
             c = start + u * x + n * side * (edge_m + 0.4)
             static_object(sim, "generic_object", [c[0], c[1], 0.0], rng, size=(0.9, 0.6, 1.0))
             half_len = 0.5
-        # swerve early and gently (the whole offset 2 m before it), as people do at walking pace
-        lateral -= side * (EGO_CLEARANCE_M - edge_m) * _bump(x_aisle, x - half_len - 2.0, x + half_len + 1.5,
-                                                              float(rng.uniform(12.0, 16.0)))
+        # swerve gently (the whole offset 2 m before it), as people do at walking pace
+        ramp = float(rng.uniform(8.0, 12.0))
+        lateral -= side * (EGO_CLEARANCE_M - edge_m) * _bump(x_aisle, x - half_len - 2.0, x + half_len + 1.5, ramp)
+        if swerve_at is None:
+            swerve_at = x - half_len - 2.0 - ramp
         obstacles.append((x - half_len - 2.0, x + half_len + 2.0))
         x += float(rng.uniform(30.0, 42.0))
     xy = start + np.outer(x_aisle + 4.0, u) + np.outer(lateral, n)
@@ -96,8 +101,10 @@ def no_lane_area(net: RoadNetwork, rng: np.random.Generator) -> Setup:
         ped.walk, ped.walk_s = walk, ws
         ped.wait_until_s = float(rng.uniform(0.0, 20.0))
         sim.add(ped)
+    # the cause (what stands in the aisle) is in view all clip long; the reaction is the first
+    # swerve (the aisle runs straight until then, so the path's arc length is the aisle's x)
     return Setup(sim, ego, roadblocks_of(net, [site.info["road"]]), "parking_lot", max_duration_s=28.0,
-                 event_window_s=(0.0, 28.0))
+                 event_window_s=(0.0, 28.0), reaction_path_s_m=swerve_at)
 
 
-SPECS = [ScenarioSpec("NLA", "No lane area", no_lane_area, rank=7, log_weight=1.0)]
+SPECS = [ScenarioSpec("NLA", "No lane area", no_lane_area, rank=7, log_weight=4.0)]
