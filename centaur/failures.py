@@ -123,8 +123,10 @@ def draw_failures(results: pd.DataFrame, out_dir: str | Path, label: str | None 
         ax = fig.add_subplot(1, len(measures), i + 1)
         u = df[f"agent_uncertainty_{m}"].to_numpy(dtype=np.float64)
         bins = np.linspace(u.min(), u.max() + 1e-9, 30)
-        ax.hist(u[~failure], bins=bins, alpha=0.6, density=True, label=f"successes ({(~failure).sum()})")
-        ax.hist(u[failure], bins=bins, alpha=0.6, density=True, label=f"failures ({failure.sum()})")
+        if (~failure).any():
+            ax.hist(u[~failure], bins=bins, alpha=0.6, density=True, label=f"successes ({(~failure).sum()})")
+        if failure.any():
+            ax.hist(u[failure], bins=bins, alpha=0.6, density=True, label=f"failures ({failure.sum()})")
         if m in PAPER_THRESHOLDS:
             ax.axvline(PAPER_THRESHOLDS[m], color="black", linestyle="--", linewidth=0.8, label="0.8 = 0.5 ln 5")
         ax.set_xlabel(MEASURE_NAMES[m])

@@ -51,11 +51,17 @@ def auroc(score: np.ndarray, positive: np.ndarray) -> float:
 
 
 def roc(score: np.ndarray, positive: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(fpr, tpr, thresholds)`` from (0, 0) to (1, 1), flagging ``score >= threshold`` (scikit-learn)."""
+    """``(fpr, tpr, thresholds)`` from (0, 0) to (1, 1), flagging ``score >= threshold`` (scikit-learn;
+    without positives the tpr is nan, without negatives the fpr)."""
+    import warnings
+
+    from sklearn.exceptions import UndefinedMetricWarning
     from sklearn.metrics import roc_curve
 
-    fpr, tpr, thresholds = roc_curve(np.asarray(positive, dtype=bool), np.asarray(score, dtype=np.float64),
-                                     drop_intermediate=False)
+    with warnings.catch_warnings():  # one class only: the rate of the missing one is nan, said here
+        warnings.simplefilter("ignore", UndefinedMetricWarning)
+        fpr, tpr, thresholds = roc_curve(np.asarray(positive, dtype=bool), np.asarray(score, dtype=np.float64),
+                                         drop_intermediate=False)
     return fpr, tpr, thresholds
 
 
