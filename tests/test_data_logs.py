@@ -51,6 +51,8 @@ def test_fast_numpy1_pickle_is_byte_identical_to_the_pure_python_one_and_leaves_
 
 
 def test_reads_the_real_format_sample():
+    if not REALFORMAT.exists():
+        pytest.skip("shared realformat-sample missing")
     frames = read_log(next((REALFORMAT / "navsim_logs" / "test").glob("*.pkl")))
     assert len(frames) == 28
     assert frames[4]["token"] == "151f80e488140255"

@@ -38,6 +38,8 @@ def test_selected_tokens(loader):
     ],
 )
 def test_filter_variants(key, scene_filter):
+    if not REALFORMAT.exists():
+        pytest.skip("shared realformat-sample missing")
     assert len(SceneLoader(REALFORMAT, "test", scene_filter)) == EXPECTED["filter"][key]
 
 

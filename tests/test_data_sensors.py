@@ -22,6 +22,8 @@ def test_pcd_round_trip_is_exact(tmp_path: Path):
 
 
 def test_pcd_of_the_real_format_sample():
+    if not REALFORMAT.exists():
+        pytest.skip("shared realformat-sample missing")
     path = next((REALFORMAT / "sensor_blobs" / "test").glob("*/MergedPointCloud/151f80e488140255.pcd"))
     pts = read_pcd(path)
     assert pts.shape == (6, 112)
