@@ -288,19 +288,13 @@ def _train(config: TrainConfig, progress, log, rank: Rank, init_file: str | None
     tokens = loader.tokens()
     targets = vocab = targets_avg = None
     if config.model == "hydra":
-        from centaur.targets import Targets
         from navsafe.vocab import load_vocabulary
 
         if config.targets is None:
             raise TrainError("--model hydra needs --targets (run `navsafe centaur targets` first)")
-        targets = Targets(config.targets)
         vocab = load_vocabulary(config.vocab)
-        if targets.vocab_sha256 != vocab.sha256:
-            raise TrainError(f"{config.targets}: targets of another vocabulary than {config.vocab}")
-        missing = [t for t in tokens if t not in targets]
-        if missing:
-            raise TrainError(f"{len(missing)} of {len(tokens)} tokens have no targets in {config.targets} (first "
-                             f"{missing[0]}); compute them with the same --split / --filter")
+        targets = _open_targets(config.targets, config.vocab, vocab, tokens, "tokens",
+                                "; compute them with the same --split / --filter")
     elif config.model in REGRESSION_MODELS and config.targets is not None:
         # not trained on: only each vocabulary trajectory's average target is copied, for the
         # candidates of TransFuser-SE and the fallback layer at inference
@@ -496,6 +490,19 @@ def _train(config: TrainConfig, progress, log, rank: Rank, init_file: str | None
     return out
 
 
+def _open_targets(path: str, vocab_name: str, vocab, tokens: list[str], what: str, hint: str = ""):
+    """The targets folder ``path``, checked: computed for ``vocab`` and holding every token."""
+    from centaur.targets import Targets
+
+    targets = Targets(path)
+    if targets.vocab_sha256 != vocab.sha256:
+        raise TrainError(f"{path}: targets of another vocabulary than {vocab_name}")
+    missing = [t for t in tokens if t not in targets]
+    if missing:
+        raise TrainError(f"{len(missing)} of {len(tokens)} {what} have no targets in {path} (first {missing[0]}){hint}")
+    return targets
+
+
 @dataclass
 class _Validation:
     dataset: PlannerDataset
@@ -525,18 +532,11 @@ def _validation_set(config: TrainConfig, features, feat_root: Path, feat_cfg, vo
     features = FeatureCache(feat_root, feat_cfg)
     targets = None
     if config.model == "hydra":
-        from centaur.targets import Targets
 
         if config.val_targets is None:
             raise TrainError("--model hydra with --val-filter needs --val-targets (run `navsafe centaur targets` "
                              "on the validation tokens): its loss and PDMS read them")
-        targets = Targets(config.val_targets)
-        if targets.vocab_sha256 != vocab.sha256:
-            raise TrainError(f"{config.val_targets}: targets of another vocabulary than {config.vocab}")
-        missing = [t for t in tokens if t not in targets]
-        if missing:
-            raise TrainError(f"{len(missing)} of {len(tokens)} validation tokens have no targets in "
-                             f"{config.val_targets} (first {missing[0]})")
+        targets = _open_targets(config.val_targets, config.vocab, vocab, tokens, "validation tokens")
     keys = FEATURE_KEYS if config.model in ("hydra",) + tuple(REGRESSION_MODELS) else ("ego", "human")
     return _Validation(PlannerDataset(features, tokens, targets, keys=keys), tokens, targets is not None)
 

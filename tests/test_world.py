@@ -239,25 +239,33 @@ def test_the_driver_acts_on_a_sudden_stop_after_its_reaction_time(reaction_s: fl
     assert first_brake == pytest.approx(1.0 + reaction_s)
 
 
+def _where_a_parked_car_changes_the_ego_speed(reaction_s: float, steps: int, speed_mps: float = 10.0,
+                                             sight_m: float = math.inf) -> np.ndarray:
+    """The 0.1 s steps at which a lone ego's speed differs with a car stopped 90 m ahead in its
+    lane from the same clip without it."""
+    from navsafe.world.scenarios.common import vehicle
+
+    def run(with_car: bool) -> np.ndarray:
+        sim, ego, rng = _lone_ego("OTLC", 5, reaction_s, speed_mps=speed_mps)
+        ego.params.visibility_m = sight_m
+        if with_car:
+            car = vehicle(sim, sim.net, ego.path.edge_ids, ego.s_m + 90.0, rng, "parked", path=ego.path, speed0=0.0)
+            car.stopped_forever = True
+        speeds = []
+        for _ in range(steps):
+            sim.step()
+            speeds.append(ego.speed_mps)
+        return np.array(speeds)
+
+    return np.flatnonzero(np.abs(run(True) - run(False)) > 1e-9)
+
+
 @pytest.mark.parametrize("reaction_s", [0.0, 1.0])
 def test_the_ego_notices_a_stopped_car_coming_into_view_after_its_reaction_time(reaction_s: float):
     """A car stands 90 m ahead, beyond the ego's look-ahead (50 m at 10 m/s): it comes into the
     path ahead at about 4 s; the ego's speed departs from the empty road's at once without a
     reaction time, ``reaction_s`` later with one."""
-    from navsafe.world.scenarios.common import vehicle
-
-    def run(with_car: bool) -> np.ndarray:
-        sim, ego, rng = _lone_ego("OTLC", 5, reaction_s)
-        if with_car:
-            car = vehicle(sim, sim.net, ego.path.edge_ids, ego.s_m + 90.0, rng, "parked", path=ego.path, speed0=0.0)
-            car.stopped_forever = True
-        speeds = []
-        for _ in range(70):
-            sim.step()
-            speeds.append(ego.speed_mps)
-        return np.array(speeds)
-
-    differs = np.flatnonzero(np.abs(run(True) - run(False)) > 1e-9)
+    differs = _where_a_parked_car_changes_the_ego_speed(reaction_s, steps=70)
     assert differs.size
     t_depart = 0.1 * differs[0]
     t_seen = (90.0 - 50.0 - 0.5 * 4.7 - 0.5 * 4.7) / 10.0  # gap within the 50 m look-ahead (about)
@@ -497,21 +505,7 @@ def test_event_window_by_sight():
 def test_the_ego_sees_a_stopped_car_only_within_its_visibility(sight_m: float):
     """A car stands 90 m ahead: with unlimited sight the ego slows for it from the 50 m look-ahead
     on (after its reaction time), in fog of 35 m visibility only once it is within 35 m."""
-    from navsafe.world.scenarios.common import vehicle
-
-    def run(with_car: bool) -> np.ndarray:
-        sim, ego, rng = _lone_ego("OTLC", 5, reaction_s=1.0, speed_mps=8.0)
-        ego.params.visibility_m = sight_m
-        if with_car:
-            car = vehicle(sim, sim.net, ego.path.edge_ids, ego.s_m + 90.0, rng, "parked", path=ego.path, speed0=0.0)
-            car.stopped_forever = True
-        speeds = []
-        for _ in range(120):
-            sim.step()
-            speeds.append(ego.speed_mps)
-        return np.array(speeds)
-
-    differs = np.flatnonzero(np.abs(run(True) - run(False)) > 1e-9)
+    differs = _where_a_parked_car_changes_the_ego_speed(1.0, steps=120, speed_mps=8.0, sight_m=sight_m)
     assert differs.size
     look_m = 40.0 if math.isinf(sight_m) else sight_m  # max(40, 5 v) at 8 m/s
     t_seen = (90.0 - look_m - 4.7) / 8.0
