@@ -77,8 +77,17 @@ def _vocab_average(folder: Path, targets: str | None, k: int, agent: str) -> np.
     return avg
 
 
+#: how the Hydra agent picks: ``top1`` the best-scored trajectory (the planner); ``cluster_vote``
+#: the best-scored one within the cluster of most candidate mass (a diagnostic: what TTT could reach)
+PICKS = ("top1", "cluster_vote")
+
+
 class HydraAgent:
-    """The Hydra-style scoring planner: scores the whole vocabulary, drives the best trajectory."""
+    """The Hydra-style scoring planner: scores the whole vocabulary, drives the best trajectory.
+
+    Agent options: ``checkpoint``; ``measure``, ``candidates``, ``candidate_seed``, ``tau``,
+    ``clusters``, ``temperature`` (the recorded uncertainties); ``targets``; ``pick`` (:data:`PICKS`).
+    """
 
     requires_scene = False
 
@@ -86,7 +95,8 @@ class HydraAgent:
 
     def __init__(self, checkpoint: str | None = None, device: str = "cpu", threads: str | int | None = None,
                  measure: str = "cluster", candidates: str | int = 100, candidate_seed: str | int = 0,
-                 targets: str | None = None, tau: str | float = 0.06, clusters: str = "directional") -> None:
+                 targets: str | None = None, tau: str | float = 0.06, clusters: str = "directional",
+                 temperature: str | float = 1.0, pick: str = "top1") -> None:
         from centaur.uncertainty import CLUSTERINGS
 
         self.checkpoint = checkpoint
@@ -100,6 +110,12 @@ class HydraAgent:
         if clusters not in CLUSTERINGS:
             raise AgentError(f"agent {self.agent_name}: clusters={clusters!r}: expected one of {', '.join(CLUSTERINGS)}")
         self.clusters = clusters
+        self.temperature = _float(temperature, "temperature", self.agent_name)
+        if self.temperature is None or not self.temperature > 0 or not np.isfinite(self.temperature):
+            raise AgentError(f"agent {self.agent_name}: temperature={temperature!r}: expected a positive number")
+        if pick not in PICKS:
+            raise AgentError(f"agent {self.agent_name}: pick={pick!r}: expected one of {', '.join(PICKS)}")
+        self.pick = pick
         self.model = None
         self.unc = None
         self.last_extras: dict[str, float] = {}
@@ -143,7 +159,10 @@ class HydraAgent:
             m = min(self.n_candidates, int((self.vocab_average[:, -1] > 0).sum()))
             self.candidates_idx = sample_candidates(self.vocab_average[:, -1], m, self.candidate_seed)
             self.unc = UncertaintyModel(self.model, self._vocab_t, self.candidates_idx, self.model_cfg.weights,
-                                        self.measure, self.tau, self.clusters)
+                                        self.measure, self.tau, self.clusters, self.temperature)
+        if self.pick == "cluster_vote" and self.unc is None:
+            raise AgentError(f"agent {self.agent_name}: pick=cluster_vote needs the candidates: {folder} holds no "
+                             "vocab_average.npy; pass --agent-arg targets=DIR")
 
     def features(self, agent_input: AgentInput) -> dict[str, np.ndarray]:
         from centaur.features import build_features
@@ -177,9 +196,12 @@ class HydraAgent:
         t0 = time.perf_counter()
         f = self.features(agent_input)
         logits = self.predict_logits({k: v[None] for k, v in f.items()})
-        best = int(aggregate(logits, self.model_cfg.weights).argmax(dim=-1)[0])
+        top1 = int(aggregate(logits, self.model_cfg.weights).argmax(dim=-1)[0])
+        best = int(self.unc.cluster_vote(logits)[0]) if self.pick == "cluster_vote" else top1
         latency_ms = 1000.0 * (time.perf_counter() - t0)  # features + forward + choice
         self.last_extras = {**self.uncertainties(logits), "choice": float(best), "latency_ms": latency_ms}
+        if self.pick == "cluster_vote":
+            self.last_extras["top1_choice"] = float(top1)
         return self.trajectory(best)
 
     @torch.no_grad()
@@ -246,7 +268,8 @@ class CentaurAgent(HydraAgent):
     TTT only above it); ``svd``; ``asynchronous``; ``candidates`` (M, 100) and ``candidate_seed``;
     ``targets`` (a targets folder, if the checkpoint holds no ``vocab_average.npy``);
     ``record_base`` (true: also plan under theta to record ``ttt_changed_choice``, one more forward
-    pass per token outside the latency; false when the base run's ``agent_choice`` is at hand).
+    pass per token outside the latency; false when the base run's ``agent_choice`` is at hand);
+    ``temperature`` (of the candidates' probabilities); ``step`` (sgd, the paper's | adam).
     Records the chosen vocabulary index as ``choice``.
     """
 
@@ -258,9 +281,9 @@ class CentaurAgent(HydraAgent):
                  strict: str | bool = False, selective: str | float | None = None, svd: str | bool = False,
                  asynchronous: str | bool = False, candidates: str | int = 100, candidate_seed: str | int = 0,
                  targets: str | None = None, tau: str | float = 0.06, record_base: str | bool = True,
-                 clusters: str = "directional") -> None:
+                 clusters: str = "directional", temperature: str | float = 1.0, step: str = "sgd") -> None:
         super().__init__(checkpoint, device, threads, measure or self.default_measure, candidates, candidate_seed,
-                         targets, tau, clusters)
+                         targets, tau, clusters, temperature)
         from centaur.ttt import TTTConfig
 
         try:
@@ -269,7 +292,8 @@ class CentaurAgent(HydraAgent):
                 lr=_float(lr, "lr", self.agent_name), strict=_bool(strict, "strict", self.agent_name),
                 selective_threshold=_float(selective, "selective", self.agent_name),
                 svd=_bool(svd, "svd", self.agent_name), asynchronous=_bool(asynchronous, "asynchronous", self.agent_name),
-                tau=self.tau, clusters=self.clusters, record_base=_bool(record_base, "record_base", self.agent_name))
+                tau=self.tau, clusters=self.clusters, record_base=_bool(record_base, "record_base", self.agent_name),
+                temperature=self.temperature, step=step)
         except ValueError as exc:
             raise AgentError(f"agent {self.agent_name}: {exc}") from None
         self.planner = None
@@ -354,8 +378,10 @@ class HydraFallbackAgent(HydraAgent):
     def __init__(self, checkpoint: str | None = None, device: str = "cpu", threads: str | int | None = None,
                  measure: str = "cluster", threshold: str | float | None = None, fallbacks: str | int = 20,
                  candidates: str | int = 100, candidate_seed: str | int = 0, targets: str | None = None,
-                 tau: str | float = 0.06, replay: str | None = None, clusters: str = "directional") -> None:
-        super().__init__(checkpoint, device, threads, measure, candidates, candidate_seed, targets, tau, clusters)
+                 tau: str | float = 0.06, replay: str | None = None, clusters: str = "directional",
+                 temperature: str | float = 1.0) -> None:
+        super().__init__(checkpoint, device, threads, measure, candidates, candidate_seed, targets, tau, clusters,
+                         temperature)
         self.replay = replay or None
         self._replayed: dict[str, tuple[int, float]] | None = None
         if self.replay:
@@ -397,10 +423,12 @@ class HydraFallbackAgent(HydraAgent):
             raise AgentError(f"{where}: a run of agent {manifest.get('agent')!r}, not of 'hydra'")
         theirs = (str(Path(kw.get("checkpoint", "")).resolve()), _int(kw.get("candidates", 100), "candidates", "hydra"),
                   _int(kw.get("candidate_seed", 0), "candidate_seed", "hydra"), _float(kw.get("tau", 0.06), "tau", "hydra"),
-                  kw.get("targets"), kw.get("clusters", "directional"))
+                  kw.get("targets"), kw.get("clusters", "directional"),
+                  _float(kw.get("temperature", 1.0), "temperature", "hydra"), kw.get("pick", "top1"))
         ours = (str(Path(self.checkpoint).resolve()), self.n_candidates, self.candidate_seed, self.tau, self.targets,
-                self.clusters)
-        for name, a, b in zip(("checkpoint", "candidates", "candidate_seed", "tau", "targets", "clusters"), theirs, ours):
+                self.clusters, self.temperature, "top1")
+        for name, a, b in zip(("checkpoint", "candidates", "candidate_seed", "tau", "targets", "clusters",
+                               "temperature", "pick"), theirs, ours):
             if a != b:
                 raise AgentError(f"{where}: that run's {name} is {a!r}, this agent's {b!r}")
         col = f"agent_uncertainty_{self.measure}"

@@ -212,6 +212,37 @@ def failures_command(
     console.print("wrote: " + ", ".join(str(p) for p in paths))
 
 
+# ------------------------------------------------------------------------------- validate
+@app.command("validate")
+@domain_errors
+def validate_command(
+    data_root: Path = DataRootOption,
+    checkpoint: Path = typer.Option(..., "--checkpoint", help="A hydra checkpoint folder (`navsafe centaur train --model hydra`)."),
+    val_filter: Path = typer.Option(None, "--val-filter", help="Validation tokens; default DATA_ROOT/scene_filters/navval.yaml."),
+    out: Path = typer.Option(..., "--out", help="Folder for validation.md, validation.csv, choices.json, runs/."),
+    split: str = TrainSplitOption,
+    workers: int = typer.Option(1, "--workers", min=1, help="Worker processes for the evaluations."),
+    max_tokens: int = typer.Option(None, "--max-tokens", min=1, help="Only the first N validation tokens (a quick look)."),
+) -> None:
+    """Centaur's choices on the validation split, never on test: the cluster-vote check per
+    category, tau by supp. C's rule, then clusters, temperature, step, eta and buffer one at a
+    time (a variant wins only when its by-log 95 % interval over the current one lies above 0)."""
+    from centaur.validation import ValidationConfig, choose_on_validation
+    from navsafe.data.loader import resolve_data_root
+    from navsafe.data.root import DataRoot
+
+    root = resolve_data_root(data_root)
+    flt = val_filter or DataRoot(root).filter_path("navval")
+    if not Path(flt).is_file():
+        raise ValueError(f"no validation filter: {flt} does not exist (pass --val-filter)")
+    cfg = ValidationConfig(data_root=str(root), out=str(out), checkpoint=str(checkpoint), val_filter=str(flt),
+                           split=split, workers=workers, max_tokens=max_tokens)
+    with progress_bars("validation") as (progress,):
+        choose_on_validation(cfg, log=lambda m: console.print(m), progress=progress)
+    console.print((out / "validation.md").read_text())
+    console.print(f"choices: {out / 'choices.json'}")
+
+
 # ------------------------------------------------------------------------------- reproduce
 @app.command("reproduce")
 @domain_errors
@@ -228,6 +259,12 @@ def reproduce_command(
     regression: bool = typer.Option(True, "--regression/--no-regression",
                                     help="Also the regression planners: TransFuser, LTF, TransFuser-SE (Tables 2, 4; "
                                          "supp. 5, 6, 8)."),
+    validation: bool = typer.Option(True, "--validation/--no-validation",
+                                    help="Where the world has scene_filters/navval.yaml: hydra trained with early "
+                                         "stopping on it, and Centaur's settings chosen on it (`centaur validate`)."),
+    epochs: int = typer.Option(None, "--epochs", min=1, help="Hydra's epochs (with validation: at most); default the preset's."),
+    patience: int = typer.Option(4, "--patience", min=1, help="With validation: stop after this many epochs without a better validation PDMS."),
+    val_targets: Path = typer.Option(None, "--val-targets", help="An existing targets folder of the validation tokens."),
 ) -> None:
     """Reproduce the paper's scoring-planner tables (1-4, supp. 6) on a world: trains what is
     missing, evaluates every row (resumable), writes Markdown beside the paper's numbers."""
@@ -237,7 +274,8 @@ def reproduce_command(
     cfg = ReproduceConfig(data_root=str(resolve_data_root(data_root)), out=str(out), seeds=tuple(range(seeds)),
                           workers=workers, targets=str(targets) if targets else None,
                           models=str(models) if models else None, preset=preset, supplementary=supplementary,
-                          regression=regression)
+                          regression=regression, validation=validation, epochs=epochs, patience=patience,
+                          val_targets=str(val_targets) if val_targets else None)
     with progress_bars("reproduce") as (progress,):
         path = reproduce(cfg, log=lambda m: console.print(m), progress=progress)
     console.print(path.read_text())

@@ -106,6 +106,11 @@ class ReproduceConfig:
     regression: bool = True  # also the TransFuser / LTF / TransFuser-SE rows (issue 13)
     train_sample: int = 300  # train tokens for KL's threshold
     bootstrap: int = 2000
+    #: where the world has navval: hydra early-stopped on it, Centaur's settings chosen on it
+    validation: bool = True
+    epochs: int | None = None  # hydra's (with validation: at most); None: the preset's
+    patience: int | None = 4
+    val_targets: str | None = None  # targets of the validation tokens (else OUT/targets_val)
 
 
 @dataclass(frozen=True)
@@ -145,6 +150,12 @@ def _filters(root: Path) -> tuple[str | None, str | None]:
     return (str(test) if test.is_file() else None, str(train) if train.is_file() else None)
 
 
+def _val_filter(cfg: ReproduceConfig) -> str | None:
+    """The validation filter when validation is on and the world has one."""
+    path = DataRoot(cfg.data_root).filter_path("navval")
+    return str(path) if cfg.validation and path.is_file() else None
+
+
 def _ensure_models(cfg: ReproduceConfig, log: Callable[[str], None], progress: Progress | None = None
                    ) -> tuple[Path, dict[int, Path], dict[int, Path],
                                                                              dict[str, dict[int, Path]]]:
@@ -161,6 +172,15 @@ def _ensure_models(cfg: ReproduceConfig, log: Callable[[str], None], progress: P
         compute_targets(TargetsConfig(str(root), "trainval", "hydra_mdp_8192", str(targets),
                                       str(default_cache_dir(root, out)), train_filter), workers=cfg.workers,
                         progress=_stage(progress, "targets"), cache_progress=_stage(progress, "metric caches"))
+    val_filter = _val_filter(cfg)
+    val_targets = Path(cfg.val_targets) if cfg.val_targets else out / "targets_val"
+    if val_filter and not (val_targets / "manifest.json").is_file():
+        log(f"validation targets -> {val_targets}")
+        compute_targets(TargetsConfig(str(root), "trainval", "hydra_mdp_8192", str(val_targets),
+                                      str(default_cache_dir(root, out)), val_filter), workers=cfg.workers,
+                        progress=_stage(progress, "validation targets"),
+                        cache_progress=_stage(progress, "metric caches"))
+    early = dict(val_filter=val_filter, val_targets=str(val_targets), patience=cfg.patience) if val_filter else {}
     models = Path(cfg.models) if cfg.models else out / "models"
     hydra, ego = {}, {}
     regression: dict[str, dict[int, Path]] = {"transfuser": {}, "ltf": {}}
@@ -188,7 +208,8 @@ def _ensure_models(cfg: ReproduceConfig, log: Callable[[str], None], progress: P
                 log(f"training {kind} seed {s} -> {folder}")
                 train(TrainConfig(model=kind, data_root=str(root), out=str(folder), seed=s, preset=cfg.preset,
                                   scene_filter=train_filter, targets=str(targets) if kind == "hydra" else None,
-                                  epochs=None if kind == "hydra" else 30, workers=cfg.workers),
+                                  epochs=cfg.epochs if kind == "hydra" else 30, workers=cfg.workers,
+                                  **(early if kind == "hydra" else {})),
                       progress=_stage(progress, f"training {kind} seed {s}"), log=log)
             if kind == "hydra" and not (folder / "vocab_average.npy").is_file():  # trained before it was copied
                 np.save(folder / "vocab_average.npy", np.load(targets / "vocab_average.npy"), allow_pickle=False)
@@ -211,16 +232,30 @@ def regression_rows(cfg: ReproduceConfig, regression: dict[str, dict[int, Path]]
     return rows
 
 
-def rows_for(cfg: ReproduceConfig, hydra: dict[int, Path], ego: dict[int, Path], kl_threshold: float) -> list[Row]:
+def rows_for(cfg: ReproduceConfig, hydra: dict[int, Path], ego: dict[int, Path], kl_threshold: float,
+             choices: dict | None = None) -> list[Row]:
+    """Every row of the scoring planners. ``choices`` (``centaur validate``'s, made on navval):
+    clusters, temperature and tau for every row that clusters or records uncertainty; step, eta and
+    buffer besides for every TTT row. Without them the paper's settings."""
     rows = [Row("Human", "human", {}, None), Row("Constant velocity", "constant_velocity", {}, None),
             Row("PDM-Closed (privileged)", "pdm_closed", {}, None)]
-    def ttt_kwargs(checkpoint: Path) -> dict:
+    chosen: dict[str, str] = {}
+    chosen_ttt: dict[str, str] = {}
+    if choices:
+        from centaur.validation import ttt_kwargs
+
+        chosen_ttt = ttt_kwargs(choices)
+        chosen = {"clusters": chosen_ttt["clusters"], "temperature": chosen_ttt["temperature"],
+                  "tau": f"{choices['tau']:g}"}
+        chosen_ttt = {**chosen, **chosen_ttt}
+
+    def ttt_kwargs_of(checkpoint: Path) -> dict:
         # whether TTT changed the choice comes from comparing agent_choice with the base run's
-        return {"checkpoint": str(checkpoint), "threads": "1", "record_base": "false"}
+        return {"checkpoint": str(checkpoint), "threads": "1", "record_base": "false", **chosen_ttt}
 
     for s in cfg.seeds:
-        ck = {"checkpoint": str(hydra[s]), "threads": "1"}
-        ttt = ttt_kwargs(hydra[s])
+        ck = {"checkpoint": str(hydra[s]), "threads": "1", **chosen}
+        ttt = ttt_kwargs_of(hydra[s])
         rows.append(Row("Hydra (base)", "hydra", ck, s))
         rows.append(Row("Ego Status MLP", "ego_status_mlp", {"checkpoint": str(ego[s])}, s))
         for m, name, agent in MEASURE_ROWS:
@@ -233,7 +268,7 @@ def rows_for(cfg: ReproduceConfig, hydra: dict[int, Path], ego: dict[int, Path],
             rows.append(Row(label.get(m, f"TTT, {name}"), agent, ttt, s))
     if cfg.supplementary:
         s = cfg.seeds[0]
-        ck = ttt_kwargs(hydra[s])
+        ck = ttt_kwargs_of(hydra[s])
         for f in (1, 2, 3):
             rows.append(Row(f"Centaur, F={f}", "centaur", {**ck, "frames": str(f)}, s))
         rows.append(Row("Centaur, selective", "centaur", {**ck, "selective": "0.8"}, s))
@@ -244,9 +279,9 @@ def rows_for(cfg: ReproduceConfig, hydra: dict[int, Path], ego: dict[int, Path],
 
 
 def kl_threshold_from_train(cfg: ReproduceConfig, hydra_s0: Path, log: Callable[[str], None],
-                            progress: Progress | None = None) -> float:
+                            progress: Progress | None = None, choices: dict | None = None) -> float:
     """KL's threshold: on a fixed sample of train tokens, the KL quantile that flags as many tokens
-    as Cluster Entropy flags there at 0.8."""
+    as Cluster Entropy (with the chosen clusters and temperature) flags there at 0.8."""
     from navsafe.data.scene_filter import read_scene_filter, write_scene_filter
     from navsafe.evaluate.run import EvalConfig, evaluate
 
@@ -262,8 +297,10 @@ def kl_threshold_from_train(cfg: ReproduceConfig, hydra_s0: Path, log: Callable[
                        dataclasses.replace(read_scene_filter(DataRoot(root).all_filter_path("navtrain")),
                                            tokens=tuple(pick)))
     log(f"KL threshold: hydra on {len(pick)} train tokens")
-    res = evaluate(EvalConfig("hydra", str(root), "trainval", str(sample_filter),
-                              agent_kwargs={"checkpoint": str(hydra_s0), "threads": "1"}),
+    kwargs = {"checkpoint": str(hydra_s0), "threads": "1"}
+    if choices:
+        kwargs.update(clusters=choices["settings"]["clusters"], temperature=f"{choices['settings']['temperature']:g}")
+    res = evaluate(EvalConfig("hydra", str(root), "trainval", str(sample_filter), agent_kwargs=kwargs),
                    out / "runs" / "train_sample_hydra", workers=cfg.workers,
                    progress=_stage(progress, "KL threshold sample")).results
     rate = float((res["agent_uncertainty_cluster"] > 0.8).mean())
@@ -291,14 +328,27 @@ def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print, progress
     out.mkdir(parents=True, exist_ok=True)
     test_filter, _ = _filters(root)
     _, hydra, ego, regression = _ensure_models(cfg, log, progress)
+    choices = None
+    val_filter = _val_filter(cfg)
+    if val_filter:
+        from centaur.validation import ValidationConfig, choose_on_validation, read_choices
+
+        folder = out / "validation"
+        if (folder / "choices.json").is_file():
+            choices = read_choices(folder / "choices.json")
+        else:
+            log(f"choices on the validation split ({val_filter}) -> {folder}")
+            choices = choose_on_validation(ValidationConfig(str(root), str(folder), str(hydra[cfg.seeds[0]]),
+                                                            val_filter, workers=cfg.workers, bootstrap=cfg.bootstrap),
+                                           log=log, progress=_stage(progress, "validation"))
     kl_path = out / "kl_threshold.json"
     if kl_path.is_file():
         kl_t = json.loads(kl_path.read_text())["threshold"]
     else:
-        kl_t = kl_threshold_from_train(cfg, hydra[cfg.seeds[0]], log, progress)
+        kl_t = kl_threshold_from_train(cfg, hydra[cfg.seeds[0]], log, progress, choices)
         kl_path.write_text(json.dumps({"threshold": kl_t, "rule": "KL quantile matching Cluster Entropy's flag rate "
                                        "at 0.8 on a sample of train tokens"}))
-    rows = rows_for(cfg, hydra, ego, kl_t) + regression_rows(cfg, regression)
+    rows = rows_for(cfg, hydra, ego, kl_t, choices) + regression_rows(cfg, regression)
     categories = DataRoot(root).token_categories()
     results: dict[str, dict[int | None, pd.DataFrame]] = {}
     timings: dict[str, float] = {}
@@ -322,6 +372,12 @@ def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print, progress
         text.append(f"_{label}_\n")
     text.append(f"Seeds {', '.join(map(str, cfg.seeds))}; {len(next(iter(results['Human'].values())))} filtered test "
                 f"tokens; our numbers in percent, the paper's (real navtest / navsafe, A100s) in the `paper` columns.\n")
+    if choices:
+        text.append(f"TTT settings chosen on the validation split ({choices['tokens']} navval tokens, seed "
+                    f"{cfg.seeds[0]}'s model; `validation/validation.md`): `{json.dumps(choices['settings'])}`, "
+                    f"Semantic Entropy's tau = {choices['tau']}. The test split was run once with them.\n")
+    else:
+        text.append("TTT settings: the paper's (no validation split: nothing was chosen).\n")
     text += _table1(results, cfg)
     text += _table2(results, cfg)
     text += _table3(results, cfg, kl_t, out)

@@ -7,7 +7,8 @@ current one, last), each frame's features in its own ego frame:
    candidates' scores), with the perception frozen (its output does not depend on the step);
 2. the gradient of ``H_f`` with respect to the score decoder's parameters only, averaged over the
    frames (or combined by SVD, ``svd``);
-3. one step ``theta_i = theta - eta * grad`` (eta = 1e-4, the paper's), then the current frame is
+3. one step ``theta_i = theta - eta * grad`` (eta = 1e-4, the paper's; ``step="adam"``: Adam's first
+   step, ``eta * grad / (|grad| + eps)``), then the current frame is
    planned with ``theta_i`` over the whole vocabulary;
 4. ``theta`` is restored, so no token's result depends on the tokens before it.
 
@@ -17,7 +18,8 @@ current frame's sensors are only used to plan); ``selective_threshold`` (TTT onl
 frame's uncertainty under ``theta`` exceeds it, supp. Table 7's last row); ``svd`` (TTT*: the
 history gradients combined by their first singular direction instead of their mean);
 ``asynchronous`` (with ``strict``: the history gradients are computed in a background thread while
-the perception of the current frame runs).
+the perception of the current frame runs); ``temperature`` (the candidates' probabilities are
+``softmax(aggregate / temperature)``, 1 as before).
 """
 
 from __future__ import annotations
@@ -31,6 +33,11 @@ import numpy as np
 import torch
 
 MEASURES = ("cluster", "semantic", "full", "kl")
+#: the update of one TTT step: ``sgd`` the paper's ``theta - eta g``; ``adam`` the first step of
+#: Adam from zero moments (bias-corrected), ``theta - eta g / (|g| + eps)``: every parameter moves
+#: by about eta whatever its gradient's scale
+STEPS = ("sgd", "adam")
+ADAM_EPS = 1e-8
 
 
 @dataclass(frozen=True)
@@ -52,8 +59,16 @@ class TTTConfig:
     #: the plan and outside its latency. A caller with the base planner's run at hand (e.g.
     #: ``reproduce``) compares the chosen indices instead and turns it off.
     record_base: bool = True
+    #: the score temperature: candidate probabilities are ``softmax(aggregate / temperature)``
+    temperature: float = 1.0
+    #: the update rule (:data:`STEPS`)
+    step: str = "sgd"
 
     def __post_init__(self) -> None:
+        if not self.temperature > 0 or not np.isfinite(self.temperature):
+            raise ValueError(f"temperature: must be a positive number, got {self.temperature}")
+        if self.step not in STEPS:
+            raise ValueError(f"step={self.step!r}: expected one of {', '.join(STEPS)}")
         if self.measure not in MEASURES:
             raise ValueError(f"uncertainty measure {self.measure!r}: expected one of {', '.join(MEASURES)}")
         if not 1 <= self.frames <= 4:
@@ -84,8 +99,9 @@ class UncertaintyModel:
     """A Hydra model, its vocabulary and candidates: the uncertainty of a batch of frames."""
 
     def __init__(self, model: Any, vocab: torch.Tensor, candidates_idx: np.ndarray, weights: dict,
-                 measure: str = "cluster", tau: float = 0.06, clusters: str = "directional") -> None:
-        from centaur.uncertainty import select_anchors
+                 measure: str = "cluster", tau: float = 0.06, clusters: str = "directional",
+                 temperature: float = 1.0) -> None:
+        from centaur.uncertainty import nearest_anchor, select_anchors
 
         self.model = model
         self.vocab = vocab
@@ -93,6 +109,9 @@ class UncertaintyModel:
         self.candidates = vocab[self.cand_idx].to(torch.float64)
         self.clusters = clusters
         self.anchors = select_anchors(self.candidates, clusters)
+        self.cand_clusters = nearest_anchor(self.candidates, self.anchors, clusters)
+        self._vocab_clusters: torch.Tensor | None = None
+        self.temperature = float(temperature)
         self.weights = weights
         self.measure = measure
         self.tau = tau
@@ -111,13 +130,40 @@ class UncertaintyModel:
         measure = measure or self.measure
         if measure == "kl":
             return kl_divergence(torch.sigmoid((full_logits if full_logits is not None else cand_logits)[..., 1:]))
-        scores = torch.softmax(aggregate(cand_logits, self.weights).to(torch.float64), dim=1)
+        scores = self.candidate_probabilities(aggregate(cand_logits, self.weights))
         if measure == "cluster":
             return cluster_entropy(scores, self.candidates, self.anchors, self.clusters)
         if measure == "full":
             return full_entropy(scores)
         return semantic_entropy(scores, torch.sigmoid(cand_logits[..., 1:]).to(torch.float64), self.candidates,
                                 self.anchors, tau=self.tau, clusters=self.clusters)
+
+    def candidate_probabilities(self, cand_aggregate: torch.Tensor) -> torch.Tensor:
+        """``(B, M)`` float64: ``softmax(aggregate / temperature)`` over the candidates."""
+        return torch.softmax(cand_aggregate.to(torch.float64) / self.temperature, dim=1)
+
+    def vocab_clusters(self) -> torch.Tensor:
+        """``(K,)`` the cluster of every vocabulary trajectory (against the candidates' anchors)."""
+        if self._vocab_clusters is None:
+            from centaur.uncertainty import nearest_anchor
+
+            vocab = self.vocab.detach().to(torch.float64).cpu()
+            cand = self.candidates.cpu()
+            # the anchors as rows of a vocabulary-sized array: nearest_anchor indexes its first argument
+            both = torch.cat([vocab, cand[self.anchors]])
+            anchors = torch.arange(len(vocab), len(both))
+            self._vocab_clusters = nearest_anchor(both, anchors, self.clusters)[:len(vocab)]
+        return self._vocab_clusters
+
+    def cluster_vote(self, full_logits: torch.Tensor) -> torch.Tensor:
+        """``(B,)`` the best vocabulary trajectory in the cluster with most candidate mass
+        (:func:`centaur.uncertainty.cluster_vote`), from logits over the vocabulary ``(B, K, 6)``."""
+        from centaur.hydra import aggregate
+        from centaur.uncertainty import cluster_vote
+
+        agg = aggregate(full_logits, self.weights)
+        probs = self.candidate_probabilities(agg[:, self.cand_idx])
+        return cluster_vote(agg, self.vocab_clusters(), probs, self.cand_clusters)
 
     def of_vocabulary(self, full_logits: torch.Tensor, measure: str | None = None) -> torch.Tensor:
         """``(B,)`` the measure from logits over the whole vocabulary ``(B, K, 6)`` (the candidates'
@@ -176,7 +222,8 @@ class TTTPlanner:
         self.config = config
         self.vocab = vocab
         self.weights = weights
-        self.unc = UncertaintyModel(model, vocab, candidates_idx, weights, config.measure, config.tau, config.clusters)
+        self.unc = UncertaintyModel(model, vocab, candidates_idx, weights, config.measure, config.tau, config.clusters,
+                                    config.temperature)
         for p in model.perception.parameters():
             p.requires_grad_(False)
 
@@ -252,6 +299,8 @@ class TTTPlanner:
             return TTTResult(base, base, h_before, float("nan"), False,
                              self._extras(h_before, float("nan"), False, timing=timing))
         step = combine_svd(grads) if cfg.svd else grads[0]
+        if cfg.step == "adam":  # Adam's first step: m = g, v = g^2 (bias-corrected), update g / (sqrt(v) + eps)
+            step = [None if g is None else g / (g.abs() + ADAM_EPS) for g in step]
         # with keep_step theta is not restored, so the choice under theta is taken first
         if keep_step and base is None and cfg.record_base:
             base = self._choose(scene_c, cur["ego"])

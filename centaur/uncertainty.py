@@ -217,3 +217,31 @@ def candidate_scores(logits: torch.Tensor, candidates_idx: torch.Tensor, weights
 
     agg = aggregate(logits[:, candidates_idx], weights)
     return torch.softmax(agg, dim=1)
+
+
+def cluster_vote(vocab_scores: torch.Tensor, vocab_clusters: torch.Tensor, scores: torch.Tensor,
+                 clusters: torch.Tensor, n_clusters: int = 5) -> torch.Tensor:
+    """``(B,)`` the "cluster vote": the best-scored vocabulary trajectory within the cluster that
+    holds most of the candidates' score mass (issue 26's cheap check of whether TTT can help: TTT
+    lowers the entropy of the cluster shares, so at best it moves the choice into that cluster).
+
+    Args:
+        vocab_scores: ``(B, K)`` the planner's aggregated score of every vocabulary trajectory
+            (any monotone scale: the aggregate itself).
+        vocab_clusters: ``(K,)`` each vocabulary trajectory's cluster (:func:`nearest_anchor` of
+            the vocabulary against the candidates' anchors).
+        scores: ``(B, M)`` the candidates' non-negative scores, as for :func:`cluster_entropy`.
+        clusters: ``(M,)`` the candidates' clusters.
+    Returns the vocabulary index per row; a row whose top cluster holds no vocabulary trajectory
+    (not possible when the anchors are candidates drawn from that vocabulary) keeps its top-1.
+    """
+    _check_scores(scores, len(clusters))
+    if vocab_scores.dim() != 2 or vocab_scores.shape[1] != len(vocab_clusters):
+        raise ValueError(f"vocab_scores: expected (B, K={len(vocab_clusters)}), got {tuple(vocab_scores.shape)}")
+    sums = torch.zeros(scores.shape[0], n_clusters, dtype=scores.dtype, device=scores.device)
+    sums = sums.scatter_add(1, clusters.to(scores.device).expand(scores.shape[0], -1), scores)
+    top = sums.argmax(dim=1)  # (B,)
+    inside = vocab_clusters.to(vocab_scores.device)[None, :] == top[:, None]  # (B, K)
+    masked = torch.where(inside, vocab_scores, torch.full_like(vocab_scores, -math.inf))
+    vote = masked.argmax(dim=1)
+    return torch.where(inside.any(dim=1), vote, vocab_scores.argmax(dim=1))

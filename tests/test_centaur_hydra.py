@@ -470,3 +470,55 @@ def test_validation_keeps_the_best_epoch_and_stops_early(setup, tmp_path: Path):
     assert len(h) == (12 if stop is None else stop + 1)
     with pytest.raises(TrainError, match="needs --val-targets"):
         train(TrainConfig(out=str(tmp_path / "x"), **{**common, "val_targets": None}), log=lambda m: None)
+
+
+def test_choices_on_validation_follow_their_rule_and_reach_reproduce_rows(setup, tmp_path: Path):
+    """``centaur validate``: the cluster-vote check, tau by supp. C's rule, one stage at a time; a
+    setting other than the stage's current one is chosen only with a by-log interval above 0; and
+    reproduce's rows carry the choices."""
+    import pandas as pd
+
+    from centaur.reproduce import ReproduceConfig, rows_for
+    from centaur.validation import OUTSIDE_SHARE, ValidationConfig, choose_on_validation, read_choices
+    from navsafe.data.scene_filter import SceneFilter, write_scene_filter
+
+    tokens = SceneLoader(setup["root"], "trainval").tokens()
+    assert len(tokens) > 6
+    val = write_scene_filter(tmp_path / "val.yaml", SceneFilter(frame_interval=1, tokens=tuple(tokens)))
+    cfg = ValidationConfig(data_root=str(setup["root"]), out=str(tmp_path / "v"), checkpoint=str(setup["ckpt"]),
+                           val_filter=str(val), temperatures=(1.0, 3.0), lrs={"sgd": (1e-4, 1e-1), "adam": (1e-2,)},
+                           bootstrap=200, max_tokens=6)
+    choices = choose_on_validation(cfg, log=lambda m: None)
+    assert read_choices(tmp_path / "v" / "choices.json") == json.loads(json.dumps(choices))
+    assert choices["tokens"] == 6
+    assert choices["tau_detail"]["outside_at_chosen"] <= OUTSIDE_SHARE + 1e-9
+    text = (tmp_path / "v" / "validation.md").read_text()
+    for part in ("## The cluster-vote check", "| cluster vote |", "| top-1 |", "tau = ", "| clusters | literal |",
+                 "| temperature | T = 3 |", "| step | adam |", "| buffer | strict (history only) |", "chosen:",
+                 "SYNTHETIC DATA"):
+        assert part in text, part
+    table = pd.read_csv(tmp_path / "v" / "validation.csv")
+    assert set(table["stage"]) == {"clusters", "temperature", "step", "eta", "buffer"}
+    # a variant's run folder holds the settings it names
+    runs = tmp_path / "v" / "runs"
+    vote = json.loads((runs / "hydra-cluster-vote" / "manifest.json").read_text())["config"]["agent_kwargs"]
+    assert vote["pick"] == "cluster_vote"
+    for settings in table["settings"].map(json.loads):
+        from centaur.validation import Variant
+
+        kw = json.loads((runs / Variant("", "", settings).folder / "manifest.json").read_text())["config"]["agent_kwargs"]
+        assert (kw["clusters"], float(kw["temperature"]), kw["step"], float(kw["lr"]), kw["strict"]) == (
+            settings["clusters"], settings["temperature"], settings["step"], settings["lr"], str(settings["strict"]).lower())
+    # the rule: a chosen setting that is not the paper's had an interval above 0 in its stage
+    for key, paper in (("clusters", "directional"), ("temperature", 1.0), ("step", "sgd"), ("strict", False)):
+        if choices["settings"][key] != paper:
+            rows = table[table["settings"].map(lambda s, k=key: json.loads(s)[k] == choices["settings"][key])]
+            assert (rows["low"] > 0).any(), key
+    # reproduce's rows carry them: clusters, temperature, tau everywhere; step, eta, buffer on TTT rows
+    rcfg = ReproduceConfig(data_root=str(setup["root"]), out=str(tmp_path / "r"), supplementary=False)
+    rows = rows_for(rcfg, {0: setup["ckpt"]}, {0: setup["ckpt"]}, 1.0, choices)
+    centaur_row = next(r for r in rows if r.agent == "centaur")
+    base_row = next(r for r in rows if r.agent == "hydra")
+    assert centaur_row.kwargs["lr"] == f"{choices['settings']['lr']:g}" and centaur_row.kwargs["tau"] == f"{choices['tau']:g}"
+    assert base_row.kwargs["clusters"] == choices["settings"]["clusters"] and "lr" not in base_row.kwargs
+    assert all("lr" not in r.kwargs for r in rows_for(rcfg, {0: setup["ckpt"]}, {0: setup["ckpt"]}, 1.0))

@@ -180,3 +180,71 @@ def test_clusters_reach_the_uncertainty_and_a_bad_name_is_refused(parts):
     assert literal.unc.anchors.equal(select_anchors(literal.unc.candidates, "literal"))
     with pytest.raises(ValueError, match="clusters"):
         TTTConfig(clusters="speed")
+
+
+def _decoder_delta(p: TTTPlanner, frames) -> list[torch.Tensor]:
+    before = _state(p.model.decoder)
+    p.plan(frames, keep_step=True)
+    return [p.model.decoder.state_dict()[k] - v for k, v in before.items() if v.is_floating_point()]
+
+
+def test_adam_step_moves_every_parameter_with_a_gradient_by_eta(parts):
+    eta = 1e-3
+    sgd = [d for d in _decoder_delta(planner(parts, lr=eta), parts[3](0))]
+    adam = [d for d in _decoder_delta(planner(parts, lr=eta, step="adam"), parts[3](0))]
+    moved = torch.cat([d.reshape(-1) for d in adam])
+    moved = moved[moved != 0]
+    assert len(moved) > 100
+    # Adam's first step: |delta| = eta g / (|g| + eps), i.e. eta where the gradient is not tiny
+    assert torch.allclose(moved.abs().median(), torch.tensor(eta), rtol=1e-3)
+    # and its sign is SGD's (both descend the same gradient)
+    s, a = torch.cat([d.reshape(-1) for d in sgd]), torch.cat([d.reshape(-1) for d in adam])
+    both = (s.abs() > 1e-12) & (a.abs() > 1e-6)
+    assert both.sum() > 100 and bool((torch.sign(s[both]) == torch.sign(a[both])).all())
+    with pytest.raises(ValueError, match="step"):
+        TTTConfig(step="rmsprop")
+
+
+def test_temperature_scales_the_candidate_probabilities(parts):
+    from centaur.uncertainty import full_entropy
+
+    p1, p4 = planner(parts), planner(parts, temperature=4.0)
+    agg = torch.randn(3, 40, dtype=torch.float64) * 3
+    assert torch.allclose(p4.unc.candidate_probabilities(agg), p1.unc.candidate_probabilities(agg / 4.0))
+    # a hotter softmax is flatter: its full entropy is larger on every row
+    assert bool((full_entropy(p4.unc.candidate_probabilities(agg)) > full_entropy(p1.unc.candidate_probabilities(agg))).all())
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="temperature"):
+            TTTConfig(temperature=bad)
+
+
+def test_cluster_vote_lies_in_the_cluster_of_most_mass(parts):
+    p = planner(parts)
+    unc = p.unc
+    _, vocab, _, frames = parts
+    f = frames(1)
+    with torch.no_grad():
+        cur = {k: v[3:4] for k, v in f.items()}
+        logits = p.model(cur["image"], cur["bev"], cur["ego"], vocab)
+    vote = int(unc.cluster_vote(logits)[0])
+    agg = aggregate(logits, CFG.weights)[0]
+    probs = unc.candidate_probabilities(agg[unc.cand_idx][None])[0]
+    mass = torch.zeros(5, dtype=torch.float64).scatter_add(0, unc.cand_clusters, probs)
+    top = int(mass.argmax())
+    members = torch.nonzero(unc.vocab_clusters() == top).reshape(-1)
+    assert unc.vocab_clusters()[vote] == top
+    assert vote == int(members[agg[members].argmax()])
+    # the candidates' own clusters agree with the vocabulary's for the same trajectories
+    assert torch.equal(unc.vocab_clusters()[unc.cand_idx], unc.cand_clusters)
+
+
+def test_agent_options_of_the_validation_choices_are_checked_in_one_line():
+    from centaur.agents import CentaurAgent, HydraAgent
+    from navsafe.agents.base import AgentError
+
+    for kw, msg in (({"pick": "best"}, "pick='best'"), ({"temperature": "0"}, "temperature='0'"),
+                    ({"temperature": "hot"}, "temperature='hot' is not a number")):
+        with pytest.raises(AgentError, match=msg):
+            HydraAgent(checkpoint="x", **kw)
+    with pytest.raises(AgentError, match="step"):
+        CentaurAgent(checkpoint="x", step="rmsprop")

@@ -231,3 +231,32 @@ def test_directional_clusters_on_the_shipped_vocabulary_are_directions_not_speed
             if clusters == "directional":
                 assert float(progress_m(cand)[anchors[2]]) > 1.0  # forward moves
     assert np.mean(purity["directional"]) > 0.8 > np.mean(purity["literal"]) + 0.1
+
+
+def test_cluster_vote_by_hand():
+    from centaur.uncertainty import cluster_vote
+
+    # 6 vocabulary trajectories in clusters 0 0 1 1 2 2; 3 candidates (clusters 0, 1, 1)
+    vocab_scores = torch.tensor([[9.0, 1.0, 2.0, 5.0, 0.0, 8.0]])
+    vocab_clusters = torch.tensor([0, 0, 1, 1, 2, 2])
+    scores = torch.tensor([[0.5, 0.3, 0.3]])  # cluster 1 holds 0.6 of the mass
+    assert cluster_vote(vocab_scores, vocab_clusters, scores, torch.tensor([0, 1, 1])).tolist() == [3]
+    # mass in cluster 0: its best (index 0), the top-1
+    assert cluster_vote(vocab_scores, vocab_clusters, torch.tensor([[0.9, 0.05, 0.05]]),
+                        torch.tensor([0, 1, 1])).tolist() == [0]
+    # a top cluster with no vocabulary member keeps the top-1
+    assert cluster_vote(vocab_scores, vocab_clusters, torch.tensor([[1.0]]), torch.tensor([4])).tolist() == [0]
+    with pytest.raises(ValueError):
+        cluster_vote(vocab_scores[:, :5], vocab_clusters, scores, torch.tensor([0, 1, 1]))
+
+
+def test_a_validation_stage_keeps_the_current_setting_unless_an_interval_lies_above_zero():
+    from centaur.validation import pick_stage
+
+    cur = {"lr": 1e-4}
+    # higher mean but an interval reaching 0: noise, not chosen
+    assert pick_stage(cur, [(cur, 70.0, 0.0), ({"lr": 1e-3}, 75.0, -0.5)]) == cur
+    # above 0: chosen; of two such, the higher mean
+    assert pick_stage(cur, [({"lr": 1e-3}, 72.0, 0.2), ({"lr": 1e-2}, 74.0, 0.1), ({"lr": 1e-5}, 80.0, -1.0)]) == {"lr": 1e-2}
+    # the current setting itself never "wins" against itself
+    assert pick_stage(cur, [(cur, 99.0, 5.0)]) == cur
