@@ -28,7 +28,6 @@ import pandas as pd
 
 from navsafe.categories import ORDINARY, navsafe_categories
 from navsafe.data.root import DataRoot
-from navsafe.evaluate.results import SUBSCORES
 
 COLS = ("NC", "DAC", "EP", "C", "TTC", "PDMS")  # the paper's column order
 RESULT_COL = {"NC": "no_at_fault_collisions", "DAC": "drivable_area_compliance", "EP": "ego_progress",
@@ -309,11 +308,10 @@ def kl_threshold_from_train(cfg: ReproduceConfig, hydra_s0: Path, log: Callable[
 
 
 def _scores(df: pd.DataFrame) -> pd.DataFrame:
-    """Invalid tokens score 0 on every column (navsafe's convention)."""
-    df = df.set_index("token").sort_index()
-    cols = list(SUBSCORES) + ["pdms"]
-    df.loc[~df["valid"], cols] = 0.0
-    return df
+    """Invalid tokens score 0 on every column (``navsafe.evaluate.stats.scores_by_token``)."""
+    from navsafe.evaluate.stats import scores_by_token
+
+    return scores_by_token(df)
 
 
 def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print, progress: Progress | None = None) -> Path:
@@ -478,6 +476,17 @@ def _table3(results, cfg, kl_t, out: Path) -> list[str]:
     return lines
 
 
+def _category_pdms(df: pd.DataFrame, categories: dict[str, str], cats: list[str]) -> list[float]:
+    """Percent PDMS of one run per category of ``cats`` (NaN where it has no token), then the
+    category tokens (navsafe micro), then the ordinary ones (``navsafe.evaluate.stats``)."""
+    from navsafe.evaluate import stats
+
+    codes = stats.category_codes([str(t) for t in df.index], categories, cats)
+    got = {label: 100 * float(mean[0]) for label, _, mean in
+           stats.category_means(df[["pdms"]].to_numpy(), codes, cats, ordinary=ORDINARY)}
+    return [got.get(k, np.nan) for k in (*cats, stats.MICRO, ORDINARY)]
+
+
 def _table4(results, cfg, categories) -> list[str]:
     cats = list(CATEGORY_CODES)
     cat_of = pd.Series(categories or {})
@@ -494,12 +503,7 @@ def _table4(results, cfg, categories) -> list[str]:
                  "Centaur (TTT, Cluster Entropy)", "PDM-Closed (privileged)", "Human"):
         if name not in results:
             continue
-        per_seed = []
-        for df in results[name].values():
-            c = cat_of.reindex(df.index).fillna(ORDINARY)
-            per_seed.append([df["pdms"][c == k].mean() * 100 for k in cats] + [df["pdms"][c.isin(cats)].mean() * 100,
-                                                                            df["pdms"][c == ORDINARY].mean() * 100])
-        v = np.array(per_seed)
+        v = np.array([_category_pdms(df, categories or {}, cats) for df in results[name].values()])
         m = v.mean(axis=0)
         cells = ["-" if np.isnan(x) else f"{x:.1f}" for x in m]
         if len(v) > 1:

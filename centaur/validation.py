@@ -136,11 +136,9 @@ def pick_stage(current: dict, tried: list[tuple[dict, float, float]]) -> dict:
 
 
 def _scores(res: pd.DataFrame) -> pd.DataFrame:
-    from navsafe.evaluate.stats import invalid_as_zero
+    from navsafe.evaluate.stats import scores_by_token
 
-    df = res.set_index("token").sort_index()
-    df["pdms"] = invalid_as_zero(df["pdms"].to_numpy(), df["valid"].to_numpy())
-    return df
+    return scores_by_token(res)
 
 
 def _summary(df: pd.DataFrame, categories: dict[str, str]) -> dict[str, float]:

@@ -31,6 +31,7 @@ import numpy as np
 import pandas as pd
 
 from navsafe.evaluate.results import SUBSCORES
+from navsafe.evaluate.stats import scores_by_token
 
 DIFFICULTY_THRESHOLD = 0.8
 RANKING = "ranking.parquet"
@@ -72,9 +73,8 @@ def read_run(path: str | Path) -> RunInfo:
     missing = {"token", "log_name", "valid", "pdms", *SUBSCORES} - set(df.columns)
     if missing:
         raise RankError(f"{res_path}: missing column(s) {', '.join(sorted(missing))}")
-    df = df.set_index("token")
     cols = ["pdms", *SUBSCORES]
-    df.loc[~df["valid"].astype(bool), cols] = 0.0
+    df = scores_by_token(df, cols)  # the invalid rule: navsafe.evaluate.stats
     return RunInfo(path, str(manifest["agent"]), str(manifest["split"]), str(manifest.get("data_label", "?")),
                    df[["log_name", *cols]], read_trajectories(path),
                    Path(manifest["metric_cache"]) if manifest.get("metric_cache") else None)

@@ -47,6 +47,20 @@ import pandas as pd
 from leaderboard.board import EntryRun
 from navsafe.categories import is_ordinary, navsafe_categories
 from navsafe.evaluate.results import SHORT_NAMES
+from navsafe.evaluate.stats import (  # noqa: F401 - the shared core (navsafe.evaluate.stats), re-exported
+    ALL_TOKENS,
+    MACRO,
+    MICRO,
+    OVERALL_ROWS,
+    category_codes,
+    ordered_categories,
+    overall_strata,
+    overall_weights,
+    percentile_interval,
+    scores_by_token,
+    sign_flip_p,
+    stratified_bootstrap,
+)
 
 #: PDMS first, then the subscores in the order of the paper's tables (NC, DAC, DDC, TTC, EP, C).
 METRICS: tuple[str, ...] = ("pdms", "no_at_fault_collisions", "drivable_area_compliance",
@@ -55,18 +69,12 @@ SHORT: dict[str, str] = {m: SHORT_NAMES[m] for m in METRICS}
 #: The ten navsafe categories (names as the world and the paper's Table 4 give them) -> codes, in
 #: the paper's column order (navsafe.categories).
 NAVSAFE_CODES: dict[str, str] = {c.name: c.code for c in navsafe_categories()}
-MICRO = "overall (navsafe micro)"
-MACRO = "overall (macro)"
-ALL_TOKENS = "all tokens (micro)"
-OVERALL_ROWS: tuple[str, ...] = (MICRO, MACRO, ALL_TOKENS)
 SUMMARY_COLUMNS: tuple[str, ...] = ("entry", "seeds", "category", "metric", "mean", "std", "ci_low", "ci_high",
                                     "n_tokens")
 COMPARE_COLUMNS: tuple[str, ...] = ("category", "n_tokens", "mean_a", "mean_b", "diff", "ci_low", "ci_high",
                                     "p_value", "unresolved", "reason")
 #: Differences this small are rounding, not a difference (the unresolved rule's "contains 0").
 _ZERO_TOL = 1e-12
-#: Bound on the elements of one resampling block (memory stays ~32 MB whatever the split size).
-_BLOCK_ELEMENTS = 4_000_000
 
 
 @dataclass(frozen=True)
@@ -111,7 +119,7 @@ def category_code(name: str) -> str:
 
 def board_categories(categories: Mapping[str, str]) -> list[str]:
     """The ordered navsafe categories of a token -> category map."""
-    return category_order(c for c in categories.values() if in_category(c))
+    return ordered_categories(categories)
 
 
 def score_cube(runs: Sequence[EntryRun], tokens: Sequence[str] | None = None,
@@ -122,14 +130,12 @@ def score_cube(runs: Sequence[EntryRun], tokens: Sequence[str] | None = None,
         raise ValueError("score_cube: no runs")
     frames = []
     for run in runs:
-        df = run.results
-        missing = [c for c in ("token", "valid", *metrics) if c not in df.columns]
-        if missing:
-            raise ValueError(f"{run.folder}: results lack column(s) {', '.join(missing)}")
-        values = df[list(metrics)].to_numpy(np.float64, copy=True)
-        values[~df["valid"].astype(bool).to_numpy()] = 0.0
-        scores = pd.DataFrame(values, index=df["token"].astype(str).to_numpy(), columns=list(metrics))
-        frames.append(scores[~scores.index.duplicated(keep="first")])
+        try:
+            scores = scores_by_token(run.results.assign(token=run.results["token"].astype(str))
+                                     if "token" in run.results else run.results, metrics)
+        except ValueError as exc:
+            raise ValueError(f"{run.folder}: {exc}") from None
+        frames.append(scores[list(metrics)])
     if tokens is None:
         tokens = sorted(set().union(*(f.index for f in frames)))
     tokens = list(tokens)
@@ -139,35 +145,7 @@ def score_cube(runs: Sequence[EntryRun], tokens: Sequence[str] | None = None,
 
 def strata_codes(tokens: Sequence[str], categories: Mapping[str, str], order: Sequence[str]) -> np.ndarray:
     """Per token the index of its category in ``order``; ``len(order)`` for ordinary tokens."""
-    index = {name: i for i, name in enumerate(order)}
-    other = len(order)
-    return np.fromiter((index.get(str(categories.get(t)), other) if in_category(categories.get(t)) else other
-                        for t in tokens), dtype=np.int64, count=len(tokens))
-
-
-def stratified_bootstrap(values: np.ndarray, codes: np.ndarray, n_strata: int, resamples: int,
-                         seed: int) -> np.ndarray:
-    """Bootstrap means per stratum: ``(resamples, n_strata, n_metrics)``; tokens are drawn with
-    replacement within each stratum. ``values: (n_tokens, n_metrics)``; NaN for an empty stratum."""
-    values = np.asarray(values, dtype=np.float64)
-    out = np.full((resamples, n_strata, values.shape[1]), np.nan)
-    rng = np.random.default_rng(seed)
-    for k in range(n_strata):
-        v = values[codes == k]
-        n_k = len(v)
-        if n_k == 0:
-            continue
-        block = max(1, _BLOCK_ELEMENTS // (n_k * values.shape[1]))
-        for start in range(0, resamples, block):
-            b = min(block, resamples - start)
-            out[start:start + b, k] = v[rng.integers(0, n_k, size=(b, n_k))].mean(axis=1)
-    return out
-
-
-def _interval(samples: np.ndarray, level: float) -> tuple[np.ndarray, np.ndarray]:
-    tail = 100 * (1 - level) / 2
-    lo, hi = np.percentile(samples, [tail, 100 - tail], axis=0)
-    return lo, hi
+    return category_codes(tokens, categories, order)
 
 
 def _rows_for(seed_means: np.ndarray, boot: np.ndarray, counts: np.ndarray, order: Sequence[str],
@@ -179,20 +157,15 @@ def _rows_for(seed_means: np.ndarray, boot: np.ndarray, counts: np.ndarray, orde
     def row(label: str, per_seed: np.ndarray, samples: np.ndarray, n: int):
         mean = per_seed.mean(axis=0)
         std = per_seed.std(axis=0, ddof=1) if n_seeds >= 2 else np.full_like(mean, np.nan)
-        lo, hi = _interval(samples, level)
+        lo, hi = percentile_interval(samples, level)
         return label, int(n), mean, std, lo, hi
 
     rows = []
-    cats = [k for k in range(len(order)) if counts[k] > 0]
-    for k in cats:
-        rows.append(row(order[k], seed_means[k], boot[:, k], counts[k]))
-    for label, strata in ((MICRO, cats), (MACRO, cats), (ALL_TOKENS, [k for k in range(len(counts)) if counts[k] > 0])):
-        if not strata:
-            continue
-        w = counts[strata].astype(np.float64)
-        if label == MACRO:
-            w = np.ones_like(w)
-        w = w / w.sum()
+    for k in range(len(order)):
+        if counts[k] > 0:
+            rows.append(row(order[k], seed_means[k], boot[:, k], counts[k]))
+    for label, strata, macro in overall_strata(counts, len(order)):
+        w = overall_weights(counts, strata, macro)
         per_seed = np.tensordot(w, seed_means[strata], axes=(0, 0))  # (S, M)
         samples = np.tensordot(boot[:, strata], w, axes=(1, 0))  # (B, M)
         rows.append(row(label, per_seed, samples, int(counts[strata].sum())))
@@ -228,30 +201,6 @@ def summarise(entries: Mapping[str, Sequence[EntryRun]], categories: Mapping[str
     if not frames:
         return pd.DataFrame(columns=list(SUMMARY_COLUMNS))
     return pd.concat(frames, ignore_index=True)
-
-
-def sign_flip_p(x: np.ndarray, weights: np.ndarray, permutations: int, seed: int) -> float:
-    """Two-sided paired sign-flip permutation p-value of ``T = sum(weights * x)``: the share of sign
-    patterns ``s`` with ``|sum(weights * s * x)| >= |T|``. Exact (every pattern) when ``2**n <=
-    permutations``, else ``(1 + hits) / (1 + permutations)`` over random patterns."""
-    wx = np.asarray(weights, dtype=np.float64) * np.asarray(x, dtype=np.float64)
-    n = len(wx)
-    if n == 0:
-        return float("nan")
-    observed = abs(wx.sum())
-    tol = 1e-12 * max(1.0, float(np.abs(wx).sum()))
-    if n < 63 and 2 ** n <= permutations:
-        patterns = np.arange(2 ** n, dtype=np.int64)[:, None] >> np.arange(n, dtype=np.int64)
-        signs = 1.0 - 2.0 * (patterns & 1)
-        return float(np.mean(np.abs(signs @ wx) >= observed - tol))
-    rng = np.random.default_rng(seed)
-    hits = 0
-    block = max(1, _BLOCK_ELEMENTS // n)
-    for start in range(0, permutations, block):
-        b = min(block, permutations - start)
-        signs = rng.integers(0, 2, size=(b, n), dtype=np.int8).astype(np.float64) * 2.0 - 1.0
-        hits += int(np.count_nonzero(np.abs(signs @ wx) >= observed - tol))
-    return (1 + hits) / (1 + permutations)
 
 
 def paired_compare(a_runs: Sequence[EntryRun], b_runs: Sequence[EntryRun], categories: Mapping[str, str],
@@ -290,7 +239,7 @@ def paired_compare(a_runs: Sequence[EntryRun], b_runs: Sequence[EntryRun], categ
             w_strata = counts[strata] / n
             w_tok = np.full(n, 1.0 / n)
         samples = np.tensordot(boot[:, strata, 0], w_strata, axes=(1, 0))
-        lo, hi = _interval(samples, config.level)
+        lo, hi = percentile_interval(samples, config.level)
         diff = float(w_tok @ x[mask])
         p = sign_flip_p(x[mask], w_tok, config.permutations, config.seed)
         reasons = []

@@ -369,6 +369,65 @@ def test_reproduce_writes_every_table_on_a_tiny_world(setup, tmp_path: Path):
     assert "replay" not in kwargs["fallback_cluster_entropy-s0"]
     assert kwargs["centaur_ttt_cluster_entropy-s0"]["record_base"] == "false"
     assert "| Fallback, KL Divergence |" in t6 and "| Fallback, Cluster Entropy |" in t6
+    _recompute_tables_from_runs(text, runs, setup["root"])
+
+
+def _table_rows(text: str, heading: str) -> dict[str, list[str]]:
+    """``row name -> cells`` of the Markdown table under ``## heading``."""
+    body = text.split(f"## {heading}")[1].split("\n## ")[0]
+    rows = {}
+    for line in body.splitlines():
+        if line.startswith("| ") and not line.startswith("| row |") and not line.startswith("|---"):
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            rows[cells[0]] = cells[1:]
+    return rows
+
+
+def _recompute_tables_from_runs(text: str, runs: Path, root: Path) -> None:
+    """Every number cell of Tables 1, 2 and 4 recomputed from the run folders with plain pandas
+    (invalid tokens 0), independently of the report's code, and compared as printed."""
+    import pandas as pd
+
+    from centaur.reproduce import COLS, RESULT_COL, Row
+    from navsafe.categories import navsafe_categories
+    from navsafe.data.root import DataRoot
+
+    def scores(name: str, seed) -> pd.DataFrame:
+        df = pd.read_parquet(runs / Row(name, "", {}, seed).folder / "results.parquet").set_index("token")
+        cols = [RESULT_COL[c] for c in COLS]
+        df.loc[~df["valid"].astype(bool), cols] = 0.0
+        return df
+
+    t1 = _table_rows(text, "Table 1")
+    assert len(t1) >= 10
+    base = scores("Hydra (base)", 0)
+    for name, cells in t1.items():
+        df = scores(name, None if name == "Human" else 0)
+        assert cells[:6] == [f"{100 * df[RESULT_COL[c]].mean():.1f}" for c in COLS], name
+        if name not in ("Hydra (base)", "Human"):  # the pooled difference to the base, first number
+            d = 100 * (df["pdms"] - base["pdms"].reindex(df.index)).mean()
+            assert cells[6].split(" [")[0] == f"{d:+.1f}", name
+    for name, cells in _table_rows(text, "Table 2").items():
+        df = scores(name, 0)
+        assert cells[:6] == [f"{100 * df[RESULT_COL[c]].mean():.2f}" for c in COLS], name
+    cats = DataRoot(root).token_categories()
+    names = [c.name for c in navsafe_categories()]
+    t4 = _table_rows(text, "Table 4")
+    human = scores("Human", None)
+    cat = pd.Series({t: cats.get(t, "ordinary") for t in human.index})
+    assert t4["Num. scenarios (ours)"] == [str(int((cat == n).sum())) for n in names] + [
+        str(int(cat.isin(names).sum())), str(int((~cat.isin(names)).sum()))]
+    checked = 0
+    for name, cells in t4.items():
+        if name.startswith("Num.") or name.startswith("_"):
+            continue
+        df = scores(name, None if name in ("Human", "Constant velocity", "PDM-Closed (privileged)") else 0)
+        c = cat.reindex(df.index)
+        want = [df["pdms"][c == n].mean() for n in names] + [df["pdms"][c.isin(names)].mean(),
+                                                             df["pdms"][~c.isin(names)].mean()]
+        assert cells == ["-" if np.isnan(w) else f"{100 * w:.1f}" for w in want], name
+        checked += 1
+    assert checked >= 5
 
 
 def test_ttt_effect_reads_scores_before_and_after_the_step_and_restores_theta(setup, tmp_path: Path):

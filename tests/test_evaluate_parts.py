@@ -10,6 +10,7 @@ import pytest
 from navsafe.data.scene import Trajectory, TrajectorySampling
 from navsafe.evaluate.categories import OVERALL, category_table, read_category_map, to_markdown
 from navsafe.evaluate.results import Journal, RunFolderError, invalid_row, rows_to_table
+from navsafe.evaluate.stats import MACRO, MICRO
 from navsafe.evaluate.validate import InvalidAgentOutput, trajectory_poses
 from navsafe.parallel import map_tokens
 
@@ -68,9 +69,19 @@ def test_category_table_counts_invalid_as_zero():
     assert t.loc["ordinary", "n_tokens"] == 1 and "(uncategorised)" not in t.index
     # tokens the map calls ordinary (or an older spelling of it) share the one ordinary row
     merged = category_table(df, {**cats, "d": "(uncategorised)", "b": "ordinary"})
-    assert merged.loc["ordinary", "n_tokens"] == 2 and set(merged.index) == {"Roundabout", "Yielding", "ordinary", OVERALL}
+    assert merged.loc["ordinary", "n_tokens"] == 2
+    # rows: the categories in the paper's order (Roundabout first, Yielding last), ordinary, the overall rows
+    assert list(merged.index) == ["Roundabout", "Yielding", "ordinary", MICRO, MACRO, OVERALL]
+    # navsafe micro: the category tokens a, b, c; macro: the mean of Roundabout's 0.75 and Yielding's 0
+    assert t.loc[MICRO, "pdms"] == pytest.approx(1.5 / 3) and t.loc[MICRO, "n_tokens"] == 3
+    assert t.loc[MACRO, "pdms"] == pytest.approx(0.375) and t.loc[MACRO, "n_invalid"] == 1
     dropped = category_table(df, cats, invalid_as_zero=False)
     assert dropped.loc[OVERALL, "pdms"] == pytest.approx((1.0 + 0.5 + 0.8) / 3)
+    # NAVSIM's way: Yielding's one token is invalid, so it has no mean, and macro is Roundabout's
+    assert math.isnan(dropped.loc["Yielding", "pdms"]) and dropped.loc[MACRO, "pdms"] == pytest.approx(0.75)
+    assert dropped.loc[MICRO, "pdms"] == pytest.approx(0.75) and dropped.loc[MICRO, "n_invalid"] == 1
+    # no category at all: no navsafe rows
+    assert list(category_table(df, {}).index) == ["ordinary", OVERALL]
     md = to_markdown(t, title="x")
     assert "| Roundabout | 100.0 | 100.0 | 100.0 | 75.0 | 100.0 | 100.0 | 75.0 | 2 | 0 |" in md  # NC DAC DDC EP TTC C PDMS
 

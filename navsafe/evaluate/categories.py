@@ -12,10 +12,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from navsafe.categories import ORDINARY, normalise
-from navsafe.evaluate.results import SHORT_NAMES, SUBSCORES
+from navsafe.evaluate.results import SHORT_NAMES
 
 OVERALL = "overall"
 #: the row of tokens in no category (was "(uncategorised)" before navsafe.categories)
@@ -45,26 +46,41 @@ def read_category_map(path: str | Path) -> dict[str, str]:
 
 def category_table(results: pd.DataFrame, categories: dict[str, str] | None = None,
                    invalid_as_zero: bool = True) -> pd.DataFrame:
-    """Mean of each subscore and PDMS per category, plus ``overall``, with counts.
+    """Mean of each subscore and PDMS per category (the navsafe ten in the paper's order, then
+    any others), ``ordinary``, and the overall rows with counts: ``overall (navsafe micro)`` (the
+    category tokens, the paper's "Overall"), ``overall (macro)`` (the mean of the category means),
+    both when a category has tokens, and ``overall`` (every token). Computed by
+    :func:`navsafe.evaluate.stats.category_means`.
 
     Invalid tokens (``valid == False``) score 0 on every column when ``invalid_as_zero`` (our
-    default), or are dropped as NAVSIM does otherwise; ``n_invalid`` shows how many there were.
+    default), or are left out of the means as NAVSIM does otherwise; ``n_invalid`` shows how many
+    there were.
     """
+    from navsafe.evaluate import stats
+
     df = results.copy()
-    df["category"] = df["token"].map(categories or {}).astype(object).map(normalise)
+    cats = {str(t): c for t, c in (categories or {}).items()}
+    df["category"] = df["token"].astype(str).map(cats).astype(object).map(normalise)
+    valid = df["valid"].astype(bool).to_numpy()
+    values = df[list(TABLE_COLUMNS)].to_numpy(np.float64, copy=True)
     if invalid_as_zero:
-        df.loc[~df["valid"], list(SUBSCORES) + ["pdms"]] = 0.0
+        values = np.stack([stats.invalid_as_zero(values[:, j], valid) for j in range(values.shape[1])], axis=1)
     else:
-        df = df.assign(**{c: df[c].where(df["valid"]) for c in list(SUBSCORES) + ["pdms"]})
-
-    def summarise(group: pd.DataFrame) -> dict[str, float]:
-        out = {c: float(group[c].mean()) if group[c].notna().any() else float("nan") for c in TABLE_COLUMNS}
-        out["n_tokens"] = len(group)
-        out["n_invalid"] = int((~group["valid"]).sum())
-        return out
-
-    rows = {name: summarise(g) for name, g in sorted(df.groupby("category"), key=lambda kv: str(kv[0]))}
-    rows[OVERALL] = summarise(df)
+        values[~valid] = np.nan
+    token_cats = dict(zip(df["token"].astype(str), df["category"]))
+    order = stats.ordered_categories(token_cats)
+    codes = stats.category_codes(df["token"].astype(str).tolist(), token_cats, order)
+    values = np.concatenate([values, (~valid).astype(np.float64)[:, None]], axis=1)  # the last: invalid share
+    rows = {}
+    for label, n, mean in stats.category_means(values, codes, order, ordinary=UNCATEGORISED):
+        label = OVERALL if label == stats.ALL_TOKENS else label
+        out = {c: float(mean[j]) for j, c in enumerate(TABLE_COLUMNS)}
+        out["n_tokens"] = n
+        if label == stats.MACRO:  # the mean of the categories' invalid shares is no count: the categories' sum
+            out["n_invalid"] = int(round(sum(r["n_invalid"] for k, r in rows.items() if k in order)))
+        else:
+            out["n_invalid"] = int(round(mean[-1] * n))
+        rows[label] = out
     table = pd.DataFrame.from_dict(rows, orient="index")
     table.index.name = "category"
     return table
