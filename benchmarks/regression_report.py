@@ -6,7 +6,7 @@
 ``transfuser_se-s0``, and for seed 0 the supp. Table 7 block ``tf_fallback_evidential-s0``,
 ``tf_fallback_semantic-s0``, ``tf_ttt_evidential-s0``, ``tf_se_svd-s0``. ``--hydra-runs`` (optional)
 a folder with ``hydra-s<seed>`` runs of the same test split, for the TransFuser-vs-hydra rows.
-The tables are those of ``navsafe centaur reproduce`` (same code: ``centaur.reproduce``).
+The tables are those of ``navsafe centaur reproduce`` (same code: ``centaur.tables``).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ FOLDERS = {"transfuser": "TransFuser", "ltf": "LTF", "transfuser_se": "TransFuse
 
 
 def load_runs(*folders: Path) -> dict[str, dict[int | None, pd.DataFrame]]:
-    from centaur.reproduce import _scores
+    from centaur.tables import scores
 
     results: dict[str, dict[int | None, pd.DataFrame]] = {}
     for folder in folders:
@@ -36,12 +36,13 @@ def load_runs(*folders: Path) -> dict[str, dict[int | None, pd.DataFrame]]:
             if name is None:
                 continue
             seed = int(m.group(2)) if m.group(2) is not None else None
-            results.setdefault(name, {})[seed] = _scores(pd.read_parquet(run / "results.parquet"))
+            results.setdefault(name, {})[seed] = scores(pd.read_parquet(run / "results.parquet"))
     return results
 
 
 def main(argv: list[str] | None = None) -> int:
     from centaur import reproduce as rp
+    from centaur import tables
     from navsafe.evaluate.run import world_categories
     from navsafe.world.labels import synthetic_label
 
@@ -66,11 +67,11 @@ def main(argv: list[str] | None = None) -> int:
             f"_{label}_\n" if label else "", f"Seeds {', '.join(map(str, seeds))}; "
             f"{len(results['TransFuser'][seeds[0]])} filtered test tokens; ours in percent, the paper's (real "
             "navtest / navsafe, A100s) in the `paper` columns.\n"]
-    text += rp._table2(results, cfg)
-    text += rp._table4(results, cfg, world_categories(a.data_root))
-    text += rp._supp_table6(results, cfg)
-    text += rp._supp_table7(results, cfg)
-    text += rp._table8_regression(results, cfg, a.out.parent)
+    text += tables.table2(results, cfg)
+    text += tables.table4(results, cfg, world_categories(a.data_root))
+    text += tables.supp_table6(results, cfg)
+    text += tables.supp_table7(results, cfg)
+    text += tables.table8_regression(results, cfg, a.out.parent)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text("\n".join(text))
     print("\n".join(text))

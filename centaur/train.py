@@ -26,13 +26,14 @@ import torch
 from torch import nn
 
 from centaur.distributed import SINGLE, Rank, all_reduce_mean, loss_scale
+from centaur.families import FAMILIES, TrainContext, family
 from centaur.features import FEATURE_KEYS
 from navsafe import __version__
 from navsafe.data.root import DataRoot
 
-MODELS = ("hydra", "ego_status_mlp", "transfuser", "ltf")
+MODELS = tuple(FAMILIES)
 #: the trajectory-regression planners (evidential heads; centaur.transfuser)
-REGRESSION_MODELS = ("transfuser", "ltf")
+REGRESSION_MODELS = tuple(name for name, f in FAMILIES.items() if f.targets == "average")
 #: A training set whose features and (compact) targets take at most this many bytes is read into memory
 #: once (the mini world's 4,622 train tokens: about 0.5 GB); a larger one is read per item.
 IN_MEMORY_MAX_BYTES = 2 * 1024**3
@@ -265,6 +266,7 @@ def _train(config: TrainConfig, progress, log, rank: Rank, init_file: str | None
 
     if config.model not in MODELS:
         raise TrainError(f"--model {config.model!r}: choose {', '.join(MODELS)}")
+    fam = family(config.model)
     if config.preset not in PRESETS:
         raise TrainError(f"--preset {config.preset!r}: choose {', '.join(PRESETS)}")
     preset = PRESETS[config.preset]
@@ -287,15 +289,15 @@ def _train(config: TrainConfig, progress, log, rank: Rank, init_file: str | None
     loader = SceneLoader(config.data_root, config.split, sf)
     tokens = loader.tokens()
     targets = vocab = targets_avg = None
-    if config.model == "hydra":
+    if fam.targets == "required":
         from navsafe.vocab import load_vocabulary
 
         if config.targets is None:
-            raise TrainError("--model hydra needs --targets (run `navsafe centaur targets` first)")
+            raise TrainError(f"--model {config.model} needs --targets (run `navsafe centaur targets` first)")
         vocab = load_vocabulary(config.vocab)
         targets = _open_targets(config.targets, config.vocab, vocab, tokens, "tokens",
                                 "; compute them with the same --split / --filter")
-    elif config.model in REGRESSION_MODELS and config.targets is not None:
+    elif fam.targets == "average" and config.targets is not None:
         # not trained on: only each vocabulary trajectory's average target is copied, for the
         # candidates of TransFuser-SE and the fallback layer at inference
         from centaur.targets import Targets
@@ -320,27 +322,9 @@ def _train(config: TrainConfig, progress, log, rank: Rank, init_file: str | None
     feature_s = time.perf_counter() - t0
 
     # ----- model, optimizer, resume
-    if config.model == "hydra":
-        from centaur.hydra import HydraConfig, HydraModel
-
-        model_cfg = HydraConfig(d_model=preset.d_model, num_layers=preset.num_layers, image_hw=feat_cfg.image_hw,
-                                bev_px=feat_cfg.bev_px, vocab_poses=vocab.num_poses,
-                                max_points_per_px=feat_cfg.max_points_per_px)
-        model: nn.Module = HydraModel(model_cfg)
-        model_json: dict = model_cfg.to_json()
-    elif config.model in REGRESSION_MODELS:
-        from centaur.transfuser import TransFuserConfig, TransFuserModel
-
-        tf_cfg = TransFuserConfig(d_model=preset.d_model, num_layers=preset.num_layers, image_hw=feat_cfg.image_hw,
-                                  bev_px=feat_cfg.bev_px, max_points_per_px=feat_cfg.max_points_per_px,
-                                  latent=config.model == "ltf")
-        model = TransFuserModel(tf_cfg)
-        mean, std = _future_statistics(features, tokens)
-        model.set_normalisation(torch.from_numpy(mean), torch.from_numpy(std))
-        model_json = tf_cfg.to_json()
-    else:
-        model = EgoStatusMLP()
-        model_json = {"hidden": 512}
+    ctx = TrainContext(config=config, preset=preset, feat_cfg=feat_cfg, device=device, vocab=vocab,
+                       features=features, tokens=tokens)
+    model, model_json = fam.build(ctx)
     model.to(device)
     net: nn.Module = model  # what the training steps call: the model itself, or its DDP wrapper
     if rank.distributed:
@@ -384,15 +368,10 @@ def _train(config: TrainConfig, progress, log, rank: Rank, init_file: str | None
             if t is not None:
                 np.save(out / VOCAB_AVERAGE, t.average(), allow_pickle=False)
 
-    if config.model in ("hydra",) + tuple(REGRESSION_MODELS):
-        ds = PlannerDataset(features, tokens, targets)
-    else:  # the Ego Status MLP reads the ego status only (and its L1 target, the human future)
-        ds = PlannerDataset(features, tokens, targets, keys=("ego", "human"))
+    ds = PlannerDataset(features, tokens, targets, keys=fam.keys)  # the Ego Status MLP: ego status and future only
     val = _validation_set(config, features, feat_root, feat_cfg, vocab, rank, progress)
-    if vocab is not None and config.model == "hydra":
-        vocab_t = torch.from_numpy(np.array(vocab.poses)).to(device)
-        vocab_xy = torch.from_numpy(np.array(vocab.navsim_poses()[..., :2])).to(device)
-        nearest_all, best_all = _required_queries(ds, vocab_xy, device, preset.batch_size)
+    if fam.prepare is not None:
+        fam.prepare(ctx, ds)
     selected = {"epoch": 0, "score": None, "by": None, "since": 0}
     if start_epoch and (out / "last.pt").is_file():
         selected = state.get("best", selected)
@@ -416,32 +395,9 @@ def _train(config: TrainConfig, progress, log, rank: Rank, init_file: str | None
             # statistics and DDP's gradient average need every rank
             batch = _collate([ds[int(i)] for i in (mine if len(mine) else items[:1])])
             batch = {k: (v if len(mine) else v[:0]).to(device) for k, v in batch.items()}
-            if config.model == "hydra":
-                from centaur.hydra import hydra_loss
-
-                human_xy = batch["human"][..., :2]
-                # the queries of the whole global batch, the same draw on every rank
-                nearest, best = nearest_all[items].reshape(-1), best_all[items].reshape(-1)
-                idx = torch.from_numpy(select_queries(rng, vocab.size, preset.queries, nearest, best)).to(device)
-                logits = net(batch["image"], batch["bev"], batch["ego"], vocab_t[idx])
-                if len(mine):
-                    loss, parts = hydra_loss(logits, vocab_xy[idx], human_xy, batch["targets"][:, idx])
-            elif config.model in REGRESSION_MODELS:
-                from centaur.evidential import evidential_loss
-
-                raw = net(batch["image"], batch["bev"], batch["ego"])
-                if len(mine):
-                    loss, parts = evidential_loss(model.normalise(batch["human"]), raw,
-                                                  float(config.extra.get("evidential_coeff", EVIDENTIAL_COEFF)))
-                logits = raw
-            else:
-                pred = net(batch["ego"])
-                logits = pred
-                if len(mine):
-                    loss = torch.nn.functional.l1_loss(pred, batch["human"])
-                    parts = {"l1": float(loss.detach()), "total": float(loss.detach())}
+            logits, loss, parts = fam.step(net, model, batch, ctx, items, rng, bool(len(mine)))
             if not len(mine):
-                loss, parts = logits.sum() * 0.0, dict.fromkeys(_loss_parts(config.model), 0.0)
+                loss, parts = logits.sum() * 0.0, dict.fromkeys(fam.loss_parts(), 0.0)
             if rank.distributed:
                 loss = loss * loss_scale(len(mine), len(items), rank)
                 parts = all_reduce_mean(parts, float(len(mine)), rank)
@@ -458,7 +414,7 @@ def _train(config: TrainConfig, progress, log, rank: Rank, init_file: str | None
                   "seconds": time.perf_counter() - t_epoch, "steps": steps}
         improved = True
         if val is not None:
-            record.update(_validate(model, val, config, preset, vocab, device))
+            record.update(_validate(model, val, config, preset, vocab, device, ctx))
             by, score = ("val_pdms", record["val_pdms"]) if "val_pdms" in record else ("val_total", -record["val_total"])
             improved = selected["score"] is None or score > selected["score"]
             selected = ({"epoch": epoch + 1, "score": score, "by": by, "since": 0} if improved
@@ -531,50 +487,37 @@ def _validation_set(config: TrainConfig, features, feat_root: Path, feat_cfg, vo
     barrier(rank)
     features = FeatureCache(feat_root, feat_cfg)
     targets = None
-    if config.model == "hydra":
-
+    fam = family(config.model)
+    if fam.targets == "required":
         if config.val_targets is None:
-            raise TrainError("--model hydra with --val-filter needs --val-targets (run `navsafe centaur targets` "
-                             "on the validation tokens): its loss and PDMS read them")
+            raise TrainError(f"--model {config.model} with --val-filter needs --val-targets (run `navsafe centaur "
+                             "targets` on the validation tokens): its loss and PDMS read them")
         targets = _open_targets(config.val_targets, config.vocab, vocab, tokens, "validation tokens")
-    keys = FEATURE_KEYS if config.model in ("hydra",) + tuple(REGRESSION_MODELS) else ("ego", "human")
-    return _Validation(PlannerDataset(features, tokens, targets, keys=keys), tokens, targets is not None)
+    return _Validation(PlannerDataset(features, tokens, targets, keys=fam.keys), tokens, targets is not None)
 
 
 @torch.no_grad()
-def _validate(model: nn.Module, val: _Validation, config: TrainConfig, preset, vocab, device) -> dict[str, float]:
+def _validate(model: nn.Module, val: _Validation, config: TrainConfig, preset, vocab, device,
+              ctx: TrainContext | None = None) -> dict[str, float]:
     """``val_<part>`` losses (the training loss on the validation tokens; hydra's queries one fixed
-    draw) and, for hydra, ``val_pdms``: the mean true PDMS (from the targets) of the vocabulary
-    trajectory the planner picks on each token."""
+    draw) and, for a scoring planner, ``val_pdms``: the mean true PDMS (from the targets) of the
+    vocabulary trajectory the planner picks on each token."""
+    fam = family(config.model)
+    if ctx is None:
+        from centaur.features import FeatureConfig
+
+        ctx = TrainContext(config=config, preset=preset, feat_cfg=FeatureConfig(), device=device, vocab=vocab)
     was_training = model.training
     model.eval()
     sums: dict[str, float] = {}
     pdms: list[float] = []
     n = 0
     rng = np.random.default_rng([config.seed, 987_654])
-    if config.model == "hydra":
-        from centaur.hydra import aggregate, hydra_loss
-
-        vocab_t = torch.from_numpy(np.array(vocab.poses)).to(device)
-        vocab_xy = torch.from_numpy(np.array(vocab.navsim_poses()[..., :2])).to(device)
     for start in range(0, len(val.dataset), preset.batch_size):
         items = list(range(start, min(start + preset.batch_size, len(val.dataset))))
         batch = {k: v.to(device) for k, v in _collate([val.dataset[i] for i in items]).items()}
-        if config.model == "hydra":
-            logits = model(batch["image"], batch["bev"], batch["ego"], vocab_t)  # the whole vocabulary
-            idx = torch.from_numpy(np.sort(rng.choice(vocab.size, size=min(preset.queries, vocab.size),
-                                                      replace=False))).to(device)
-            _, parts = hydra_loss(logits[:, idx], vocab_xy[idx], batch["human"][..., :2], batch["targets"][:, idx])
-            choice = aggregate(logits).argmax(dim=1)
-            pdms += batch["targets"][torch.arange(len(items)), choice, -1].tolist()
-        elif config.model in REGRESSION_MODELS:
-            from centaur.evidential import evidential_loss
-
-            _, parts = evidential_loss(model.normalise(batch["human"]), model(batch["image"], batch["bev"], batch["ego"]),
-                                       float(config.extra.get("evidential_coeff", EVIDENTIAL_COEFF)))
-        else:
-            loss = torch.nn.functional.l1_loss(model(batch["ego"]), batch["human"])
-            parts = {"l1": float(loss), "total": float(loss)}
+        parts, picked = fam.validate(model, batch, ctx, rng)
+        pdms += picked
         for k, v in parts.items():
             sums[k] = sums.get(k, 0.0) + v * len(items)
         n += len(items)
@@ -587,13 +530,7 @@ def _validate(model: nn.Module, val: _Validation, config: TrainConfig, preset, v
 
 def _loss_parts(model: str) -> tuple[str, ...]:
     """The names of the loss parts a model's training step reports (every rank reduces the same)."""
-    if model == "hydra":
-        from centaur.hydra import HEADS
-
-        return (*HEADS[1:], "imitation", "kd", "total")
-    if model in REGRESSION_MODELS:
-        return ("nll", "regulariser", "total")
-    return ("l1", "total")
+    return family(model).loss_parts()
 
 
 def _required_queries(ds: PlannerDataset, vocab_xy: torch.Tensor, device: torch.device,
