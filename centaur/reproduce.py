@@ -259,6 +259,34 @@ def kl_threshold_from_train(cfg: ReproduceConfig, hydra_s0: Path, log: Callable[
     return float(np.quantile(kl, 1.0 - rate)) if rate > 0 else float(kl.max())
 
 
+def _gap(cfg: ReproduceConfig, hydra: dict[int, Path], train_targets: Path, base: dict, log) -> dict:
+    """Per seed the base planner's top-1 PDMS on train (a targets lookup), validation (training's
+    ``val_pdms`` at the selected epoch) and test (its run); cached in ``OUT/gap.json``."""
+    from centaur.gap import pick_pdms
+
+    path = Path(cfg.out) / "gap.json"
+    cached = json.loads(path.read_text()) if path.is_file() else {}
+    _, train_filter = _filters(Path(cfg.data_root))
+    out = {}
+    for s in cfg.seeds:
+        entry = dict(cached.get(str(s), {}))
+        if "train" not in entry:
+            log(f"train / validation / test gap: hydra seed {s} on the train tokens")
+            entry["train"], entry["train_tokens"] = pick_pdms(hydra[s], cfg.data_root, "trainval", train_filter,
+                                                              train_targets, workers=cfg.workers)
+        losses = hydra[s] / "losses.json"
+        selected = json.loads((hydra[s] / "config.json").read_text()).get("selected", {})
+        if losses.is_file():
+            history = {h["epoch"]: h for h in json.loads(losses.read_text())}
+            entry["val"] = history.get(selected.get("epoch"), {}).get("val_pdms")
+            entry["epoch"], entry["epochs_run"] = selected.get("epoch"), len(history)
+        if s in base:
+            entry["test"] = float(base[s]["pdms"].mean())
+        out[str(s)] = entry
+    path.write_text(json.dumps(out, indent=1))
+    return out
+
+
 def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print, progress: Progress | None = None) -> Path:
     """Every row of the report (see the module); ``progress(done, total, what)`` hears of each
     stage's tokens (targets, training steps, each evaluated row), ``what`` naming the stage."""
@@ -270,7 +298,7 @@ def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print, progress
     root, out = Path(cfg.data_root), Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     test_filter, _ = _filters(root)
-    _, hydra, ego, regression = _ensure_models(cfg, log, progress)
+    train_targets, hydra, ego, regression = _ensure_models(cfg, log, progress)
     choices = None
     val_filter = _val_filter(cfg)
     if val_filter:
@@ -309,6 +337,7 @@ def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print, progress
                        progress=_stage(progress, row.name)).results
         timings[row.folder] = time.perf_counter() - t0
         results.setdefault(row.name, {})[row.seed] = tables.scores(res)
+    gap = _gap(cfg, hydra, train_targets, results.get("Hydra (base)", {}), log)
     label = DataRoot(root).synthetic_label()
     text = [f"# Centaur reproduced on {'the embedded world' if label else root}\n"]
     if label:
@@ -322,6 +351,7 @@ def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = print, progress
     else:
         text.append("TTT settings: the paper's (no validation split: nothing was chosen).\n")
     text += tables.table1(results, cfg)
+    text += tables.gap_table(gap)
     text += tables.table2(results, cfg)
     text += tables.table3(results, cfg, kl_t, out)
     text += tables.table4(results, cfg, categories)

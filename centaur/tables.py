@@ -311,3 +311,22 @@ def figures(cfg, results, out: Path, checkpoint: Path, test_filter: str | None, 
                                            "(Centaur)")
         lines.append(f"![{token}]({name})")
     return lines
+
+
+def gap_table(gap: dict) -> list[str]:
+    """The base planner's top-1 PDMS on train, validation and test per seed (:func:`centaur.gap.pick_pdms`)."""
+    if not gap:
+        return []
+    lines = ["\n### The base planner's train / validation / test gap (top-1 PDMS)\n",
+             "Train and validation: the true PDMS of the pick, looked up in the targets (validation: at the epoch "
+             "early stopping kept); test: the Hydra (base) run.\n",
+             "| seed | train | validation | test | train - test | kept epoch (of run) |", "|---|---|---|---|---|---|"]
+
+    def f(v):
+        return "-" if v is None else f"{100 * v:.1f}"
+
+    for s, g in gap.items():
+        diff = "-" if g.get("test") is None or g.get("train") is None else f"{100 * (g['train'] - g['test']):+.1f}"
+        epoch = "-" if g.get("epoch") is None else f"{g['epoch']} ({g.get('epochs_run')})"
+        lines.append(f"| {s} | {f(g.get('train'))} | {f(g.get('val'))} | {f(g.get('test'))} | {diff} | {epoch} |")
+    return lines

@@ -361,6 +361,12 @@ def test_reproduce_writes_every_table_on_a_tiny_world(setup, tmp_path: Path):
     assert tf_row.split(" | ")[8] == "1.00"
     assert (tmp_path / "rep" / "roc.png").is_file() and (models / "ego-s0" / "model.pt").is_file()
     assert json.loads((tmp_path / "rep" / "kl_threshold.json").read_text())["threshold"] >= 0
+    # the gap table: train by a targets lookup of the pick, test from the base run
+    gap = json.loads((tmp_path / "rep" / "gap.json").read_text())["0"]
+    assert 0 <= gap["train"] <= 1 and gap["train_tokens"] > 0 and "### The base planner's train / validation" in text
+    from centaur.gap import pick_pdms
+
+    assert pick_pdms(models / "hydra-s0", setup["root"], "trainval", None, setup["targets"])[0] == pytest.approx(gap["train"])
     # the fallback rows replay the base run, but Cluster Entropy's (timed); TTT compares choices
     runs = tmp_path / "rep" / "runs"
     kwargs = {d.name: json.loads((d / "manifest.json").read_text()).get("config", {}).get("agent_kwargs")
@@ -374,7 +380,7 @@ def test_reproduce_writes_every_table_on_a_tiny_world(setup, tmp_path: Path):
 
 def _table_rows(text: str, heading: str) -> dict[str, list[str]]:
     """``row name -> cells`` of the Markdown table under ``## heading``."""
-    body = text.split(f"## {heading}")[1].split("\n## ")[0]
+    body = text.split(f"## {heading}")[1].split("\n## ")[0].split("\n### ")[0]
     rows = {}
     for line in body.splitlines():
         if line.startswith("| ") and not line.startswith("| row |") and not line.startswith("|---"):
