@@ -21,13 +21,9 @@ def about() -> None:
 
 
 def _agent_kwargs(pairs: list[str] | None) -> dict[str, str]:
-    out = {}
-    for pair in pairs or []:
-        key, sep, value = pair.partition("=")
-        if not sep or not key:
-            raise ValueError(f"--agent-arg {pair!r}: expected KEY=VALUE")
-        out[key] = value
-    return out
+    from navsafe.agents.registry import parse_agent_args
+
+    return parse_agent_args(pairs)
 
 
 @app.command("validate")

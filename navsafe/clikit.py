@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import os
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -27,23 +28,46 @@ def styled(*parts: str | tuple[str, str]) -> Text:
 
 F = TypeVar("F", bound=Callable[..., Any])
 
-DataRootOption = typer.Option(None, "--data-root", help="OpenScene root (navsim_logs/, sensor_blobs/); default $OPENSCENE_DATA_ROOT.")
+DataRootOption = typer.Option(None, "--data-root", is_eager=True, help="OpenScene root (navsim_logs/, sensor_blobs/); default $OPENSCENE_DATA_ROOT.")
 MapsRootOption = typer.Option(None, "--maps-root", help="nuPlan maps root; default $NUPLAN_MAPS_ROOT, else DATA_ROOT/maps.")
 SplitOption = typer.Option("test", "--split", help="Log folder under navsim_logs/ (test = navtest, trainval = navtrain).")
-def _filter_path(value: Path | None) -> Path | None:
-    """``--filter``: a YAML path, or the name of a shipped filter (``navsafe_two_stage``, ...)."""
-    if value is None or value.exists() or value.suffix:
+#: the scene filters a data root holds by name (``DATA_ROOT/scene_filters/<name>.yaml``; the
+#: embedded world writes them), as NAVSIM users name splits
+DATA_ROOT_FILTERS: tuple[str, ...] = ("navtest", "navtrain", "navsafe", "navval")
+
+
+def _filter_path(ctx: typer.Context, value: Path | None) -> Path | None:
+    """``--filter``: a YAML path, a split name the data root holds (navtest, navtrain, navsafe,
+    navval, and their ``_all`` versions), or the name of a shipped filter (``navsafe_two_stage``, ...)."""
+    if value is None or value.is_file() or value.suffix:
         return value
     from navsafe.splits import builtin_filter_names, builtin_filter_path
 
-    if str(value) in builtin_filter_names():
-        return builtin_filter_path(str(value))
-    raise typer.BadParameter(f"{value}: no such file, nor a shipped filter ({', '.join(builtin_filter_names())})")
+    name = str(value)
+    if name in builtin_filter_names():
+        return builtin_filter_path(name)
+    base = name[: -len("_all")] if name.endswith("_all") else name
+    root = (ctx.params.get("data_root") if ctx is not None else None) or os.environ.get("OPENSCENE_DATA_ROOT")
+    if base in DATA_ROOT_FILTERS:
+        if root is None:
+            raise typer.BadParameter(f"{name}: a split of the data root, but no --data-root (or $OPENSCENE_DATA_ROOT) "
+                                     "is given")
+        from navsafe.data.root import DataRoot
+
+        path = DataRoot(root).filter_path(name)
+        if path.is_file():
+            return path
+        raise typer.BadParameter(f"{name}: {path} does not exist (the embedded world writes navtest, navtrain, "
+                                 "navsafe and navval; real data: give the YAML's path)")
+    raise typer.BadParameter(f"{value}: no such file, nor a split of the data root ({', '.join(DATA_ROOT_FILTERS)}), "
+                             f"nor a shipped filter ({', '.join(builtin_filter_names())})")
 
 
 FilterOption = typer.Option(None, "--filter", callback=_filter_path,
-                            help="NAVSIM scene-filter YAML, or a shipped one by name (navsafe_two_stage, "
-                                 "warmup_navsafe_two_stage_extended); default: 4 history + 10 future frames, interval 1.")
+                            help="NAVSIM scene-filter YAML; or a split of the data root by name (navtest, navtrain, "
+                                 "navsafe, navval: DATA_ROOT/scene_filters/<name>.yaml); or a shipped one "
+                                 "(navsafe_two_stage, warmup_navsafe_two_stage_extended); default: 4 history + 10 "
+                                 "future frames, interval 1.")
 
 
 def domain_errors(func: F) -> F:

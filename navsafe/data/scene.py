@@ -91,6 +91,21 @@ class TrajectorySampling:
         """``(num_poses,)`` times of the poses after the current frame: interval, 2 interval, ..."""
         return (np.arange(self.num_poses) + 1) * self.interval_s
 
+    @property
+    def time_horizon(self) -> float:
+        """nuplan's name of :attr:`time_horizon_s`."""
+        return self.time_horizon_s
+
+    @property
+    def interval_length(self) -> float:
+        """nuplan's name of :attr:`interval_s`."""
+        return self.interval_s
+
+    @property
+    def step_time(self) -> float:
+        """nuplan's other name of :attr:`interval_s`."""
+        return self.interval_s
+
 
 DEFAULT_SAMPLING = TrajectorySampling(time_horizon_s=4.0, interval_s=0.5)
 """NAVSIM's default agent output: 8 poses at 0.5 s."""
@@ -107,6 +122,11 @@ class Trajectory:
     def __post_init__(self) -> None:
         poses = _as_array(self.poses, "Trajectory.poses", (self.sampling.num_poses, 3), np.float32)
         _freeze(self, "poses", poses)
+
+    @property
+    def trajectory_sampling(self) -> TrajectorySampling:
+        """NAVSIM's name of :attr:`sampling`."""
+        return self.sampling
 
 
 @dataclass(frozen=True)
@@ -140,6 +160,16 @@ class EgoStatus:
     @property
     def speed_mps(self) -> float:
         return float(np.hypot(*self.ego_velocity_mps))
+
+    @property
+    def ego_velocity(self) -> np.ndarray:
+        """NAVSIM's name of :attr:`ego_velocity_mps`."""
+        return self.ego_velocity_mps
+
+    @property
+    def ego_acceleration(self) -> np.ndarray:
+        """NAVSIM's name of :attr:`ego_acceleration_mps2`."""
+        return self.ego_acceleration_mps2
 
 
 @dataclass(frozen=True)
@@ -184,6 +214,16 @@ class Cameras:
     def __getitem__(self, name: str) -> Camera:
         return self.cameras[name]
 
+    # NAVSIM's Cameras has one attribute per camera
+    cam_f0 = property(lambda self: self.cameras["CAM_F0"])
+    cam_l0 = property(lambda self: self.cameras["CAM_L0"])
+    cam_l1 = property(lambda self: self.cameras["CAM_L1"])
+    cam_l2 = property(lambda self: self.cameras["CAM_L2"])
+    cam_r0 = property(lambda self: self.cameras["CAM_R0"])
+    cam_r1 = property(lambda self: self.cameras["CAM_R1"])
+    cam_r2 = property(lambda self: self.cameras["CAM_R2"])
+    cam_b0 = property(lambda self: self.cameras["CAM_B0"])
+
 
 @dataclass(frozen=True)
 class Lidar:
@@ -195,6 +235,11 @@ class Lidar:
     def __post_init__(self) -> None:
         if self.points is not None:
             _freeze(self, "points", _as_array(self.points, "Lidar.points", (6, None), np.float32))
+
+    @property
+    def lidar_pc(self) -> np.ndarray | None:
+        """NAVSIM's name of :attr:`points`."""
+        return self.points
 
 
 @dataclass(frozen=True)
@@ -219,6 +264,17 @@ class SensorConfig:
     @classmethod
     def all(cls) -> SensorConfig:
         return cls(*([True] * 9))
+
+    @classmethod
+    def build_all_sensors(cls, include: bool | list[int] | tuple[int, ...] = True) -> SensorConfig:
+        """NAVSIM's constructor: every sensor at ``include`` (True, or the history indices)."""
+        value = include if isinstance(include, bool) else tuple(include)
+        return cls(*([value] * 9))
+
+    @classmethod
+    def build_no_sensors(cls) -> SensorConfig:
+        """NAVSIM's constructor: no sensor."""
+        return cls()
 
     def wants(self, sensor: str, history_index: int) -> bool:
         """Whether ``sensor`` (``"CAM_F0"``... or ``"lidar_pc"``) is needed at that history index."""

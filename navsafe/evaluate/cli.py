@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
+from navsafe.agents.registry import parse_agent_args
 from navsafe.clikit import (
     DataRootOption,
     FilterOption,
@@ -14,24 +15,14 @@ from navsafe.clikit import (
     SplitOption,
     console,
     domain_errors,
+    print_error,
     print_warning,
     progress_bars,
     styled,
 )
 
-
-def parse_agent_args(pairs: list[str]) -> dict[str, str]:
-    """``["checkpoint=DIR", "device=cpu"]`` -> ``{"checkpoint": "DIR", "device": "cpu"}`` (values
-    stay strings; the agent converts them). A pair without ``=`` or a repeated key is an error."""
-    out: dict[str, str] = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep or not key.strip():
-            raise ValueError(f"--agent-arg {pair!r}: expected KEY=VALUE")
-        if key.strip() in out:
-            raise ValueError(f"--agent-arg: {key.strip()!r} given twice")
-        out[key.strip()] = value
-    return out
+#: ``navsafe eval --max-invalid``'s default: a run with more invalid tokens than this share fails
+MAX_INVALID = 0.05
 
 
 @domain_errors
@@ -48,7 +39,15 @@ def eval_command(
     categories: Path = typer.Option(None, "--categories", help="token,category CSV/Parquet/JSON; default: the world's own."),
     overwrite: bool = typer.Option(False, "--overwrite", metavar="", help="Discard an existing run in OUT instead of resuming."),
     agent_arg: list[str] = typer.Option(None, "--agent-arg", metavar="KEY=VALUE",
-                                        help="An option for the agent (repeatable), e.g. checkpoint=models/hydra-s0."),
+                                        help="An option for the agent (repeatable), e.g. checkpoint=models/hydra-s0; "
+                                             "converted to the type the agent's constructor annotates."),
+    max_invalid: float = typer.Option(MAX_INVALID, "--max-invalid", min=0.0, max=1.0, metavar="FRACTION",
+                                      help=f"Exit 3 when more than this share of the tokens is invalid (default "
+                                           f"{MAX_INVALID:g}); a run with every token invalid always exits 3. The "
+                                           "results are written either way."),
+    as_json: bool = typer.Option(False, "--json", metavar="",
+                                 help="Print one JSON object (the means, per category, invalid reasons, paths) "
+                                      "instead of the tables; no progress bars."),
 ) -> None:
     """Evaluate an agent with NAVSIM v1.1's PDM Score: builds missing metric caches, runs the agent,
     scores every token, writes per-token Parquet + manifest (resumable) and prints the summary."""
@@ -69,13 +68,38 @@ def eval_command(
     from navsafe.agents import load_agent
 
     load_agent(agent, **agent_kwargs)  # fail fast, with "did you mean", before any work
-    with progress_bars("metric caches", f"evaluating {agent}") as (cache_progress, progress):
+    if as_json:
         result = evaluate(config, out, workers=workers, backend=backend, categories=cats, overwrite=overwrite,
-                          progress=progress, cache_progress=cache_progress, warn=print_warning)
+                          warn=print_warning)
+    else:
+        with progress_bars("metric caches", f"evaluating {agent}") as (cache_progress, progress):
+            result = evaluate(config, out, workers=workers, backend=backend, categories=cats, overwrite=overwrite,
+                              progress=progress, cache_progress=cache_progress, warn=print_warning)
     m = result.manifest
+    df = result.results
+    n, n_bad = len(df), int((~df["valid"].astype(bool)).sum()) if len(df) else 0
+    reasons = _invalid_reasons(df)
+    failed = n > 0 and (n_bad == n or n_bad / n > max_invalid)
+    if as_json:
+        import json
+
+        vals = df.fillna({c: 0.0 for c in (*SUBSCORES, "pdms")})
+        summary = {"agent": agent, "split": split, "data_label": m["data_label"], "synthetic": bool(m["synthetic"]),
+                   "n_tokens": n, "n_invalid": n_bad, "max_invalid": max_invalid, "failed": failed,
+                   "means": {SHORT_NAMES[c]: float(vals[c].mean()) if n else None for c in (*SUBSCORES, "pdms")},
+                   "invalid_reasons": [{"reason": r, "count": k, "example_token": t} for r, k, t in reasons],
+                   "results": str(out / "results.parquet"), "manifest": str(out / "manifest.json")}
+        if result.category_table is not None:
+            summary["per_category"] = {str(name): {**{SHORT_NAMES.get(c, c): (None if v != v else float(v))
+                                                      for c, v in row.items() if c not in ("n_tokens", "n_invalid")},
+                                                   "n_tokens": int(row["n_tokens"]), "n_invalid": int(row["n_invalid"])}
+                                       for name, row in result.category_table.iterrows()}
+        typer.echo(json.dumps(summary, indent=1))
+        if failed:
+            raise typer.Exit(3)
+        return
     if m["synthetic"]:
         console.print(styled((m["data_label"], "bold yellow")))
-    df = result.results
     invalid = f", {m['n_failed']} of them invalid (counted as 0 below)" if m["n_failed"] else ""
     table = Table(title=f"{agent} on {split}: mean over {m['n_scenes']} tokens{invalid}")
     for col in (*SUBSCORES, "pdms"):
@@ -87,8 +111,22 @@ def eval_command(
         console.print(f"NAVSIM-style mean over valid tokens only: {100 * m['pdms_mean_navsim']:.1f}")
     if result.category_table is not None:
         console.print(to_markdown(result.category_table, title="per category"))
-    if m["n_failed"]:
-        reasons = df.loc[~df["valid"], "error"].value_counts().head(5)
-        for reason, n in reasons.items():
-            console.print(styled((f"{n} invalid", "red"), f": {reason}"))
+    for reason, k, token in reasons:
+        console.print(styled((f"{k} invalid", "red"), f": {reason} (e.g. token {token})"))
     console.print(f"results: {out / 'results.parquet'}  manifest: {out / 'manifest.json'}")
+    if failed:
+        what = "every token" if n_bad == n else f"{n_bad} of {n} tokens ({n_bad / n:.1%} > --max-invalid {max_invalid:g})"
+        print_error(f"{what} invalid: the agent's output could not be scored (reasons above)")
+        raise typer.Exit(3)
+
+
+def _invalid_reasons(df, top: int = 3) -> list[tuple[str, int, str]]:
+    """The ``top`` most frequent invalid reasons: (reason, count, one token with it)."""
+    if not len(df) or "error" not in df:
+        return []
+    bad = df[~df["valid"].astype(bool)]
+    out = []
+    for reason, k in bad["error"].fillna("(no reason recorded)").value_counts().head(top).items():
+        token = bad.loc[bad["error"].fillna("(no reason recorded)") == reason, "token"].iloc[0]
+        out.append((str(reason), int(k), str(token)))
+    return out

@@ -20,7 +20,8 @@ class InvalidAgentOutput(ValueError):
 def trajectory_poses(output: Any, sampling: TrajectorySampling = DEFAULT_SAMPLING) -> np.ndarray:
     """``(num_poses, 3)`` float64 poses from an agent's output, or :class:`InvalidAgentOutput`.
 
-    Accepts a :class:`Trajectory` (its sampling must match) or an array-like of shape
+    Accepts a :class:`Trajectory` or a NAVSIM one (``poses``, ``trajectory_sampling``; its sampling
+    must match) or an array-like of shape
     ``(num_poses, 3)``. Rejects None, non-numeric dtypes, wrong shapes, NaN and inf.
     """
     if output is None:
@@ -31,6 +32,14 @@ def trajectory_poses(output: Any, sampling: TrajectorySampling = DEFAULT_SAMPLIN
                 f"trajectory sampling {output.sampling.num_poses} x {output.sampling.interval_s} s, "
                 f"expected {sampling.num_poses} x {sampling.interval_s} s"
             )
+        poses = output.poses
+    elif hasattr(output, "poses") and hasattr(output, "trajectory_sampling"):  # a NAVSIM Trajectory
+        theirs = output.trajectory_sampling
+        interval = getattr(theirs, "interval_length", getattr(theirs, "interval_s", None))
+        if getattr(theirs, "num_poses", None) != sampling.num_poses or interval is None or \
+                abs(float(interval) - sampling.interval_s) > 1e-9:
+            raise InvalidAgentOutput(f"trajectory sampling {getattr(theirs, 'num_poses', '?')} x {interval} s, "
+                                     f"expected {sampling.num_poses} x {sampling.interval_s} s")
         poses = output.poses
     else:
         poses = getattr(output, "poses", output)

@@ -1,0 +1,1 @@
+"""NAVSIM / nuplan module path (see navsafe.compat)."""
