@@ -27,7 +27,7 @@ PLUGINS: tuple[str, ...] = ("centaur", "curation", "leaderboard")
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("data", ("navsafe", "navsafe.data", "navsafe.geometry", "navsafe.categories", "navsafe.splits",
               "navsafe.parallel", "navsafe.vocab", "navsafe.clikit")),
-    ("agents", ("navsafe.agents",)),
+    ("agents", ("navsafe.agents", "navsafe.compat")),
     ("pdms", ("navsafe.pdms",)),
     ("evaluate", ("navsafe.evaluate",)),
     ("world", ("navsafe.world", "navsafe.render")),

@@ -3,7 +3,6 @@
 # Its network is navsafe's Ego Status MLP's (same layers, heading through tanh), so that with the
 # same weights it must drive as the built-in.
 import math
-from typing import Dict
 
 import torch
 
@@ -16,7 +15,7 @@ class EgoStatusFeatureBuilder(AbstractFeatureBuilder):
     def get_unique_name(self) -> str:
         return "ego_status_feature"
 
-    def compute_features(self, agent_input: AgentInput) -> Dict[str, torch.Tensor]:
+    def compute_features(self, agent_input: AgentInput) -> dict[str, torch.Tensor]:
         ego_status = agent_input.ego_statuses[-1]
         velocity = torch.tensor(ego_status.ego_velocity)
         acceleration = torch.tensor(ego_status.ego_acceleration)
@@ -49,6 +48,6 @@ class EgoStatusMLPAgent(AbstractAgent):
     def get_feature_builders(self):
         return [EgoStatusFeatureBuilder()]
 
-    def forward(self, features: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
+    def forward(self, features: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         out = self.net(features["ego_status"].float()).reshape(-1, self._num_poses, 3)
         return {"trajectory": torch.cat([out[..., :2], torch.tanh(out[..., 2:]) * math.pi], dim=-1)}
