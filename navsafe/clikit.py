@@ -34,11 +34,14 @@ SplitOption = typer.Option("test", "--split", help="Log folder under navsim_logs
 #: the scene filters a data root holds by name (``DATA_ROOT/scene_filters/<name>.yaml``; the
 #: embedded world writes them), as NAVSIM users name splits
 DATA_ROOT_FILTERS: tuple[str, ...] = ("navtest", "navtrain", "navsafe", "navval")
+#: where a NAVSIM checkout ($NAVSIM_DEVKIT_ROOT) keeps its scene filters
+NAVSIM_FILTER_DIR = "navsim/planning/script/config/common/train_test_split/scene_filter"
 
 
 def _filter_path(ctx: typer.Context, value: Path | None) -> Path | None:
     """``--filter``: a YAML path, a split name the data root holds (navtest, navtrain, navsafe,
-    navval, and their ``_all`` versions), or the name of a shipped filter (``navsafe_two_stage``, ...)."""
+    navval, and their ``_all`` versions; else that name in ``$NAVSIM_DEVKIT_ROOT``'s scene
+    filters), or the name of a shipped filter (``navsafe_two_stage``, ...)."""
     if value is None or value.is_file() or value.suffix:
         return value
     from navsafe.splits import builtin_filter_names, builtin_filter_path
@@ -57,8 +60,13 @@ def _filter_path(ctx: typer.Context, value: Path | None) -> Path | None:
         path = DataRoot(root).filter_path(name)
         if path.is_file():
             return path
-        raise typer.BadParameter(f"{name}: {path} does not exist (the embedded world writes navtest, navtrain, "
-                                 "navsafe and navval; real data: give the YAML's path)")
+        devkit = os.environ.get("NAVSIM_DEVKIT_ROOT")
+        theirs = Path(devkit) / NAVSIM_FILTER_DIR / f"{name}.yaml" if devkit else None
+        if theirs is not None and theirs.is_file():  # a NAVSIM checkout's filter of that name
+            return theirs
+        raise typer.BadParameter(f"{name}: {path} does not exist" + (f", nor {theirs}" if theirs else
+                                 " and $NAVSIM_DEVKIT_ROOT is not set") + " (the embedded world writes navtest, "
+                                 "navtrain, navsafe and navval; real data: give the YAML's path)")
     raise typer.BadParameter(f"{value}: no such file, nor a split of the data root ({', '.join(DATA_ROOT_FILTERS)}), "
                              f"nor a shipped filter ({', '.join(builtin_filter_names())})")
 

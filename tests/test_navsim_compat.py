@@ -162,3 +162,30 @@ def test_eval_fails_loudly_when_tokens_are_invalid_and_json_says_so(world: Path,
     assert summary["invalid_reasons"][0]["example_token"] in set(df["token"]) and not summary["failed"]
     assert summary["means"]["PDMS"] == pytest.approx(df["pdms"].fillna(0).mean())
     assert "overall (navsafe micro)" in summary["per_category"] or "ordinary" in summary["per_category"]
+
+
+def test_filter_by_split_name_reads_the_data_root_then_the_navsim_checkout(world: Path, tmp_path: Path, monkeypatch):
+    import typer
+
+    from navsafe.clikit import NAVSIM_FILTER_DIR, _filter_path
+
+    class Ctx:
+        params: dict = {}
+
+    ctx = Ctx()
+    ctx.params["data_root"] = world
+    assert _filter_path(ctx, Path("navtest")) == world / "scene_filters" / "navtest.yaml"
+    assert _filter_path(ctx, Path("navtest_all")) == world / "scene_filters" / "navtest_all.yaml"
+    empty = tmp_path / "root"
+    empty.mkdir()
+    ctx.params["data_root"] = empty
+    monkeypatch.delenv("NAVSIM_DEVKIT_ROOT", raising=False)
+    with pytest.raises(typer.BadParameter, match="NAVSIM_DEVKIT_ROOT is not set"):
+        _filter_path(ctx, Path("navtrain"))
+    devkit = tmp_path / "navsim"
+    (devkit / NAVSIM_FILTER_DIR).mkdir(parents=True)
+    (devkit / NAVSIM_FILTER_DIR / "navtrain.yaml").write_text("frame_interval: 1\n")
+    monkeypatch.setenv("NAVSIM_DEVKIT_ROOT", str(devkit))
+    assert _filter_path(ctx, Path("navtrain")) == devkit / NAVSIM_FILTER_DIR / "navtrain.yaml"
+    with pytest.raises(typer.BadParameter, match="nor a split of the data root"):
+        _filter_path(ctx, Path("navwhat"))
