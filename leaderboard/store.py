@@ -112,6 +112,44 @@ def commit_board(board: Path, info: dict, cats: dict[str, str]) -> int:
     return stale
 
 
+def configuration(entry: dict[str, Any]) -> dict[str, Any]:
+    """What must be the same for every seed of one entry: the kind of submission, the agent and its
+    options, except options naming an existing file or folder (a checkpoint per seed differs by
+    nature: ``checkpoint=models/hydra-s1``). Files of trajectories: the kind only."""
+    kind = entry.get("kind")
+    agent = entry.get("agent") if kind == "eval_run" else entry.get("source") if kind == "agent" else None
+    kwargs = {k: v for k, v in (entry.get("agent_kwargs") or {}).items()
+              if not (isinstance(v, str) and v and Path(v).exists())}
+    return {"kind": "agent" if kind in ("agent", "eval_run") else kind, "agent": agent, "agent_kwargs": kwargs}
+
+
+def _check_seed_configuration(board: Path, name: str, seeds: set[int], fields: dict[str, Any]) -> None:
+    """Refuse a seed whose configuration differs from the entry's other seeds, naming the keys."""
+    mine = configuration(fields)
+    for other in sorted((board / ENTRIES / name).glob("seed-*/" + ENTRY_FILE)):
+        try:
+            old = json.loads(other.read_text())
+        except (OSError, ValueError):
+            continue
+        if old.get("seed") in seeds or old.get("stale"):
+            continue
+        theirs = configuration(old)
+        diff = [k for k in ("kind", "agent") if theirs[k] != mine[k]]
+        keys = set(theirs["agent_kwargs"]) | set(mine["agent_kwargs"])
+        diff += [f"agent_kwargs.{k}" for k in sorted(keys) if theirs["agent_kwargs"].get(k) != mine["agent_kwargs"].get(k)]
+        if diff:
+            shown = "; ".join(f"{k}: seed {old.get('seed')} has {_get(theirs, k)!r}, this one {_get(mine, k)!r}"
+                              for k in diff[:4])
+            raise BoardError(f"--name {name}: seeds of one entry share their configuration; {shown} (submit it under "
+                             "another --name)")
+
+
+def _get(config: dict[str, Any], key: str) -> Any:
+    if key.startswith("agent_kwargs."):
+        return config["agent_kwargs"].get(key.split(".", 1)[1])
+    return config.get(key)
+
+
 def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Path | None = None,
            file: Path | None = None, agent: str | None = None, agent_kwargs: dict[str, str] | None = None,
            categories: Path | None = None, allow_partial: bool = False, workers: int = 1,
@@ -132,6 +170,9 @@ def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Pat
     info, cats = board_info(data_root, scene_filter, categories, board.name)
     if run is not None:
         _check_run(Path(run), info)
+        manifest = json.loads((Path(run) / "manifest.json").read_text())
+        _check_seed_configuration(board, name, {seed}, {"kind": "eval_run", "agent": manifest.get("agent"),
+                                                        "agent_kwargs": manifest.get("config", {}).get("agent_kwargs")})
         marked = commit_board(board, info, cats)
         return [_take_run(board, name, seed, Path(run), info, marked)]
     jobs: list[tuple[int, dict[str, Any], str, dict[str, str]]] = []  # seed, entry fields, agent, kwargs
@@ -150,6 +191,8 @@ def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Pat
         sha = _sha256_bytes(json.dumps({"agent": agent, "kwargs": kwargs}, sort_keys=True).encode())
         jobs.append((seed, {"kind": "agent", "source": agent, "agent_kwargs": kwargs, "submission_sha256": sha,
                             "missing_tokens": []}, agent, kwargs))
+    for _, fields, _, _ in jobs:
+        _check_seed_configuration(board, name, {s for s, _, _, _ in jobs}, fields)
     marked = commit_board(board, info, cats)
     results = []
     for s, fields, agent_name, kwargs in jobs:

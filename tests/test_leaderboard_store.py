@@ -114,3 +114,29 @@ def test_a_malicious_pickle_is_refused_without_running_and_stores_nothing(world,
                                                  "--name", "evil", "--data-root", str(world["root"])])
     assert res.exit_code == 1 and "system" in res.output and len(res.output.strip().splitlines()) == 1
     assert not marker.exists() and not (tmp_path / "b").exists()
+
+
+def test_seeds_of_one_entry_must_share_their_configuration(world, tmp_path):
+    board = tmp_path / "board"
+    submit(board, "cv", 0, world["root"], agent="constant_velocity")
+    before = sorted(p.relative_to(board) for p in board.rglob("*"))
+    # another agent under the same name: refused, saying what differs, and nothing changes
+    with pytest.raises(ValueError, match="seeds of one entry share their configuration; agent: seed 0 has "
+                                         "'constant_velocity', this one 'human'"):
+        submit(board, "cv", 1, world["root"], agent="human")
+    from leaderboard.store import _check_seed_configuration
+
+    with pytest.raises(ValueError, match=r"agent_kwargs.x: seed 0 has None, this one '1'"):
+        _check_seed_configuration(board, "cv", {1}, {"kind": "agent", "source": "constant_velocity",
+                                                     "agent_kwargs": {"x": "1"}})
+    assert sorted(p.relative_to(board) for p in board.rglob("*")) == before
+    # the same configuration as a second seed is taken; re-submitting seed 0 itself may change it
+    (r,) = submit(board, "cv", 1, world["root"], agent="constant_velocity")
+    assert not r.skipped and len(load_board(board).entries["cv"]) == 2
+    # options that name existing files (a checkpoint per seed) may differ
+    from leaderboard.store import configuration
+
+    a = configuration({"kind": "agent", "source": "hydra", "agent_kwargs": {"checkpoint": str(tmp_path), "threads": "1"}})
+    b = configuration({"kind": "eval_run", "agent": "hydra", "agent_kwargs": {"checkpoint": str(world["base"]),
+                                                                             "threads": "1"}})
+    assert a == b and configuration({"kind": "agent", "source": "hydra", "agent_kwargs": {"threads": "2"}}) != a
