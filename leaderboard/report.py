@@ -99,11 +99,13 @@ class Report:
     summary: pd.DataFrame  # long: SUMMARY_COLUMNS, scores in [0, 1]
     categories: list[str]  # navsafe categories of the board, in table order
     n_scenarios: dict[str, int]  # category (and overall row) -> tokens
-    ranked: list[str]  # entries, best navsafe micro PDMS first (human excluded)
+    ranked: list[str]  # entries, best navsafe micro PDMS first (human and privileged ones excluded)
     human: str | None
     seeds: dict[str, list[int]]
     stale: list[StaleEntry] = field(default_factory=list)
     gallery: Gallery | None = None
+    #: entries of privileged agents (they read the scene: PDM-Closed, log replay), shown apart, not ranked
+    privileged: list[str] = field(default_factory=list)
 
     @property
     def synthetic_label(self) -> str | None:
@@ -136,6 +138,21 @@ class Report:
         return out
 
 
+#: agents that read the privileged scene (the map, the boxes, the logged future): never ranked
+PRIVILEGED_AGENTS = ("pdm_closed", "human")
+
+
+def _agent_of(runs: Sequence[EntryRun]) -> str:
+    entry = runs[0].entry if runs else {}
+    return str(entry.get("agent") if entry.get("kind") == "eval_run" else entry.get("source", "")
+               if entry.get("kind") == "agent" else "").lower()
+
+
+def _is_privileged(name: str, runs: Sequence[EntryRun]) -> bool:
+    """An entry whose agent reads the privileged scene (:data:`PRIVILEGED_AGENTS`)."""
+    return _agent_of(runs) in PRIVILEGED_AGENTS
+
+
 def _is_human(name: str, runs: Sequence[EntryRun]) -> bool:
     if name.lower() in HUMAN_NAMES:
         return True
@@ -159,13 +176,15 @@ def build_report(board: Board, config: StatsConfig = StatsConfig()) -> Report:
     human = next((name for name, runs in board.entries.items() if _is_human(name, runs)), None)
     key_row = MICRO if cats else ALL_TOKENS
     pdms = summary[(summary["metric"] == "PDMS") & (summary["category"] == key_row)].set_index("entry")["mean"]
-    ranked = sorted((n for n in board.entries if n != human), key=lambda n: (-float(pdms.get(n, -math.inf)), n))
+    privileged = sorted(n for n, runs in board.entries.items() if n != human and _is_privileged(n, runs))
+    ranked = sorted((n for n in board.entries if n != human and n not in privileged),
+                    key=lambda n: (-float(pdms.get(n, -math.inf)), n))
     stale = []
     for name, runs in sorted(board.stale.items()):
         reasons = sorted({str(r.entry.get("stale_reason") or "no reason recorded") for r in runs})
         stale.append(StaleEntry(name, tuple(r.seed for r in runs), "; ".join(reasons)))
     return Report(board, config, summary, cats, n_scen, ranked, human,
-                  {n: [r.seed for r in runs] for n, runs in board.entries.items()}, stale)
+                  {n: [r.seed for r in runs] for n, runs in board.entries.items()}, stale, privileged=privileged)
 
 
 # ------------------------------------------------------------------------------------- tables
@@ -193,7 +212,14 @@ def _column_heads(report: Report) -> tuple[list[str], list[str]]:
 
 
 def _entry_label(report: Report, name: str) -> str:
-    return f"{name} (upper bound)" if name == report.human else name
+    if name == report.human:
+        return f"{name} (upper bound)"
+    return f"{name} (privileged)" if name in report.privileged else name
+
+
+def _foot_names(report: Report) -> list[str]:
+    """The rows below the ranking: privileged entries, then the human upper bound."""
+    return list(report.privileged) + ([report.human] if report.human else [])
 
 
 def _mark_best(rows: list[list[Cell]], first: int) -> list[list[Cell]]:
@@ -229,7 +255,7 @@ def _category_table(report: Report, metric: str, kind: str) -> Table:
     body = [row_of(n) for n in report.ranked]
     if kind == "mean":
         body = _mark_best(body, 2)
-    foot = [row_of(report.human)] if report.human else []
+    foot = [row_of(n) for n in _foot_names(report)]
     what = "PDMS" if metric == "PDMS" else f"{metric} subscore"
     if kind == "ci":
         title = f"{what}: {100 * report.config.level:g} % bootstrap intervals (x100)"
@@ -254,7 +280,7 @@ def _overall_subscores(report: Report) -> Table:
         return cells
 
     body = _mark_best([row_of(n) for n in report.ranked], 2)
-    foot = [row_of(report.human)] if report.human else []
+    foot = [row_of(n) for n in _foot_names(report)]
     label = OVERALL_LABELS[row_name]
     return Table("overall_subscores", f"Subscores, {label} (x100, mean ± std over seeds)", ["Entry", "Seeds",
                  *OVERALL_METRICS], ["entry name", "number of seeds", *OVERALL_METRICS], [], body, foot,
@@ -268,6 +294,7 @@ def _legend(report: Report) -> list[str]:
 def _intro(report: Report) -> list[str]:
     return [
         f"Entries: {len(report.ranked)} ranked by {OVERALL_LABELS[MICRO if report.categories else ALL_TOKENS]} PDMS"
+        + (f"; privileged (they read the scene; not ranked): {', '.join(report.privileged)}" if report.privileged else "")
         + (f", plus {report.human} shown last as the upper bound (not ranked)" if report.human else "")
         + (f"; {len(report.stale)} stale entr{'y' if len(report.stale) == 1 else 'ies'} listed apart"
            if report.stale else "") + ".",
@@ -347,9 +374,14 @@ def report_markdown(report: Report, plots: dict[str, Path] | None = None, out: P
 
 # ---------------------------------------------------------------------------------------- csv
 def write_csv(report: Report, path: Path) -> Path:
-    """The long table (:data:`~leaderboard.stats.SUMMARY_COLUMNS`, scores in [0, 1]); a synthetic
-    board's label is the first line, as a ``#`` comment (:func:`read_report_csv` skips it)."""
-    text = report.summary.to_csv(index=False, float_format="%.10g", lineterminator="\n")
+    """The long table (:data:`~leaderboard.stats.SUMMARY_COLUMNS`, scores in [0, 1], then ``role``:
+    ranked, privileged or upper bound); a synthetic board's label is the first line, as a ``#``
+    comment (:func:`read_report_csv` skips it)."""
+    role = {n: "ranked" for n in report.ranked} | {n: "privileged" for n in report.privileged}
+    if report.human:
+        role[report.human] = "upper bound"
+    frame = report.summary.assign(role=report.summary["entry"].map(role).fillna("ranked"))
+    text = frame.to_csv(index=False, float_format="%.10g", lineterminator="\n")
     if report.synthetic_label:
         text = f"# {report.synthetic_label.replace(chr(10), ' ')}\n" + text
     path.write_text(text)
@@ -446,7 +478,7 @@ def _pdms_frame(report: Report, metric: str = "PDMS") -> pd.DataFrame:
 
 
 def _entries_in_order(report: Report) -> list[str]:
-    return report.ranked + ([report.human] if report.human else [])
+    return report.ranked + _foot_names(report)
 
 
 def write_plots(report: Report, out_dir: Path) -> dict[str, Path]:
@@ -481,7 +513,7 @@ def write_plots(report: Report, out_dir: Path) -> dict[str, Path]:
         hi = np.array([100 * r["ci_high"] if r is not None else np.nan for r in rows])
         err = np.vstack([np.clip(mean - lo, 0, None), np.clip(hi - mean, 0, None)])
         ax.bar(x - 0.4 + width * (i + 0.5), mean, width, yerr=err, capsize=2, color=cmap(i % 10),
-               label=_entry_label(report, name), hatch="//" if name == report.human else None, edgecolor="white")
+               label=_entry_label(report, name), hatch="//" if name in _foot_names(report) else None, edgecolor="white")
     ax.set_xticks(x, labels, fontsize=8)
     ax.set_ylabel("PDMS (x100)")
     ax.set_ylim(0, 105)

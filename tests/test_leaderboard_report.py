@@ -297,8 +297,9 @@ def test_csv_round_trips(written):
     assert paths["csv"].read_text().splitlines()[0] == f"# {SYNTH}"
     back = read_report_csv(paths["csv"])
     assert list(back.columns) == ["entry", "seeds", "category", "metric", "mean", "std", "ci_low", "ci_high",
-                                  "n_tokens"]
-    pd.testing.assert_frame_equal(back, report.summary, check_dtype=False, rtol=1e-9)
+                                  "n_tokens", "role"]
+    assert set(back.loc[back["entry"] == "human", "role"]) == {"upper bound"}
+    pd.testing.assert_frame_equal(back.drop(columns="role"), report.summary, check_dtype=False, rtol=1e-9)
 
 
 def _tex_braces_balanced(tex: str) -> bool:
@@ -460,3 +461,23 @@ def test_gallery_missing_sensor_file_is_a_note(world, tmp_path):
     report.gallery = g
     paths = write_report(report, tmp_path / "out", formats=("md", "html"))
     assert "not drawn" in paths["html"].read_text() and "not drawn" in paths["md"].read_text()
+
+
+def test_privileged_entries_are_marked_in_every_format_and_never_ranked(tmp_path):
+    from leaderboard.report import build_report, write_report
+
+    path = hand_board(tmp_path / "board")
+    tokens = RDBT + YLD + ORD
+    write_entry(path, "pdm_closed", 0, results_frame(dict.fromkeys(tokens, 0.99)))  # its agent reads the scene
+    report = build_report(load_board(path), FAST)
+    assert report.ranked == ["multi", "rdbt_only"] and report.privileged == ["pdm_closed"]
+    write_report(report, tmp_path / "out", formats=("md", "csv", "html"), gallery_k=0)
+    md = (tmp_path / "out" / "report.md").read_text()
+    assert "| *pdm_closed (privileged)* |" in md and "privileged (they read the scene; not ranked): pdm_closed" in md
+    assert "**99.0**" not in md  # the best mark goes to ranked rows only
+    assert "pdm_closed (privileged)" in (tmp_path / "out" / "report.html").read_text()
+    from leaderboard.report import read_report_csv
+
+    csv = read_report_csv(tmp_path / "out" / "report.csv")
+    assert set(csv.loc[csv["entry"] == "pdm_closed", "role"]) == {"privileged"}
+    assert set(csv.loc[csv["entry"] == "multi", "role"]) == {"ranked"}
