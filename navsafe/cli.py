@@ -71,6 +71,56 @@ def _plain_usage_names() -> None:
 
     core.TyperArgument._usage_display_name = usage_name
     core.TyperArgument._navsafe = True
+    _no_bool_metavar()
+
+
+def _no_bool_metavar() -> None:
+    """typer (>= 0.2x) shows ``<bool>`` beside every flag (``--help``, ``--version``); a flag takes
+    no value, so show none. (A no-op on a typer without that method.)"""
+    from typer import core
+
+    option = getattr(core, "TyperOption", None)
+    if option is None or not hasattr(option, "display_type_rich") or getattr(option, "_navsafe_flags", False):
+        return
+    original = option.display_type_rich
+
+    def display_type_rich(self, ctx):
+        if getattr(self, "is_flag", False) and self.metavar is None:
+            return None
+        return original(self, ctx)
+
+    option.display_type_rich = display_type_rich
+    option._navsafe_flags = True
+    _fold_long_words()
+
+
+def _fold_long_words() -> None:
+    """typer's option help cuts a word longer than its column with an ellipsis (a path such as
+    ``DATA_ROOT/scene_filters/NAME.yaml`` at 80 columns); fold it onto the next line instead, so
+    no help page loses text. (A no-op on a typer without that helper.)"""
+    from typer import rich_utils
+
+    helper = getattr(rich_utils, "_get_parameter_help", None)
+    if helper is None or getattr(helper, "_navsafe", False):
+        return
+
+    def folded(*args, **kwargs):
+        columns = helper(*args, **kwargs)
+        for item in getattr(columns, "renderables", ()):
+            if hasattr(item, "overflow"):
+                item.overflow = "fold"
+        return columns
+
+    folded._navsafe = True
+    rich_utils._get_parameter_help = folded
+
+    class FoldingTable(rich_utils.Table):  # the option-name column folds too (--no-supplementary)
+        def add_row(self, *renderables, **kwargs):
+            super().add_row(*renderables, **kwargs)
+            for column in self.columns:
+                column.overflow = "fold"
+
+    rich_utils.Table = FoldingTable
 
 
 def build_app(extra: dict[str, str] | None = None, strict: bool = False) -> typer.Typer:
@@ -80,7 +130,7 @@ def build_app(extra: dict[str, str] | None = None, strict: bool = False) -> type
     so one broken package cannot take the whole CLI down; ``strict=True`` raises instead.
     """
     _plain_usage_names()
-    app = typer.Typer(name="navsafe", no_args_is_help=True, add_completion=False,
+    app = typer.Typer(name="navsafe", no_args_is_help=True, add_completion=True,
                       context_settings={"help_option_names": ["-h", "--help"]})
     app.callback()(_root_callback)
     targets = {**BUILTIN_COMMANDS, **plugin_commands(), **(extra or {})}
