@@ -54,8 +54,8 @@ OVERALL_TITLES = {
     MACRO: "macro: mean over categories of the category means",
     ALL_TOKENS: "all tokens micro: mean over every token of the split, ordinary tokens included",
 }
-SUBSCORE_TABLES: tuple[str, ...] = ("NC", "DAC", "DDC", "TTC", "EP", "C")
-OVERALL_METRICS: tuple[str, ...] = ("NC", "DAC", "DDC", "TTC", "EP", "C", "PDMS")
+SUBSCORE_TABLES: tuple[str, ...] = ("NC", "DAC", "DDC", "EP", "TTC", "C")  # navsafe's display order
+OVERALL_METRICS: tuple[str, ...] = ("NC", "DAC", "DDC", "EP", "TTC", "C", "PDMS")
 HUMAN_NAMES = ("human", "human_trajectory", "human trajectory")
 STALE_NOTE = "stale: scored on another split or scorer version; not ranked"
 
@@ -269,7 +269,7 @@ def _category_table(report: Report, metric: str, kind: str) -> Table:
 
 
 def _overall_subscores(report: Report) -> Table:
-    """Entries x (NC DAC DDC TTC EP C PDMS) on the navsafe micro row (as the paper's Table 2)."""
+    """Entries x (NC DAC DDC EP TTC C PDMS) on the navsafe micro row (as the paper's Table 2)."""
     row_name = MICRO if MICRO in report.columns else ALL_TOKENS
     index = report.summary[report.summary["category"] == row_name].set_index(["entry", "metric"])
 

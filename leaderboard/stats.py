@@ -46,7 +46,7 @@ import pandas as pd
 
 from leaderboard.board import EntryRun
 from navsafe.categories import is_ordinary, navsafe_categories
-from navsafe.evaluate.results import SHORT_NAMES
+from navsafe.evaluate.results import DISPLAY_ORDER, SHORT_NAMES
 from navsafe.evaluate.stats import (  # noqa: F401 - the shared core (navsafe.evaluate.stats), re-exported
     ALL_TOKENS,
     MACRO,
@@ -62,9 +62,8 @@ from navsafe.evaluate.stats import (  # noqa: F401 - the shared core (navsafe.ev
     stratified_bootstrap,
 )
 
-#: PDMS first, then the subscores in the order of the paper's tables (NC, DAC, DDC, TTC, EP, C).
-METRICS: tuple[str, ...] = ("pdms", "no_at_fault_collisions", "drivable_area_compliance",
-                            "driving_direction_compliance", "time_to_collision_within_bound", "ego_progress", "comfort")
+#: PDMS first, then the subscores in navsafe's one display order (NC, DAC, DDC, EP, TTC, C).
+METRICS: tuple[str, ...] = ("pdms", *DISPLAY_ORDER)
 SHORT: dict[str, str] = {m: SHORT_NAMES[m] for m in METRICS}
 #: The ten navsafe categories (names as the world and the paper's Table 4 give them) -> codes, in
 #: the paper's column order (navsafe.categories).

@@ -16,14 +16,13 @@ import numpy as np
 import pandas as pd
 
 from navsafe.categories import ORDINARY, normalise
-from navsafe.evaluate.results import SHORT_NAMES
+from navsafe.evaluate.results import DISPLAY_ORDER, SHORT_NAMES
 
 OVERALL = "overall"
 #: the row of tokens in no category (was "(uncategorised)" before navsafe.categories)
 UNCATEGORISED = ORDINARY
 #: every NAVSIM v1.1 subscore (DDC too: computed and reported by NAVSIM, weight 0 in the PDMS)
-TABLE_COLUMNS: tuple[str, ...] = ("no_at_fault_collisions", "drivable_area_compliance", "driving_direction_compliance",
-                                  "ego_progress", "time_to_collision_within_bound", "comfort", "pdms")
+TABLE_COLUMNS: tuple[str, ...] = (*DISPLAY_ORDER, "pdms")
 
 
 def read_category_map(path: str | Path) -> dict[str, str]:

@@ -53,7 +53,7 @@ def eval_command(
     scores every token, writes per-token Parquet + manifest (resumable) and prints the summary."""
     from navsafe.data.loader import resolve_data_root
     from navsafe.evaluate.categories import read_category_map, to_markdown
-    from navsafe.evaluate.results import SHORT_NAMES, SUBSCORES
+    from navsafe.evaluate.results import DISPLAY_ORDER, SHORT_NAMES, SUBSCORES
     from navsafe.evaluate.run import EvalConfig, evaluate, world_categories
 
     root = resolve_data_root(data_root)
@@ -86,7 +86,7 @@ def eval_command(
         vals = df.fillna({c: 0.0 for c in (*SUBSCORES, "pdms")})
         summary = {"agent": agent, "split": split, "data_label": m["data_label"], "synthetic": bool(m["synthetic"]),
                    "n_tokens": n, "n_invalid": n_bad, "max_invalid": max_invalid, "failed": failed,
-                   "means": {SHORT_NAMES[c]: float(vals[c].mean()) if n else None for c in (*SUBSCORES, "pdms")},
+                   "means": {SHORT_NAMES[c]: float(vals[c].mean()) if n else None for c in (*DISPLAY_ORDER, "pdms")},
                    "invalid_reasons": [{"reason": r, "count": k, "example_token": t} for r, k, t in reasons],
                    "results": str(out / "results.parquet"), "manifest": str(out / "manifest.json")}
         if result.category_table is not None:
@@ -102,10 +102,10 @@ def eval_command(
         console.print(styled((m["data_label"], "bold yellow")))
     invalid = f", {m['n_failed']} of them invalid (counted as 0 below)" if m["n_failed"] else ""
     table = Table(title=f"{agent} on {split}: mean over {m['n_scenes']} tokens{invalid}")
-    for col in (*SUBSCORES, "pdms"):
+    for col in (*DISPLAY_ORDER, "pdms"):
         table.add_column(SHORT_NAMES[col], justify="right")
     vals = df.fillna({c: 0.0 for c in (*SUBSCORES, "pdms")})
-    table.add_row(*[f"{100 * vals[c].mean():.1f}" for c in (*SUBSCORES, "pdms")])
+    table.add_row(*[f"{100 * vals[c].mean():.1f}" for c in (*DISPLAY_ORDER, "pdms")])
     console.print(table)
     if m["pdms_mean_navsim"] is not None and m["n_failed"]:
         console.print(f"NAVSIM-style mean over valid tokens only: {100 * m['pdms_mean_navsim']:.1f}")

@@ -31,6 +31,9 @@ from navsafe.pdms.states import RESULT_COLUMNS
 
 SUBSCORES: tuple[str, ...] = RESULT_COLUMNS[:6]
 """NAVSIM v1.1 ``PDMResults`` columns, in NAVSIM's order (the score is our ``pdms`` column)."""
+#: the one order subscores are shown in, in every table and report: NC, DAC, DDC, EP, TTC, C
+DISPLAY_ORDER: tuple[str, ...] = ("no_at_fault_collisions", "drivable_area_compliance", "driving_direction_compliance",
+                                  "ego_progress", "time_to_collision_within_bound", "comfort")
 SHORT_NAMES: dict[str, str] = {
     "no_at_fault_collisions": "NC", "drivable_area_compliance": "DAC", "ego_progress": "EP",
     "time_to_collision_within_bound": "TTC", "comfort": "C", "driving_direction_compliance": "DDC", "pdms": "PDMS",

@@ -25,7 +25,7 @@ from navsafe.clikit import (
 app = typer.Typer(help="PDM Score tools: parity against NAVSIM's own scores.", no_args_is_help=True,
                   add_completion=False)
 
-_ROWS = ("NC", "DAC", "DDC", "TTC", "EP", "C", "PDMS", "progress_raw_m")
+_ROWS = ("NC", "DAC", "DDC", "EP", "TTC", "C", "PDMS", "progress_raw_m")
 
 
 def _case_table(result) -> Table:
