@@ -30,7 +30,7 @@ from navsafe.clikit import DataRootOption, console, domain_errors, one_line, sty
 #: Command keys; every other key of :data:`CATEGORY_KEYS` chooses a category.
 COMMAND_KEYS: dict[str, str] = {"s": "skip (asks a reason)", "u": "undo your last label or verdict",
                                 "n": "new category from the NHTSA typology", "p": "open the picture",
-                                "q": "quit (gives back the items you hold)"}
+                                "?": "what each category means", "q": "quit (gives back the items you hold)"}
 #: Category keys in order: 1-9, 0 for the first ten categories, then letters that are no command.
 CATEGORY_KEYS: tuple[str, ...] = tuple("1234567890") + tuple(c for c in string.ascii_lowercase if c not in COMMAND_KEYS)
 SUBSCORES: tuple[tuple[str, str], ...] = (
@@ -150,11 +150,23 @@ def inline_image_sequence(path: Path, env: Mapping[str, str]) -> str | None:
     return "".join(parts) + "\n"
 
 
+def no_display_reason(env: Mapping[str, str] | None = None) -> str | None:
+    """Why no picture can be shown in a window here (Linux without ``DISPLAY`` / ``WAYLAND_DISPLAY``,
+    or no viewer program), or None."""
+    env = os.environ if env is None else env
+    if sys.platform != "darwin" and not sys.platform.startswith("win") and not (env.get("DISPLAY")
+                                                                               or env.get("WAYLAND_DISPLAY")):
+        return "no display here (DISPLAY and WAYLAND_DISPLAY are unset)"
+    if shutil.which("open" if sys.platform == "darwin" else "xdg-open") is None:
+        return "no system viewer (xdg-open / open)"
+    return None
+
+
 def open_in_viewer(path: Path) -> bool:
     """Open ``path`` with the system viewer (``open`` on macOS, else ``xdg-open``), not waiting for
-    it; False (and nothing else) when there is none or it cannot start."""
+    it; False (and nothing else) when there is no display, no viewer, or it cannot start."""
     opener = shutil.which("open" if sys.platform == "darwin" else "xdg-open")
-    if opener is None:
+    if opener is None or no_display_reason() is not None:
         return False
     try:
         subprocess.Popen([opener, str(path)], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
@@ -248,8 +260,11 @@ class LabelSession:
         status = self.queue.status()
         states = status["states"]
         mode = "verify (second opinion)" if self.verify else "label"
-        left = (f"{states['labelled']} labelled awaiting a second opinion" if self.verify
-                else f"{states['pending']} pending")
+        # what is left for this curator: the queue's waiting items and those held (claimed ahead for
+        # the picture prefetch, or given back by an undo), not the one on screen
+        held = sum(1 for it in self.queue.items([CLAIMED, CHECKING]) if self._holds(it) and it.token != item.token)
+        left = (f"{states['labelled'] + held} labelled awaiting a second opinion" if self.verify
+                else f"{states['pending'] + held} pending")
         _say(("──── ", "dim"), ("navsafe label · ", "bold"), (item.token, "bold"), (" " + "─" * 40, "dim"))
         _say(("queue ", "dim"), str(self.queue.path), ("  curator ", "dim"), self.curator, ("  mode ", "dim"), mode,
              ("  left ", "dim"), left)
@@ -300,16 +315,44 @@ class LabelSession:
             open_in_viewer(picture.path)
 
     def _show_keys(self) -> None:
+        """The keys in a grid that wraps at words: categories in two columns (so 80 x 24 holds the
+        screen), then the commands."""
         cats = self.queue.categories()
-        keyed = category_keys(cats)
-        for key, cat in keyed.items():
-            _say("  ", (key, "bold cyan"), f"  {cat.code:<6} ", cat.name if cat.code != NONE_CODE else
-                 "none (not safety-critical)")
+        keyed = list(category_keys(cats).items())
+        half = (len(keyed) + 1) // 2
+        grid = Table.grid(padding=(0, 2), expand=False)
+        for _ in range(2):
+            grid.add_column(no_wrap=True, style="bold cyan")
+            grid.add_column(no_wrap=True)
+            grid.add_column(overflow="fold")
+
+        def cells(i: int) -> list:
+            if i >= len(keyed):
+                return ["", "", ""]
+            key, cat = keyed[i]
+            return [key, cat.code, cat.name if cat.code != NONE_CODE else "none (not safety-critical)"]
+
+        for i in range(half):
+            grid.add_row(*cells(i), *cells(i + half))
+        console.print(grid)
         unkeyed = cats[len(keyed):]
         if unkeyed:
             _say(("  (no key: ", "dim"), ", ".join(c.code for c in unkeyed), (")", "dim"))
-        _say(*[part for key, what in COMMAND_KEYS.items() for part in (("  " if key != "s" else ""),
-                                                                           (key, "bold magenta"), f" {what}")])
+        commands = Table.grid(padding=(0, 1), expand=False)
+        commands.add_column(no_wrap=True, style="bold magenta")
+        commands.add_column(overflow="fold")
+        commands.add_column(no_wrap=True, style="bold magenta")
+        commands.add_column(overflow="fold")
+        items = list(COMMAND_KEYS.items())
+        for i in range(0, len(items), 2):
+            pair = items[i:i + 2] + [("", "")] * (2 - len(items[i:i + 2]))
+            commands.add_row(pair[0][0], pair[0][1], pair[1][0], pair[1][1])
+        console.print(commands)
+
+    def _show_definitions(self) -> None:
+        for key, cat in category_keys(self.queue.categories()).items():
+            definition = getattr(cat, "definition", "") or "(no definition)"
+            _say("  ", (key, "bold cyan"), f"  {cat.code}: ", (cat.name, "bold"), f". {definition}")
 
     # ------------------------------------------------------------------ answers
     def _prompt(self, text: str) -> None:
@@ -356,6 +399,9 @@ class LabelSession:
                     continue
                 if key == "p":
                     self._open_picture(item)
+                    continue
+                if key == "?":
+                    self._show_definitions()
                     continue
             except QueueError as exc:
                 _say(("refused: ", "bold red"), one_line(exc))
@@ -428,10 +474,14 @@ class LabelSession:
         picture = self._picture(item)
         if picture.path is None:
             _say(("no picture to open: ", "yellow"), picture.error or "?")
+            return
+        reason = no_display_reason()
+        if reason is not None:
+            _say(f"{reason}: nothing opened; the picture is {picture.path}")
         elif open_in_viewer(picture.path):
-            _say(f"opened {picture.path}")
+            _say(f"opened {picture.path} in the system viewer")
         else:
-            _say(f"no system viewer (xdg-open / open) could open {picture.path}")
+            _say(f"the system viewer could not start: nothing opened; the picture is {picture.path}")
 
 
 # --------------------------------------------------------------------------------------- command

@@ -72,23 +72,23 @@ def clean(text: str) -> str:
     return ANSI.sub("", text).replace("\r", "")
 
 
-def child_env() -> dict[str, str]:
+def child_env(columns: int = 160, lines: int = 50) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if k not in ("OPENSCENE_DATA_ROOT", "TERM_PROGRAM", "KITTY_WINDOW_ID")}
-    env.update(TERM="xterm", COLUMNS="160", LINES="50")
+    env.update(TERM="xterm", COLUMNS=str(columns), LINES=str(lines))
     return env
 
 
 class PtySession:
     """The CLI in a real pseudo-terminal (``pty.fork``: the pty is its controlling terminal)."""
 
-    def __init__(self, args: list[str]) -> None:
+    def __init__(self, args: list[str], columns: int = 160, lines: int = 50) -> None:
         self.pid, self.fd = pty.fork()
         if self.pid == 0:  # the child
             # as a shell in a terminal starts it: Ctrl-C interrupts (a background job, e.g. a CI
             # run under `nohup ... &`, inherits SIGINT ignored, and Python then installs no handler)
             signal.signal(signal.SIGINT, signal.SIG_DFL)
             os.chdir(Path(__file__).resolve().parents[1])
-            os.execve(sys.executable, [sys.executable, "-c", WRAPPER, *args], child_env())
+            os.execve(sys.executable, [sys.executable, "-c", WRAPPER, *args], child_env(columns, lines))
         self.raw = ""
         self.pos = 0
         self.initial_attrs = termios.tcgetattr(self.fd)
@@ -163,7 +163,7 @@ def test_label_session_in_a_real_terminal(pty_run):
     first = screen.split("key> ")[0]
     assert "SYNTHETIC DATA (test)" in first and "curator alice" in first and "tok00" in first
     for key, code in (("1", "RDBT"), ("0", "YLD"), ("a", "none")):
-        assert re.search(rf"^\s+{key}\s+{code}\b", first, re.M), first
+        assert re.search(rf"(^|\s{{2,}}){key}\s+{code}\b", first, re.M), first
     assert "no picture: no data root" in first
     assert screen.count("labelled tok00 as RDBT (committed)") == 1
     assert "skipped tok01 (blurry camera)" in screen
@@ -217,7 +217,7 @@ def test_verify_confirms_or_disputes_without_showing_the_first_label(tmp_path: P
     screens = result.output.split("key> ")[:2]
     for screen, label in zip(screens, ("RDBT", "UNPL")):
         assert "first label hidden" in screen and "mode verify" in screen
-        outside_key_list = [line for line in screen.splitlines() if not re.match(r"^\s+\w\s+[A-Za-z0-9]+\s", line)]
+        outside_key_list = [line for line in screen.splitlines() if not re.match(r"^\s*\w\s+[A-Za-z0-9]+\s", line)]
         assert not any(label in line or "alice" in line for line in outside_key_list), screen
     assert "verified tok00 as RDBT" in result.output
     assert "disputed tok01: you chose EXR, the first label was UNPL" in result.output
@@ -256,7 +256,7 @@ def test_new_category_from_nhtsa_labels_the_item(tmp_path: Path):
         assert q.item("tok00").label == "LTAP" and q.item("tok00").labeller == "alice"
         assert q.item("tok01").state == "pending"
     next_screen = out.split("labelled tok00 as LTAP")[1]
-    assert re.search(r"^\s+a\s+LTAP\s", next_screen, re.M) and re.search(r"^\s+b\s+none\s", next_screen, re.M)
+    assert re.search(r"(^|\s{2,})a\s+LTAP\s", next_screen, re.M) and re.search(r"(^|\s{2,})b\s+none\s", next_screen, re.M)
 
 
 @pytest.fixture(scope="module")
@@ -335,3 +335,44 @@ def test_a_file_that_is_no_queue_is_refused_in_one_line_and_left_as_it_is(tmp_pa
     assert len(lines) == 1 and lines[0].startswith("error: ") and "not a label queue" in lines[0], result.output
     assert hashlib.sha256(db.read_bytes()).hexdigest() == digest
     assert sorted(p.name for p in tmp_path.iterdir()) == ["q.db"]  # no -wal / -shm beside it
+
+
+
+def test_an_80_by_24_terminal_holds_the_whole_screen_and_no_word_breaks(tmp_path: Path):
+    db = make_queue(tmp_path / "q.db")
+    s = PtySession(["label", "--db", str(db), "--curator", "alice"], columns=80, lines=24)
+    try:
+        first = s.expect("key> ")
+        s.send("q")
+        s.wait()
+    finally:
+        os.close(s.fd)
+    lines = [line.rstrip() for line in first.split("\n") if line.strip()]
+    rows = sum(-(-len(line) // 80) for line in lines)  # a long path wraps onto the next row
+    assert rows <= 22, "\n".join(lines)  # the title stays on screen, with the prompt below
+    assert "navsafe label · tok00" in lines[0]
+    # every word of the key help whole: the command help is as written
+    for what in ("undo your last label or verdict", "new category from the NHTSA typology", "what each category means"):
+        assert what in first.replace("\n", " "), first
+
+
+def test_left_counts_what_is_left_for_the_curator_and_undo_adds_one_back(tmp_path: Path):
+    db = make_queue(tmp_path / "q.db")
+    result = runner.invoke(app, ["label", "--db", str(db), "--curator", "alice"], input="1\nu\nq\n")
+    assert result.exit_code == 0, result.output
+    left = [int(n) for n in re.findall(r"left (\d+) pending", result.output)]
+    assert left == [3, 2, 3], result.output  # 4 items: 3 besides the one shown; one labelled; undone
+
+
+def test_question_mark_shows_the_definitions_and_p_without_a_display_says_so(tmp_path: Path, monkeypatch):
+    from curation.label_cli import no_display_reason, open_in_viewer
+
+    db = make_queue(tmp_path / "q.db")
+    result = runner.invoke(app, ["label", "--db", str(db), "--curator", "alice"], input="?\nq\n")
+    assert result.exit_code == 0 and "RDBT: Roundabout. Entering, circulating in or leaving a roundabout" in result.output
+    assert "unknown key" not in result.output
+    if sys.platform.startswith("linux"):
+        assert no_display_reason({}) == "no display here (DISPLAY and WAYLAND_DISPLAY are unset)"
+        monkeypatch.delenv("DISPLAY", raising=False)
+        monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+        assert open_in_viewer(tmp_path / "q.db") is False  # nothing is started, nothing is claimed
