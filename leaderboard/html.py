@@ -36,10 +36,11 @@ tfoot td{font-style:italic;background:#f4fbf4}
 td.best{font-weight:bold}
 .ci{display:block;color:#777;font-size:.8em}
 .note{color:#555;font-size:.85em;margin:.2em 0 1em}
-.plots img{max-width:100%;margin:.5em 0;border:1px solid #eee}
+.scroll{overflow-x:auto;max-width:100%}
+.plots img{max-width:100%;height:auto;margin:.5em 0;border:1px solid #eee}
 .gallery{display:flex;flex-wrap:wrap;gap:.8em;margin-bottom:1em}
-figure{margin:0;width:440px;font-size:.8em}figure img{width:440px;border:1px solid #ddd}
-.missing{width:440px;height:110px;display:flex;align-items:center;justify-content:center;background:#f6f6f6;
+figure{margin:0;width:440px;max-width:100%;font-size:.8em}figure img{width:100%;height:auto;border:1px solid #ddd}
+.missing{width:440px;max-width:100%;height:110px;display:flex;align-items:center;justify-content:center;background:#f6f6f6;
   border:1px dashed #bbb;color:#a00;padding:.3em;box-sizing:border-box;text-align:center}
 """
 
@@ -103,7 +104,8 @@ def _td(cell: Cell, extra: str = "") -> str:
 
 
 def table_html(table: Table) -> str:
-    out = [f"<h3>{_e(table.title)}</h3>", f'<table class="sortable" id="table-{_e(table.key)}">', "<thead>",
+    out = [f"<h3>{_e(table.title)}</h3>", '<div class="scroll">',
+           f'<table class="sortable" id="table-{_e(table.key)}">', "<thead>",
            '<tr class="columns">' + "".join(f'<th title="{_e(t)}">{_e(c)}</th>' for c, t in zip(table.columns, table.titles))
            + "</tr>"]
     for row in table.head:
@@ -115,7 +117,7 @@ def table_html(table: Table) -> str:
     if table.foot:
         out.append("<tfoot>" + "".join("<tr>" + "".join(_td(c) for c in row) + "</tr>" for row in table.foot)
                    + "</tfoot>")
-    out.append("</table>")
+    out.append("</table></div>")
     if table.note:
         out.append(f'<p class="note">{_e(table.note)}</p>')
     return "\n".join(out)

@@ -114,7 +114,7 @@ class Report:
     @property
     def title(self) -> str:
         name = self.board.info.get("name") or self.board.path.name
-        return f"Leaderboard {name} (split {self.board.info.get('split', '?')})"
+        return f"navsafe leaderboard: {name} (split {self.board.info.get('split', '?')})"
 
     @property
     def columns(self) -> list[str]:
@@ -502,24 +502,34 @@ def write_plots(report: Report, out_dir: Path) -> dict[str, Path]:
     frame = _pdms_frame(report)
     cmap = plt.get_cmap("tab10")
 
-    # 1. bars with whiskers
-    fig, ax = plt.subplots(figsize=(max(7.0, 0.55 * len(cols) * max(1, len(entries)) + 2), 4.2), dpi=100)
-    width = 0.8 / len(entries)
-    x = np.arange(len(cols))
-    for i, name in enumerate(entries):
-        rows = [frame.loc[(name, c)] if (name, c) in frame.index else None for c in cols]
+    # 1. small multiples: one panel per category / overall column, a bar per entry with its
+    # interval (a page-width figure whatever the number of categories and entries)
+    ncols = min(4, len(cols))
+    nrows = math.ceil(len(cols) / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(3.3 * ncols, (0.26 * len(entries) + 1.0) * nrows + 0.4), dpi=100,
+                             squeeze=False, sharex=True)
+    y = np.arange(len(entries))[::-1]
+    colors = [cmap(i % 10) for i in range(len(entries))]
+    hatches = ["//" if n in _foot_names(report) else None for n in entries]
+    for k, c in enumerate(cols):
+        ax = axes[k // ncols, k % ncols]
+        rows = [frame.loc[(n, c)] if (n, c) in frame.index else None for n in entries]
         mean = np.array([100 * r["mean"] if r is not None else np.nan for r in rows])
         lo = np.array([100 * r["ci_low"] if r is not None else np.nan for r in rows])
         hi = np.array([100 * r["ci_high"] if r is not None else np.nan for r in rows])
         err = np.vstack([np.clip(mean - lo, 0, None), np.clip(hi - mean, 0, None)])
-        ax.bar(x - 0.4 + width * (i + 0.5), mean, width, yerr=err, capsize=2, color=cmap(i % 10),
-               label=_entry_label(report, name), hatch="//" if name in _foot_names(report) else None, edgecolor="white")
-    ax.set_xticks(x, labels, fontsize=8)
-    ax.set_ylabel("PDMS (x100)")
-    ax.set_ylim(0, 105)
-    ax.set_title(f"PDMS per category, {100 * report.config.level:g} % bootstrap intervals", fontsize=10)
-    ax.legend(fontsize=7, ncol=min(4, len(entries)), loc="upper left")
-    ax.grid(axis="y", alpha=0.3)
+        bars = ax.barh(y, mean, xerr=err, capsize=2, color=colors, edgecolor="white", height=0.75)
+        for bar, hatch in zip(bars, hatches):
+            bar.set_hatch(hatch)
+        ax.set_title(labels[k].replace("\n", " "), fontsize=9)
+        ax.set_xlim(0, 105)
+        ax.grid(axis="x", alpha=0.3)
+        ax.set_yticks(y, [_entry_label(report, n) for n in entries] if k % ncols == 0 else [""] * len(entries),
+                      fontsize=7)
+        ax.tick_params(axis="x", labelsize=7)
+    for j in range(len(cols), nrows * ncols):
+        axes[j // ncols, j % ncols].axis("off")
+    fig.supxlabel(f"PDMS (x100), {100 * report.config.level:g} % bootstrap intervals", fontsize=9)
     if banner:
         fig.suptitle(banner, color="#b35900", fontsize=9, fontweight="bold")
     plots["pdms_by_category"] = save_figure(plt, fig, out_dir / "pdms_by_category.png", rect=rect)

@@ -1,6 +1,7 @@
-"""Draw docs/img/leaderboard/report_screenshot.png: the HTML report of the test helper's board
-(a tiny synthetic world, the human and constant-velocity agents, a hand-made 3-seed entry and a
-stale one), screenshotted in headless Chromium.
+"""Draw docs/img/leaderboard/report_screenshot.png (1400 px wide) and report_screenshot_500.png
+(500 px, headless Chromium's narrowest window; the browser test checks 390 px in a frame): the
+HTML report of the test helper's board (a tiny synthetic world, the human and constant-velocity
+agents, a hand-made 3-seed entry and a stale one), screenshotted in headless Chromium.
 
 Run from the repository root: ``.venv/bin/python scripts/leaderboard_screenshot.py [--keep DIR]``.
 """
@@ -37,13 +38,14 @@ def main() -> None:
         board = load_board(world_board(root / "board", world, runs))
         paths = write_report(build_report(board), root / "report", gallery_k=1)
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        run = chromium(browser, paths["html"].as_uri(), f"--screenshot={args.out}",
-                       f"--window-size=1280,{args.height}", "--hide-scrollbars", tmp=root)
-        if run.returncode != 0 or not args.out.is_file():
-            sys.exit(run.stderr[-2000:])
+        for width, out in ((1400, args.out), (500, args.out.with_name(args.out.stem + "_500.png"))):
+            run = chromium(browser, paths["html"].as_uri(), f"--screenshot={out}",
+                           f"--window-size={width},{args.height}", "--hide-scrollbars", tmp=root)
+            if run.returncode != 0 or not out.is_file():
+                sys.exit(run.stderr[-2000:])
+            print(out)
         if args.keep:
             shutil.copytree(root / "report", args.keep, dirs_exist_ok=True)
-    print(args.out)
 
 
 if __name__ == "__main__":

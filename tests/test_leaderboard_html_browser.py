@@ -127,7 +127,7 @@ def test_page_loads_without_console_errors(page):
     browser, root, _, path, _ = page
     run = chromium(browser, path.as_uri(), "--dump-dom", tmp=root)
     assert run.returncode == 0, run.stderr[-3000:]
-    assert "Leaderboard world" in run.stdout
+    assert "navsafe leaderboard: world" in run.stdout
     bad = [line for line in run.stderr.splitlines() if "CONSOLE" in line or "Uncaught" in line]
     assert not bad, "\n".join(bad)
 
@@ -202,3 +202,52 @@ def test_screenshot(page):
     with Image.open(shot) as img:
         assert img.size == (1280, 1600)
         assert len(np.unique(np.asarray(img.convert("L").resize((64, 80))))) > 10  # not a blank page
+
+
+LAYOUT_PROBE = """<script>
+window.addEventListener('load', function () {
+  var w = window.innerWidth, wide = [];
+  var all = document.body.getElementsByTagName('*');
+  for (var i = 0; i < all.length; i++) {
+    var el = all[i];
+    if (el.closest('.scroll')) continue;  // inside a scroller: it may be wider, the scroller is not
+    var r = el.getBoundingClientRect();
+    if (r.width > 0 && r.right > w + 1) wide.push(el.tagName + (el.className ? '.' + el.className : '') + ' ' + Math.round(r.right));
+  }
+  var scrollers = document.querySelectorAll('.scroll'), scrolled = 0;
+  for (var j = 0; j < scrollers.length; j++) {
+    if (scrollers[j].getBoundingClientRect().right > w + 1) wide.push('scroller ' + j);
+    if (scrollers[j].scrollWidth > scrollers[j].clientWidth) scrolled++;
+  }
+  var doc = (window.parent && window.parent !== window) ? window.parent.document : document;
+  var pre = doc.createElement('pre'); pre.id = 'layout';
+  pre.textContent = JSON.stringify({width: w, page: document.documentElement.scrollWidth, wide: wide.slice(0, 10),
+                                    tables: scrollers.length, scrolled: scrolled});
+  doc.body.appendChild(pre);
+});
+</script>"""
+
+
+@pytest.mark.parametrize("width", [1400, 390])
+def test_the_page_fits_a_desktop_and_a_phone_width(page, width):
+    """No element wider than the window but inside a horizontal scroller; the page itself never
+    scrolls sideways; at a phone's width the wide tables scroll inside their box."""
+    browser, root, _, path, _ = page
+    probe = path.with_name(f"layout_{width}.html")
+    probe.write_text(path.read_text().replace("</body>", LAYOUT_PROBE + "</body>", 1))
+    # headless Chromium's window is at least 500 px wide: a phone's width is an iframe of it
+    frame = path.with_name(f"frame_{width}.html")
+    frame.write_text(f'<!doctype html><html><body style="margin:0"><iframe src="{probe.name}" width="{width}" '
+                     'height="900" style="border:0"></iframe></body></html>')
+    run = chromium(browser, frame.as_uri(), "--dump-dom", "--window-size=1400,900", "--allow-file-access-from-files",
+                   tmp=root)
+    assert run.returncode == 0, run.stderr[-2000:]
+    m = re.search(r'<pre id="layout">(.*?)</pre>', run.stdout, re.S)
+    assert m, "the layout probe never ran\n" + run.stderr[-2000:]
+    got = json.loads(html.unescape(m.group(1)))
+    assert got["width"] == width
+    assert got["wide"] == [], got
+    assert got["page"] <= width + 1, got
+    assert got["tables"] >= 5
+    if width < 500:
+        assert got["scrolled"] >= 1, got  # the per-category tables scroll in their box on a phone
