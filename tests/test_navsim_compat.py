@@ -189,3 +189,35 @@ def test_filter_by_split_name_reads_the_data_root_then_the_navsim_checkout(world
     assert _filter_path(ctx, Path("navtrain")) == devkit / NAVSIM_FILTER_DIR / "navtrain.yaml"
     with pytest.raises(typer.BadParameter, match="nor a split of the data root"):
         _filter_path(ctx, Path("navwhat"))
+
+
+COUNTING = '''
+import numpy as np
+from navsafe.compat.navsim.agents.abstract_agent import AbstractAgent
+from navsafe.compat.navsim.common.dataclasses import SensorConfig, Trajectory
+
+COUNTS = {"built": 0, "initialised": 0}
+
+
+class Counting(AbstractAgent):
+    def __init__(self):
+        super().__init__()
+        COUNTS["built"] += 1
+    def name(self): return "counting"
+    def initialize(self): COUNTS["initialised"] += 1
+    def get_sensor_config(self): return SensorConfig.build_no_sensors()
+    def compute_trajectory(self, agent_input):
+        return Trajectory(np.zeros((8, 3), dtype=np.float32))
+'''
+
+
+def test_eval_with_one_worker_builds_and_initialises_the_agent_once(world: Path, tmp_path: Path):
+    import sys
+
+    path = tmp_path / "counting_agent.py"
+    path.write_text(COUNTING)
+    r = runner.invoke(build_app(), ["eval", "--agent", f"{path}:Counting", "--data-root", str(world), "--filter",
+                                    "navtest", "--out", str(tmp_path / "run"), "--workers", "1"])
+    assert r.exit_code == 0, r.output
+    module = next(m for name, m in sys.modules.items() if name.startswith("navsafe_agent_counting_agent_"))
+    assert module.COUNTS == {"built": 1, "initialised": 1}

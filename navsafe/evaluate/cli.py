@@ -65,9 +65,8 @@ def eval_command(
                         scene_filter=str(scene_filter) if scene_filter else None,
                         maps_root=str(maps_root) if maps_root else None, cache_dir=str(cache) if cache else None,
                         agent_kwargs=agent_kwargs)
-    from navsafe.agents import load_agent
-
-    load_agent(agent, **agent_kwargs)  # fail fast, with "did you mean", before any work
+    # the agent is built and initialised once here, by evaluate(), before any work (a bad name fails
+    # there with "did you mean"); a worker in this process reuses it
     if as_json:
         result = evaluate(config, out, workers=workers, backend=backend, categories=cats, overwrite=overwrite,
                           warn=print_warning)

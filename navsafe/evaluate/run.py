@@ -82,6 +82,9 @@ class EvalConfig:
 
 # ---------------------------------------------------------------------------- worker state
 _STATE: dict[str, Any] = {}
+#: the agent :func:`evaluate` built and initialised to fail fast, with its config: a worker in
+#: this process (the sequential backend) or forked from it takes it instead of building another
+_PREPARED: dict[str, Any] = {}
 
 
 def _init_worker(config: EvalConfig) -> None:
@@ -93,7 +96,8 @@ def _init_worker(config: EvalConfig) -> None:
     from navsafe.pdms.cache_store import MetricCacheStore
 
     sf = read_scene_filter(config.scene_filter) if config.scene_filter else None
-    agent = start_agent(config)
+    prepared = _PREPARED.get("agent")
+    agent = prepared if prepared is not None and _PREPARED.get("config") == config else start_agent(config)
     _STATE.update(
         config=config, agent=agent, store=MetricCacheStore(config.cache_dir),
         loader=SceneLoader(config.data_root, config.split, sf, maps_root=config.maps_root,
@@ -226,7 +230,7 @@ def evaluate(config: EvalConfig, out_dir: str | Path, workers: int = 1, backend:
     if workers < 1:
         raise EvalInputError(f"--workers must be >= 1, got {workers}")
     todo = [t for t in tokens if t not in done]
-    start_agent(config)  # fail fast, in this process, before any work is spread
+    _PREPARED.update(config=config, agent=start_agent(config))  # fail fast, here, before any work is spread
     store = MetricCacheStore(config.cache_dir)
     missing = [t for t in todo if not store.has(t, store.inputs_of(loader, t))]
     if missing and loader.maps_root is None:
@@ -258,6 +262,7 @@ def evaluate(config: EvalConfig, out_dir: str | Path, workers: int = 1, backend:
                 f"nothing was recorded for them, {len(todo) - len(failed)} others are in {journal.path}; "
                 "fix the cause and run again")
     eval_s = time.perf_counter() - t_eval
+    _PREPARED.clear()  # the run's agent is not kept past the run
     rows = [done[t] for t in tokens]
     table = rows_to_table(rows)
     write_table(out / RESULTS, table)
