@@ -52,7 +52,7 @@ class ReproduceConfig:
     models: str | None = None  # a folder with hydra-s<seed>/ and ego-s<seed>/ (else OUT/models)
     preset: str = "mini"
     supplementary: bool = True
-    regression: bool = True  # also the TransFuser / LTF / TransFuser-SE rows (issue 13)
+    regression: bool = True  # also the TransFuser / LTF / TransFuser-SE rows
     train_sample: int = 300  # train tokens for KL's threshold
     bootstrap: int = 2000
     #: where the world has navval: hydra early-stopped on it, Centaur's settings chosen on it

@@ -222,7 +222,7 @@ def candidate_scores(logits: torch.Tensor, candidates_idx: torch.Tensor, weights
 def cluster_vote(vocab_scores: torch.Tensor, vocab_clusters: torch.Tensor, scores: torch.Tensor,
                  clusters: torch.Tensor, n_clusters: int = 5) -> torch.Tensor:
     """``(B,)`` the "cluster vote": the best-scored vocabulary trajectory within the cluster that
-    holds most of the candidates' score mass (issue 26's cheap check of whether TTT can help: TTT
+    holds most of the candidates' score mass (the cheap check of whether TTT can help: TTT
     lowers the entropy of the cluster shares, so at best it moves the choice into that cluster).
 
     Args:

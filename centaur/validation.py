@@ -1,4 +1,4 @@
-"""Centaur's choices made on the validation split, never on test (issue 26, section 2).
+"""Centaur's choices made on the validation split, never on test .
 
 On navval (the world's ``scene_filters/navval.yaml``: held-out train logs; on real data a held-out
 part of navtrain) with one trained Hydra checkpoint:

@@ -1,5 +1,5 @@
 """Clustering CLIP embeddings: k-means, 2-D maps, the periphery statistic, the paper's Fig. 3 and
-the "repopulate" proposal step (issue 11, part 5).
+the "repopulate" proposal step.
 
 The Centaur paper shows (Fig. 3, a t-SNE of CLIP features of navtest) that the navsafe frames lie
 in the periphery of the data. Here that claim is a number: each frame's Euclidean distance to

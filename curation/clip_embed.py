@@ -1,4 +1,4 @@
-"""CLIP embeddings of a split's front-camera frames, cached by image content (issue 11, part 5).
+"""CLIP embeddings of a split's front-camera frames, cached by image content.
 
 One embedding per scene token: the ``CAM_F0`` image of the token's current frame (the last
 history frame), through an open_clip image tower, L2-normalised, float32 ``(D,)``.
