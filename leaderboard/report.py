@@ -145,7 +145,7 @@ PRIVILEGED_AGENTS = ("pdm_closed", "human")
 def _agent_of(runs: Sequence[EntryRun]) -> str:
     entry = runs[0].entry if runs else {}
     return str(entry.get("agent") if entry.get("kind") == "eval_run" else entry.get("source", "")
-               if entry.get("kind") == "agent" else "").lower()
+               if entry.get("kind") == "agent" else "")
 
 
 def _is_privileged(name: str, runs: Sequence[EntryRun]) -> bool:
@@ -154,10 +154,12 @@ def _is_privileged(name: str, runs: Sequence[EntryRun]) -> bool:
 
 
 def _is_human(name: str, runs: Sequence[EntryRun]) -> bool:
-    if name.lower() in HUMAN_NAMES:
+    """The upper bound: an entry named exactly ``human`` (or NAVSIM's ``human_trajectory``), or one
+    whose agent is the log replay. ``HUMAN`` or ``Human`` is an entry like any other."""
+    if name in HUMAN_NAMES:
         return True
     entry = runs[0].entry if runs else {}
-    return entry.get("kind") == "agent" and str(entry.get("source", "")).lower() == "human"
+    return entry.get("kind") == "agent" and str(entry.get("source", "")) == "human"
 
 
 def build_report(board: Board, config: StatsConfig = StatsConfig()) -> Report:
@@ -307,7 +309,14 @@ def _intro(report: Report) -> list[str]:
 
 # ----------------------------------------------------------------------------------- markdown
 def _md_escape(text: str) -> str:
-    return text.replace("|", "\\|")
+    """A table cell's text as Markdown shows it and never as markup: HTML's ``& < >`` as entities
+    (viewers that allow HTML render none of it), Markdown's emphasis, code and link characters
+    escaped, the cell separator escaped, and line breaks as spaces (a newline would split the row)."""
+    text = " ".join(str(text).split())
+    text = text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+    for ch in ("\\", "`", "*", "_", "[", "]", "|"):
+        text = text.replace(ch, "\\" + ch)
+    return text
 
 
 def table_markdown(table: Table) -> str:
@@ -331,7 +340,7 @@ def _stale_lines(report: Report) -> list[str]:
         return []
     lines = ["## Stale entries", "", f"_{STALE_NOTE}._", ""]
     for s in report.stale:
-        lines.append(f"- `{s.name}` (seeds {', '.join(map(str, s.seeds))}): {s.reason}")
+        lines.append(f"- {_md_escape(s.name)} (seeds {', '.join(map(str, s.seeds))}): {_md_escape(s.reason)}")
     return lines + [""]
 
 
@@ -339,7 +348,7 @@ def report_markdown(report: Report, plots: dict[str, Path] | None = None, out: P
     lines = []
     if report.synthetic_label:
         lines += [f"> **{report.synthetic_label}**", ""]
-    lines += [f"# {report.title}", ""] + [f"- {x}" for x in _intro(report)] + [""]
+    lines += [f"# {_md_escape(report.title)}", ""] + [f"- {_md_escape(x)}" for x in _intro(report)] + [""]
     legend = _legend(report)
     if legend:
         lines += ["Codes: " + "; ".join(legend) + ".", ""]
@@ -381,11 +390,23 @@ def write_csv(report: Report, path: Path) -> Path:
     if report.human:
         role[report.human] = "upper bound"
     frame = report.summary.assign(role=report.summary["entry"].map(role).fillna("ranked"))
+    frame["entry"] = frame["entry"].map(csv_safe)
     text = frame.to_csv(index=False, float_format="%.10g", lineterminator="\n")
     if report.synthetic_label:
         text = f"# {report.synthetic_label.replace(chr(10), ' ')}\n" + text
     path.write_text(text)
     return path
+
+
+#: a spreadsheet reads a cell starting with one of these as a formula (CSV injection)
+_FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
+
+
+def csv_safe(text: str) -> str:
+    """A name as a spreadsheet shows it and never runs it: a leading formula character gets a
+    ``'`` before it (OWASP's advice); line breaks become spaces."""
+    text = " ".join(str(text).split()) if ("\n" in str(text) or "\r" in str(text)) else str(text)
+    return "'" + text if text.startswith(_FORMULA_START) else text
 
 
 def read_report_csv(path: str | Path) -> pd.DataFrame:
@@ -482,10 +503,16 @@ def _entries_in_order(report: Report) -> list[str]:
 
 
 def write_plots(report: Report, out_dir: Path) -> dict[str, Path]:
-    """Per-category bars with interval whiskers, a subscore heatmap, radars; returns name -> PNG."""
+    """Per-category bars with interval whiskers, a subscore heatmap, radars; returns name -> PNG.
+    Entry names are drawn as text, never as mathtext (a ``$...$`` in a name is shown as typed)."""
     import matplotlib
 
     matplotlib.use("Agg")
+    with matplotlib.rc_context({"text.parse_math": False, "text.usetex": False}):
+        return _write_plots(report, out_dir)
+
+
+def _write_plots(report: Report, out_dir: Path) -> dict[str, Path]:
     import matplotlib.pyplot as plt
 
     from navsafe.render.figures import save_figure

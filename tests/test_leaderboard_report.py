@@ -481,3 +481,30 @@ def test_privileged_entries_are_marked_in_every_format_and_never_ranked(tmp_path
     csv = read_report_csv(tmp_path / "out" / "report.csv")
     assert set(csv.loc[csv["entry"] == "pdm_closed", "role"]) == {"privileged"}
     assert set(csv.loc[csv["entry"] == "multi", "role"]) == {"ranked"}
+
+
+HOSTILE = ("=HYPERLINK(\"http://x\",\"y\")", "+cmd|' /C calc'!A0", "@SUM(1+1)", "<svg onload=alert(1)>",
+           "x$\\undefinedcmd{$", "two\nlines", "HUMAN")
+
+
+def test_hostile_names_are_text_in_every_output_and_no_one_becomes_the_human(tmp_path):
+    from leaderboard.report import build_report, read_report_csv, write_report
+
+    path = hand_board(tmp_path / "board")
+    tokens = RDBT + YLD + ORD
+    for name in HOSTILE:
+        folder = write_entry(path, name.replace("\n", "_").replace("/", "_"), 0, results_frame(dict.fromkeys(tokens, 0.5)))
+        entry = json.loads((folder / "entry.json").read_text())
+        (folder / "entry.json").write_text(json.dumps({**entry, "name": name}))
+    report = build_report(load_board(path), FAST)
+    assert report.human == "human" and "HUMAN" in report.ranked  # names match the bound exactly
+    written = write_report(report, tmp_path / "out", formats=("md", "csv", "html"), gallery_k=0)
+    assert (tmp_path / "out" / "plots" / "pdms_by_category.png").is_file()  # mathtext in a name breaks nothing
+    md = written["md"].read_text()
+    assert "<svg" not in md and "&lt;svg onload=alert(1)&gt;" in md
+    assert all(line.count("|") - line.count("\\|") in (0, 1) or line.startswith("|") for line in md.splitlines())
+    csv = read_report_csv(written["csv"])
+    for cell in set(csv["entry"]):
+        assert not cell.startswith(("=", "+", "-", "@")), cell
+    assert "'=HYPERLINK(\"http://x\",\"y\")" in set(csv["entry"]) and "two lines" in md.replace("\\_", "_")
+    assert "<svg" not in written["html"].read_text()
