@@ -310,11 +310,11 @@ def _intro(report: Report) -> list[str]:
 # ----------------------------------------------------------------------------------- markdown
 def _md_escape(text: str) -> str:
     """A table cell's text as Markdown shows it and never as markup: HTML's ``& < >`` as entities
-    (viewers that allow HTML render none of it), Markdown's emphasis, code and link characters
+    (viewers that allow HTML render none of it), Markdown's emphasis (``*``), code and link characters
     escaped, the cell separator escaped, and line breaks as spaces (a newline would split the row)."""
     text = " ".join(str(text).split())
     text = text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
-    for ch in ("\\", "`", "*", "_", "[", "]", "|"):
+    for ch in ("\\", "`", "*", "[", "]", "|"):  # not "_": CommonMark never emphasises inside a word
         text = text.replace(ch, "\\" + ch)
     return text
 

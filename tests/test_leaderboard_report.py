@@ -282,7 +282,7 @@ def test_markdown_layout(written):
     assert "| multi | 3 | 70.0 ± 10.0 | **70.0 ± 10.0** | **70.0 ± 10.0** |" in md  # best (bold) but on RDBT
     assert "| rdbt_only | 1 | **100.0** | 0.0 | 66.7 | 50.0 | 50.0 |" in md
     assert "*human (upper bound)*" in md
-    assert "## Stale entries" in md and "`old`" in md and "split hash differs" in md
+    assert "## Stale entries" in md and "- old (seeds 0)" in md and "split hash differs" in md
     assert md.index("multi") < md.index("rdbt_only")
     for code in ("### NC subscore", "### DAC subscore", "### DDC subscore", "### TTC subscore", "### EP subscore",
                  "### C subscore"):
@@ -506,5 +506,5 @@ def test_hostile_names_are_text_in_every_output_and_no_one_becomes_the_human(tmp
     csv = read_report_csv(written["csv"])
     for cell in set(csv["entry"]):
         assert not cell.startswith(("=", "+", "-", "@")), cell
-    assert "'=HYPERLINK(\"http://x\",\"y\")" in set(csv["entry"]) and "two lines" in md.replace("\\_", "_")
+    assert "'=HYPERLINK(\"http://x\",\"y\")" in set(csv["entry"]) and "two lines" in md
     assert "<svg" not in written["html"].read_text()
