@@ -265,6 +265,7 @@ def reproduce_command(
     epochs: int = typer.Option(None, "--epochs", min=1, help="Hydra's epochs (with validation: at most); default the preset's."),
     patience: int = typer.Option(4, "--patience", min=1, help="With validation: stop after this many epochs without a better validation PDMS."),
     val_targets: Path = typer.Option(None, "--val-targets", help="An existing targets folder of the validation tokens."),
+    extra_seed_rows: str = typer.Option("all", "--extra-seed-rows", help="Rows of the seeds after the first: all, or table2 (Hydra, Ego Status MLP, Hydra-SE, Centaur; the other rows then rest on the first seed, as Table 1 says)."),
 ) -> None:
     """Reproduce the paper's scoring-planner tables (1-4, supp. 6) on a world: trains what is
     missing, evaluates every row (resumable), writes Markdown beside the paper's numbers."""
@@ -275,7 +276,7 @@ def reproduce_command(
                           workers=workers, targets=str(targets) if targets else None,
                           models=str(models) if models else None, preset=preset, supplementary=supplementary,
                           regression=regression, validation=validation, epochs=epochs, patience=patience,
-                          val_targets=str(val_targets) if val_targets else None)
+                          val_targets=str(val_targets) if val_targets else None, extra_seed_rows=extra_seed_rows)
     with progress_bars("reproduce") as (progress,):
         path = reproduce(cfg, log=lambda m: console.print(m), progress=progress)
     console.print(path.read_text())

@@ -60,6 +60,10 @@ class ReproduceConfig:
     epochs: int | None = None  # hydra's (with validation: at most); None: the preset's
     patience: int | None = 4
     val_targets: str | None = None  # targets of the validation tokens (else OUT/targets_val)
+    #: the rows of the seeds after the first: ``all``, or ``table2`` (Hydra, Ego Status MLP, Hydra-SE,
+    #: Centaur: Tables 2 and 4 over every seed; the other rows' differences then rest on the first seed,
+    #: and Table 1 says so)
+    extra_seed_rows: str = "all"
 
 
 @dataclass(frozen=True)
@@ -204,11 +208,17 @@ def rows_for(cfg: ReproduceConfig, hydra: dict[int, Path], ego: dict[int, Path],
         # whether TTT changed the choice comes from comparing agent_choice with the base run's
         return {"checkpoint": str(checkpoint), "threads": "1", "record_base": "false", **chosen_ttt}
 
+    if cfg.extra_seed_rows not in ("all", "table2"):
+        raise ValueError(f"extra_seed_rows={cfg.extra_seed_rows!r}: expected all or table2")
     for s in cfg.seeds:
         ck = {"checkpoint": str(hydra[s]), "threads": "1", **chosen}
         ttt = ttt_kwargs_of(hydra[s])
         rows.append(Row("Hydra (base)", "hydra", ck, s))
         rows.append(Row("Ego Status MLP", "ego_status_mlp", {"checkpoint": str(ego[s])}, s))
+        if s != cfg.seeds[0] and cfg.extra_seed_rows == "table2":
+            rows.append(Row("Hydra-SE (TTT, Semantic Entropy)", "hydra_se", ttt, s))
+            rows.append(Row("Centaur (TTT, Cluster Entropy)", "centaur", ttt, s))
+            continue
         for m, name, agent in MEASURE_ROWS:
             th = {"threshold": f"{kl_threshold:.6g}"} if m == "kl" else {}
             # the fallback rows but Cluster Entropy's (kept as a run of its own: the +fallback

@@ -587,3 +587,10 @@ def test_choices_on_validation_follow_their_rule_and_reach_reproduce_rows(setup,
     assert centaur_row.kwargs["lr"] == f"{choices['settings']['lr']:g}" and centaur_row.kwargs["tau"] == f"{choices['tau']:g}"
     assert base_row.kwargs["clusters"] == choices["settings"]["clusters"] and "lr" not in base_row.kwargs
     assert all("lr" not in r.kwargs for r in rows_for(rcfg, {0: setup["ckpt"]}, {0: setup["ckpt"]}, 1.0))
+    # the later seeds with extra_seed_rows=table2: Table 2's rows only
+    import dataclasses
+
+    two = dataclasses.replace(rcfg, seeds=(0, 1), extra_seed_rows="table2")
+    later = [r.name for r in rows_for(two, {0: setup["ckpt"], 1: setup["ckpt"]}, {0: setup["ckpt"], 1: setup["ckpt"]},
+                                      1.0) if r.seed == 1]
+    assert later == ["Hydra (base)", "Ego Status MLP", "Hydra-SE (TTT, Semantic Entropy)", "Centaur (TTT, Cluster Entropy)"]
