@@ -150,6 +150,41 @@ def _get(config: dict[str, Any], key: str) -> Any:
     return config.get(key)
 
 
+#: the longest entry name (a folder name on every file system, and a readable table cell)
+MAX_NAME = 80
+
+
+def check_name(name: str) -> str:
+    """An entry name: plain (no path separator, no leading dot, no control character), at most
+    :data:`MAX_NAME` characters."""
+    if not name or "/" in name or "\\" in name or name.startswith(".") or name in ("..",):
+        raise BoardError(f"--name {name!r}: give a plain name (no '/', no leading '.')")
+    if len(name) > MAX_NAME or len(name.encode()) > 4 * MAX_NAME:
+        raise BoardError(f"--name: {len(name)} characters, at most {MAX_NAME}")
+    if any(not ch.isprintable() for ch in name):
+        raise BoardError(f"--name {name!r}: holds a control character (a line break, a tab, ...)")
+    return name
+
+
+def _json_ready(fields: dict[str, Any], what: str) -> None:
+    """Refuse entry fields JSON cannot hold (bytes, sets, arrays in a pickle's metadata), before
+    anything is scored or stored."""
+    try:
+        json.dumps(fields, sort_keys=True, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        bad = next((k for k, v in fields.items() if not _dumps_ok(v)), "?")
+        raise BoardError(f"{what}: field {bad!r} cannot be recorded ({exc}); give plain strings, numbers, lists "
+                         "and dicts") from None
+
+
+def _dumps_ok(value: Any) -> bool:
+    try:
+        json.dumps(value, allow_nan=False)
+        return True
+    except (TypeError, ValueError):
+        return False
+
+
 def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Path | None = None,
            file: Path | None = None, agent: str | None = None, agent_kwargs: dict[str, str] | None = None,
            categories: Path | None = None, allow_partial: bool = False, workers: int = 1,
@@ -158,66 +193,99 @@ def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Pat
     or (``run``) take a finished ``navsafe eval`` run of exactly the board's split and scorer as it is.
 
     A NAVSIM pickle with several predictions gives one entry seed per prediction (``seed``,
-    ``seed + 1``, ...). Invalid files are refused before anything is stored (one line naming the
-    token and field)."""
+    ``seed + 1``, ...). Atomic: everything is scored in a staging folder beside the board; only
+    when every seed of the submission has been scored is the board written (its info, stale marks)
+    and each new seed folder swapped in for the old one. A refused or failing submission changes
+    nothing on the board. A file is read once: the copy that is validated is the one hashed and
+    scored (``submission<suffix>`` in the entry folder)."""
+    import tempfile
+
     from navsafe.evaluate.run import EvalConfig, evaluate
 
     if sum(x is not None for x in (file, agent, run)) != 1:
         raise BoardError("submit: give exactly one of FILE, --agent, --run")
-    if not name or "/" in name or name.startswith("."):
-        raise BoardError(f"--name {name!r}: give a plain name (no '/')")
+    check_name(name)
     scene_filter = scene_filter or default_filter(data_root)
     info, cats = board_info(data_root, scene_filter, categories, board.name)
-    if run is not None:
-        _check_run(Path(run), info)
-        manifest = json.loads((Path(run) / "manifest.json").read_text())
-        _check_seed_configuration(board, name, {seed}, {"kind": "eval_run", "agent": manifest.get("agent"),
-                                                        "agent_kwargs": manifest.get("config", {}).get("agent_kwargs")})
-        marked = commit_board(board, info, cats)
-        return [_take_run(board, name, seed, Path(run), info, marked)]
-    jobs: list[tuple[int, dict[str, Any], str, dict[str, str]]] = []  # seed, entry fields, agent, kwargs
-    if file is not None:
-        from leaderboard.submission import load_and_validate
+    board = Path(board)
+    board.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{board.name}.staging-", dir=board.parent))
+    try:
+        if run is not None:
+            staged = _stage_run(board, staging, name, seed, Path(run), info)
+            if staged.skipped:
+                return [staged]
+            marked = commit_board(board, info, cats)
+            return [_swap_in(board, staging, staged, marked)]
+        jobs: list[tuple[int, dict[str, Any], str, dict[str, str]]] = []  # seed, entry fields, agent, kwargs
+        snapshot = None
+        if file is not None:
+            from leaderboard.submission import load_and_validate
 
-        subs, report = load_and_validate(file, data_root, "test", scene_filter, allow_partial)
-        sha = _sha256_bytes(Path(file).read_bytes())
-        for i, sub in enumerate(subs):
-            missing = sorted(set(cats) - set(sub.poses)) if allow_partial else []
-            jobs.append((seed + i, {"kind": sub.format, "source": str(Path(file).resolve()), "submission_sha256": sha,
-                                    "metadata": sub.metadata, "missing_tokens": missing, "prediction": i},
-                         "leaderboard.replay:ReplayAgent", {"file": str(Path(file).resolve()), "prediction": str(i)}))
-    else:
-        kwargs = dict(agent_kwargs or {})
-        sha = _sha256_bytes(json.dumps({"agent": agent, "kwargs": kwargs}, sort_keys=True).encode())
-        jobs.append((seed, {"kind": "agent", "source": agent, "agent_kwargs": kwargs, "submission_sha256": sha,
-                            "missing_tokens": []}, agent, kwargs))
-    for _, fields, _, _ in jobs:
-        _check_seed_configuration(board, name, {s for s, _, _, _ in jobs}, fields)
-    marked = commit_board(board, info, cats)
-    results = []
-    for s, fields, agent_name, kwargs in jobs:
-        folder = board / ENTRIES / name / f"seed-{s}"
-        entry_path = folder / ENTRY_FILE
-        if entry_path.is_file():
-            old = json.loads(entry_path.read_text())
-            if (old.get("submission_sha256") == fields["submission_sha256"] and not old.get("stale")
-                    and old.get("split_hash") == info["split_hash"]):
-                results.append(SubmitResult(folder, name, s, True, old.get("pdms"), len(old.get("missing_tokens", [])),
-                                            marked))
-                continue
-            shutil.rmtree(folder)  # another submission for this name and seed replaces it
-        elif folder.exists():
-            shutil.rmtree(folder)  # a crashed earlier attempt: start clean
-        t0 = time.time()
-        res = evaluate(EvalConfig(agent_name, str(data_root), "test", str(scene_filter) if scene_filter else None,
-                                  agent_kwargs=kwargs), folder, workers=workers, categories=cats, progress=progress)
-        pdms = float(res.results["pdms"].fillna(0.0).mean())
-        entry = {"name": name, "seed": s, **fields, "split_hash": info["split_hash"], "pdms_config": info["pdms_config"],
-                 "navsafe_version": info["navsafe_version"], "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                 "stale": False, "stale_reason": None, "pdms": pdms, "seconds": time.time() - t0}
-        _write_json(entry_path, entry)  # last: a folder without entry.json is not on the board
-        results.append(SubmitResult(folder, name, s, False, pdms, len(fields["missing_tokens"]), marked))
-    return results
+            data = Path(file).read_bytes()  # once: validated, hashed and scored are the same bytes
+            snapshot = staging / f"submission{Path(file).suffix}"
+            snapshot.write_bytes(data)
+            subs, report = load_and_validate(snapshot, data_root, "test", scene_filter, allow_partial)
+            sha = _sha256_bytes(data)
+            for i, sub in enumerate(subs):
+                missing = sorted(set(cats) - set(sub.poses)) if allow_partial else []
+                fields = {"kind": sub.format, "source": str(Path(file).resolve()), "submission_sha256": sha,
+                          "metadata": sub.metadata, "missing_tokens": missing, "prediction": i,
+                          "submission_copy": snapshot.name}
+                _json_ready(fields, str(file))
+                jobs.append((seed + i, fields, "leaderboard.replay:ReplayAgent",
+                             {"file": str(snapshot), "prediction": str(i)}))
+        else:
+            kwargs = dict(agent_kwargs or {})
+            sha = _sha256_bytes(json.dumps({"agent": agent, "kwargs": kwargs}, sort_keys=True).encode())
+            fields = {"kind": "agent", "source": agent, "agent_kwargs": kwargs, "submission_sha256": sha,
+                      "missing_tokens": []}
+            _json_ready(fields, f"--agent {agent}")
+            jobs.append((seed, fields, agent, kwargs))
+        for _, fields, _, _ in jobs:
+            _check_seed_configuration(board, name, {s for s, _, _, _ in jobs}, fields)
+        staged_all: list[SubmitResult] = []
+        for s, fields, agent_name, kwargs in jobs:
+            entry_path = board / ENTRIES / name / f"seed-{s}" / ENTRY_FILE
+            if entry_path.is_file():
+                old = json.loads(entry_path.read_text())
+                if (old.get("submission_sha256") == fields["submission_sha256"] and not old.get("stale")
+                        and old.get("split_hash") == info["split_hash"]):
+                    staged_all.append(SubmitResult(entry_path.parent, name, s, True, old.get("pdms"),
+                                                   len(old.get("missing_tokens", [])), 0))
+                    continue
+            folder = staging / f"seed-{s}"
+            t0 = time.time()
+            res = evaluate(EvalConfig(agent_name, str(data_root), "test", str(scene_filter) if scene_filter else None,
+                                      agent_kwargs=kwargs), folder, workers=workers, categories=cats, progress=progress)
+            pdms = float(res.results["pdms"].fillna(0.0).mean())
+            if snapshot is not None:
+                shutil.copy2(snapshot, folder / snapshot.name)
+            entry = {"name": name, "seed": s, **fields, "split_hash": info["split_hash"],
+                     "pdms_config": info["pdms_config"], "navsafe_version": info["navsafe_version"],
+                     "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "stale": False, "stale_reason": None,
+                     "pdms": pdms, "seconds": time.time() - t0}
+            _write_json(folder / ENTRY_FILE, entry)  # a folder without entry.json is not on the board
+            staged_all.append(SubmitResult(folder, name, s, False, pdms, len(fields["missing_tokens"]), 0))
+        if all(r.skipped for r in staged_all):
+            return staged_all
+        marked = commit_board(board, info, cats)
+        return [r if r.skipped else _swap_in(board, staging, r, marked) for r in staged_all]
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _swap_in(board: Path, staging: Path, staged: SubmitResult, marked: int) -> SubmitResult:
+    """Move a staged seed folder onto the board, replacing the old one (renames: the old folder is
+    moved aside first and removed only once the new one is in)."""
+    target = board / ENTRIES / staged.name / f"seed-{staged.seed}"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    aside = staging / f"replaced-seed-{staged.seed}"
+    if target.exists():
+        target.rename(aside)
+    staged.folder.rename(target)
+    shutil.rmtree(aside, ignore_errors=True)
+    return SubmitResult(target, staged.name, staged.seed, False, staged.pdms, staged.missing_tokens, marked)
 
 
 def _check_run(run: Path, info: dict) -> None:
@@ -228,7 +296,22 @@ def _check_run(run: Path, info: dict) -> None:
     if not manifest_path.is_file() or not results_path.is_file():
         raise BoardError(f"--run {run}: not a finished eval run (needs manifest.json and results.parquet)")
     manifest = json.loads(manifest_path.read_text())
-    tokens = sorted(pd.read_parquet(results_path, columns=["token"])["token"])
+    from navsafe.evaluate.results import SUBSCORES
+
+    try:
+        results = pd.read_parquet(results_path)
+    except Exception as exc:  # noqa: BLE001 - a hand-made file: any reader error is the submitter's
+        raise BoardError(f"--run {run}: results.parquet cannot be read ({type(exc).__name__})") from None
+    missing = [c for c in ("token", "valid", "pdms", *SUBSCORES) if c not in results.columns]
+    if missing:
+        raise BoardError(f"--run {run}: results.parquet lacks column(s) {', '.join(missing)}")
+    for col in ("pdms", *SUBSCORES):
+        values = pd.to_numeric(results[col], errors="coerce")
+        bad = results.loc[results["valid"].astype(bool) & ~values.between(0.0, 1.0), "token"]
+        if len(bad):
+            raise BoardError(f"--run {run}: {col} of token {bad.iloc[0]} is {values.loc[bad.index[0]]:g}, "
+                             f"outside [0, 1] ({len(bad)} such tokens); a run's scores are refused, not clipped")
+    tokens = sorted(results["token"])
     split_hash = _sha256_bytes("\n".join(tokens).encode())
     if split_hash != info["split_hash"]:
         raise BoardError(f"--run {run}: scored {len(tokens)} tokens, not the board's {info['n_tokens']} (another split "
@@ -237,32 +320,41 @@ def _check_run(run: Path, info: dict) -> None:
         raise BoardError(f"--run {run}: scored with another PDMS config than the board's; submit the agent instead")
 
 
-def _take_run(board: Path, name: str, seed: int, run: Path, info: dict, marked: int) -> SubmitResult:
-    """An existing (checked) eval run as an entry, copied."""
+def _stage_run(board: Path, staging: Path, name: str, seed: int, run: Path, info: dict) -> SubmitResult:
+    """An existing eval run as an entry: its files copied into the staging folder first, then the
+    copy checked (:func:`_check_run`: what is checked is what is kept), its configuration compared
+    with the entry's other seeds; skipped when the board holds the same results for this name and
+    seed."""
     import pandas as pd
 
-    results_path = run / "results.parquet"
-    manifest = json.loads((run / "manifest.json").read_text())
-    sha = _sha256_bytes(results_path.read_bytes())
-    folder = board / ENTRIES / name / f"seed-{seed}"
-    entry_path = folder / ENTRY_FILE
-    if entry_path.is_file():
-        old = json.loads(entry_path.read_text())
-        if old.get("submission_sha256") == sha and not old.get("stale"):
-            return SubmitResult(folder, name, seed, True, old.get("pdms"), 0, marked)
-    if folder.exists():
-        shutil.rmtree(folder)
+    if not (run / "manifest.json").is_file() or not (run / "results.parquet").is_file():
+        raise BoardError(f"--run {run}: not a finished eval run (needs manifest.json and results.parquet)")
+    folder = staging / f"seed-{seed}"
     folder.mkdir(parents=True)
     for f in ("results.parquet", "manifest.json", "trajectories.parquet", "categories.md", "categories.csv"):
         if (run / f).is_file():
             shutil.copy2(run / f, folder / f)
-    pdms = float(pd.read_parquet(results_path)["pdms"].fillna(0.0).mean())
+    try:
+        _check_run(folder, info)
+    except BoardError as exc:
+        raise BoardError(str(exc).replace(str(folder), str(run))) from None
+    manifest = json.loads((folder / "manifest.json").read_text())
+    _check_seed_configuration(board, name, {seed}, {"kind": "eval_run", "agent": manifest.get("agent"),
+                                                    "agent_kwargs": manifest.get("config", {}).get("agent_kwargs")})
+    sha = _sha256_bytes((folder / "results.parquet").read_bytes())
+    entry_path = board / ENTRIES / name / f"seed-{seed}" / ENTRY_FILE
+    if entry_path.is_file():
+        old = json.loads(entry_path.read_text())
+        if old.get("submission_sha256") == sha and not old.get("stale"):
+            return SubmitResult(entry_path.parent, name, seed, True, old.get("pdms"), 0, 0)
+    pdms = float(pd.read_parquet(folder / "results.parquet")["pdms"].fillna(0.0).mean())
     entry = {"name": name, "seed": seed, "kind": "eval_run", "source": str(run.resolve()),
              "agent": manifest.get("agent"), "agent_kwargs": manifest.get("config", {}).get("agent_kwargs"),
              "submission_sha256": sha, "missing_tokens": [], "split_hash": info["split_hash"],
              "pdms_config": info["pdms_config"], "navsafe_version": info["navsafe_version"],
              "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "stale": False, "stale_reason": None, "pdms": pdms}
-    _write_json(entry_path, entry)
-    return SubmitResult(folder, name, seed, False, pdms, 0, marked)
+    _json_ready(entry, f"--run {run}")
+    _write_json(folder / ENTRY_FILE, entry)
+    return SubmitResult(folder, name, seed, False, pdms, 0, 0)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pandas as pd
 import pytest
 from typer.testing import CliRunner
@@ -140,3 +141,63 @@ def test_seeds_of_one_entry_must_share_their_configuration(world, tmp_path):
     b = configuration({"kind": "eval_run", "agent": "hydra", "agent_kwargs": {"checkpoint": str(world["base"]),
                                                                              "threads": "1"}})
     assert a == b and configuration({"kind": "agent", "source": "hydra", "agent_kwargs": {"threads": "2"}}) != a
+
+
+def _tree(board):
+    return {str(p.relative_to(board)): p.read_bytes() for p in sorted(board.rglob("*")) if p.is_file()}
+
+
+def test_a_failing_or_refused_submission_changes_nothing_on_the_board(world, tmp_path):
+    """issue 28: a submission that fails after scoring keeps the entry it would replace; a refused
+    one (an agent that cannot start, a name too long, a run with bad columns, another filter)
+    leaves every file of the board as it was, board.json and stale marks included."""
+    board = tmp_path / "board"
+    submit(board, "cv", 0, world["root"], agent="constant_velocity")
+    before = _tree(board)
+    refusals = [
+        dict(agent="no_such_agent_anywhere"),
+        dict(agent="constant_velocity", name="x" * 300),
+        dict(agent="constant_velocity", name="a\nb"),
+        dict(agent="constant_velocity", agent_kwargs={"bad": "1"}),  # the agent takes no such option
+    ]
+    for kw in refusals:
+        name = kw.pop("name", "cv")
+        with pytest.raises(ValueError):
+            submit(board, name, 0, world["root"], scene_filter=world["half"], **kw)
+        assert _tree(board) == before, kw
+    # a run whose results were edited by hand: out-of-range scores and a missing column are refused
+    run = evaluate(EvalConfig("constant_velocity", str(world["root"]), "test"), tmp_path / "run").run_dir
+    res = pd.read_parquet(run / "results.parquet")
+    res.loc[res.index[0], "pdms"] = 5.0
+    res.to_parquet(run / "results.parquet", index=False)
+    with pytest.raises(ValueError, match=r"pdms of token .* is 5, outside \[0, 1\]"):
+        submit(board, "cv", 1, world["root"], run=run)
+    res.drop(columns=["no_at_fault_collisions"]).to_parquet(run / "results.parquet", index=False)
+    with pytest.raises(ValueError, match="lacks column"):
+        submit(board, "cv", 1, world["root"], run=run)
+    assert _tree(board) == before
+    # nothing is left beside the board either
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging folder left
+
+
+def test_a_file_is_read_once_scored_as_validated_and_kept_with_its_entry(world, tmp_path):
+    import pickle
+
+    tokens = world["tokens"]
+    poses = np.zeros((8, 3), dtype=np.float32)
+    poses[:, 0] = np.arange(1, 9)
+    sub = {"predictions": [{t: {"trajectory": poses} for t in tokens}], "team_name": "t", "authors": [],
+           "email": "", "institution": "", "country / region": ""}
+    path = tmp_path / "sub.pkl"
+    path.write_bytes(pickle.dumps(sub))
+    board = tmp_path / "board"
+    (r,) = submit(board, "file", 0, world["root"], file=path)
+    entry = json.loads((r.folder / "entry.json").read_text())
+    assert (r.folder / entry["submission_copy"]).read_bytes() == path.read_bytes()
+    # metadata JSON cannot hold: refused before scoring, the entry stays
+    sub["team_name"] = b"bytes"
+    path.write_bytes(pickle.dumps(sub))
+    before = _tree(board)
+    with pytest.raises(ValueError):
+        submit(board, "file", 0, world["root"], file=path)
+    assert _tree(board) == before
