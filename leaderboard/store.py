@@ -220,12 +220,11 @@ def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Pat
         jobs: list[tuple[int, dict[str, Any], str, dict[str, str]]] = []  # seed, entry fields, agent, kwargs
         snapshot = None
         if file is not None:
-            from leaderboard.submission import load_and_validate
 
             data = Path(file).read_bytes()  # once: validated, hashed and scored are the same bytes
             snapshot = staging / f"submission{Path(file).suffix}"
             snapshot.write_bytes(data)
-            subs, report = load_and_validate(snapshot, data_root, "test", scene_filter, allow_partial)
+            subs, report = _validate_copy(snapshot, Path(file), data_root, scene_filter, allow_partial)
             sha = _sha256_bytes(data)
             for i, sub in enumerate(subs):
                 missing = sorted(set(cats) - set(sub.poses)) if allow_partial else []
@@ -273,6 +272,21 @@ def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Pat
         return [r if r.skipped else _swap_in(board, staging, r, marked) for r in staged_all]
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+
+
+def _validate_copy(snapshot: Path, original: Path, data_root: Path, scene_filter: Path | None, allow_partial: bool):
+    """:func:`~leaderboard.submission.load_and_validate` of the staged copy, its messages naming
+    the file the submitter gave."""
+    import dataclasses
+
+    from leaderboard.submission import InvalidSubmission, SubmissionError, load_and_validate
+
+    try:
+        return load_and_validate(snapshot, data_root, "test", scene_filter, allow_partial)
+    except InvalidSubmission as exc:
+        raise InvalidSubmission(dataclasses.replace(exc.report, source=str(original))) from None
+    except SubmissionError as exc:
+        raise SubmissionError(str(exc).replace(str(snapshot), str(original))) from None
 
 
 def _swap_in(board: Path, staging: Path, staged: SubmitResult, marked: int) -> SubmitResult:

@@ -181,23 +181,22 @@ def test_a_failing_or_refused_submission_changes_nothing_on_the_board(world, tmp
 
 
 def test_a_file_is_read_once_scored_as_validated_and_kept_with_its_entry(world, tmp_path):
-    import pickle
+    from leaderboard.submission import write_trajectories_parquet
 
-    tokens = world["tokens"]
-    poses = np.zeros((8, 3), dtype=np.float32)
-    poses[:, 0] = np.arange(1, 9)
-    sub = {"predictions": [{t: {"trajectory": poses} for t in tokens}], "team_name": "t", "authors": [],
-           "email": "", "institution": "", "country / region": ""}
-    path = tmp_path / "sub.pkl"
-    path.write_bytes(pickle.dumps(sub))
+    loader = SceneLoader(world["root"], "test")
+    poses = {t: loader.human_trajectory(t).poses for t in world["tokens"]}
+    path = write_trajectories_parquet(tmp_path / "sub.parquet", poses, {"team_name": "t"})
     board = tmp_path / "board"
     (r,) = submit(board, "file", 0, world["root"], file=path)
     entry = json.loads((r.folder / "entry.json").read_text())
     assert (r.folder / entry["submission_copy"]).read_bytes() == path.read_bytes()
-    # metadata JSON cannot hold: refused before scoring, the entry stays
-    sub["team_name"] = b"bytes"
-    path.write_bytes(pickle.dumps(sub))
+    # a file that fails validation is named as given (not its staged copy), and changes nothing
+    bad = dict(poses)
+    heading = np.array(poses[world["tokens"][0]], dtype=np.float32)
+    heading[:, 2] = 10.0  # a heading validation refuses
+    bad[world["tokens"][0]] = heading
+    bad_path = write_trajectories_parquet(tmp_path / "bad.parquet", bad, {"team_name": "t"}, check=False)
     before = _tree(board)
-    with pytest.raises(ValueError):
-        submit(board, "file", 0, world["root"], file=path)
-    assert _tree(board) == before
+    with pytest.raises(ValueError, match=str(bad_path)) as err:
+        submit(board, "file", 0, world["root"], file=bad_path)
+    assert "staging" not in str(err.value) and _tree(board) == before
