@@ -212,7 +212,7 @@ def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Pat
     staging = Path(tempfile.mkdtemp(prefix=f".{board.name}.staging-", dir=board.parent))
     try:
         if run is not None:
-            staged = _stage_run(board, staging, name, seed, Path(run), info)
+            staged = _stage_run(board, staging, name, seed, Path(run), info, data_root, scene_filter, cats, workers)
             if staged.skipped:
                 return [staged]
             marked = commit_board(board, info, cats)
@@ -302,6 +302,47 @@ def _swap_in(board: Path, staging: Path, staged: SubmitResult, marked: int) -> S
     return SubmitResult(target, staged.name, staged.seed, False, staged.pdms, staged.missing_tokens, marked)
 
 
+#: a re-scored subscore or PDMS may differ from the run's by this much (float32 poses, summation order)
+RESCORE_TOLERANCE = 1e-6
+
+
+def _rescore_run(folder: Path, staging: Path, data_root: Path, scene_filter: Path | None, cats: dict[str, str],
+                 workers: int) -> None:
+    """Score the run's own trajectories again and refuse the run unless every token's subscores
+    and PDMS come out as the run says (a hand-edited results.parquet, or trajectories that
+    validation refuses, cannot reach the board)."""
+    import pandas as pd
+
+    from leaderboard.submission import write_trajectories_parquet
+    from navsafe.evaluate.results import SUBSCORES, read_trajectories
+    from navsafe.evaluate.run import EvalConfig, evaluate
+
+    poses = read_trajectories(folder)
+    results = pd.read_parquet(folder / "results.parquet").set_index("token")
+    valid = results.index[results["valid"].astype(bool)]
+    if not poses and len(valid):
+        raise BoardError(f"--run {folder}: has no trajectories.parquet (navsafe eval writes it), so its scores "
+                         "cannot be re-scored; run eval again or submit the agent")
+    lacking = [t for t in valid if t not in poses]
+    if lacking:
+        raise BoardError(f"--run {folder}: token {lacking[0]} is scored but has no trajectory ({len(lacking)} such)")
+    replay = write_trajectories_parquet(staging / "rescore.parquet", {t: poses[t] for t in valid}, check=False)
+    again = evaluate(EvalConfig("leaderboard.replay:ReplayAgent", str(data_root), "test",
+                                str(scene_filter) if scene_filter else None, agent_kwargs={"file": str(replay)}),
+                     staging / "rescore", workers=workers, categories=cats).results.set_index("token")
+    for col in ("valid", "pdms", *SUBSCORES):
+        theirs, ours = results.loc[valid, col], again.loc[valid, col]
+        if col == "valid":
+            bad = valid[~ours.astype(bool).to_numpy()]
+        else:
+            bad = valid[~((theirs - ours).abs() <= RESCORE_TOLERANCE).to_numpy()]
+        if len(bad):
+            t = bad[0]
+            got = again.loc[t, "error"] if col == "valid" else f"{again.loc[t, col]:.6g} (the run says {results.loc[t, col]:.6g})"
+            raise BoardError(f"--run {folder}: token {t}: its trajectory re-scored gives {col} {got}; the run is refused "
+                             f"({len(bad)} token(s) differ)")
+
+
 def _check_run(run: Path, info: dict) -> None:
     """Refuse an eval run that did not score exactly the board's tokens with the board's scorer."""
     import pandas as pd
@@ -334,11 +375,13 @@ def _check_run(run: Path, info: dict) -> None:
         raise BoardError(f"--run {run}: scored with another PDMS config than the board's; submit the agent instead")
 
 
-def _stage_run(board: Path, staging: Path, name: str, seed: int, run: Path, info: dict) -> SubmitResult:
+def _stage_run(board: Path, staging: Path, name: str, seed: int, run: Path, info: dict, data_root: Path,
+               scene_filter: Path | None, cats: dict[str, str], workers: int = 1) -> SubmitResult:
     """An existing eval run as an entry: its files copied into the staging folder first, then the
-    copy checked (:func:`_check_run`: what is checked is what is kept), its configuration compared
-    with the entry's other seeds; skipped when the board holds the same results for this name and
-    seed."""
+    copy checked (:func:`_check_run`: what is checked is what is kept), its trajectories re-scored
+    (:func:`_rescore_run`: every number on the board is one the scorer produced), its configuration
+    compared with the entry's other seeds; skipped when the board holds the same results for this
+    name and seed."""
     import pandas as pd
 
     if not (run / "manifest.json").is_file() or not (run / "results.parquet").is_file():
@@ -350,6 +393,7 @@ def _stage_run(board: Path, staging: Path, name: str, seed: int, run: Path, info
             shutil.copy2(run / f, folder / f)
     try:
         _check_run(folder, info)
+        _rescore_run(folder, staging, data_root, scene_filter, cats, workers)
     except BoardError as exc:
         raise BoardError(str(exc).replace(str(folder), str(run))) from None
     manifest = json.loads((folder / "manifest.json").read_text())

@@ -168,6 +168,13 @@ def test_a_failing_or_refused_submission_changes_nothing_on_the_board(world, tmp
     # a run whose results were edited by hand: out-of-range scores and a missing column are refused
     run = evaluate(EvalConfig("constant_velocity", str(world["root"]), "test"), tmp_path / "run").run_dir
     res = pd.read_parquet(run / "results.parquet")
+    honest = res.copy()
+    # in range but not what the scorer gives for that trajectory: the re-scoring refuses it
+    res.loc[res.index[0], "pdms"] = 1.0 if res.loc[res.index[0], "pdms"] < 0.5 else 0.0
+    res.to_parquet(run / "results.parquet", index=False)
+    with pytest.raises(ValueError, match="re-scored gives pdms"):
+        submit(board, "cv", 1, world["root"], run=run)
+    res = honest.copy()
     res.loc[res.index[0], "pdms"] = 5.0
     res.to_parquet(run / "results.parquet", index=False)
     with pytest.raises(ValueError, match=r"pdms of token .* is 5, outside \[0, 1\]"):
@@ -176,6 +183,9 @@ def test_a_failing_or_refused_submission_changes_nothing_on_the_board(world, tmp
     with pytest.raises(ValueError, match="lacks column"):
         submit(board, "cv", 1, world["root"], run=run)
     assert _tree(board) == before
+    honest.to_parquet(run / "results.parquet", index=False)  # the honest run is taken
+    (r,) = submit(board, "cv", 1, world["root"], run=run)
+    assert not r.skipped and (r.folder / "entry.json").is_file()
     # nothing is left beside the board either
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging folder left
 
