@@ -101,8 +101,11 @@ def rank_command(
         if truth is not None:
             recall = category_recall(ranking, truth)
             lines = ["| weakest clips | clips | frames held | recall of category frames | precision |", "|---|---|---|---|---|"]
-            lines += [f"| {100 * r.weakest_clips:.0f} % | {r.clips} | {100 * r.frames_share:.1f} % | "
-                      f"{100 * r.recall:.1f} % | {100 * r.precision:.1f} % |" for r in recall.itertuples()]
+            def pct(x: float, digits: int = 1) -> str:  # a share of nothing (no category frames) is no number
+                return "-" if x is None or x != x else f"{100 * x:.{digits}f} %"
+
+            lines += [f"| {pct(r.weakest_clips, 0)} | {r.clips} | {pct(r.frames_share)} | {pct(r.recall)} | "
+                      f"{pct(r.precision)} |" for r in recall.itertuples()]
             text = (f"# Recall of the world's category frames by this ranking\n\n_{label}_\n\n"
                     f"Ranking: {paths['markdown'].name}; the world's manifest is the ground truth.\n\n"
                     + "\n".join(lines) + "\n")

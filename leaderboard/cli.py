@@ -99,6 +99,8 @@ def report_command(
     unknown = sorted(set(fmts) - {"md", "csv", "tex", "html"})
     if unknown:
         raise ValueError(f"--format: unknown {', '.join(unknown)}; choose from md, csv, tex, html")
+    if not fmts:
+        raise ValueError(f"--format {formats!r}: names no format; choose from md, csv, tex, html (comma-separated)")
     b = load_board(board)
     if not b.entries:
         raise ValueError(f"{board}: no (non-stale) entry to report")

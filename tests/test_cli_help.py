@@ -37,3 +37,15 @@ def test_version_and_completion():
     assert r.exit_code == 0 and r.output == f"navsafe {__version__}\n"
     out = runner.invoke(app, ["--help"], env={"COLUMNS": "80"}).output
     assert "--install-completion" in out and "--show-completion" in out
+
+
+def test_small_messages_say_what_is_wrong(tmp_path):
+    """issue 28 item 14 (part): an empty --format is refused; --out naming a file says so."""
+    app = build_app()
+    r = runner.invoke(app, ["leaderboard", "report", "--board", str(tmp_path / "b"), "--out", str(tmp_path / "r"),
+                            "--format", ""])
+    assert r.exit_code == 1 and "names no format" in r.output
+    f = tmp_path / "file.txt"
+    f.write_text("x")
+    r = runner.invoke(app, ["world", "generate", "--out", str(f), "--preset", "tiny"])
+    assert r.exit_code == 1 and "is a file, not a folder" in r.output, r.output

@@ -420,14 +420,16 @@ def generate_world(out: str | Path, preset: str | Preset = "mini", seed: int = 0
     if workers < 1:
         raise ValueError(f"--workers must be >= 1, got {workers}")
     out = Path(out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"--out {out}: is a file, not a folder; give a folder for the world")
+    if out.exists() and any(out.iterdir()):
         if not overwrite:
             what = "a world" if (out / "SYNTHETIC.json").exists() else "other files"
             raise FileExistsError(f"{out}: not empty (holds {what}); pass --overwrite to clear it first, or "
                                   "choose another --out")
         import shutil
 
-        shutil.rmtree(out) if out.is_dir() else out.unlink()
+        shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
     _configure_gdal()
     world = build_world(seed)
