@@ -113,12 +113,19 @@ def import_labels(db: Path, csv: Path, curator: str) -> int:
         by_name = {c.name.lower(): c.code for c in queue.categories()}
         codes = {c.code for c in queue.categories()}
         plan = []
+        seen: dict[str, int] = {}
         for i, rec in enumerate(frame.to_dict("records"), start=2):
             token, cat = str(rec["token"]).strip(), str(rec["category"]).strip()
+            if token in seen:
+                raise QueueError(f"{csv} line {i}: token {token} repeats line {seen[token]}; nothing was imported")
+            seen[token] = i
             code = cat if cat in codes else by_name.get(cat.lower())
             if code is None:
                 raise QueueError(f"{csv} line {i}: token {token}: unknown category {cat!r} (known: {', '.join(sorted(codes))})")
             who = str(rec.get("curator") or curator).strip() if isinstance(rec.get("curator"), str) else curator
+            if not who or len(who) > 80 or any(not ch.isprintable() for ch in who):
+                raise QueueError(f"{csv} line {i}: token {token}: curator {who!r}: give a printable name of at most 80 "
+                                 "characters; nothing was imported")
             it = queue.item(token)
             if it.state not in (PENDING, CLAIMED) or (it.state == CLAIMED and it.curator != who):
                 raise QueueError(f"{csv} line {i}: token {token} is {it.state}"

@@ -188,6 +188,17 @@ def test_import_checks_every_row_before_writing(world, tmp_path):
         import_labels(cur / "queue.db", bad, "team")
     with LabelQueue.open(cur / "queue.db") as q:
         assert not q.items([LABELLED])  # nothing written
+    # a token repeated within the file, or a curator name with a terminal escape: refused whole
+    rep = tmp_path / "repeat.csv"
+    pd.DataFrame({"token": [tokens[0], tokens[1], tokens[0]], "category": ["RDBT", "RDBT", "YLD"]}).to_csv(rep, index=False)
+    with pytest.raises(QueueError, match="line 4: token .* repeats line 2; nothing was imported"):
+        import_labels(cur / "queue.db", rep, "team")
+    esc = tmp_path / "escape.csv"
+    pd.DataFrame({"token": tokens[:1], "category": ["RDBT"], "curator": ["\x1b[2Jmallory"]}).to_csv(esc, index=False)
+    with pytest.raises(QueueError, match="give a printable name"):
+        import_labels(cur / "queue.db", esc, "team")
+    with LabelQueue.open(cur / "queue.db") as q:
+        assert not q.items([LABELLED])
     good = tmp_path / "good.csv"
     pd.DataFrame({"token": tokens[:2], "category": ["RDBT", "Yielding"]}).to_csv(good, index=False)
     res = cli("curate", "import", str(good), "--db", str(cur / "queue.db"), "--curator", "team")
