@@ -4,6 +4,7 @@ export of a split, and a simulated curator for the embedded world (seed paper Se
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -169,11 +170,18 @@ def export_split(db: Path, out: Path, verified_only: bool = False) -> ExportResu
                      "curators": ";".join(curators), "verified": it.state == VERIFIED, "state": it.state})
     table = pd.DataFrame(rows, columns=["token", "log_name", "category", "code", "curators", "verified", "state"])
     out.mkdir(parents=True, exist_ok=True)
-    sf_path = write_scene_filter(out / "navsafe_split.yaml", SceneFilter(
+    # the three files are written under temporary names first and renamed together at the end: a
+    # kill leaves the old export or the new one, never a mix of half-written files
+    stage = {name: out / f".{name}.{os.getpid()}.tmp" for name in ("navsafe_split.yaml", "categories.csv", "datasheet.md")}
+    write_scene_filter(stage["navsafe_split.yaml"], SceneFilter(
         num_history_frames=4, num_future_frames=10, frame_interval=1, has_route=True,
         log_names=tuple(sorted(set(table["log_name"]))) or None, tokens=tuple(table["token"])))
-    cat_path = out / "categories.csv"
-    table.drop(columns=["log_name"]).to_csv(cat_path, index=False)
+    sf_path, cat_path = out / "navsafe_split.yaml", out / "categories.csv"
+    from navsafe.safe_text import csv_cell
+
+    table.drop(columns=["log_name"]).assign(category=lambda d: d["category"].map(csv_cell),
+                                            curators=lambda d: d["curators"].map(csv_cell)).to_csv(
+        stage["categories.csv"], index=False)
     disputed = [it for it in items if it.state == DISPUTED]
     simulated = any(a["detail"] == SIMULATED for a in audit if a["action"] == "label")
     lines = ["# navsafe split: datasheet", ""]
@@ -199,7 +207,9 @@ def export_split(db: Path, out: Path, verified_only: bool = False) -> ExportResu
             continue
         k = per.get(code, {}).get("kappa", float("nan"))
         lines.append(f"| {code} | {cat.name} | {n} | {v} | {_fmt(k)} | {', '.join(map(str, cat.nhtsa)) or '-'} |")
-    (out / "datasheet.md").write_text("\n".join(lines) + "\n")
+    stage["datasheet.md"].write_text("\n".join(lines) + "\n")
+    for name, tmp in stage.items():
+        os.replace(tmp, out / name)
     return ExportResult(sf_path, cat_path, out / "datasheet.md", len(table))
 
 

@@ -398,15 +398,11 @@ def write_csv(report: Report, path: Path) -> Path:
     return path
 
 
-#: a spreadsheet reads a cell starting with one of these as a formula (CSV injection)
-_FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
-
-
 def csv_safe(text: str) -> str:
-    """A name as a spreadsheet shows it and never runs it: a leading formula character gets a
-    ``'`` before it (OWASP's advice); line breaks become spaces."""
-    text = " ".join(str(text).split()) if ("\n" in str(text) or "\r" in str(text)) else str(text)
-    return "'" + text if text.startswith(_FORMULA_START) else text
+    """A name as a spreadsheet shows it and never runs it (:func:`navsafe.safe_text.csv_cell`)."""
+    from navsafe.safe_text import csv_cell
+
+    return csv_cell(text)
 
 
 def read_report_csv(path: str | Path) -> pd.DataFrame:

@@ -247,3 +247,23 @@ def test_repopulate_moves_the_nearest_frames_in_clip_space_to_the_front(world, t
     res = cli("curate", "repopulate", "--db", str(cur / "queue.db"), "--embeddings", str(emb_dir), "--category",
               "RDBT", "--n", "4")
     assert res.exit_code == 1 and "no labelled token" in res.output
+
+
+def test_export_neutralises_formulas_and_leaves_no_half_written_files(world, tmp_path):
+    from curation.rank import write_ranking
+    from curation.workflow import export_split
+
+    cur = tmp_path / "cur"
+    r = rank([read_run(world["runs"]["human"])])
+    write_ranking(r, cur, {}, 0.0)
+    q, _ = queue_from_ranking(cur / "queue.db", cur / "ranking.parquet", 6)
+    q.close()
+    csv = tmp_path / "labels.csv"
+    pd.DataFrame({"token": list(r.frames["token"][:2]), "category": ["RDBT", "YLD"],
+                  "curator": ["=HYPERLINK(\"x\")", "@SUM(1)"]}).to_csv(csv, index=False)
+    import_labels(cur / "queue.db", csv, "team")
+    res = export_split(cur / "queue.db", tmp_path / "split")
+    cells = pd.read_csv(res.categories, dtype=str)["curators"].tolist()
+    assert sorted(cells) == sorted(["'=HYPERLINK(\"x\")", "'@SUM(1)"])
+    assert sorted(p.name for p in (tmp_path / "split").iterdir()) == ["categories.csv", "datasheet.md",
+                                                                     "navsafe_split.yaml"]
