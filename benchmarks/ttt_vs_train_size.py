@@ -20,24 +20,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
-NAVSAFE = [sys.executable, "-m", "navsafe.cli"]
-
-
-def _run(args: list[str], log: Path) -> None:
-    t0 = time.perf_counter()
-    print(f"$ navsafe {' '.join(args)}", flush=True)
-    with log.open("a") as fh:
-        proc = subprocess.run(NAVSAFE + args, stdout=fh, stderr=subprocess.STDOUT)
-    if proc.returncode != 0:
-        raise SystemExit(f"navsafe {' '.join(args)} failed (exit {proc.returncode}); see {log}")
-    print(f"  done in {time.perf_counter() - t0:.0f} s", flush=True)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from learnability import _run  # noqa: E402 - the benchmarks' one way to run a navsafe command and log it
 
 
 def _subset_filter(world: Path, fraction: float, out: Path) -> tuple[Path, int, int]:
