@@ -15,6 +15,7 @@ import torch
 
 from navsafe.agents.base import AgentError
 from navsafe.data.scene import AgentInput, SensorConfig, Trajectory, TrajectorySampling
+from navsafe.user_files import dataclass_from_json, read_json
 
 
 def _checkpoint(checkpoint: str | None, agent: str, model: str) -> tuple[Path, dict]:
@@ -26,7 +27,12 @@ def _checkpoint(checkpoint: str | None, agent: str, model: str) -> tuple[Path, d
     if not cfg_path.is_file() or not (folder / "model.pt").is_file():
         raise AgentError(f"agent {agent}: {folder} holds no config.json and model.pt (train one with "
                          f"`navsafe centaur train --model {model} --out {folder}`)")
-    cfg = json.loads(cfg_path.read_text())
+    cfg = read_json(cfg_path, "checkpoint config.json")
+    need = ("model", "model_config") + (("vocab", "vocab_sha256", "features") if model != "ego_status_mlp" else ())
+    lacking = [k for k in need if k not in cfg]
+    if lacking:
+        raise AgentError(f"agent {agent}: {cfg_path}: no {', '.join(lacking)} (not a config.json that "
+                         f"`navsafe centaur train --model {model}` wrote)")
     if cfg.get("model") != model:
         raise AgentError(f"agent {agent}: {folder} is a {cfg.get('model')!r} checkpoint, not {model!r}")
     return folder, cfg
@@ -141,8 +147,8 @@ class HydraAgent:
         self.vocab = load_vocabulary(cfg["vocab"])
         if self.vocab.sha256 != cfg["vocab_sha256"]:
             raise AgentError(f"agent hydra: vocabulary {cfg['vocab']} differs from the one {folder} was trained with")
-        self.features_cfg = FeatureConfig(**{**cfg["features"], "image_hw": tuple(cfg["features"]["image_hw"])})
-        self.model_cfg = HydraConfig.from_json(cfg["model_config"])
+        self.features_cfg = dataclass_from_json(FeatureConfig, cfg["features"], f"{folder / 'config.json'}: features")
+        self.model_cfg = HydraConfig.from_json(cfg["model_config"], f"{folder / 'config.json'}: model_config")
         model = HydraModel(self.model_cfg)
         model.load_state_dict(load_state_dict(folder / "model.pt"))
         self.model = model.to(self.device).eval()
@@ -244,7 +250,12 @@ class EgoStatusMLPAgent:
 
         folder, cfg = _checkpoint(self.checkpoint, "ego_status_mlp", "ego_status_mlp")
         self.device = resolve_device(self.device_name)
-        model = EgoStatusMLP(**cfg["model_config"])
+        model_cfg = cfg["model_config"]
+        hidden = model_cfg.get("hidden", 512) if isinstance(model_cfg, dict) else None
+        if not isinstance(hidden, int) or isinstance(hidden, bool) or set(model_cfg) - {"hidden"}:
+            raise AgentError(f"agent ego_status_mlp: {folder / 'config.json'}: model_config {str(model_cfg)[:80]}: "
+                             "expected {\"hidden\": an integer}")
+        model = EgoStatusMLP(hidden=hidden)
         model.load_state_dict(load_state_dict(folder / "model.pt"))
         self.model = model.to(self.device).eval()
 

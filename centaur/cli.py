@@ -17,6 +17,7 @@ from navsafe.clikit import (
     progress_bars,
     styled,
 )
+from navsafe.errors import NavsafeError
 
 app = typer.Typer(help=(centaur.__doc__ or "").split("\n")[0], no_args_is_help=True)
 vocab_app = typer.Typer(help="Planning vocabularies: show one, build one by k-means.", no_args_is_help=True)
@@ -73,7 +74,7 @@ def vocab_build(
     loader = make_loader(data_root, split, scene_filter, None)
     tokens = loader.tokens()
     if not tokens:
-        raise ValueError(f"split '{split}' selects 0 tokens: nothing to cluster")
+        raise NavsafeError(f"split '{split}' selects 0 tokens: nothing to cluster")
     with progress_bars("human futures") as (progress,):
         futures = []
         for i, token in enumerate(tokens):
@@ -143,7 +144,7 @@ def explain_command(
     except ValueError:  # AgentError and the like: already one line naming the agent
         raise
     except Exception as exc:  # noqa: BLE001 - whatever an agent raises, the user gets one line
-        raise ValueError(f"agent {agent}: initialize() raised {type(exc).__name__}: {exc}") from None
+        raise NavsafeError(f"agent {agent}: initialize() raised {type(exc).__name__}: {exc}") from None
     e = explain_token(instance, root, token, split=split, cache_dir=cache, maps_root=resolve_maps_root(maps_root, root),
                       scene_filter=scene_filter)
     draw_explanation(e, out)
@@ -234,7 +235,7 @@ def validate_command(
     root = resolve_data_root(data_root)
     flt = val_filter or DataRoot(root).filter_path("navval")
     if not Path(flt).is_file():
-        raise ValueError(f"no validation filter: {flt} does not exist (pass --val-filter)")
+        raise NavsafeError(f"no validation filter: {flt} does not exist (pass --val-filter)")
     cfg = ValidationConfig(data_root=str(root), out=str(out), checkpoint=str(checkpoint), val_filter=str(flt),
                            split=split, workers=workers, max_tokens=max_tokens)
     with progress_bars("validation") as (progress,):

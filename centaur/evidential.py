@@ -22,6 +22,8 @@ import math
 import torch
 from torch.nn import functional as F
 
+from navsafe.errors import NavsafeError
+
 #: the smallest evidence / scale the heads can output (keeps the loss finite)
 EPS = 1e-6
 #: the regulariser's weight (lambda of Amini Eq. 9; their examples use 1e-2)
@@ -32,7 +34,7 @@ def nig_from_raw(raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.T
     """``(..., 4)`` unconstrained head outputs -> ``gamma, upsilon, alpha, beta`` each ``(...)``:
     ``gamma`` as is, ``upsilon = softplus + eps``, ``alpha = softplus + 1 + eps``, ``beta = softplus + eps``."""
     if raw.shape[-1] != 4:
-        raise ValueError(f"nig_from_raw: expected (..., 4), got {tuple(raw.shape)}")
+        raise NavsafeError(f"nig_from_raw: expected (..., 4), got {tuple(raw.shape)}")
     gamma = raw[..., 0]
     upsilon = F.softplus(raw[..., 1]) + EPS
     alpha = F.softplus(raw[..., 2]) + 1.0 + EPS

@@ -15,8 +15,10 @@ from typing import Any
 
 import numpy as np
 
+from navsafe.errors import NavsafeError
 
-class ExplainError(ValueError):
+
+class ExplainError(NavsafeError):
     """A token, agent or data root that cannot be explained; the message names which."""
 
 

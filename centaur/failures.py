@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from navsafe.errors import NavsafeError
 from navsafe.evaluate.stats import FAILURE_DEFINITIONS, auroc, failures, precision_recall, roc
 
 MEASURE_NAMES = {"evidential": "Evidential", "kl": "KL Divergence", "full": "Full Entropy", "semantic": "Semantic Entropy",
@@ -29,7 +30,7 @@ MEASURE_NAMES = {"evidential": "Evidential", "kl": "KL Divergence", "full": "Ful
 PAPER_THRESHOLDS = {"full": 0.8, "semantic": 0.8, "cluster": 0.8, "evidential": 0.5}
 
 
-class FailureError(ValueError):
+class FailureError(NavsafeError):
     """A run that cannot be analysed (no uncertainty columns, no tokens); the message says which."""
 
 

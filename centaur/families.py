@@ -30,6 +30,7 @@ import torch
 from torch import nn
 
 from centaur.features import FEATURE_KEYS
+from navsafe.errors import NavsafeError
 
 
 @dataclass
@@ -201,4 +202,4 @@ def family(name: str) -> ModelFamily:
     try:
         return FAMILIES[name]
     except KeyError:
-        raise ValueError(f"--model {name!r}: choose {', '.join(FAMILIES)}") from None
+        raise NavsafeError(f"--model {name!r}: choose {', '.join(FAMILIES)}") from None

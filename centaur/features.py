@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from navsafe.data.scene import AgentInput, SensorConfig
+from navsafe.errors import NavsafeError, NotFoundError
 
 #: z of the ground in the lidar frame. As TransFuser's feature builder, points are split on their raw
 #: z (``lidar_split_height`` 0.2 m): the merged cloud's frame has its origin on the ground (the
@@ -101,7 +102,7 @@ def frame_features(agent_input: AgentInput, frame: int, config: FeatureConfig = 
     -1 = current), each in that frame's own ego frame: what the planner would have seen then."""
     cam = agent_input.cameras[frame]["CAM_F0"]
     if cam.image is None:
-        raise ValueError(f"features: CAM_F0 of history frame {frame} was not loaded (sensor config?)")
+        raise NavsafeError(f"features: CAM_F0 of history frame {frame} was not loaded (sensor config?)")
     return {"image": resize_image(cam.image, config.image_hw),
             "bev": lidar_bev(agent_input.lidars[frame].points, config),
             "ego": ego_features(agent_input, frame)}
@@ -147,13 +148,13 @@ class FeatureCache:
         """The token's arrays of ``keys`` (an ``.npz`` reads only the members asked for)."""
         entry = self._index.get(token)
         if entry is None:
-            raise KeyError(f"token {token}: no cached features in {self.root}")
+            raise NotFoundError(f"token {token}: no cached features in {self.root}")
         path = self.path(entry["log"], token)
         try:
             with np.load(path, allow_pickle=False) as z:
                 return {k: z[k] for k in keys}
         except (OSError, ValueError, KeyError, EOFError) as exc:
-            raise ValueError(f"{path}: unreadable feature file ({type(exc).__name__}: {exc}); delete it to rebuild") from None
+            raise NavsafeError(f"{path}: unreadable feature file ({type(exc).__name__}: {exc}); delete it to rebuild") from None
 
     def put(self, token: str, log_name: str, key: str, features: dict[str, np.ndarray]) -> None:
         path = self.path(log_name, token)
@@ -222,6 +223,6 @@ def build_feature_cache(data_root: str, split: str, tokens: list[str], root: str
             cache.write_index()
     cache.write_index()
     if failed:
-        raise ValueError(f"features of {len(failed)} of {len(todo)} tokens could not be built (first: token "
+        raise NavsafeError(f"features of {len(failed)} of {len(todo)} tokens could not be built (first: token "
                          f"{failed[0][0]}: {failed[0][1]})")
     return cache

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from navsafe.errors import NavsafeError
+
 
 def pick_pdms(checkpoint: str | Path, data_root: str | Path, split: str, scene_filter: str | Path | None,
               targets: str | Path, batch: int = 32, workers: int = 1) -> tuple[float, int]:
@@ -33,7 +35,7 @@ def pick_pdms(checkpoint: str | Path, data_root: str | Path, split: str, scene_f
     tg = Targets(targets)
     missing = [t for t in tokens if t not in tg]
     if missing:
-        raise ValueError(f"{len(missing)} of {len(tokens)} tokens have no targets in {targets} (first {missing[0]})")
+        raise NavsafeError(f"{len(missing)} of {len(tokens)} tokens have no targets in {targets} (first {missing[0]})")
     root = DataRoot(data_root).feature_cache_dir
     build_feature_cache(str(data_root), split, tokens, root, str(scene_filter) if scene_filter else None,
                         agent.features_cfg, workers=workers)

@@ -23,6 +23,8 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch import nn
 
+from navsafe.user_files import dataclass_from_json
+
 #: output columns of the decoder
 HEADS = ("imitation", "NC", "DAC", "EP", "TTC", "C")
 #: the targets (centaur.targets.COLUMNS) each subscore head learns
@@ -57,11 +59,10 @@ class HydraConfig:
         return d
 
     @classmethod
-    def from_json(cls, d: dict) -> HydraConfig:
-        d = dict(d)
-        d["image_hw"] = tuple(d["image_hw"])
-        d.setdefault("conv_bias", True)  # written before the field existed
-        return cls(**d)
+    def from_json(cls, d: dict, where: str = "model_config") -> HydraConfig:
+        """From a checkpoint's config.json, every field's type checked (one line naming ``where``
+        and the field); ``conv_bias`` True for checkpoints written before the field existed."""
+        return dataclass_from_json(cls, d, where, defaults={"conv_bias": True})
 
 
 def _small_cnn(in_ch: int, d: int, bias: bool = False) -> nn.Sequential:

@@ -40,6 +40,7 @@ import numpy as np
 import torch
 
 from centaur.ttt import combine_svd
+from navsafe.errors import NavsafeError
 
 REGRESSION_MEASURES = ("semantic", "evidential")
 #: the paper's Semantic-Entropy threshold for TransFuser-SE (supp. C)
@@ -54,13 +55,13 @@ class RegressionUncertainty:
         from centaur.uncertainty import select_anchors
 
         if measure not in REGRESSION_MEASURES:
-            raise ValueError(f"uncertainty measure {measure!r}: expected one of {', '.join(REGRESSION_MEASURES)}")
+            raise NavsafeError(f"uncertainty measure {measure!r}: expected one of {', '.join(REGRESSION_MEASURES)}")
         if samples < 1:
-            raise ValueError(f"samples: must be >= 1, got {samples}")
+            raise NavsafeError(f"samples: must be >= 1, got {samples}")
         self.model = model
         self.candidates = torch.as_tensor(candidates, dtype=torch.float32)
         if self.candidates.dim() != 3 or self.candidates.shape[1:] != (8, 3):
-            raise ValueError(f"candidates: expected (M, 8, 3), got {tuple(self.candidates.shape)}")
+            raise NavsafeError(f"candidates: expected (M, 8, 3), got {tuple(self.candidates.shape)}")
         self.clusters = clusters
         self.anchors = select_anchors(self.candidates, clusters)
         self.measure = measure
@@ -121,11 +122,11 @@ class RegressionTTTConfig:
 
     def __post_init__(self) -> None:
         if self.measure not in REGRESSION_MEASURES:
-            raise ValueError(f"uncertainty measure {self.measure!r}: expected one of {', '.join(REGRESSION_MEASURES)}")
+            raise NavsafeError(f"uncertainty measure {self.measure!r}: expected one of {', '.join(REGRESSION_MEASURES)}")
         if not 1 <= self.frames <= 4:
-            raise ValueError(f"frames: expected 1..4 (NAVSIM gives 4 frames), got {self.frames}")
+            raise NavsafeError(f"frames: expected 1..4 (NAVSIM gives 4 frames), got {self.frames}")
         if self.lr < 0:
-            raise ValueError(f"lr: must be >= 0, got {self.lr}")
+            raise NavsafeError(f"lr: must be >= 0, got {self.lr}")
 
 
 @dataclass

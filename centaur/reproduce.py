@@ -40,6 +40,7 @@ from centaur.paper import (  # noqa: F401 - COLS, RESULT_COL, CATEGORY_CODES: na
 )
 from centaur.tables import scores as _scores  # noqa: F401 - the old private names, for callers
 from navsafe.data.root import DataRoot
+from navsafe.errors import NavsafeError
 
 
 @dataclass(frozen=True)
@@ -209,7 +210,7 @@ def rows_for(cfg: ReproduceConfig, hydra: dict[int, Path], ego: dict[int, Path],
         return {"checkpoint": str(checkpoint), "threads": "1", "record_base": "false", **chosen_ttt}
 
     if cfg.extra_seed_rows not in ("all", "table2"):
-        raise ValueError(f"extra_seed_rows={cfg.extra_seed_rows!r}: expected all or table2")
+        raise NavsafeError(f"extra_seed_rows={cfg.extra_seed_rows!r}: expected all or table2")
     for s in cfg.seeds:
         ck = {"checkpoint": str(hydra[s]), "threads": "1", **chosen}
         ttt = ttt_kwargs_of(hydra[s])

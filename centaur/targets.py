@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from navsafe import __version__
+from navsafe.errors import NavsafeError
 
 #: the target columns, in the order of the ``(K, 7)`` arrays
 COLUMNS = ("NC", "DAC", "DDC", "TTC", "EP", "C", "PDMS")
@@ -58,7 +59,7 @@ SCORING = ("navsafe.pdms.vocabulary_scorer.VocabularyScorer/1 (interpolation and
 GOOD_PDMS = 0.8
 
 
-class TargetsError(ValueError):
+class TargetsError(NavsafeError):
     """A targets folder or run that cannot be used (one line)."""
 
 

@@ -30,6 +30,7 @@ from centaur.families import FAMILIES, TrainContext, family
 from centaur.features import FEATURE_KEYS
 from navsafe import __version__
 from navsafe.data.root import DataRoot
+from navsafe.errors import NavsafeError
 
 MODELS = tuple(FAMILIES)
 #: the trajectory-regression planners (evidential heads; centaur.transfuser)
@@ -66,7 +67,7 @@ BEST_BY_TARGET = 16
 EVIDENTIAL_COEFF = 0.01
 
 
-class TrainError(ValueError):
+class TrainError(NavsafeError):
     """A training run that cannot start or resume (one line)."""
 
 

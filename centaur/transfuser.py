@@ -28,6 +28,7 @@ from torch import nn
 
 from centaur.evidential import nig_from_raw
 from centaur.hydra import DecoderLayer, HydraConfig, Perception
+from navsafe.user_files import dataclass_from_json
 
 NUM_POSES = 8
 POSE_DIMS = 3
@@ -56,11 +57,10 @@ class TransFuserConfig:
         return d
 
     @classmethod
-    def from_json(cls, d: dict) -> TransFuserConfig:
-        d = dict(d)
-        d["image_hw"] = tuple(d["image_hw"])
-        d.setdefault("conv_bias", True)  # written before the field existed
-        return cls(**d)
+    def from_json(cls, d: dict, where: str = "model_config") -> TransFuserConfig:
+        """From a checkpoint's config.json, every field's type checked (one line naming ``where``
+        and the field); ``conv_bias`` True for checkpoints written before the field existed."""
+        return dataclass_from_json(cls, d, where, defaults={"conv_bias": True})
 
     def perception_config(self) -> HydraConfig:
         return HydraConfig(d_model=self.d_model, num_heads=self.num_heads, image_hw=self.image_hw, bev_px=self.bev_px,

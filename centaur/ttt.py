@@ -32,6 +32,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from navsafe.errors import NavsafeError
+
 MEASURES = ("cluster", "semantic", "full", "kl")
 #: the update of one TTT step: ``sgd`` the paper's ``theta - eta g``; ``adam`` the first step of
 #: Adam from zero moments (bias-corrected), ``theta - eta g / (|g| + eps)``: every parameter moves
@@ -66,21 +68,21 @@ class TTTConfig:
 
     def __post_init__(self) -> None:
         if not self.temperature > 0 or not np.isfinite(self.temperature):
-            raise ValueError(f"temperature: must be a positive number, got {self.temperature}")
+            raise NavsafeError(f"temperature: must be a positive number, got {self.temperature}")
         if self.step not in STEPS:
-            raise ValueError(f"step={self.step!r}: expected one of {', '.join(STEPS)}")
+            raise NavsafeError(f"step={self.step!r}: expected one of {', '.join(STEPS)}")
         if self.measure not in MEASURES:
-            raise ValueError(f"uncertainty measure {self.measure!r}: expected one of {', '.join(MEASURES)}")
+            raise NavsafeError(f"uncertainty measure {self.measure!r}: expected one of {', '.join(MEASURES)}")
         if not 1 <= self.frames <= 4:
-            raise ValueError(f"frames: expected 1..4 (NAVSIM gives 4 frames), got {self.frames}")
+            raise NavsafeError(f"frames: expected 1..4 (NAVSIM gives 4 frames), got {self.frames}")
         if self.lr < 0:
-            raise ValueError(f"lr: must be >= 0, got {self.lr}")
+            raise NavsafeError(f"lr: must be >= 0, got {self.lr}")
         from centaur.uncertainty import CLUSTERINGS
 
         if self.clusters not in CLUSTERINGS:
-            raise ValueError(f"clusters={self.clusters!r}: expected one of {', '.join(CLUSTERINGS)}")
+            raise NavsafeError(f"clusters={self.clusters!r}: expected one of {', '.join(CLUSTERINGS)}")
         if self.asynchronous and not self.strict:
-            raise ValueError("asynchronous TTT needs strict=True (the current frame cannot feed its own step)")
+            raise NavsafeError("asynchronous TTT needs strict=True (the current frame cannot feed its own step)")
 
 
 @dataclass

@@ -18,6 +18,8 @@ import math
 import numpy as np
 import torch
 
+from navsafe.errors import NavsafeError
+
 #: the anchor names, in the order :func:`select_anchors` returns them
 ANCHORS = ("sharp left", "slight left", "forward", "slight right", "sharp right")
 #: the paper's failure threshold for the 5-way entropies: half of ln 5
@@ -30,9 +32,9 @@ def sample_candidates(average_pdms: np.ndarray, m: int = 100, seed: int = 0) -> 
     average train PDMS ``(K,)`` (the targets' ``vocab_average``), with a fixed seed (supp. B.3)."""
     w = np.clip(np.asarray(average_pdms, dtype=np.float64), 0.0, None)
     if w.ndim != 1 or m < 1 or m > len(w):
-        raise ValueError(f"sample_candidates: need 1 <= m <= K for weights of shape (K,), got m={m}, {w.shape}")
+        raise NavsafeError(f"sample_candidates: need 1 <= m <= K for weights of shape (K,), got m={m}, {w.shape}")
     if (w > 0).sum() < m:
-        raise ValueError(f"sample_candidates: only {(w > 0).sum()} trajectories have a positive average PDMS, {m} asked")
+        raise NavsafeError(f"sample_candidates: only {(w > 0).sum()} trajectories have a positive average PDMS, {m} asked")
     idx = np.random.default_rng(seed).choice(len(w), size=m, replace=False, p=w / w.sum())
     return np.sort(idx)
 
@@ -49,7 +51,7 @@ NO_DIRECTION_M = 0.5
 
 def _check_clusters(clusters: str) -> None:
     if clusters not in CLUSTERINGS:
-        raise ValueError(f"clusters={clusters!r}: expected one of {', '.join(CLUSTERINGS)}")
+        raise NavsafeError(f"clusters={clusters!r}: expected one of {', '.join(CLUSTERINGS)}")
 
 
 def progress_m(candidates: torch.Tensor) -> torch.Tensor:
@@ -138,9 +140,9 @@ def _cluster_entropy_from(scores: torch.Tensor, clusters: torch.Tensor, n_cluste
 
 def _check_scores(scores: torch.Tensor, m: int | None = None) -> None:
     if scores.dim() != 2 or (m is not None and scores.shape[1] != m):
-        raise ValueError(f"scores: expected (B, M{'' if m is None else f'={m}'}), got {tuple(scores.shape)}")
+        raise NavsafeError(f"scores: expected (B, M{'' if m is None else f'={m}'}), got {tuple(scores.shape)}")
     if bool((scores.detach() < 0).any()):
-        raise ValueError("scores: must be non-negative (pass softmax of the aggregate, see candidate_scores)")
+        raise NavsafeError("scores: must be non-negative (pass softmax of the aggregate, see candidate_scores)")
 
 
 def cluster_entropy(scores: torch.Tensor, candidates: torch.Tensor, anchors: torch.Tensor,
@@ -200,7 +202,7 @@ def kl_divergence(subscores: torch.Tensor) -> torch.Tensor:
     unordered pair's symmetric KL). 0 when all subscores agree up to scale.
     """
     if subscores.dim() != 3:
-        raise ValueError(f"subscores: expected (B, K, S), got {tuple(subscores.shape)}")
+        raise NavsafeError(f"subscores: expected (B, K, S), got {tuple(subscores.shape)}")
     p = subscores / subscores.sum(dim=1, keepdim=True).clamp_min(_EPS)
     logp = torch.log(p.clamp_min(_EPS))  # (B, K, S)
     # KL(p_i || p_j) = sum_k p_i (log p_i - log p_j)
@@ -237,7 +239,7 @@ def cluster_vote(vocab_scores: torch.Tensor, vocab_clusters: torch.Tensor, score
     """
     _check_scores(scores, len(clusters))
     if vocab_scores.dim() != 2 or vocab_scores.shape[1] != len(vocab_clusters):
-        raise ValueError(f"vocab_scores: expected (B, K={len(vocab_clusters)}), got {tuple(vocab_scores.shape)}")
+        raise NavsafeError(f"vocab_scores: expected (B, K={len(vocab_clusters)}), got {tuple(vocab_scores.shape)}")
     sums = torch.zeros(scores.shape[0], n_clusters, dtype=scores.dtype, device=scores.device)
     sums = sums.scatter_add(1, clusters.to(scores.device).expand(scores.shape[0], -1), scores)
     top = sums.argmax(dim=1)  # (B,)

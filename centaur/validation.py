@@ -37,6 +37,7 @@ import numpy as np
 import pandas as pd
 
 from navsafe.categories import ORDINARY, navsafe_categories
+from navsafe.errors import NavsafeError
 
 #: supp. C's tau: at most this share of the candidates outside every anchor's radius
 OUTSIDE_SHARE = 0.05
@@ -98,7 +99,7 @@ def choose_tau(cfg: ValidationConfig, tokens: list[str], val_filter: str, log: C
     agent = HydraAgent(checkpoint=cfg.checkpoint, threads=1)
     agent.initialize()
     if agent.unc is None:
-        raise ValueError(f"{cfg.checkpoint}: holds no vocab_average.npy (no candidates to cluster)")
+        raise NavsafeError(f"{cfg.checkpoint}: holds no vocab_average.npy (no candidates to cluster)")
     root = DataRoot(cfg.data_root).feature_cache_dir  # training with --val-filter built them; else built here
     build_feature_cache(cfg.data_root, cfg.split, tokens, root, val_filter, agent.features_cfg, workers=cfg.workers)
     cache = FeatureCache(root, agent.features_cfg)
@@ -169,7 +170,7 @@ def choose_on_validation(cfg: ValidationConfig, log: Callable[[str], None] = pri
     flt = read_scene_filter(cfg.val_filter)
     tokens = SceneLoader(cfg.data_root, cfg.split, flt).tokens()
     if not tokens:
-        raise ValueError(f"{cfg.val_filter}: selects no token of split {cfg.split!r}")
+        raise NavsafeError(f"{cfg.val_filter}: selects no token of split {cfg.split!r}")
     val_filter = cfg.val_filter
     if cfg.max_tokens is not None and len(tokens) > cfg.max_tokens:
         import dataclasses
@@ -285,10 +286,12 @@ def _report(cfg, top1, vote, categories, tau, rows, choices, data) -> str:
 
 def read_choices(path: str | Path) -> dict:
     """``choices.json`` as written by :func:`choose_on_validation`, checked."""
-    choices = json.loads(Path(path).read_text())
+    from navsafe.user_files import read_json
+
+    choices = read_json(path, "choices file")
     missing = {"settings", "tau"} - set(choices)
     if missing or set(PAPER_SETTINGS) - set(choices.get("settings", {})):
-        raise ValueError(f"{path}: not a choices file of `centaur validate` (missing {sorted(missing) or 'settings'})")
+        raise NavsafeError(f"{path}: not a choices file of `centaur validate` (missing {sorted(missing) or 'settings'})")
     return choices
 
 

@@ -20,6 +20,7 @@ from functools import lru_cache
 from importlib import resources
 
 from navsafe.categories import Category, CategoryTable, navsafe_categories, validate_code
+from navsafe.errors import NavsafeError
 
 #: The code a curator answers for "not safety-critical" (an ordinary frame). Stored as such in queue
 #: databases; everything outside a queue reads it as ``ordinary`` (navsafe.categories.is_ordinary).
@@ -89,7 +90,7 @@ def search_nhtsa(query: str, top: int = 5) -> list[NhtsaMatch]:
     from sklearn.feature_extraction.text import TfidfVectorizer
 
     if not query.strip():
-        raise ValueError("nhtsa search: give a description, e.g. \"left turn across oncoming traffic\"")
+        raise NavsafeError("nhtsa search: give a description, e.g. \"left turn across oncoming traffic\"")
     table = nhtsa_table()
     docs = (table["name"] + " " + table["group"]).str.replace("(s)", "", regex=False)
     vec = TfidfVectorizer(ngram_range=(1, 2), tokenizer=_tokens, lowercase=False, token_pattern=None,
@@ -107,7 +108,7 @@ def category_from_nhtsa(number: int, code: str, name: str | None = None) -> Cate
     table = nhtsa_table()
     row = table[table["number"] == number]
     if row.empty:
-        raise ValueError(f"--from-nhtsa {number}: the typology numbers its scenarios 1-{int(table['number'].max())}")
+        raise NavsafeError(f"--from-nhtsa {number}: the typology numbers its scenarios 1-{int(table['number'].max())}")
     scen = str(row["name"].iloc[0])
     return Category(validate_code(code), name or scen,
                     f"NHTSA pre-crash scenario {number}: {scen} ({row['group'].iloc[0]}).", (int(number),), "nhtsa")

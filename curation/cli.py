@@ -16,6 +16,8 @@ import typer
 import curation
 from curation.clip_cli import cluster_command, embed_command
 from navsafe.clikit import DataRootOption, console, domain_errors, progress_bar, styled
+from navsafe.errors import NavsafeError
+from navsafe.safe_text import terminal
 
 app = typer.Typer(help=(curation.__doc__ or "").split("\n")[0], no_args_is_help=True)
 category_app = typer.Typer(help="The categories of a queue: list them, add one (e.g. from the NHTSA typology).",
@@ -70,7 +72,7 @@ def rank_command(
     root = resolve_data_root(data_root) if (difficulty or data_root is not None) else None
     the_split = infos[0].split if infos else split
     if difficulty and the_split is None:
-        raise ValueError("--difficulty without --runs needs --split")
+        raise NavsafeError("--difficulty without --runs needs --split")
     diff = None
     logs = None
     if difficulty:
@@ -152,7 +154,7 @@ def status_command(db: Path = DbOption, as_json: bool = typer.Option(False, "--j
     """Counts per state, per curator and per category; progress to the target."""
     from curation.queue import LabelQueue
 
-    with LabelQueue.open(db) as queue:
+    with LabelQueue.open(db, read_only=True) as queue:
         st = queue.status()
     if as_json:
         typer.echo(json.dumps(st, indent=2, sort_keys=True))
@@ -162,9 +164,9 @@ def status_command(db: Path = DbOption, as_json: bool = typer.Option(False, "--j
                   + ", ".join(f"{k} {v}" for k, v in st["states"].items()))
     console.print(f"progress: {st['labelled']} / {st['target']} labelled ({100 * st['progress']:.1f} %), "
                   f"{st['safety_critical']} safety-critical")
-    for who, c in sorted(st["curators"].items()):
-        console.print(f"  {who}: {c['labels']} labels, {c['verdicts']} verdicts, {c['held']} held, {c['skips']} skips")
-    console.print("  " + ", ".join(f"{k} {v}" for k, v in st["categories"].items()))
+    for who, c in sorted(st["curators"].items()):  # names from an older file may hold escapes: shown, not run
+        console.print(f"  {terminal(who)}: {c['labels']} labels, {c['verdicts']} verdicts, {c['held']} held, {c['skips']} skips")
+    console.print("  " + ", ".join(f"{terminal(k)} {v}" for k, v in st["categories"].items()))
 
 
 @app.command("claim")
@@ -225,7 +227,7 @@ def agreement_command(db: Path = DbOption, as_json: bool = typer.Option(False, "
     """Cohen's kappa between first and second labels, overall and per category."""
     from curation.queue import LabelQueue, agreement
 
-    with LabelQueue.open(db) as queue:
+    with LabelQueue.open(db, read_only=True) as queue:
         ag = agreement(queue)
     if as_json:
         typer.echo(json.dumps(ag, indent=2, sort_keys=True))
@@ -303,10 +305,11 @@ def category_list(db: Path = typer.Option(None, "--db", help="A queue (default: 
     if db is None:
         cats = [*builtin_categories(), NONE_CATEGORY]
     else:
-        with LabelQueue.open(db) as queue:
+        with LabelQueue.open(db, read_only=True) as queue:
             cats = queue.categories()
     for c in cats:
-        console.print(f"{c.code:6s} {c.name} [{c.source}; NHTSA {', '.join(map(str, c.nhtsa)) or '-'}]: {c.definition}")
+        console.print(f"{terminal(c.code):6s} {terminal(c.name)} [{c.source}; NHTSA {', '.join(map(str, c.nhtsa)) or '-'}]: "
+                      f"{terminal(c.definition)}")
 
 
 @category_app.command("add")
@@ -326,7 +329,7 @@ def category_add(db: Path = DbOption, code: str = typer.Option(..., "--code"),
     elif name and definition:
         cat = Category(validate_code(code), name, definition, (), "user")
     else:
-        raise ValueError("category add: give --from-nhtsa ID, or --name and --definition")
+        raise NavsafeError("category add: give --from-nhtsa ID, or --name and --definition")
     with LabelQueue.open(db) as queue:
         queue.add_category(cat, curator)
     console.print(f"{cat.code} ({cat.name}) added to {db}")

@@ -17,6 +17,7 @@ from navsafe.clikit import (
     progress_bars,
     styled,
 )
+from navsafe.errors import NavsafeError
 
 
 @domain_errors
@@ -49,7 +50,7 @@ def embed_command(
     from navsafe.clikit import make_loader
 
     if backend not in ("local", "process", "ray"):
-        raise ValueError(f"--backend {backend!r}: choose local, process or ray")
+        raise NavsafeError(f"--backend {backend!r}: choose local, process or ray")
     try:
         spec = resolve_clip(model, pretrained, checkpoint)
     except MissingWeights as exc:

@@ -20,6 +20,7 @@ import pandas as pd
 
 from navsafe.categories import LEGACY_ORDINARY, ORDINARY, is_ordinary
 from navsafe.categories import navsafe_categories as category_table
+from navsafe.errors import NavsafeError
 from navsafe.render.figures import save_figure
 
 ProgressCallback = Callable[[int, int, str], None]
@@ -45,9 +46,9 @@ def cluster(embeddings: np.ndarray, k: int, seed: int) -> tuple[np.ndarray, np.n
 
     x = np.asarray(embeddings, dtype=np.float64)
     if x.ndim != 2 or len(x) == 0:
-        raise ValueError(f"embeddings: expected a non-empty (N, D) array, got shape {x.shape}")
+        raise NavsafeError(f"embeddings: expected a non-empty (N, D) array, got shape {x.shape}")
     if not 1 <= k <= len(x):
-        raise ValueError(f"--k {k}: must be between 1 and the number of frames ({len(x)})")
+        raise NavsafeError(f"--k {k}: must be between 1 and the number of frames ({len(x)})")
     km = KMeans(n_clusters=k, n_init=N_INIT, random_state=seed).fit(x)
     labels = km.labels_.astype(np.int64)
     centres = km.cluster_centers_.astype(np.float64)
@@ -167,11 +168,11 @@ def periphery(distance: np.ndarray, categories: np.ndarray) -> PeripheryStats:
     d = np.asarray(distance, dtype=np.float64)
     cats = np.asarray(categories, dtype=object)
     if d.shape != cats.shape or d.ndim != 1:
-        raise ValueError(f"periphery: distance {d.shape} and categories {cats.shape} must both be (N,)")
+        raise NavsafeError(f"periphery: distance {d.shape} and categories {cats.shape} must both be (N,)")
     is_navsafe = np.array([c is not None for c in cats], dtype=bool)
     n_nav, n_other = int(is_navsafe.sum()), int((~is_navsafe).sum())
     if n_nav == 0 or n_other == 0:
-        raise ValueError(f"periphery statistic needs both groups: {n_nav} navsafe and {n_other} other frames "
+        raise NavsafeError(f"periphery statistic needs both groups: {n_nav} navsafe and {n_other} other frames "
                          f"(check --categories)")
     pct = distance_percentile(d)
     a, b = pct[is_navsafe], pct[~is_navsafe]
@@ -260,7 +261,7 @@ def propose_similar(emb: pd.DataFrame, labelled: Mapping[str, str], category: st
     from curation.clip_embed import embedding_matrix
 
     if n < 0:
-        raise ValueError(f"propose_similar: n must be >= 0, got {n}")
+        raise NavsafeError(f"propose_similar: n must be >= 0, got {n}")
     tokens = emb["token"].astype(str).to_numpy()
     x = embedding_matrix(emb).astype(np.float64)
     norms = np.linalg.norm(x, axis=1, keepdims=True)
@@ -268,7 +269,7 @@ def propose_similar(emb: pd.DataFrame, labelled: Mapping[str, str], category: st
     seeds = np.array([labelled.get(t) == category for t in tokens], dtype=bool)
     if not seeds.any():
         known = sorted({str(v) for v in labelled.values()})
-        raise ValueError(f"category {category!r} has no labelled token among the {len(tokens)} embedded frames "
+        raise NavsafeError(f"category {category!r} has no labelled token among the {len(tokens)} embedded frames "
                          f"(labelled categories: {', '.join(known) or 'none'})")
     cand = np.array([t not in labelled and t not in exclude for t in tokens], dtype=bool)
     if not cand.any() or n == 0:

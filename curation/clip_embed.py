@@ -42,6 +42,8 @@ from urllib.parse import urlparse
 import numpy as np
 import pandas as pd
 
+from navsafe.errors import NavsafeError
+
 ProgressCallback = Callable[[int, int, str], None]
 
 EMBEDDINGS_FILE = "embeddings.parquet"
@@ -112,7 +114,7 @@ class ClipSpec:
                 "note": RANDOM_NOTE if self.random_weights else None}
 
 
-class MissingWeights(ValueError):
+class MissingWeights(NavsafeError):
     """The named pretrained weights are neither cached nor downloadable (offline, no network, a
     failed download); the message says what to do."""
 
@@ -207,27 +209,27 @@ def resolve_clip(model: str = "ViT-B-32", pretrained: str | None = None, checkpo
     models = open_clip.list_models()
     if model not in models:
         close = difflib.get_close_matches(model, models, n=3)
-        raise ValueError(f"--model {model}: not an open_clip model" + (f"; did you mean {', '.join(close)}?" if close
+        raise NavsafeError(f"--model {model}: not an open_clip model" + (f"; did you mean {', '.join(close)}?" if close
                                                                        else f" (see open_clip.list_models(); "
                                                                             f"{TINY_TEST_MODEL} for tests)"))
     tags = list(open_clip.list_pretrained_tags_by_model(model))
     if pretrained == RANDOM:
         if checkpoint is not None:
-            raise ValueError(f"--pretrained random and --checkpoint {checkpoint}: choose one")
+            raise NavsafeError(f"--pretrained random and --checkpoint {checkpoint}: choose one")
         return ClipSpec(model, RANDOM)
     if pretrained is not None and not open_clip.get_pretrained_cfg(model, pretrained):
-        raise ValueError(f"--pretrained {pretrained}: not a pretrained tag of {model} (tags: {', '.join(tags) or 'none'}"
+        raise NavsafeError(f"--pretrained {pretrained}: not a pretrained tag of {model} (tags: {', '.join(tags) or 'none'}"
                          f"; or 'random', or --checkpoint FILE)")
     if checkpoint is not None:
         checkpoint = Path(checkpoint)
         if not checkpoint.is_file():
-            raise ValueError(f"{checkpoint}: no such checkpoint file (--checkpoint)")
+            raise NavsafeError(f"{checkpoint}: no such checkpoint file (--checkpoint)")
         return ClipSpec(model, pretrained, checkpoint, file_sha256(checkpoint), checkpoint)
     if model == TINY_TEST_MODEL:
         return ClipSpec(model, RANDOM)
     tag = pretrained or DEFAULT_TAGS.get(model) or (tags[0] if tags else None)
     if tag is None:
-        raise ValueError(f"--model {model}: open_clip lists no pretrained weights for it; pass --checkpoint FILE "
+        raise NavsafeError(f"--model {model}: open_clip lists no pretrained weights for it; pass --checkpoint FILE "
                          f"or --pretrained random")
     cfg = open_clip.get_pretrained_cfg(model, tag)
     found = _cached_weights(cfg)
@@ -273,7 +275,7 @@ def load_clip_spec(spec: ClipSpec, device: str = "cpu") -> tuple[Any, Callable[[
                 spec.model, pretrained=str(spec.weights_file), device=device, **kwargs)
         except Exception as exc:  # noqa: BLE001 - a bad file raises RuntimeError/KeyError/...: one line
             first = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
-            raise ValueError(f"{spec.weights_file}: cannot load as {spec.model} weights "
+            raise NavsafeError(f"{spec.weights_file}: cannot load as {spec.model} weights "
                              f"({type(exc).__name__}: {first})") from None
     model.eval()
     return model, preprocess, spec.key
@@ -334,11 +336,11 @@ def frame_images(loader) -> pd.DataFrame:
         info = cams.get(CAMERA) if isinstance(cams, dict) else None
         rel = info.get("data_path") if isinstance(info, dict) else None
         if not rel:
-            raise ValueError(f"token {token}: {log_paths.get(log_name, log_name)} has no {CAMERA} image for its "
+            raise NavsafeError(f"token {token}: {log_paths.get(log_name, log_name)} has no {CAMERA} image for its "
                              f"current frame (field cams.{CAMERA}.data_path)")
         path = loader.sensor_blobs_dir / str(rel)
         if not path.is_file():
-            raise ValueError(f"token {token}: {CAMERA} image {path} does not exist")
+            raise NavsafeError(f"token {token}: {CAMERA} image {path} does not exist")
         rows.append((token, log_name, str(path)))
     return pd.DataFrame(rows, columns=["token", "log_name", "image_path"])
 
@@ -355,7 +357,7 @@ def _encode(model, preprocess, paths: list[str], device: str) -> np.ndarray:
         feats = model.encode_image(batch).float().cpu().numpy().astype(np.float32)
     norms = np.linalg.norm(feats, axis=1, keepdims=True)
     if not (norms > 0).all():
-        raise ValueError(f"{paths[int(np.argmin(norms[:, 0]))]}: the model gives a zero embedding")
+        raise NavsafeError(f"{paths[int(np.argmin(norms[:, 0]))]}: the model gives a zero embedding")
     return (feats / norms).astype(np.float32)
 
 
@@ -390,10 +392,10 @@ def embed_split(loader, model, preprocess, model_key: str, cache_dir: Path, batc
     the batches are encoded by ``workers`` processes or Ray tasks, each loading the model once; the
     cache is written here, by one writer."""
     if batch_size < 1:
-        raise ValueError(f"--batch-size must be >= 1, got {batch_size}")
+        raise NavsafeError(f"--batch-size must be >= 1, got {batch_size}")
     images = frame_images(loader)
     if images.empty:
-        raise ValueError(f"split '{loader.split}' selects 0 tokens under {loader.logs_dir}: nothing to embed")
+        raise NavsafeError(f"split '{loader.split}' selects 0 tokens under {loader.logs_dir}: nothing to embed")
     cache = EmbeddingCache(cache_dir, model_key)
     shas = [file_sha256(p) for p in images["image_path"]]
     path_of = dict(zip(shas, images["image_path"]))
@@ -413,14 +415,14 @@ def embed_split(loader, model, preprocess, model_key: str, cache_dir: Path, batc
     chunks = [missing[start : start + batch_size] for start in range(0, len(missing), batch_size)]
     if backend != "local" and missing:
         if spec is None:
-            raise ValueError(f"embed_split: backend {backend!r} needs the model spec")
+            raise NavsafeError(f"embed_split: backend {backend!r} needs the model spec")
         from navsafe.parallel import map_tokens
 
         results = map_tokens(_encode_chunk, [(c, [path_of[x] for x in c]) for c in chunks], backend=backend,
                              workers=workers, initializer=_init_encoder, initargs=(spec, device))
     else:
         if missing and model is None:
-            raise ValueError(f"{len(missing)} images are not in the cache {cache.dir} and no model was loaded")
+            raise NavsafeError(f"{len(missing)} images are not in the cache {cache.dir} and no model was loaded")
         dev = str(next(model.parameters()).device) if missing else "cpu"
         results = ((c, _encode(model, preprocess, [path_of[x] for x in c], dev)) for c in chunks)
     n_embedded = 0
@@ -434,7 +436,7 @@ def embed_split(loader, model, preprocess, model_key: str, cache_dir: Path, batc
             progress(done, n_tokens, f"{n_embedded}/{len(missing)} embedded")
     dims = {v.shape[0] for v in vectors.values()}
     if len(dims) != 1:
-        raise ValueError(f"{cache.dir}: cached embeddings of different sizes {sorted(dims)}; delete that folder")
+        raise NavsafeError(f"{cache.dir}: cached embeddings of different sizes {sorted(dims)}; delete that folder")
     matrix = np.stack([vectors[s] for s in shas]).astype(np.float32)
     out = pd.DataFrame({"token": images["token"], "log_name": images["log_name"], "image_sha256": shas})
     out["embedding"] = list(matrix)
@@ -446,7 +448,7 @@ def embed_split(loader, model, preprocess, model_key: str, cache_dir: Path, batc
 def embedding_matrix(emb: pd.DataFrame) -> np.ndarray:
     """``(N, D)`` float32: the ``embedding`` column of an embeddings table, stacked."""
     if "embedding" not in emb.columns:
-        raise ValueError("embeddings table has no column 'embedding'")
+        raise NavsafeError("embeddings table has no column 'embedding'")
     if emb.empty:
         return np.zeros((0, 0), dtype=np.float32)
     return np.stack(emb["embedding"].to_numpy()).astype(np.float32)
@@ -496,17 +498,17 @@ def read_embeddings(path: str | Path) -> tuple[pd.DataFrame, np.ndarray, dict[st
     path = Path(path)
     parquet = path / EMBEDDINGS_FILE if path.is_dir() else path
     if not parquet.is_file():
-        raise ValueError(f"{parquet}: no embeddings file (run navsafe curate embed first)")
+        raise NavsafeError(f"{parquet}: no embeddings file (run navsafe curate embed first)")
     try:
         table = pq.read_table(parquet)
     except (OSError, pa.ArrowException) as exc:
-        raise ValueError(f"{parquet}: not a readable Parquet file ({exc})") from None
+        raise NavsafeError(f"{parquet}: not a readable Parquet file ({exc})") from None
     missing = {"token", "log_name", "image_sha256", "embedding"} - set(table.column_names)
     if missing:
-        raise ValueError(f"{parquet}: missing column(s) {', '.join(sorted(missing))}")
+        raise NavsafeError(f"{parquet}: missing column(s) {', '.join(sorted(missing))}")
     col = table.column("embedding").combine_chunks()
     if not pa.types.is_fixed_size_list(col.type):
-        raise ValueError(f"{parquet}: field embedding is {col.type}, expected fixed_size_list<float32>[D]")
+        raise NavsafeError(f"{parquet}: field embedding is {col.type}, expected fixed_size_list<float32>[D]")
     dim = col.type.list_size
     matrix = col.flatten().to_numpy(zero_copy_only=False).astype(np.float32).reshape(len(table), dim)
     emb = table.drop(["embedding"]).to_pandas()

@@ -26,6 +26,7 @@ from curation.categories import NONE_CODE, Category, category_from_nhtsa, search
 from curation.picture import Picture, Prefetcher
 from curation.queue import CHECKING, CLAIMED, LabelQueue, QueueError
 from navsafe.clikit import DataRootOption, console, domain_errors, one_line, styled
+from navsafe.safe_text import terminal
 
 #: Command keys; every other key of :data:`CATEGORY_KEYS` chooses a category.
 COMMAND_KEYS: dict[str, str] = {"s": "skip (asks a reason)", "u": "undo your last label or verdict",
@@ -330,7 +331,7 @@ class LabelSession:
             if i >= len(keyed):
                 return ["", "", ""]
             key, cat = keyed[i]
-            return [key, cat.code, cat.name if cat.code != NONE_CODE else "none (not safety-critical)"]
+            return [key, terminal(cat.code), terminal(cat.name) if cat.code != NONE_CODE else "none (not safety-critical)"]
 
         for i in range(half):
             grid.add_row(*cells(i), *cells(i + half))
@@ -352,7 +353,8 @@ class LabelSession:
     def _show_definitions(self) -> None:
         for key, cat in category_keys(self.queue.categories()).items():
             definition = getattr(cat, "definition", "") or "(no definition)"
-            _say("  ", (key, "bold cyan"), f"  {cat.code}: ", (cat.name, "bold"), f". {definition}")
+            _say("  ", (key, "bold cyan"), f"  {terminal(cat.code)}: ", (terminal(cat.name), "bold"),
+                 f". {terminal(definition)}")
 
     # ------------------------------------------------------------------ answers
     def _prompt(self, text: str) -> None:

@@ -39,6 +39,8 @@ from typing import Any
 
 from curation.categories import NONE_CATEGORY, NONE_CODE, Category, builtin_categories, validate_code
 from navsafe.categories import CategoryTable, navsafe_categories
+from navsafe.errors import NavsafeError
+from navsafe.safe_text import check_name, check_text
 
 APP_ID = "navsafe-curation-queue"
 SCHEMA_VERSION = 2
@@ -69,7 +71,7 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
 }
 
 
-class QueueError(ValueError):
+class QueueError(NavsafeError):
     """A refused queue operation (one line: what, which token or file, why)."""
 
 
@@ -103,10 +105,12 @@ def _item(row: Sequence[Any]) -> Item:
 class LabelQueue:
     """A label queue database (see the module). Open with :meth:`create` or :meth:`open`."""
 
-    def __init__(self, path: Path, conn: sqlite3.Connection, clock=time.time) -> None:
+    def __init__(self, path: Path, conn: sqlite3.Connection, clock=time.time, read_only: str | None = None) -> None:
         self.path = path
         self._conn = conn
         self._clock = clock
+        #: why the queue is open read-only (None: open for writing)
+        self.read_only = read_only
 
     # ---------------------------------------------------------------- opening
     @classmethod
@@ -134,8 +138,13 @@ class LabelQueue:
         return queue
 
     @classmethod
-    def open(cls, path: str | Path, clock=time.time) -> LabelQueue:
-        """An existing queue; a missing, corrupt or foreign file is refused in one line, unchanged."""
+    def open(cls, path: str | Path, clock=time.time, read_only: bool = False) -> LabelQueue:
+        """An existing queue; a missing, corrupt or foreign file is refused in one line, unchanged.
+
+        ``read_only`` (the commands that only read: status, agreement, export, category list)
+        opens it read-only, so it can be read on a read-only file system or from a file without
+        write permission; a queue that cannot be written is opened read-only whatever was asked,
+        and a command that then writes is refused saying so (:meth:`_write`)."""
         path = Path(path)
         if not path.is_file():
             raise QueueError(f"{path}: no such label queue (make one with `navsafe curate queue --db {path} --from ...`)")
@@ -145,16 +154,32 @@ class LabelQueue:
             raise QueueError(f"{path}: not a label queue (not an SQLite database)")
         # identify the file read-only first: nothing (not even the journal mode) changes in a file
         # that turns out not to be a queue
-        probe = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True, timeout=30.0)
+        unwritable = read_only_reason(path)
+        probe = _connect_read_only(path, unwritable is not None)
         try:
             tables = {r[0] for r in probe.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
             app = probe.execute("SELECT value FROM meta WHERE key = 'app'").fetchone() if "meta" in tables else None
-        except sqlite3.DatabaseError as exc:
-            raise QueueError(f"{path}: not a label queue (corrupt SQLite file: {exc})") from None
-        finally:
+        except sqlite3.OperationalError as exc:
             probe.close()
+            if "locked" in str(exc) or "busy" in str(exc):
+                raise QueueError(_busy_message(path)) from None
+            raise QueueError(f"{path}: cannot be read ({exc})") from None
+        except sqlite3.DatabaseError as exc:
+            probe.close()
+            raise QueueError(f"{path}: not a label queue (corrupt SQLite file: {exc})") from None
         if app is None or app[0] != APP_ID:
+            probe.close()
             raise QueueError(f"{path}: not a label queue (an SQLite database of something else)")
+        if read_only or unwritable is not None:
+            queue = cls(path, probe, clock, read_only=unwritable or "opened read-only")
+            version = int(queue.meta("schema_version"))
+            if version != SCHEMA_VERSION:
+                probe.close()
+                raise QueueError(f"{path}: schema version {version}, this navsafe reads {SCHEMA_VERSION}"
+                                 + ("; upgrade navsafe" if version > SCHEMA_VERSION else
+                                    f" (a command that writes it migrates it{'' if unwritable is None else ', but it is ' + unwritable})"))
+            return queue
+        probe.close()
         conn = _connect(path)
         queue = cls(path, conn, clock)
         queue._migrate()
@@ -187,8 +212,17 @@ class LabelQueue:
     @contextlib.contextmanager
     def _write(self) -> Iterator[sqlite3.Connection]:
         """One write transaction, taken before reading (BEGIN IMMEDIATE), committed or rolled back whole."""
+        if self.read_only is not None:
+            raise QueueError(f"{self.path}: read-only ({self.read_only}); this command changes the queue")
         conn = self._conn
-        conn.execute("BEGIN IMMEDIATE")
+        try:
+            conn.execute("BEGIN IMMEDIATE")
+        except sqlite3.OperationalError as exc:
+            if "readonly" in str(exc) or "read-only" in str(exc):
+                raise QueueError(f"{self.path}: read-only ({exc}); this command changes the queue") from None
+            if "locked" in str(exc) or "busy" in str(exc):
+                raise QueueError(_busy_message(self.path)) from None
+            raise
         try:
             yield conn
         except BaseException:
@@ -237,6 +271,9 @@ class LabelQueue:
         """Add a category: the queue's table extended by it; refused if its code is not a valid new
         code (ValueError) or its code or name is taken (QueueError)."""
         validate_code(category.code)
+        _check_curator(curator)
+        check_name(category.name, "category name", 80)
+        check_text(category.definition, "category definition", 1000)
         with self._write() as conn:
             taken = conn.execute("SELECT 1 FROM categories WHERE code = ? OR lower(name) = lower(?)",
                                  (category.code, category.name)).fetchone()
@@ -467,8 +504,9 @@ class LabelQueue:
 
     def status(self) -> dict[str, Any]:
         """Counts per state, per curator (labels, verdicts, held), per category; progress to the target."""
-        with self._write() as conn:  # expired leases are returned before counting
-            self._release_expired(conn)
+        if self.read_only is None:
+            with self._write() as conn:  # expired leases are returned before counting
+                self._release_expired(conn)
         c = self._conn
         states = dict.fromkeys(STATES, 0)
         states.update(dict(c.execute("SELECT state, COUNT(*) FROM items GROUP BY state").fetchall()))
@@ -494,20 +532,107 @@ class LabelQueue:
 
 
 def _check_curator(curator: str) -> None:
-    if not curator or not curator.strip() or len(curator) > 64:
+    """A curator name: printable (no line break, tab or terminal escape), 1-64 characters."""
+    if not isinstance(curator, str) or not curator.strip() or len(curator) > 64:
         raise QueueError(f"curator name {curator!r}: give a name of 1-64 characters")
+    check_name(curator, "curator name", 64)
+
+
+#: how long a command waits for another curator's write to finish (s); $NAVSAFE_QUEUE_WAIT_S
+DEFAULT_WAIT_S = 30.0
+
+
+def wait_s() -> float:
+    """The bounded wait for the write lock: $NAVSAFE_QUEUE_WAIT_S, else :data:`DEFAULT_WAIT_S`."""
+    raw = os.environ.get("NAVSAFE_QUEUE_WAIT_S", "").strip()
+    if not raw:
+        return DEFAULT_WAIT_S
+    try:
+        value = float(raw)
+    except ValueError:
+        raise QueueError(f"$NAVSAFE_QUEUE_WAIT_S={raw[:20]!r}: expected seconds (a number)") from None
+    if not 0 <= value <= 3600:
+        raise QueueError(f"$NAVSAFE_QUEUE_WAIT_S={value:g}: expected 0-3600 s")
+    return value
+
+
+def read_only_reason(path: Path) -> str | None:
+    """Why ``path`` cannot be written (a read-only file system, no write permission on the file or
+    its folder, where SQLite keeps its -wal and -shm files), or None."""
+    try:
+        if os.statvfs(path).f_flag & os.ST_RDONLY:
+            return "a read-only file system"
+    except (OSError, AttributeError):
+        pass
+    if not os.access(path, os.W_OK):
+        return "no write permission on the file"
+    if not os.access(path.parent, os.W_OK | os.X_OK):
+        return f"no write permission on its folder {path.parent}"
+    return None
+
+
+def holders(path: Path) -> list[str]:
+    """Other processes that have the queue (or its -wal file) open, as ``pid N (command line)``:
+    read from /proc where there is one (Linux); empty elsewhere or when none can be seen."""
+    proc = Path("/proc")
+    if not proc.is_dir():
+        return []
+    names = {os.fspath(path.resolve()), os.fspath(path.resolve()) + "-wal"}
+    out = []
+    for pid_dir in proc.iterdir():
+        if not pid_dir.name.isdigit() or int(pid_dir.name) == os.getpid():
+            continue
+        try:
+            if any(os.readlink(fd) in names for fd in (pid_dir / "fd").iterdir()):
+                cmd = (pid_dir / "cmdline").read_bytes().replace(b"\0", b" ").decode("utf-8", "replace").strip()
+                out.append(f"pid {pid_dir.name} ({''.join(ch for ch in cmd if ch.isprintable())[:100] or '?'})")
+        except OSError:
+            continue
+    return sorted(out)
+
+
+def _busy_message(path: Path) -> str:
+    who = holders(path)
+    held = f"open by {'; '.join(who[:3])}" if who else "held by another connection"
+    return (f"{path}: busy: another command is writing the queue ({held}); waited {wait_s():g} s "
+            "(raise the wait with $NAVSAFE_QUEUE_WAIT_S, or try again when it is done)")
+
+
+def _connect_read_only(path: Path, unwritable: bool) -> sqlite3.Connection:
+    """A read-only connection. Where the queue's folder cannot be written, SQLite cannot make the
+    WAL's -shm file that a reader needs: the file is then opened as immutable (nobody can change
+    it there either)."""
+    uri = path.resolve().as_uri()
+    conn = sqlite3.connect(f"{uri}?mode=ro", uri=True, timeout=wait_s(), isolation_level=None,
+                           check_same_thread=False)
+    if not unwritable:
+        return conn
+    try:
+        conn.execute("SELECT 1 FROM sqlite_master LIMIT 1").fetchall()
+        return conn
+    except sqlite3.OperationalError:
+        conn.close()
+        return sqlite3.connect(f"{uri}?immutable=1", uri=True, isolation_level=None, check_same_thread=False)
 
 
 def _connect(path: Path) -> sqlite3.Connection:
-    """A connection in autocommit mode (transactions are explicit), WAL, waiting for the lock."""
-    conn = sqlite3.connect(os.fspath(path), timeout=30.0, isolation_level=None, check_same_thread=False)
+    """A connection in autocommit mode (transactions are explicit), WAL, waiting a bounded time
+    (:func:`wait_s`) for the lock."""
+    conn = sqlite3.connect(os.fspath(path), timeout=wait_s(), isolation_level=None, check_same_thread=False)
     try:
-        conn.execute("PRAGMA busy_timeout = 30000")
+        conn.execute(f"PRAGMA busy_timeout = {int(wait_s() * 1000)}")
         conn.execute("PRAGMA journal_mode = WAL")
         # NORMAL in WAL mode: a committed transaction survives the process being killed (it is in the
         # WAL file); only a power loss could drop the last ones, which FULL would also fsync against
         conn.execute("PRAGMA synchronous = NORMAL")
         conn.execute("PRAGMA foreign_keys = ON")
+    except sqlite3.OperationalError as exc:
+        conn.close()
+        if "locked" in str(exc) or "busy" in str(exc):
+            raise QueueError(_busy_message(path)) from None
+        if "readonly" in str(exc):
+            raise QueueError(f"{path}: read-only ({exc})") from None
+        raise QueueError(f"{path}: cannot be opened ({exc})") from None
     except sqlite3.DatabaseError as exc:
         conn.close()
         raise QueueError(f"{path}: not a label queue (corrupt SQLite file: {exc})") from None

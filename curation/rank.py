@@ -21,7 +21,6 @@ clip likewise; ``rank`` numbers the frames in that order: the order of the label
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,8 +29,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from navsafe.errors import NavsafeError
 from navsafe.evaluate.results import SUBSCORES
 from navsafe.evaluate.stats import scores_by_token
+from navsafe.user_files import read_json
 
 DIFFICULTY_THRESHOLD = 0.8
 RANKING = "ranking.parquet"
@@ -39,7 +40,7 @@ CLIPS = "clips.parquet"
 DIFFICULTY = "difficulty.parquet"
 
 
-class RankError(ValueError):
+class RankError(NavsafeError):
     """Bad input to the ranking (one line naming the run, file or token)."""
 
 
@@ -62,7 +63,7 @@ def read_run(path: str | Path) -> RunInfo:
     manifest_path = path / "manifest.json"
     if not manifest_path.is_file():
         raise RankError(f"{path}: not a finished eval run (no manifest.json)")
-    manifest = json.loads(manifest_path.read_text())
+    manifest = read_json(manifest_path, "run manifest")
     for key in ("agent", "split"):
         if key not in manifest:
             raise RankError(f"{manifest_path}: no '{key}' field; not a navsafe eval manifest")

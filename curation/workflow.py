@@ -16,6 +16,7 @@ import pandas as pd
 
 from curation.categories import NONE_CODE
 from curation.queue import CHECKING, CLAIMED, DISPUTED, LABELLED, PENDING, VERIFIED, LabelQueue, QueueError, agreement
+from navsafe.safe_text import md_cell
 
 #: Columns of the ranking a queued item carries in its ``info``.
 INFO_COLUMNS = ("pdms", "no_at_fault_collisions", "drivable_area_compliance", "ego_progress",
@@ -104,12 +105,11 @@ def cycle(db: Path, ranking: Path, top: int) -> tuple[int, int]:
 def import_labels(db: Path, csv: Path, curator: str) -> int:
     """Labels from a CSV (``token, category``: a code or a full name; optional ``curator`` column
     overriding ``curator``). Every row is checked before any is written; returns the count."""
+    from navsafe.user_files import read_csv
+
     if not csv.is_file():
         raise QueueError(f"{csv}: no such file")
-    frame = pd.read_csv(csv, dtype=str)
-    missing = {"token", "category"} - set(frame.columns)
-    if missing:
-        raise QueueError(f"{csv}: missing column(s) {', '.join(sorted(missing))}; expected token, category[, curator]")
+    frame = read_csv(csv, "label CSV", ("token", "category"))
     with LabelQueue.open(db) as queue:
         by_name = {c.name.lower(): c.code for c in queue.categories()}
         codes = {c.code for c in queue.categories()}
@@ -153,7 +153,7 @@ def export_split(db: Path, out: Path, verified_only: bool = False) -> ExportResu
     (listed in the datasheet); ``verified_only`` keeps only confirmed ones."""
     from navsafe.data.scene_filter import SceneFilter, write_scene_filter
 
-    with LabelQueue.open(db) as queue:
+    with LabelQueue.open(db, read_only=True) as queue:
         cats = {c.code: c for c in queue.categories()}
         items = queue.items()
         status = queue.status()
@@ -194,7 +194,7 @@ def export_split(db: Path, out: Path, verified_only: bool = False) -> ExportResu
               f"- Items: {status['items']} queued, {status['labelled']} labelled; {len(table)} safety-critical "
               f"frames in this split ({int(table['verified'].sum()) if len(table) else 0} verified), "
               f"{status['categories'].get(NONE_CODE, 0)} labelled none, {len(disputed)} disputed (left out).",
-              f"- Curators: {', '.join(sorted(status['curators'])) or 'none'}.",
+              f"- Curators: {', '.join(md_cell(c) for c in sorted(status['curators'])) or 'none'}.",
               f"- Agreement (Cohen's kappa, first vs second label, {agree['pairs']} pairs): "
               f"{_fmt(agree['kappa'])}.", "",
               "| code | category | frames | verified | kappa (that category vs the rest) | NHTSA scenarios |",
@@ -206,7 +206,7 @@ def export_split(db: Path, out: Path, verified_only: bool = False) -> ExportResu
         if n == 0 and cat.source == "builtin" and code == NONE_CODE:
             continue
         k = per.get(code, {}).get("kappa", float("nan"))
-        lines.append(f"| {code} | {cat.name} | {n} | {v} | {_fmt(k)} | {', '.join(map(str, cat.nhtsa)) or '-'} |")
+        lines.append(f"| {md_cell(code)} | {md_cell(cat.name)} | {n} | {v} | {_fmt(k)} | {', '.join(map(str, cat.nhtsa)) or '-'} |")
     stage["datasheet.md"].write_text("\n".join(lines) + "\n")
     for name, tmp in stage.items():
         os.replace(tmp, out / name)

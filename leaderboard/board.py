@@ -23,7 +23,6 @@ was scored with; reports leave stale entries out and say so, instead of mixing t
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,6 +30,7 @@ from typing import Any
 import pandas as pd
 
 from navsafe.categories import LEGACY_ORDINARY, ORDINARY, normalise
+from navsafe.errors import NavsafeError
 
 BOARD_FILE = "board.json"
 CATEGORIES_FILE = "categories.csv"
@@ -41,7 +41,7 @@ ENTRY_FILE = "entry.json"
 NOT_A_CATEGORY = (ORDINARY, *LEGACY_ORDINARY)
 
 
-class BoardError(ValueError):
+class BoardError(NavsafeError):
     """A board folder that cannot be read (one line naming the file)."""
 
 
@@ -79,12 +79,11 @@ class Board:
 
 
 def _json(path: Path) -> dict[str, Any]:
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise BoardError(f"{path}: missing") from None
-    except json.JSONDecodeError as exc:
-        raise BoardError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    from navsafe.user_files import read_json
+
+    if not path.is_file():
+        raise BoardError(f"{path}: missing")
+    return read_json(path, "board file")
 
 
 def load_board(path: str | Path) -> Board:

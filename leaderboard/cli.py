@@ -8,6 +8,7 @@ import typer
 
 import leaderboard
 from navsafe.clikit import DataRootOption, FilterOption, console, domain_errors, progress_bar, styled
+from navsafe.errors import NavsafeError
 
 app = typer.Typer(help=(leaderboard.__doc__ or "").split("\n")[0], no_args_is_help=True)
 
@@ -98,12 +99,12 @@ def report_command(
     fmts = tuple(f.strip() for f in formats.split(",") if f.strip())
     unknown = sorted(set(fmts) - {"md", "csv", "tex", "html"})
     if unknown:
-        raise ValueError(f"--format: unknown {', '.join(unknown)}; choose from md, csv, tex, html")
+        raise NavsafeError(f"--format: unknown {', '.join(unknown)}; choose from md, csv, tex, html")
     if not fmts:
-        raise ValueError(f"--format {formats!r}: names no format; choose from md, csv, tex, html (comma-separated)")
+        raise NavsafeError(f"--format {formats!r}: names no format; choose from md, csv, tex, html (comma-separated)")
     b = load_board(board)
     if not b.entries:
-        raise ValueError(f"{board}: no (non-stale) entry to report")
+        raise NavsafeError(f"{board}: no (non-stale) entry to report")
     report = build_report(b)
     with progress_bar("failure gallery") as bar:
         paths = write_report(report, out, fmts, gallery_k=gallery, progress=bar, workers=workers)

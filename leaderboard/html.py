@@ -15,6 +15,8 @@ import html
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from navsafe.errors import NavsafeError
+
 if TYPE_CHECKING:
     from leaderboard.report import Cell, Report, Table
 
@@ -80,7 +82,7 @@ def data_uri(path: str | Path) -> str:
     path = Path(path)
     mime = MIME.get(path.suffix.lower())
     if mime is None:
-        raise ValueError(f"{path}: not a PNG or JPEG picture")
+        raise NavsafeError(f"{path}: not a PNG or JPEG picture")
     return f"data:{mime};base64," + base64.b64encode(path.read_bytes()).decode("ascii")
 
 

@@ -4,6 +4,7 @@ the path an agent is (``navsafe eval``: metric caches, journal, per-token result
 from __future__ import annotations
 
 from navsafe.data.scene import AgentInput, Scene, SensorConfig, Trajectory
+from navsafe.errors import NavsafeError
 
 
 class ReplayAgent:
@@ -29,15 +30,15 @@ class ReplayAgent:
 
         subs = read_submission(self.file)
         if not 0 <= self.prediction < len(subs):
-            raise ValueError(f"{self.file}: has {len(subs)} prediction(s); prediction={self.prediction} does not exist")
+            raise NavsafeError(f"{self.file}: has {len(subs)} prediction(s); prediction={self.prediction} does not exist")
         self.poses = subs[self.prediction].poses
 
     def compute_trajectory(self, agent_input: AgentInput, scene: Scene | None = None) -> Trajectory | None:
         if self.poses is None:
-            raise ValueError("ReplayAgent: initialize() was not called")
+            raise NavsafeError("ReplayAgent: initialize() was not called")
         if scene is None:
-            raise ValueError("ReplayAgent: needs the scene (for its token)")
+            raise NavsafeError("ReplayAgent: needs the scene (for its token)")
         poses = self.poses.get(scene.token)
         if poses is None:
-            raise ValueError(f"token {scene.token}: not in the submission (partial submission)")
+            raise NavsafeError(f"token {scene.token}: not in the submission (partial submission)")
         return Trajectory(poses)

@@ -43,6 +43,8 @@ from leaderboard.stats import (
     score_cube,
     summarise,
 )
+from navsafe.errors import NavsafeError, NotFoundError
+from navsafe.safe_text import md_cell
 
 __all__ = ["Report", "Table", "build_report", "write_report", "compare_report", "failure_gallery",
            "read_report_csv"]
@@ -127,7 +129,7 @@ class Report:
         s = self.summary
         hit = s[(s["entry"] == entry) & (s["category"] == category) & (s["metric"] == metric)]
         if hit.empty:
-            raise KeyError(f"no summary row for entry {entry!r}, category {category!r}, metric {metric!r}")
+            raise NotFoundError(f"no summary row for entry {entry!r}, category {category!r}, metric {metric!r}")
         return hit.iloc[0]
 
     def tables(self) -> list[Table]:
@@ -308,15 +310,7 @@ def _intro(report: Report) -> list[str]:
 
 
 # ----------------------------------------------------------------------------------- markdown
-def _md_escape(text: str) -> str:
-    """A table cell's text as Markdown shows it and never as markup: HTML's ``& < >`` as entities
-    (viewers that allow HTML render none of it), Markdown's emphasis (``*``), code and link characters
-    escaped, the cell separator escaped, and line breaks as spaces (a newline would split the row)."""
-    text = " ".join(str(text).split())
-    text = text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
-    for ch in ("\\", "`", "*", "[", "]", "|"):  # not "_": CommonMark never emphasises inside a word
-        text = text.replace(ch, "\\" + ch)
-    return text
+_md_escape = md_cell  # the one Markdown escaping (navsafe.safe_text)
 
 
 def table_markdown(table: Table) -> str:
@@ -619,7 +613,7 @@ def write_report(report: Report, out: str | Path, formats: Sequence[str] = FORMA
 
     unknown = sorted(set(formats) - set(FORMATS))
     if unknown:
-        raise ValueError(f"write_report: unknown format(s) {', '.join(unknown)}; choose from {', '.join(FORMATS)}")
+        raise NavsafeError(f"write_report: unknown format(s) {', '.join(unknown)}; choose from {', '.join(FORMATS)}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     visual = bool({"md", "html"} & set(formats))
@@ -685,7 +679,7 @@ def compare_report(board: Board, a: str, b: str, out: str | Path, metric: str = 
     for name in (a, b):
         if name not in board.entries:
             hint = " (it is stale: scored on another split or scorer version)" if name in board.stale else ""
-            raise ValueError(f"compare_report: no entry {name!r} on the board{hint}; entries: "
+            raise NavsafeError(f"compare_report: no entry {name!r} on the board{hint}; entries: "
                              f"{', '.join(sorted(board.entries)) or 'none'}")
     table = paired_compare(board.entries[a], board.entries[b], board.categories, metric, config)
     md = comparison_markdown(board, a, b, metric, table, config)

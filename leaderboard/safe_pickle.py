@@ -31,6 +31,9 @@ from typing import Any
 
 import numpy as np
 
+from navsafe import limits
+from navsafe.errors import NavsafeError
+
 try:  # numpy >= 2 keeps these in numpy._core; numpy.core is a deprecated alias there
     from numpy._core import multiarray as _multiarray
     from numpy._core import numeric as _numeric
@@ -47,7 +50,7 @@ NUPLAN_SAMPLING = ("nuplan.planning.simulation.trajectory.trajectory_sampling", 
 ALLOWED_TEXT = "only NAVSIM Trajectory, nuPlan TrajectorySampling, numpy arrays and builtin containers are allowed"
 
 
-class UnsafePickleError(pickle.UnpicklingError):
+class UnsafePickleError(NavsafeError, pickle.UnpicklingError):
     """A pickle names a global that is not on the allow-list."""
 
 
@@ -120,16 +123,57 @@ def _codecs_encode(obj: Any, encoding: str = "utf-8", errors: str = "strict") ->
     return obj.encode("latin-1")
 
 
+def _from_data(kind: type) -> Any:
+    """``bytes`` / ``bytearray`` that refuse a count: ``bytes(500_000_000)`` is a 40-byte pickle
+    that builds 500 MB; from data (a str, bytes, a list of ints) they are as large as the file."""
+
+    def build(*args: Any) -> Any:
+        if args and isinstance(args[0], int):
+            raise UnsafePickleError(f"refuses {kind.__name__}({args[0]}) (a buffer made from a count, not from data)")
+        return kind(*args)
+
+    build.__name__ = kind.__name__
+    return build
+
+
+def _array_elements(shape: Any) -> int:
+    """Elements of an array of ``shape`` (an int or a sequence of ints), refusing anything else."""
+    dims = (shape,) if isinstance(shape, int) else tuple(shape) if isinstance(shape, (tuple, list)) else None
+    if dims is None or not all(isinstance(d, int) and d >= 0 for d in dims):
+        raise UnsafePickleError(f"refuses an array of shape {str(shape)[:60]}")
+    n = 1
+    for d in dims:
+        n *= d
+    return n
+
+
+def _ndarray(shape: Any = (), *args: Any, **kwargs: Any) -> np.ndarray:
+    """``numpy.ndarray`` as a pickle may call it, with the size checked against the file-size
+    limit first (``ndarray((10**12,))`` would allocate without any data)."""
+    limits.check("file_bytes", "an array in the pickle", _array_elements(shape) * 8)
+    return np.ndarray(shape, *args, **kwargs)
+
+
+def _reconstruct_checked(cls: Any, shape: Any, *args: Any) -> np.ndarray:
+    """numpy's ``_reconstruct`` (how arrays pickle: an empty array, then BUILD with the data); the
+    class the pickle names (``numpy.ndarray``, resolved to :func:`_ndarray`) is numpy's own."""
+    limits.check("file_bytes", "an array in the pickle", _array_elements(shape) * 8)
+    if cls is not _ndarray:
+        raise UnsafePickleError("refuses _reconstruct of anything but numpy.ndarray")
+    return _reconstruct(np.ndarray, shape, *args)
+
+
 _BUILTINS = {name: getattr(__import__("builtins"), name) for name in (
-    "dict", "list", "tuple", "set", "frozenset", "str", "bytes", "bytearray", "int", "float", "complex", "bool")}
+    "dict", "list", "tuple", "set", "frozenset", "str", "int", "float", "complex", "bool")}
+_BUILTINS.update(bytes=_from_data(bytes), bytearray=_from_data(bytearray))
 
 ALLOWED: dict[tuple[str, str], Any] = {
     NAVSIM_TRAJECTORY: PickledTrajectory,
     NUPLAN_SAMPLING: PickledTrajectorySampling,
-    ("numpy", "ndarray"): np.ndarray,
+    ("numpy", "ndarray"): _ndarray,
     ("numpy", "dtype"): np.dtype,
     ("_codecs", "encode"): _codecs_encode,
-    **{(f"numpy.{core}.multiarray", "_reconstruct"): _reconstruct for core in ("core", "_core")},
+    **{(f"numpy.{core}.multiarray", "_reconstruct"): _reconstruct_checked for core in ("core", "_core")},
     **{(f"numpy.{core}.multiarray", "scalar"): _scalar for core in ("core", "_core")},
     **{(f"numpy.{core}.numeric", "_frombuffer"): _frombuffer for core in ("core", "_core")},
     **{("builtins", name): value for name, value in _BUILTINS.items()},

@@ -46,6 +46,7 @@ import pandas as pd
 
 from leaderboard.board import EntryRun
 from navsafe.categories import is_ordinary, navsafe_categories
+from navsafe.errors import NavsafeError
 from navsafe.evaluate.results import DISPLAY_ORDER, SHORT_NAMES
 from navsafe.evaluate.stats import (  # noqa: F401 - the shared core (navsafe.evaluate.stats), re-exported
     ALL_TOKENS,
@@ -88,13 +89,13 @@ class StatsConfig:
 
     def __post_init__(self) -> None:
         if self.resamples < 1:
-            raise ValueError(f"StatsConfig.resamples: must be >= 1, got {self.resamples}")
+            raise NavsafeError(f"StatsConfig.resamples: must be >= 1, got {self.resamples}")
         if self.permutations < 1:
-            raise ValueError(f"StatsConfig.permutations: must be >= 1, got {self.permutations}")
+            raise NavsafeError(f"StatsConfig.permutations: must be >= 1, got {self.permutations}")
         if not 0.0 < self.level < 1.0:
-            raise ValueError(f"StatsConfig.level: must be in (0, 1), got {self.level}")
+            raise NavsafeError(f"StatsConfig.level: must be in (0, 1), got {self.level}")
         if self.min_tokens < 0:
-            raise ValueError(f"StatsConfig.min_tokens: must be >= 0, got {self.min_tokens}")
+            raise NavsafeError(f"StatsConfig.min_tokens: must be >= 0, got {self.min_tokens}")
 
     def describe(self) -> str:
         return (f"{100 * self.level:g} % percentile bootstrap over tokens (stratified by category), "
@@ -126,14 +127,14 @@ def score_cube(runs: Sequence[EntryRun], tokens: Sequence[str] | None = None,
     """``(tokens, cube)``: ``cube (n_tokens, n_seeds, n_metrics) float64`` of the runs' scores,
     invalid or missing tokens 0. ``tokens``: default the sorted union of the runs' tokens."""
     if not runs:
-        raise ValueError("score_cube: no runs")
+        raise NavsafeError("score_cube: no runs")
     frames = []
     for run in runs:
         try:
             scores = scores_by_token(run.results.assign(token=run.results["token"].astype(str))
                                      if "token" in run.results else run.results, metrics)
         except ValueError as exc:
-            raise ValueError(f"{run.folder}: {exc}") from None
+            raise NavsafeError(f"{run.folder}: {exc}") from None
         frames.append(scores[list(metrics)])
     if tokens is None:
         tokens = sorted(set().union(*(f.index for f in frames)))
@@ -209,12 +210,12 @@ def paired_compare(a_runs: Sequence[EntryRun], b_runs: Sequence[EntryRun], categ
     paired bootstrap interval (tokens resampled within categories), a sign-flip p-value and the
     ``unresolved`` flag (interval contains 0, or fewer than ``config.min_tokens`` tokens)."""
     if metric not in METRICS:
-        raise ValueError(f"paired_compare: unknown metric {metric!r}; one of {', '.join(METRICS)}")
+        raise NavsafeError(f"paired_compare: unknown metric {metric!r}; one of {', '.join(METRICS)}")
     a_tokens, _ = score_cube(a_runs, metrics=(metric,))
     b_tokens, _ = score_cube(b_runs, metrics=(metric,))
     tokens = sorted(set(a_tokens) & set(b_tokens))
     if not tokens:
-        raise ValueError("paired_compare: the two entries share no token")
+        raise NavsafeError("paired_compare: the two entries share no token")
     _, a = score_cube(a_runs, tokens, metrics=(metric,))
     _, b = score_cube(b_runs, tokens, metrics=(metric,))
     a, b = a.mean(axis=1)[:, 0], b.mean(axis=1)[:, 0]

@@ -21,6 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from leaderboard.board import BOARD_FILE, CATEGORIES_FILE, ENTRIES, ENTRY_FILE, BoardError
+from navsafe.errors import NavsafeError
+from navsafe.user_files import read_json
 
 
 @dataclass(frozen=True)
@@ -350,9 +352,11 @@ def _check_run(run: Path, info: dict) -> None:
     manifest_path, results_path = run / "manifest.json", run / "results.parquet"
     if not manifest_path.is_file() or not results_path.is_file():
         raise BoardError(f"--run {run}: not a finished eval run (needs manifest.json and results.parquet)")
-    manifest = json.loads(manifest_path.read_text())
     from navsafe.evaluate.results import SUBSCORES
+    from navsafe.user_files import parquet_rows, read_json
 
+    manifest = read_json(manifest_path, "run manifest")
+    parquet_rows(results_path, "run results")  # bounded before a row is decoded
     try:
         results = pd.read_parquet(results_path)
     except Exception as exc:  # noqa: BLE001 - a hand-made file: any reader error is the submitter's
@@ -394,9 +398,9 @@ def _stage_run(board: Path, staging: Path, name: str, seed: int, run: Path, info
     try:
         _check_run(folder, info)
         _rescore_run(folder, staging, data_root, scene_filter, cats, workers)
-    except BoardError as exc:
+    except NavsafeError as exc:
         raise BoardError(str(exc).replace(str(folder), str(run))) from None
-    manifest = json.loads((folder / "manifest.json").read_text())
+    manifest = read_json(folder / "manifest.json", "run manifest")
     _check_seed_configuration(board, name, {seed}, {"kind": "eval_run", "agent": manifest.get("agent"),
                                                     "agent_kwargs": manifest.get("config", {}).get("agent_kwargs")})
     sha = _sha256_bytes((folder / "results.parquet").read_bytes())

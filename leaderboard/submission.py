@@ -24,6 +24,7 @@ import hashlib
 import json
 import math
 import pickle
+import sys
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -33,6 +34,8 @@ from typing import Any
 import numpy as np
 
 from leaderboard import safe_pickle
+from navsafe import limits
+from navsafe.errors import NavsafeError
 
 VERSION_KEY = "navsafe_submission_version"
 SUBMISSION_VERSION = "1"
@@ -58,7 +61,7 @@ _COLUMNS = ("x", "y", "heading")
 _PARQUET_SYSTEM_KEYS = ("pandas", VERSION_KEY)
 
 
-class SubmissionError(ValueError):
+class SubmissionError(NavsafeError):
     """A submission file that cannot be read (one line naming the file)."""
 
 
@@ -141,7 +144,7 @@ def _checked_lists(poses: Mapping[str, Any], check: bool) -> dict[str, list]:
             arr = np.asarray(value, dtype=np.float64)
             problem = pose_problem(arr)
             if problem is not None:
-                raise ValueError(f"token {token}: {problem}")
+                raise NavsafeError(f"token {token}: {problem}")
             out[str(token)] = arr.tolist()
         else:
             out[token] = value.tolist() if isinstance(value, np.ndarray) else value
@@ -225,7 +228,7 @@ def read_submission(path: str | Path, seed_index: int = 0) -> list[Submission]:
     if fmt is None:
         raise SubmissionError(f"{path}: unknown extension {path.suffix or '(none)'!r}; accepted: {ACCEPTED_TEXT}")
     try:
-        data = path.read_bytes()
+        data = limits.read_bytes(path, "submission")
     except FileNotFoundError:
         raise SubmissionError(f"{path}: no such file") from None
     except OSError as exc:
@@ -268,6 +271,16 @@ def _read_parquet(path: Path, data: bytes, sha: str, seed_index: int) -> list[Su
     import pyarrow.parquet as pq
 
     try:
+        footer = pq.ParquetFile(pa.BufferReader(data)).metadata
+    except Exception as exc:  # noqa: BLE001 - arrow raises several types for bad files
+        raise _not_a(path, data, "Parquet", exc) from None
+    # from the footer, before a row is decoded: a few KB of repeated rows can expand to GB
+    limits.check("rows", str(path), footer.num_rows)
+    leaf_values = sum(footer.row_group(g).column(c).num_values for g in range(footer.num_row_groups)
+                      for c in range(footer.num_columns))
+    limits.check("rows", f"{path} (counted from its values, {NUM_POSES * 3 + 1} a row)",
+                 leaf_values // (NUM_POSES * 3 + 1))
+    try:
         table = pq.read_table(pa.BufferReader(data))
     except Exception as exc:  # noqa: BLE001 - arrow raises several types for bad files
         raise _not_a(path, data, "Parquet", exc) from None
@@ -287,6 +300,7 @@ def _read_parquet(path: Path, data: bytes, sha: str, seed_index: int) -> list[Su
     for key, value in kv.items():
         if key in _PARQUET_SYSTEM_KEYS or key.startswith("ARROW:"):
             continue
+        limits.check("string_chars", f"{path}: metadata {key[:40]!r}", len(value))
         try:
             metadata[key] = json.loads(value)
         except json.JSONDecodeError:
@@ -334,12 +348,16 @@ def _read_json(path: Path, data: bytes, sha: str, seed_index: int) -> list[Submi
         raise _not_a(path, data, "JSON") from None
     try:
         doc = json.loads(text, object_pairs_hook=_pairs)
+    except RecursionError:
+        raise limits.over("depth", f"{path}: JSON nested deeper than Python reads", sys.getrecursionlimit()) from None
     except json.JSONDecodeError as exc:
         what = _looks_like(data)
         if what not in (None, "JSON"):
             raise SubmissionError(f"{path}: not a JSON file (it looks like {what})") from None
         cut = " (truncated?)" if exc.pos >= len(text.rstrip()) else ""
         raise SubmissionError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno} column {exc.colno}){cut}") from None
+    except ValueError as exc:  # e.g. an integer of more than 4300 digits
+        raise SubmissionError(f"{path}: not readable JSON ({_one_line(exc)})") from None
     if not isinstance(doc, dict):
         raise SubmissionError(f"{path}: the JSON is {_a(doc)}, expected an object with "
                               f"{VERSION_KEY} and trajectories")
@@ -352,11 +370,13 @@ def _read_json(path: Path, data: bytes, sha: str, seed_index: int) -> list[Submi
     if not isinstance(trajectories, dict):
         raise SubmissionError(f"{path}: 'trajectories' is {_a(trajectories)}, expected an object "
                               "token -> 8 x [x, y, heading]")
+    limits.check("rows", f"{path}: trajectories", len(trajectories))
     problems = [f"key {k!r}: appears {n} times in the file (duplicate key)" for k, n in doc.duplicates.items()]
     problems += [f"token {t}: appears {n} times in 'trajectories' (duplicate token)"
                  for t, n in trajectories.duplicates.items()]
     poses = {token: _as_pose_array(_plain(value)) for token, value in trajectories.items()}
     metadata = {k: _plain(v) for k, v in doc.items() if k not in (VERSION_KEY, "trajectories")}
+    limits.check_value(metadata, f"{path}: metadata")
     return [Submission(poses, _normalise_metadata(metadata), "json", path, sha, seed_index, tuple(problems))]
 
 
@@ -366,8 +386,10 @@ def _read_pickle(path: Path, data: bytes, sha: str, seed_index: int) -> list[Sub
             raise SubmissionError(f"{path}: not a pickle file (it looks like {what})")
     try:
         doc = safe_pickle.safe_loads(data)
-    except safe_pickle.UnsafePickleError as exc:
+    except (safe_pickle.UnsafePickleError, limits.LimitError) as exc:
         raise SubmissionError(f"{path}: {exc}") from None
+    except RecursionError:
+        raise limits.over("depth", f"{path}: pickle nested deeper than Python reads", sys.getrecursionlimit()) from None
     except (pickle.UnpicklingError, EOFError) as exc:
         what = _looks_like(data)
         if what not in (None, "a pickle"):
@@ -389,10 +411,13 @@ def _read_pickle(path: Path, data: bytes, sha: str, seed_index: int) -> list[Sub
                               "token -> Trajectory dicts (one per seed)")
     if not predictions:
         raise SubmissionError(f"{path}: 'predictions' is an empty list (expected one token -> Trajectory dict per seed)")
+    limits.check("seeds", f"{path}: 'predictions'", len(predictions))
     for i, seed in enumerate(predictions):
         if not isinstance(seed, dict):
             raise SubmissionError(f"{path}: predictions[{i}] is {_a(seed)}, expected a token -> "
                                   "Trajectory dict")
+    for i, seed in enumerate(predictions):
+        limits.check("rows", f"{path}: trajectories of predictions[{i}]", len(seed))
     first = set(predictions[0])
     for i, seed in enumerate(predictions[1:], start=1):
         if set(seed) != first:
@@ -403,6 +428,7 @@ def _read_pickle(path: Path, data: bytes, sha: str, seed_index: int) -> list[Sub
                 f"{path}: predictions[{i}] covers other tokens than predictions[0] ({diff}); every seed must cover "
                 "the same token set, as NAVSIM's run_merge_submission_pickles requires")
     metadata = _normalise_metadata({k: v for k, v in doc.items() if k != "predictions"})
+    limits.check_value(metadata, f"{path}: metadata")
     out = []
     for i, seed in enumerate(predictions):
         poses: dict[str, np.ndarray] = {}

@@ -23,6 +23,8 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from functools import lru_cache
 
+from navsafe.errors import NavsafeError, NotFoundError
+
 #: The one word for a token in no category.
 ORDINARY = "ordinary"
 #: Older spellings of "in no category", still read as :data:`ORDINARY`.
@@ -54,7 +56,7 @@ def validate_code(code: str) -> str:
     """``code`` if it can name a new category (2-8 capitals or digits, starting with a letter),
     else ValueError (one line)."""
     if is_ordinary(code) or not _CODE_RE.match(code):
-        raise ValueError(f"category code {code!r}: use 2-8 capital letters or digits, starting with a letter "
+        raise NavsafeError(f"category code {code!r}: use 2-8 capital letters or digits, starting with a letter "
                          "(e.g. LTAP), not 'none'")
     return code
 
@@ -73,13 +75,13 @@ class Category:
 
     def __post_init__(self) -> None:
         if not self.code or not self.name:
-            raise ValueError(f"Category.code / name: both must be non-empty, got {self.code!r} / {self.name!r}")
+            raise NavsafeError(f"Category.code / name: both must be non-empty, got {self.code!r} / {self.name!r}")
         object.__setattr__(self, "nhtsa", tuple(int(n) for n in self.nhtsa))
         bad = [n for n in self.nhtsa if not 1 <= n <= NHTSA_SCENARIOS]
         if bad:
-            raise ValueError(f"Category.nhtsa of {self.code}: {bad} outside the typology's 1-{NHTSA_SCENARIOS}")
+            raise NavsafeError(f"Category.nhtsa of {self.code}: {bad} outside the typology's 1-{NHTSA_SCENARIOS}")
         if self.source not in SOURCES:
-            raise ValueError(f"Category.source of {self.code}: {self.source!r}, expected one of {', '.join(SOURCES)}")
+            raise NavsafeError(f"Category.source of {self.code}: {self.source!r}, expected one of {', '.join(SOURCES)}")
 
 
 @dataclass(frozen=True)
@@ -95,7 +97,7 @@ class CategoryTable:
         seen_names: set[str] = set()
         for cat in self.categories:
             if cat.code in seen_codes or cat.name.lower() in seen_names:
-                raise ValueError(f"category {cat.code} ({cat.name}): code or name already in the table")
+                raise NavsafeError(f"category {cat.code} ({cat.name}): code or name already in the table")
             seen_codes.add(cat.code)
             seen_names.add(cat.name.lower())
 
@@ -128,7 +130,7 @@ class CategoryTable:
         """The category with this code or name; KeyError (naming the codes) otherwise."""
         cat = self.find(code_or_name)
         if cat is None:
-            raise KeyError(f"unknown category {code_or_name!r}; known: {', '.join(self.codes)}")
+            raise NotFoundError(f"unknown category {code_or_name!r}; known: {', '.join(self.codes)}")
         return cat
 
     def order(self, code_or_name: str) -> int:

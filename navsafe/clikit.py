@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import importlib
 import os
 import sys
 import time
+import traceback
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TypeVar
@@ -15,6 +17,8 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.text import Text
+
+from navsafe.errors import BUG_EXIT_CODE, NavsafeError
 
 # Markup is off: nothing printed (paths, tokens, error text) is ever read as rich markup; styled
 # parts are rich ``Text``. In a log (not a terminal) lines are not wrapped at 80 columns.
@@ -78,18 +82,50 @@ FilterOption = typer.Option(None, "--filter", callback=_filter_path,
                                  "future frames, interval 1.")
 
 
+def _cli_exceptions() -> tuple[type[BaseException], ...]:
+    """The exceptions click and typer use to end a command (usage errors, Exit, Abort): they pass
+    through. typer >= 0.2x carries its own copy of click (``typer._click``) besides click."""
+    found: set[type[BaseException]] = {typer.Exit, typer.Abort}
+    for name in ("click.exceptions", "typer._click.exceptions"):
+        try:
+            module = importlib.import_module(name)
+        except ImportError:
+            continue
+        found |= {getattr(module, n) for n in ("ClickException", "Exit", "Abort") if hasattr(module, n)}
+    return tuple(found)
+
+
+_CLI_EXCEPTIONS = _cli_exceptions()
+
+
 def domain_errors(func: F) -> F:
-    """Turn navsafe's domain errors (ValueError, OSError, KeyError) into one line and exit code 1."""
+    """Run a command: a :class:`~navsafe.errors.NavsafeError` (bad input, said in one line) or an
+    ``OSError`` (a file, the disk, a permission) becomes ``error: MESSAGE`` and exit code 1; any
+    other exception is a bug in navsafe and is shown as one (its traceback, exit code 70)."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return func(*args, **kwargs)
-        except (ValueError, OSError, KeyError) as exc:
-            print_error(exc.args[0] if isinstance(exc, KeyError) and exc.args else exc)
+        except (NavsafeError, OSError) as exc:
+            print_error(exc)
             raise typer.Exit(1) from None
+        except _CLI_EXCEPTIONS:
+            raise
+        except Exception as exc:  # noqa: BLE001 - everything else is ours to fix
+            print_bug(exc)
+            raise typer.Exit(BUG_EXIT_CODE) from None
 
     return wrapper  # type: ignore[return-value]
+
+
+def print_bug(exc: BaseException) -> None:
+    """A bug in navsafe, said as one: the traceback, then one line saying it is not the input."""
+    err_console.print("".join(traceback.format_exception(exc)).rstrip(), highlight=False, soft_wrap=True)
+    err_console.print(Text.assemble(("navsafe bug: ", "bold red"),
+                                    one_line(f"{type(exc).__name__}: {exc}"),
+                                    " (this is a fault in navsafe, not in your input; please report it with the "
+                                    "traceback above)"), highlight=False, soft_wrap=True)
 
 
 def one_line(message: object) -> str:

@@ -26,12 +26,16 @@ import html
 import json
 import os
 import shlex
+import signal
 import subprocess
 import sys
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from navsafe.process_group import child_group, stop_leftover
 
 JOURNAL = "demo.json"
 FORMAT = 1
@@ -197,35 +201,60 @@ def _write_journal(out: Path, journal: dict) -> None:
     tmp.replace(out / JOURNAL)
 
 
+def _exit_on_sigterm(signum: int, frame: object) -> None:
+    raise SystemExit(128 + signum)  # unwinds through child_group, which ends the step's group
+
+
 def _command_line(argv: list[str]) -> str:
     return "navsafe " + " ".join(shlex.quote(a) for a in argv)
 
 
-def _run_command(argv: list[str], log_path: Path, echo: Callable[[str], None]) -> tuple[int, list[str]]:
-    """Run ``python -m navsafe.cli ARGV``; every output line to the log and to ``echo``."""
+#: the step running now (its process group), so that a demo resumed after ``kill -9`` ends it first
+RUNNING = ".running.json"
+
+
+def _run_command(argv: list[str], log_path: Path, echo: Callable[[str], None],
+                 program: Sequence[str] | None = None) -> tuple[int, list[str]]:
+    """Run ``python -m navsafe.cli ARGV`` (or ``program + ARGV``) in its own process group, which
+    ends with the demo (:mod:`navsafe.process_group`); every output line to the log and to ``echo``."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "COLUMNS": os.environ.get("COLUMNS", "120")}
     tail: list[str] = []
+    cmd = [*(program or (sys.executable, "-m", "navsafe.cli")), *argv]
     with log_path.open("a") as log:
         log.write(f"$ {_command_line(argv)}\n")
-        proc = subprocess.Popen([sys.executable, "-m", "navsafe.cli", *argv], stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, text=True, env=env, bufsize=1)
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            log.write(line)
-            log.flush()
-            echo("    " + line.rstrip("\n"))
-            tail = (tail + [line.rstrip("\n")])[-15:]
-        rc = proc.wait()
+        with child_group(cmd, log_path.parent.parent / RUNNING, _command_line(argv), stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True, env=env, bufsize=1) as proc:
+            assert proc.stdout is not None
+            for line in proc.stdout:
+                log.write(line)
+                log.flush()
+                echo("    " + line.rstrip("\n"))
+                tail = (tail + [line.rstrip("\n")])[-15:]
+            rc = proc.wait()
     return rc, tail
 
 
 def run_demo(cfg: DemoConfig, echo: Callable[[str], None] = print) -> Path:
-    """Run (or resume) the demo; returns the index page."""
+    """Run (or resume) the demo; returns the index page. SIGTERM, like Ctrl-C, ends the running
+    step's whole process group before the demo exits."""
+    if threading.current_thread() is not threading.main_thread():
+        return _run_demo(cfg, echo)
+    before = signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    try:
+        return _run_demo(cfg, echo)
+    finally:
+        signal.signal(signal.SIGTERM, before)
+
+
+def _run_demo(cfg: DemoConfig, echo: Callable[[str], None]) -> Path:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     journal = _journal(out)
     if journal and journal.get("config") != cfg.identity():
         raise DemoError(f"{out}: holds a demo with other settings ({journal.get('config')}); use a new --out")
+    left = stop_leftover(out / RUNNING)  # a step of a demo killed before it could end it
+    if left:
+        echo(f"stopped a step still running from an earlier demo in {out}: {left}")
     journal.setdefault("format", FORMAT)
     journal["config"] = cfg.identity()
     journal.setdefault("steps", {})

@@ -18,6 +18,8 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, TypeVar
 
+from navsafe.errors import NavsafeError
+
 T = TypeVar("T")
 R = TypeVar("R")
 
@@ -25,8 +27,9 @@ BACKENDS = ("sequential", "process", "ray")
 CrashHandler = Callable[[Any, str], Any]
 
 
-class WorkerCrash(RuntimeError):
-    """A worker process died on an item and no ``on_crash`` handler was given."""
+class WorkerCrash(ChildProcessError):
+    """A worker process died on an item and no ``on_crash`` handler was given (an ``OSError``: the
+    machine's trouble, such as memory, said in one line at the CLI)."""
 
 
 def default_workers() -> int:
@@ -52,10 +55,10 @@ def map_tokens(
     twice; without it such an item raises :class:`WorkerCrash`.
     """
     if backend not in BACKENDS:
-        raise ValueError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+        raise NavsafeError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
     workers = workers or default_workers()
     if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
+        raise NavsafeError(f"workers must be >= 1, got {workers}")
     if not items:  # nothing to do: no worker, no initializer (which may build a loader or load an agent)
         return
     if backend == "sequential" or (backend == "process" and (workers == 1 or len(items) <= 1)):
@@ -192,7 +195,7 @@ def _ray(func, items, workers, initializer, initargs) -> Iterator[Any]:
     try:
         import ray
     except ImportError:
-        raise ValueError("backend 'ray' needs the optional extra: pip install 'navsafe[ray]'") from None
+        raise NavsafeError("backend 'ray' needs the optional extra: pip install 'navsafe[ray]'") from None
     started = False
     address = os.environ.get("RAY_ADDRESS")
     if not ray.is_initialized():

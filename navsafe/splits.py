@@ -10,6 +10,7 @@ from importlib import resources
 from pathlib import Path
 
 from navsafe.data.scene_filter import SceneFilter, read_scene_filter
+from navsafe.errors import NotFoundError
 
 _FILTERS = {
     "navsafe_two_stage": "scene_filter_navsafe_two_stage.yaml",
@@ -28,14 +29,14 @@ def builtin_filter_names() -> list[str]:
 def builtin_filter_path(name: str) -> Path:
     """The packaged YAML of a shipped filter (``navsafe_two_stage``, ...)."""
     if name not in _FILTERS:
-        raise KeyError(f"unknown built-in filter {name!r}; known: {', '.join(builtin_filter_names())}")
+        raise NotFoundError(f"unknown built-in filter {name!r}; known: {', '.join(builtin_filter_names())}")
     return _split_dir() / _FILTERS[name]
 
 
 def builtin_scene_filter(name: str) -> SceneFilter:
     """A shipped NAVSIM scene filter by name (``navsafe_two_stage``, ...)."""
     if name not in _FILTERS:
-        raise KeyError(f"unknown built-in filter {name!r}; known: {', '.join(builtin_filter_names())}")
+        raise NotFoundError(f"unknown built-in filter {name!r}; known: {', '.join(builtin_filter_names())}")
     return read_scene_filter(_split_dir() / _FILTERS[name])
 
 

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from navsafe.errors import NavsafeError
+
 #: pose spacing of every vocabulary navsafe builds or ships (10 Hz, as Hydra-MDP's)
 VOCAB_INTERVAL_S = 0.1
 #: NAVSIM's agent output: 8 poses at 0.5 s
@@ -31,7 +33,7 @@ BUILTIN_VOCABULARIES = {"hydra_mdp_8192": "hydra_mdp_8192.npy"}
 MAX_REACH_M = 200.0
 
 
-class VocabularyError(ValueError):
+class VocabularyError(NavsafeError):
     """A vocabulary name or file that cannot be used (one line, naming it)."""
 
 

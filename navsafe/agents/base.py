@@ -12,9 +12,10 @@ from __future__ import annotations
 from typing import Protocol, runtime_checkable
 
 from navsafe.data.scene import AgentInput, Scene, SensorConfig, Trajectory
+from navsafe.errors import NavsafeError
 
 
-class AgentError(ValueError):
+class AgentError(NavsafeError):
     """An agent that cannot be found or built."""
 
 
@@ -45,5 +46,5 @@ class SensorlessAgent:
 
     def _need_scene(self, scene: Scene | None) -> Scene:
         if scene is None:
-            raise ValueError(f"{type(self).__name__}.compute_trajectory: needs the scene (requires_scene = True)")
+            raise NavsafeError(f"{type(self).__name__}.compute_trajectory: needs the scene (requires_scene = True)")
         return scene

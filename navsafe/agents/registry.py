@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from navsafe.agents.base import Agent, AgentError
+from navsafe.errors import NavsafeError
 
 _REGISTRY: dict[str, str] = {
     "constant_velocity": "navsafe.agents.baselines:ConstantVelocityAgent",
@@ -86,13 +87,18 @@ def load_agent(name_or_target: str, **kwargs: Any) -> Agent:
     except AttributeError:
         raise AgentError(f"agent {name_or_target!r}: module {module_name!r} has no attribute {attr!r}") from None
     kwargs = convert_agent_args(factory, kwargs, name_or_target)
+    unknown, takes = _unknown_options(factory, kwargs)
+    if unknown:
+        raise AgentError(f"agent {name_or_target!r}: does not take the option(s) {', '.join(unknown)} (it takes "
+                         f"{', '.join(takes) or 'no options'})")
     try:
         agent = factory(**kwargs)
-    except TypeError as exc:
-        if kwargs:
-            raise AgentError(f"agent {name_or_target!r}: does not take the options {', '.join(sorted(kwargs))} "
-                             f"({exc})") from None
+    except NavsafeError:
         raise
+    except Exception as exc:
+        if getattr(factory, "__module__", "").split(".")[0] in _OURS:
+            raise  # a bug of ours: shown as one
+        raise AgentError(f"agent {name_or_target!r}: its constructor raised {type(exc).__name__}: {exc}") from exc
     missing = [m for m in ("name", "get_sensor_config", "initialize", "compute_trajectory") if not hasattr(agent, m)]
     if missing:
         raise AgentError(f"agent {name_or_target!r}: {type(agent).__name__} lacks {', '.join(missing)}")
@@ -104,6 +110,23 @@ def load_agent(name_or_target: str, **kwargs: Any) -> Agent:
     return agent
 
 
+#: the packages whose agents' failures are navsafe's bugs (a user's agent failing is the user's)
+_OURS = ("navsafe", "centaur", "curation", "leaderboard")
+
+
+def _unknown_options(factory: Any, kwargs: dict[str, Any]) -> tuple[list[str], list[str]]:
+    """(options ``factory`` does not take, the options it takes); none unknown when it takes
+    ``**kwargs`` or its signature cannot be read."""
+    try:
+        params = inspect.signature(factory).parameters
+    except (TypeError, ValueError):
+        return [], []
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return [], []
+    takes = [n for n, p in params.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    return sorted(set(kwargs) - set(takes)), takes
+
+
 def parse_agent_args(pairs: list[str] | None) -> dict[str, str]:
     """``["checkpoint=DIR", "device=cpu"]`` -> ``{"checkpoint": "DIR", "device": "cpu"}`` (values
     stay strings here: :func:`load_agent` converts them by the constructor's annotations). A pair
@@ -112,9 +135,9 @@ def parse_agent_args(pairs: list[str] | None) -> dict[str, str]:
     for pair in pairs or []:
         key, sep, value = pair.partition("=")
         if not sep or not key.strip():
-            raise ValueError(f"--agent-arg {pair!r}: expected KEY=VALUE")
+            raise NavsafeError(f"--agent-arg {pair!r}: expected KEY=VALUE")
         if key.strip() in out:
-            raise ValueError(f"--agent-arg: {key.strip()!r} given twice")
+            raise NavsafeError(f"--agent-arg: {key.strip()!r} given twice")
         out[key.strip()] = value
     return out
 

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from navsafe.data.scene import CAMERA_NAMES, LIDAR_NAME
+from navsafe.errors import NavsafeError
 from navsafe.geometry import global_to_ego, wrap_angle, yaw_to_quaternion
 
 #: Default calibration of the 8 cameras (sensor -> lidar; lidar = ego here): forward-looking
@@ -137,7 +138,7 @@ def build_frame(
             vel3[:, 1] = s * v[:, 0] + c * v[:, 1]
         tracks = [str(t) for t in track_tokens]
         if len(tracks) != n or len(box_names) != n:
-            raise ValueError(f"build_frame(token {token}): {n} boxes but {len(box_names)} names, {len(tracks)} track tokens")
+            raise NavsafeError(f"build_frame(token {token}): {n} boxes but {len(box_names)} names, {len(tracks)} track tokens")
         frame["anns"] = {
             "gt_boxes": local,
             "gt_names": np.array([str(b) for b in box_names], dtype="<U16") if n else np.zeros(0, dtype="<U16"),

@@ -47,6 +47,7 @@ from navsafe.data.scene import (
 )
 from navsafe.data.scene_filter import SceneFilter, SceneWindow, extract_windows
 from navsafe.data.sensors import read_image, read_pcd
+from navsafe.errors import NavsafeError
 from navsafe.geometry import global_to_ego, quaternion_to_yaw
 
 MAP_LOCATIONS: tuple[str, ...] = ("sg-one-north", "us-ma-boston", "us-nv-las-vegas-strip", "us-pa-pittsburgh-hazelwood")
@@ -280,7 +281,7 @@ class SceneLoader:
         frames = self.frame_dicts(token)
         h = self.scene_filter.num_history_frames
         if num_poses < 1 or h + num_poses > len(frames):
-            raise ValueError(f"human_trajectory (token {token}): {num_poses} poses requested, "
+            raise NavsafeError(f"human_trajectory (token {token}): {num_poses} poses requested, "
                              f"{len(frames) - h} future frames available")
         try:
             poses = np.stack([ego_status_from_frame(f).ego_pose for f in frames[h - 1 : h + num_poses]]).astype(np.float64)

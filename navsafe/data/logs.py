@@ -22,8 +22,10 @@ from typing import Any
 
 import numpy as np
 
+from navsafe.errors import NavsafeError
 
-class LogFormatError(ValueError):
+
+class LogFormatError(NavsafeError):
     """A log pickle that cannot be read or lacks what NAVSIM needs; the message names the file."""
 
 

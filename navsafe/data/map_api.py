@@ -42,6 +42,7 @@ from shapely.geometry.base import BaseGeometry
 
 from navsafe.data import map_gpkg as gp
 from navsafe.data.map_gpkg import MapFormatError
+from navsafe.errors import NavsafeError, NotFoundError
 
 
 class MapLayer(IntEnum):
@@ -154,7 +155,7 @@ def discrete_path(line: BaseGeometry | np.ndarray) -> np.ndarray:
     )
     xy = xy[:, :2]
     if xy.shape[0] < 2:
-        raise ValueError(f"a polyline needs at least 2 vertices, got {xy.shape[0]}")
+        raise NavsafeError(f"a polyline needs at least 2 vertices, got {xy.shape[0]}")
     delta = np.diff(xy, axis=0)
     heading = np.arctan2(delta[:, 1], delta[:, 0])
     return np.column_stack([xy, np.append(heading, heading[-1])])
@@ -177,7 +178,7 @@ def _check_path(name: str, value: np.ndarray | None, optional: bool) -> None:
         return
     if not isinstance(value, np.ndarray) or value.ndim != 2 or value.shape[1] != 3 or value.shape[0] < 2:
         shape = getattr(value, "shape", None)
-        raise ValueError(f"{name} must be an (M >= 2, 3) array of (x, y, heading), got shape {shape}")
+        raise NavsafeError(f"{name} must be an (M >= 2, 3) array of (x, y, heading), got shape {shape}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -240,7 +241,7 @@ class LaneGraphEdge:
         _check_path("left_boundary", self.left_boundary, optional=True)
         _check_path("right_boundary", self.right_boundary, optional=True)
         if self.speed_limit_mps is not None and not np.isfinite(self.speed_limit_mps):
-            raise ValueError(f"speed_limit_mps must be finite or None, got {self.speed_limit_mps}")
+            raise NavsafeError(f"speed_limit_mps must be finite or None, got {self.speed_limit_mps}")
 
     @property
     def baseline_length_m(self) -> float:
@@ -326,14 +327,14 @@ def _groups(keys: np.ndarray) -> dict[str, np.ndarray]:
 def _as_point_array(points_xy: np.ndarray) -> np.ndarray:
     xy = np.asarray(points_xy, dtype=np.float64)
     if xy.ndim != 2 or xy.shape[1] != 2:
-        raise ValueError(f"points_xy must have shape (N, 2), got {xy.shape}")
+        raise NavsafeError(f"points_xy must have shape (N, 2), got {xy.shape}")
     return shapely.points(xy)
 
 
 def _as_point(point_xy: Sequence[float] | np.ndarray) -> shapely.Point:
     xy = np.asarray(point_xy, dtype=np.float64).reshape(-1)
     if xy.shape[0] < 2:
-        raise ValueError(f"point_xy must be (x, y), got {point_xy!r}")
+        raise NavsafeError(f"point_xy must be (x, y), got {point_xy!r}")
     return shapely.Point(float(xy[0]), float(xy[1]))
 
 
@@ -475,7 +476,7 @@ class NuPlanMap:
         try:
             return geometry_set.position[str(object_id)]
         except KeyError:
-            raise KeyError(
+            raise NotFoundError(
                 f"{MapLayer(layer).name} has no object with id '{object_id}' in {self._path}"
             ) from None
 
@@ -694,7 +695,7 @@ class NuPlanMap:
             lanes = self._lanes
             row = lanes["position"].get(lane_id)
             if row is None:
-                raise KeyError(f"LANE has no object with id '{lane_id}' in {self._path}")
+                raise NotFoundError(f"LANE has no object with id '{lane_id}' in {self._path}")
             connectors = self._connectors
             baseline_id, baseline = self._baseline("lane_fid", lane_id)
             group = lanes["group"][row]
@@ -729,7 +730,7 @@ class NuPlanMap:
             table = self._connectors
             row = table["position"].get(connector_id)
             if row is None:
-                raise KeyError(f"LANE_CONNECTOR has no object with id '{connector_id}' in {self._path}")
+                raise NotFoundError(f"LANE_CONNECTOR has no object with id '{connector_id}' in {self._path}")
             polygon_row = table["polygon_position"].get(connector_id)
             polygon_layer = self._layer(gp.LAYER_LANE_CONNECTOR_POLYGONS)
             left_id = None if polygon_row is None else table["polygon_left"][polygon_row]
@@ -808,7 +809,7 @@ class NuPlanMap:
             table = self._roadblock_connectors
             row = table["position"].get(connector_id)
             if row is None:
-                raise KeyError(f"ROADBLOCK_CONNECTOR has no object with id '{connector_id}' in {self._path}")
+                raise NotFoundError(f"ROADBLOCK_CONNECTOR has no object with id '{connector_id}' in {self._path}")
             connectors = self._connectors
             cache[connector_id] = Roadblock(
                 id=connector_id,
@@ -870,7 +871,7 @@ class NuPlanMap:
             elif roadblock_id in self._roadblock_connectors["position"]:
                 lane_ids.extend(self.roadblock_connector(roadblock_id).interior_ids)
             else:
-                raise KeyError(
+                raise NotFoundError(
                     f"route id '{roadblock_id}' is neither a ROADBLOCK nor a ROADBLOCK_CONNECTOR "
                     f"in {self._path}"
                 )

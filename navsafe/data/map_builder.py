@@ -45,6 +45,7 @@ from navsafe.data.map_api import (
     clear_map_cache,
     discrete_path,
 )
+from navsafe.errors import NavsafeError, NotFoundError
 
 LineLike = LineString | np.ndarray | Sequence[Sequence[float]]
 """A polyline: a shapely LineString or an ``(M, 2)`` array of local ``(x, y)`` metres."""
@@ -66,7 +67,7 @@ def offset_polyline(xy: np.ndarray, offset_m: float) -> np.ndarray:
     delta = np.diff(xy, axis=0)
     length = np.linalg.norm(delta, axis=1)
     if (length <= 0.0).any():
-        raise ValueError("polyline has zero-length segments (repeated vertices)")
+        raise NavsafeError("polyline has zero-length segments (repeated vertices)")
     tangent = delta / length[:, None]
     normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])
     vertex_normal = np.vstack([normal[:1], normal[:-1] + normal[1:], normal[-1:]])
@@ -84,10 +85,10 @@ def _as_xy(line: LineLike, what: str) -> np.ndarray:
         else np.asarray(line, dtype=np.float64)
     )
     if xy.ndim != 2 or xy.shape[1] < 2 or xy.shape[0] < 2:
-        raise ValueError(f"{what} must be a LineString or an (M >= 2, 2) array, got shape {xy.shape}")
+        raise NavsafeError(f"{what} must be a LineString or an (M >= 2, 2) array, got shape {xy.shape}")
     xy = np.ascontiguousarray(xy[:, :2], dtype=np.float64)
     if not np.isfinite(xy).all():
-        raise ValueError(f"{what} has non-finite coordinates")
+        raise NavsafeError(f"{what} has non-finite coordinates")
     return xy
 
 
@@ -96,9 +97,9 @@ def _as_polygon(polygon: BaseGeometry | Sequence[Sequence[float]] | np.ndarray, 
         polygon if isinstance(polygon, BaseGeometry) else Polygon(np.asarray(polygon, dtype=np.float64))
     )
     if geometry.geom_type not in ("Polygon", "MultiPolygon") or geometry.is_empty:
-        raise ValueError(f"{what} must be a non-empty Polygon or MultiPolygon, got {geometry.geom_type}")
+        raise NavsafeError(f"{what} must be a non-empty Polygon or MultiPolygon, got {geometry.geom_type}")
     if not geometry.is_valid:
-        raise ValueError(f"{what} is not a valid polygon: {shapely.is_valid_reason(geometry)}")
+        raise NavsafeError(f"{what} is not a valid polygon: {shapely.is_valid_reason(geometry)}")
     return geometry
 
 
@@ -116,7 +117,7 @@ def _bezier_connector(start: np.ndarray, end: np.ndarray, spacing_m: float = 1.0
     """``(M, 2)`` cubic Bezier from pose ``start (3,)`` to pose ``end (3,)``, about ``spacing_m`` apart."""
     chord = float(np.hypot(*(end[:2] - start[:2])))
     if chord <= 0.0:
-        raise ValueError("a lane connector needs distinct start and end points")
+        raise NavsafeError("a lane connector needs distinct start and end points")
     p0, p3 = start[:2], end[:2]
     p1 = p0 + chord / 3.0 * np.array([math.cos(start[2]), math.sin(start[2])])
     p2 = p3 - chord / 3.0 * np.array([math.cos(end[2]), math.sin(end[2])])
@@ -205,9 +206,9 @@ class MapBuilder:
         creator_id: str = "navsafe",
     ) -> None:
         if crs is None and location not in gp.NUPLAN_LOCATION_CRS:
-            raise ValueError(f"crs is required for location '{location}' (not a nuPlan location)")
+            raise NavsafeError(f"crs is required for location '{location}' (not a nuPlan location)")
         if location_version is None and location not in gp.NUPLAN_LOCATION_VERSIONS:
-            raise ValueError(
+            raise NavsafeError(
                 f"location_version is required for location '{location}' (not a nuPlan location)"
             )
         if isinstance(crs, int):
@@ -248,18 +249,18 @@ class MapBuilder:
             try:
                 value = int(str(given).strip())
             except ValueError:
-                raise ValueError(f"id must be a positive integer (GeoPackage fid), got {given!r}") from None
+                raise NavsafeError(f"id must be a positive integer (GeoPackage fid), got {given!r}") from None
             if value <= 0:
-                raise ValueError(f"id must be a positive integer (GeoPackage fid), got {given!r}")
+                raise NavsafeError(f"id must be a positive integer (GeoPackage fid), got {given!r}")
             if value in self._used:
-                raise ValueError(f"id {value} is already used by {self._used[value]}")
+                raise NavsafeError(f"id {value} is already used by {self._used[value]}")
         self._used[value] = table
         return value
 
     def _known(self, table: dict[int, object], object_id: int | str, what: str) -> int:
         value = int(str(object_id))
         if value not in table:
-            raise ValueError(f"unknown {what} id '{object_id}'")
+            raise NavsafeError(f"unknown {what} id '{object_id}'")
         return value
 
     def _free_ids(self) -> Iterator[int]:
@@ -328,7 +329,7 @@ class MapBuilder:
         if index is None:
             index = sum(1 for lane in self._lanes.values() if lane.parent == parent)
         if index < 0:
-            raise ValueError(f"lane index must be >= 0, got {index}")
+            raise NavsafeError(f"lane index must be >= 0, got {index}")
         left = self._boundary_arg(left_boundary, "left_boundary")
         right = self._boundary_arg(right_boundary, "right_boundary")
         _check_speed(speed_limit_mps)
@@ -342,10 +343,10 @@ class MapBuilder:
     def _width(xy: np.ndarray, polygon: BaseGeometry | None, width_m: float | None, what: str) -> float:
         if width_m is not None:
             if not width_m > 0:
-                raise ValueError(f"{what} width_m must be > 0, got {width_m}")
+                raise NavsafeError(f"{what} width_m must be > 0, got {width_m}")
             return float(width_m)
         if polygon is None:
-            raise ValueError(f"{what} needs polygon or width_m")
+            raise NavsafeError(f"{what} needs polygon or width_m")
         return float(polygon.area / LineString(xy).length)
 
     def add_roadblock_connector(
@@ -424,7 +425,7 @@ class MapBuilder:
             parent = self._known(self._roadblock_connectors, roadblock_connector_id, "roadblock connector")
             rbc = self._roadblock_connectors[parent].columns
             if (rbc["from"], rbc["to"]) != (source.parent, target.parent):
-                raise ValueError(
+                raise NavsafeError(
                     f"roadblock connector {parent} joins {rbc['from']} -> {rbc['to']}, "
                     f"but the lanes are in {source.parent} -> {target.parent}"
                 )
@@ -464,7 +465,7 @@ class MapBuilder:
             return str(self._lanes[key].parent)
         if key in self._connectors:
             return str(self._connectors[key].parent)
-        raise KeyError(f"no lane or lane connector with id {edge_id}")
+        raise NotFoundError(f"no lane or lane connector with id {edge_id}")
 
     def _find_or_add_roadblock_connector(
         self, source: int, target: int, intersection_id: int | str | None
@@ -782,7 +783,7 @@ class MapBuilder:
     @staticmethod
     def _union_of(polygons: list[BaseGeometry], what: str) -> BaseGeometry:
         if not polygons:
-            raise ValueError(f"{what} has no polygon and no lanes to derive one from")
+            raise NavsafeError(f"{what} has no polygon and no lanes to derive one from")
         return _union(polygons)
 
     def _to_crs(self, geometry: list[BaseGeometry]) -> np.ndarray:
@@ -825,7 +826,7 @@ class MapBuilder:
 
 def _check_speed(speed_limit_mps: float | None) -> None:
     if speed_limit_mps is not None and not (np.isfinite(speed_limit_mps) and speed_limit_mps >= 0):
-        raise ValueError(f"speed_limit_mps must be a finite value >= 0 or None, got {speed_limit_mps}")
+        raise NavsafeError(f"speed_limit_mps must be a finite value >= 0 or None, got {speed_limit_mps}")
 
 
 def _typed(values: list[object], kind: str) -> np.ndarray:
@@ -856,7 +857,7 @@ def write_maps(
     builders = list(builders)
     locations = [b.location for b in builders]
     if len(set(locations)) != len(locations):
-        raise ValueError(f"one builder per location, got {locations}")
+        raise NavsafeError(f"one builder per location, got {locations}")
     versions: dict[str, str] = {}
     try:
         versions.update(gp.read_map_versions(maps_root, map_version))

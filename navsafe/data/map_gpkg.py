@@ -29,6 +29,8 @@ import numpy as np
 import pandas as pd
 import shapely
 
+from navsafe.errors import NavsafeError
+
 if TYPE_CHECKING:
     from pyproj import Transformer
 
@@ -234,7 +236,7 @@ LAYER_GEOMETRY_TYPES: dict[str, str] = {
 """Geometry type of the line layers; every other vector layer holds polygons."""
 
 
-class MapFormatError(ValueError):
+class MapFormatError(NavsafeError):
     """A map file, layer, column or json entry is missing or malformed (one-line message)."""
 
 
@@ -475,7 +477,7 @@ def _field_arrays(
             if array.dtype == object and n:
                 array, mask = _infer_object_column(array)
         if array.shape != (n,):
-            raise ValueError(
+            raise NavsafeError(
                 f"{path}: layer '{layer}' column '{name}' has shape {array.shape}, expected ({n},)"
             )
         names.append(name)
@@ -543,7 +545,7 @@ def write_layer(
     if fids is not None:
         fid_array = np.asarray(fids, dtype=np.int64)
         if fid_array.shape != (n,) or (fid_array <= 0).any() or len(np.unique(fid_array)) != n:
-            raise ValueError(f"{path}: layer '{layer}' fids must be {n} unique positive integers")
+            raise NavsafeError(f"{path}: layer '{layer}' fids must be {n} unique positive integers")
         names = ["fid", *names]
         data = [fid_array, *data]
         masks = [None, *masks]
@@ -601,7 +603,7 @@ def write_empty_map(
     version = location_version or NUPLAN_LOCATION_VERSIONS.get(location)
     projected = projected or NUPLAN_LOCATION_CRS.get(location)
     if version is None or projected is None:
-        raise ValueError(
+        raise NavsafeError(
             f"location '{location}' is not a nuPlan location: give location_version and projected"
         )
     path = map_gpkg_path(maps_root, location, version)

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from navsafe.errors import NavsafeError
+
 MARKER_FILE = "SYNTHETIC.json"
 LOGS_DIR = "navsim_logs"
 SENSOR_BLOBS_DIR = "sensor_blobs"
@@ -45,7 +47,7 @@ SPLIT_NAMES: tuple[str, ...] = tuple(SPLIT_LOGS)
 ALL_SUFFIX = "_all"
 
 
-class DataRootError(ValueError):
+class DataRootError(NavsafeError):
     """A data root / split / token that cannot be used; the message says what to set."""
 
 

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from navsafe.errors import NavsafeError
 from navsafe.geometry import global_to_ego
 
 CAMERA_NAMES: tuple[str, ...] = ("CAM_F0", "CAM_L0", "CAM_L1", "CAM_L2", "CAM_R0", "CAM_R1", "CAM_R2", "CAM_B0")
@@ -41,9 +42,9 @@ def _as_array(value: Any, name: str, shape: tuple[int | None, ...], dtype: Any =
     try:
         arr = np.asarray(value, dtype=dtype)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: expected a numeric array of shape {_fmt(shape)}, got {type(value).__name__}") from exc
+        raise NavsafeError(f"{name}: expected a numeric array of shape {_fmt(shape)}, got {type(value).__name__}") from exc
     if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
-        raise ValueError(f"{name}: expected shape {_fmt(shape)}, got {arr.shape}")
+        raise NavsafeError(f"{name}: expected shape {_fmt(shape)}, got {arr.shape}")
     return arr
 
 
@@ -71,7 +72,7 @@ class TrajectorySampling:
         n, h, i = self.num_poses, self.time_horizon_s, self.interval_s
         given = sum(v is not None for v in (n, h, i))
         if given < 2:
-            raise ValueError("TrajectorySampling: give at least two of num_poses, time_horizon_s, interval_s")
+            raise NavsafeError("TrajectorySampling: give at least two of num_poses, time_horizon_s, interval_s")
         if n is None:
             n = int(h / i)  # type: ignore[operator]
         elif h is None:
@@ -79,9 +80,9 @@ class TrajectorySampling:
         elif i is None:
             i = h / n
         if n <= 0 or i <= 0:
-            raise ValueError(f"TrajectorySampling: num_poses and interval_s must be positive, got {n}, {i}")
+            raise NavsafeError(f"TrajectorySampling: num_poses and interval_s must be positive, got {n}, {i}")
         if not math.isclose(n * i, h, rel_tol=1e-6, abs_tol=1e-9):  # type: ignore[operator]
-            raise ValueError(f"TrajectorySampling: num_poses * interval_s = {n * i} != time_horizon_s = {h}")
+            raise NavsafeError(f"TrajectorySampling: num_poses * interval_s = {n * i} != time_horizon_s = {h}")
         object.__setattr__(self, "num_poses", int(n))
         object.__setattr__(self, "time_horizon_s", float(h))  # type: ignore[arg-type]
         object.__setattr__(self, "interval_s", float(i))
@@ -188,7 +189,7 @@ class Camera:
         if self.image is not None:
             img = np.asarray(self.image)
             if img.ndim != 3 or img.shape[2] != 3:
-                raise ValueError(f"Camera.image: expected shape (H, W, 3), got {img.shape}")
+                raise NavsafeError(f"Camera.image: expected shape (H, W, 3), got {img.shape}")
             _freeze(self, "image", img)
         for name, shape in (
             ("sensor2lidar_rotation", (3, 3)), ("sensor2lidar_translation", (3,)),
@@ -208,7 +209,7 @@ class Cameras:
     def __post_init__(self) -> None:
         unknown = set(self.cameras) - set(CAMERA_NAMES)
         if unknown:
-            raise ValueError(f"Cameras.cameras: unknown camera names {sorted(unknown)}; expected {CAMERA_NAMES}")
+            raise NavsafeError(f"Cameras.cameras: unknown camera names {sorted(unknown)}; expected {CAMERA_NAMES}")
         object.__setattr__(self, "cameras", {n: self.cameras.get(n, Camera()) for n in CAMERA_NAMES})
 
     def __getitem__(self, name: str) -> Camera:
@@ -309,7 +310,7 @@ class Annotations:
         for name in ("names", "instance_tokens", "track_tokens"):
             values = tuple(str(v) for v in getattr(self, name))
             if len(values) != n:
-                raise ValueError(f"Annotations.{name}: expected {n} entries (one per box), got {len(values)}")
+                raise NavsafeError(f"Annotations.{name}: expected {n} entries (one per box), got {len(values)}")
             object.__setattr__(self, name, values)
 
     def __len__(self) -> int:
@@ -333,9 +334,9 @@ class Frame:
 
     def __post_init__(self) -> None:
         if not isinstance(self.token, str) or not self.token:
-            raise ValueError(f"Frame.token: expected a non-empty str, got {self.token!r}")
+            raise NavsafeError(f"Frame.token: expected a non-empty str, got {self.token!r}")
         if not self.ego_status.in_global_frame:
-            raise ValueError(f"Frame.ego_status (token {self.token}): expected a global-frame EgoStatus")
+            raise NavsafeError(f"Frame.ego_status (token {self.token}): expected a global-frame EgoStatus")
         object.__setattr__(self, "roadblock_ids", tuple(str(r) for r in self.roadblock_ids))
         object.__setattr__(self, "traffic_lights", tuple((int(c), bool(r)) for c, r in self.traffic_lights))
 
@@ -351,9 +352,9 @@ class SceneMetadata:
 
     def __post_init__(self) -> None:
         if self.num_history_frames < 1:
-            raise ValueError(f"SceneMetadata.num_history_frames: expected >= 1, got {self.num_history_frames}")
+            raise NavsafeError(f"SceneMetadata.num_history_frames: expected >= 1, got {self.num_history_frames}")
         if self.num_future_frames < 0:
-            raise ValueError(f"SceneMetadata.num_future_frames: expected >= 0, got {self.num_future_frames}")
+            raise NavsafeError(f"SceneMetadata.num_future_frames: expected >= 0, got {self.num_future_frames}")
 
 
 @dataclass(frozen=True)
@@ -371,10 +372,10 @@ class AgentInput:
     def __post_init__(self) -> None:
         n = len(self.ego_statuses)
         if n == 0:
-            raise ValueError("AgentInput.ego_statuses: expected at least one entry")
+            raise NavsafeError("AgentInput.ego_statuses: expected at least one entry")
         for name in ("cameras", "lidars"):
             if len(getattr(self, name)) != n:
-                raise ValueError(f"AgentInput.{name}: expected {n} entries (one per ego status)")
+                raise NavsafeError(f"AgentInput.{name}: expected {n} entries (one per ego status)")
         object.__setattr__(self, "ego_statuses", tuple(self.ego_statuses))
         object.__setattr__(self, "cameras", tuple(self.cameras))
         object.__setattr__(self, "lidars", tuple(self.lidars))
@@ -400,12 +401,12 @@ class Scene:
         object.__setattr__(self, "frames", tuple(self.frames))
         m = self.metadata
         if len(self.frames) < m.num_history_frames:
-            raise ValueError(
+            raise NavsafeError(
                 f"Scene.frames (token {m.initial_token}): expected at least {m.num_history_frames} frames, "
                 f"got {len(self.frames)}"
             )
         if self.frames[m.num_history_frames - 1].token != m.initial_token:
-            raise ValueError(
+            raise NavsafeError(
                 f"Scene.frames: frame {m.num_history_frames - 1} has token "
                 f"{self.frames[m.num_history_frames - 1].token}, expected initial_token {m.initial_token}"
             )
@@ -427,7 +428,7 @@ class Scene:
         h = self.metadata.num_history_frames
         n = self.metadata.num_future_frames if num_poses is None else num_poses
         if n < 1 or h + n > len(self.frames):
-            raise ValueError(
+            raise NavsafeError(
                 f"Scene.get_future_trajectory (token {self.token}): {n} poses requested, "
                 f"{len(self.frames) - h} future frames available"
             )

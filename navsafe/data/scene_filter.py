@@ -27,6 +27,8 @@ from typing import Any
 
 import yaml
 
+from navsafe.errors import NavsafeError
+
 NAVSIM_TARGET = "navsim.common.dataclasses.SceneFilter"
 _V11_KEYS = ("num_history_frames", "num_future_frames", "frame_interval", "has_route", "max_scenes",
              "log_names", "tokens")
@@ -38,7 +40,7 @@ _LATER_KEYS = ("include_synthetic_scenes", "synthetic_scene_tokens", "all_mappin
 _HYDRA_KEYS = ("_target_", "_convert_", "defaults", "data_split", "two_stage_mapping")  # (split-level keys)
 
 
-class SceneFilterError(ValueError):
+class SceneFilterError(NavsafeError):
     """A scene-filter file that cannot be used; the message names the file and key."""
 
 

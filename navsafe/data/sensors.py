@@ -12,12 +12,14 @@ from pathlib import Path
 
 import numpy as np
 
+from navsafe.errors import NavsafeError
+
 PCD_FIELDS: tuple[str, ...] = ("x", "y", "z", "intensity", "ring", "lidar_info")
 _PCD_TYPES = {("F", 4): np.float32, ("F", 8): np.float64, ("U", 1): np.uint8, ("U", 2): np.uint16,
               ("U", 4): np.uint32, ("I", 1): np.int8, ("I", 2): np.int16, ("I", 4): np.int32}
 
 
-class SensorFormatError(ValueError):
+class SensorFormatError(NavsafeError):
     """A sensor file that cannot be read; the message names the file."""
 
 
@@ -38,7 +40,7 @@ def write_image(path: str | Path, image: np.ndarray, quality: int = 90) -> Path:
 
     image = np.asarray(image)
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-        raise ValueError(f"write_image({path}): expected (H, W, 3) uint8, got {image.shape} {image.dtype}")
+        raise NavsafeError(f"write_image({path}): expected (H, W, 3) uint8, got {image.shape} {image.dtype}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     Image.fromarray(image).save(path, format="JPEG", quality=quality)
@@ -103,7 +105,7 @@ def write_pcd(path: str | Path, points: np.ndarray, fields: tuple[str, ...] = PC
     """Write ``(n_fields, n)`` points as a binary float32 PCD with the standard 10 header keys."""
     points = np.asarray(points, dtype=np.float32)
     if points.ndim != 2 or points.shape[0] != len(fields):
-        raise ValueError(f"write_pcd({path}): expected ({len(fields)}, n) points, got {points.shape}")
+        raise NavsafeError(f"write_pcd({path}): expected ({len(fields)}, n) points, got {points.shape}")
     n = points.shape[1]
     header = (
         "# .PCD v0.7 - Point Cloud Data file format\n"

@@ -9,13 +9,13 @@ or from the embedded world's ``navsafe_world/token_categories.csv``
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from navsafe.categories import ORDINARY, normalise
+from navsafe.errors import NavsafeError
 from navsafe.evaluate.results import DISPLAY_ORDER, SHORT_NAMES
 
 OVERALL = "overall"
@@ -28,18 +28,30 @@ TABLE_COLUMNS: tuple[str, ...] = (*DISPLAY_ORDER, "pdms")
 def read_category_map(path: str | Path) -> dict[str, str]:
     """``token -> category`` from a CSV / Parquet (columns token, category) or a JSON object; every
     spelling of "in no category" (missing, ``(uncategorised)``, ``none``) as ``ordinary``."""
+    from navsafe import limits, user_files
+
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"{path}: no such category file")
+        raise NavsafeError(f"{path}: no such category file")
     if path.suffix == ".json":
-        data = json.loads(path.read_text())
-        if isinstance(data, dict) and "tokens" in data:
-            data = {t: v["category"] if isinstance(v, dict) else v for t, v in data["tokens"].items()}
+        data = user_files.read_json(path, "category file")
+        if "tokens" in data:
+            data = data["tokens"]
+            if not isinstance(data, dict):
+                raise NavsafeError(f"{path}: 'tokens' is {type(data).__name__}, expected an object token -> category")
+            data = {t: v.get("category") if isinstance(v, dict) else v for t, v in data.items()}
+        limits.check("rows", f"{path}: tokens", len(data))
+        bad = next((t for t, v in data.items() if not (v is None or isinstance(v, str))), None)
+        if bad is not None:
+            raise NavsafeError(f"{path}: token {bad}: category {data[bad]!r} is not a string")
         return {str(k): normalise(v) for k, v in data.items()}
-    frame = pd.read_parquet(path) if path.suffix == ".parquet" else pd.read_csv(path, dtype=str)
-    missing = {"token", "category"} - set(frame.columns)
-    if missing:
-        raise ValueError(f"{path}: missing column(s) {', '.join(sorted(missing))}; expected token, category")
+    if path.suffix == ".parquet":
+        frame = user_files.read_parquet(path, "category file")
+        missing = {"token", "category"} - set(frame.columns)
+        if missing:
+            raise NavsafeError(f"{path}: missing column(s) {', '.join(sorted(missing))}; expected token, category")
+    else:
+        frame = user_files.read_csv(path, "category file", ("token", "category"))
     return {str(t): normalise(c) for t, c in zip(frame["token"], frame["category"])}
 
 

@@ -27,6 +27,7 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from navsafe.errors import NavsafeError
 from navsafe.pdms.states import RESULT_COLUMNS
 
 SUBSCORES: tuple[str, ...] = RESULT_COLUMNS[:6]
@@ -53,7 +54,7 @@ TRAJECTORIES = "trajectories.parquet"
 POSES_KEY = "poses"
 
 
-class RunFolderError(ValueError):
+class RunFolderError(NavsafeError):
     """A run folder that cannot be resumed (another configuration, unreadable files)."""
 
 

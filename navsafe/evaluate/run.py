@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from navsafe import __version__
+from navsafe.errors import NavsafeError
 from navsafe.evaluate.results import (
     JOURNAL,
     MANIFEST,
@@ -50,7 +51,7 @@ class EvalInfrastructureError(OSError):
     """Maps, caches, logs or the scorer failed: no score was recorded; fix the cause and rerun."""
 
 
-class EvalInputError(ValueError):
+class EvalInputError(NavsafeError):
     """Bad input to a run (nothing selected, an agent that cannot start); one line, exit 1."""
 
 

@@ -25,6 +25,7 @@ import numpy as np
 import pandas as pd
 
 from navsafe.categories import is_ordinary, navsafe_categories
+from navsafe.errors import NavsafeError
 from navsafe.evaluate.results import SUBSCORES
 
 #: every score column of a result row: the NAVSIM subscores and PDMS
@@ -58,7 +59,7 @@ def scores_by_token(results: pd.DataFrame, columns: Sequence[str] = SCORE_COLUMN
     ``columns`` under the invalid rule (an invalid token 0 on each); other columns kept."""
     missing = [c for c in ("token", "valid", *columns) if c not in results.columns]
     if missing:
-        raise ValueError(f"results lack column(s) {', '.join(missing)}")
+        raise NavsafeError(f"results lack column(s) {', '.join(missing)}")
     df = results.drop_duplicates("token", keep="first").set_index("token").sort_index()
     valid = df["valid"].astype(bool).to_numpy()
     for c in columns:
@@ -178,7 +179,7 @@ def sign_flip_p(x: np.ndarray, weights: np.ndarray, permutations: int, seed: int
 def failures(pdms: np.ndarray, definition: str = "pdms0") -> np.ndarray:
     """``(N,)`` bool: the tokens that fail under ``definition`` (:data:`FAILURE_DEFINITIONS`)."""
     if definition not in FAILURE_DEFINITIONS:
-        raise ValueError(f"failure definition {definition!r}: expected one of {', '.join(FAILURE_DEFINITIONS)}")
+        raise NavsafeError(f"failure definition {definition!r}: expected one of {', '.join(FAILURE_DEFINITIONS)}")
     threshold = FAILURE_DEFINITIONS[definition][1]
     p = np.asarray(pdms, dtype=np.float64)
     return p == 0.0 if threshold == 0.0 else p < threshold
@@ -241,7 +242,7 @@ def cluster_bootstrap(values: np.ndarray, clusters: Sequence, resamples: int = 2
     mean is token-weighted, as the point estimate."""
     v = np.asarray(values, dtype=np.float64)
     if v.ndim != 1 or len(v) != len(clusters) or (strata is not None and len(strata) != len(v)):
-        raise ValueError(f"cluster_bootstrap: values, clusters and strata must be (N,), got {v.shape}, "
+        raise NavsafeError(f"cluster_bootstrap: values, clusters and strata must be (N,), got {v.shape}, "
                          f"{len(clusters)}, {None if strata is None else len(strata)}")
     if len(v) == 0:
         return Interval(float("nan"), float("nan"), float("nan"), 0, 0)
@@ -274,6 +275,6 @@ def paired_difference(a: np.ndarray, b: np.ndarray, clusters: Sequence, resample
     :func:`cluster_bootstrap`."""
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     if a.shape != b.shape:
-        raise ValueError(f"paired_difference: a {a.shape} and b {b.shape} differ")
+        raise NavsafeError(f"paired_difference: a {a.shape} and b {b.shape} differ")
     d = (a - b).mean(axis=0) if a.ndim == 2 else a - b
     return cluster_bootstrap(d, clusters, resamples, level, seed, strata)

@@ -11,9 +11,10 @@ from typing import Any
 import numpy as np
 
 from navsafe.data.scene import DEFAULT_SAMPLING, Trajectory, TrajectorySampling
+from navsafe.errors import NavsafeError
 
 
-class InvalidAgentOutput(ValueError):
+class InvalidAgentOutput(NavsafeError):
     """The reason an agent's output cannot be scored."""
 
 

@@ -10,6 +10,7 @@ from functools import lru_cache
 import numpy as np
 import pandas as pd
 
+from navsafe.errors import NavsafeError
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.interpolation import interpolate_poses, interpolate_trajectories
 from navsafe.pdms.map_context import MapContext
@@ -84,17 +85,17 @@ class ScoringContext:
     def __post_init__(self) -> None:
         init = np.asarray(self.initial_state, dtype=np.float64)
         if init.shape != (len(State),) or not np.isfinite(init).all():
-            raise ValueError(f"initial_state: expected {len(State)} finite values, got shape {init.shape}")
+            raise NavsafeError(f"initial_state: expected {len(State)} finite values, got shape {init.shape}")
         ref = np.asarray(self.reference_states, dtype=np.float64)
         expected = (self.config.num_poses + 1, len(State))
         if ref.shape != expected or not np.isfinite(ref[:, :3]).all():
-            raise ValueError(f"reference_states: expected shape {expected} with finite poses, got {ref.shape}")
+            raise NavsafeError(f"reference_states: expected shape {expected} with finite poses, got {ref.shape}")
         if self.observation.num_steps < self.config.num_observation_steps:
-            raise ValueError(
+            raise NavsafeError(
                 f"observation: needs {self.config.num_observation_steps} steps, has {self.observation.num_steps}"
             )
         if int(self.timestamp_us) < 0:
-            raise ValueError("timestamp_us: must be >= 0")
+            raise NavsafeError("timestamp_us: must be >= 0")
         for name, arr in (("initial_state", init), ("reference_states", ref)):
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
@@ -133,7 +134,7 @@ def score_trajectories(trajectories: np.ndarray, context: ScoringContext, interv
     """
     traj = validated_trajectories(trajectories, interval_s, context.config)
     if batch_size < 1:
-        raise ValueError("batch_size: must be >= 1")
+        raise NavsafeError("batch_size: must be >= 1")
     cfg = context.config
     parts: list[dict[str, np.ndarray]] = []
     if len(traj) > batch_size or len(traj) * traj.shape[1] >= 10_000:
@@ -158,12 +159,12 @@ def validated_trajectories(trajectories: np.ndarray, interval_s: float, config: 
     if traj.ndim == 2:
         traj = traj[None]
     if traj.ndim != 3 or traj.shape[-1] != 3 or traj.shape[1] < 1:
-        raise ValueError(f"trajectories: expected shape (N, K, 3), got {np.shape(trajectories)}")
+        raise NavsafeError(f"trajectories: expected shape (N, K, 3), got {np.shape(trajectories)}")
     if not np.isfinite(traj).all():
-        raise ValueError("trajectories: contain non-finite values")
+        raise NavsafeError("trajectories: contain non-finite values")
     span_s = traj.shape[1] * interval_s
     if interval_s <= 0 or abs(span_s - config.horizon_s) > 1e-6:
-        raise ValueError(
+        raise NavsafeError(
             f"trajectories: {traj.shape[1]} poses at interval_s={interval_s} span {span_s:g} s, but NAVSIM scores "
             f"{config.horizon_s:g} s (e.g. 8 poses at 0.5 s, or 40 at 0.1 s); for {traj.shape[1]} poses pass "
             f"interval_s={config.horizon_s / traj.shape[1]:g}")

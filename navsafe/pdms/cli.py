@@ -21,6 +21,7 @@ from navsafe.clikit import (
     progress_bar,
     styled,
 )
+from navsafe.errors import NavsafeError
 
 app = typer.Typer(help="PDM Score tools: parity against NAVSIM's own scores.", no_args_is_help=True,
                   add_completion=False)
@@ -66,9 +67,9 @@ def parity(
     elif directory.is_dir():
         paths = sorted(directory.glob("*.json"))
         if not paths:
-            raise ValueError(f"{directory}: no *.json parity cases found")
+            raise NavsafeError(f"{directory}: no *.json parity cases found")
     else:
-        raise ValueError(f"{directory}: no such file or directory")
+        raise NavsafeError(f"{directory}: no such file or directory")
     with progress_bar("parity") as progress:
         results = run_parity(paths, progress=progress)
     ok = [r for r in results if not isinstance(r, ParityFileError)]
@@ -142,7 +143,7 @@ def cache_command(
                             "(or put them in DATA_ROOT/maps)")
     tokens = loader.tokens()
     if not tokens:
-        raise ValueError(f"split '{split}' of {root} selects 0 tokens: nothing to cache")
+        raise NavsafeError(f"split '{split}' of {root} selects 0 tokens: nothing to cache")
     store = MetricCacheStore(cache)
     missing = [t for t in tokens if not store.has(t, store.inputs_of(loader, t))]
     t0 = time.perf_counter()
@@ -152,5 +153,5 @@ def cache_command(
                   f"{report.n_failed} failed, of {len(tokens)} tokens ({time.perf_counter() - t0:.1f} s, {backend})")
     if report.failed:
         token, reason = next(iter(report.failed.items()))
-        raise ValueError(f"{report.n_failed} metric caches could not be built (first: token {token}: {reason}); "
+        raise NavsafeError(f"{report.n_failed} metric caches could not be built (first: token {token}: {reason}); "
                          "fix the cause and run again (the built ones are kept)")

@@ -12,6 +12,8 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 
+from navsafe.errors import NavsafeError
+
 #: nuplan's AGENT_TYPES (common/actor_state/tracked_objects_types.py): the tracked objects that
 #: move by themselves; a collision with one costs NC 0, with anything else 0.5. The one list.
 AGENT_TYPES: tuple[str, ...] = ("vehicle", "pedestrian", "bicycle", "ego")
@@ -111,13 +113,13 @@ class PDMSConfig:
 
     def __post_init__(self) -> None:
         if self.num_poses < 2:
-            raise ValueError(f"num_poses must be >= 2, got {self.num_poses}")
+            raise NavsafeError(f"num_poses must be >= 2, got {self.num_poses}")
         if self.interval_s <= 0:
-            raise ValueError(f"interval_s must be positive, got {self.interval_s}")
+            raise NavsafeError(f"interval_s must be positive, got {self.interval_s}")
         if self.tracking_horizon < 2:
-            raise ValueError(f"tracking_horizon must be > 1, got {self.tracking_horizon}")
+            raise NavsafeError(f"tracking_horizon must be > 1, got {self.tracking_horizon}")
         if self.num_observation_steps < self.num_poses + 1 + max(self.ttc_future_steps):
-            raise ValueError(
+            raise NavsafeError(
                 "num_observation_steps must cover num_poses + max(ttc_future_steps) + 1 "
                 f"({self.num_poses + 1 + max(self.ttc_future_steps)}), got {self.num_observation_steps}"
             )

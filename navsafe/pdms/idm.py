@@ -38,6 +38,7 @@ from typing import Protocol
 import numpy as np
 import shapely
 
+from navsafe.errors import NavsafeError
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.footprint import box_corners
 from navsafe.pdms.route import PDMPath
@@ -62,9 +63,9 @@ class IDMConfig:
 
     def __post_init__(self) -> None:
         if not self.speed_limit_fractions:
-            raise ValueError("IDMConfig.speed_limit_fractions: at least one fraction needed")
+            raise NavsafeError("IDMConfig.speed_limit_fractions: at least one fraction needed")
         if self.leading_agent_update_rate < 1:
-            raise ValueError("IDMConfig.leading_agent_update_rate: must be >= 1")
+            raise NavsafeError("IDMConfig.leading_agent_update_rate: must be >= 1")
 
     def target_speeds_mps(self, speed_limit_mps: float | None) -> np.ndarray:
         """``BatchIDMPolicy.update``: fractions x speed limit (fallback 15 m/s when the lane has none)."""

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from navsafe.errors import NavsafeError
 from navsafe.geometry import wrap_angle
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.states import State
@@ -72,10 +73,10 @@ def _interpolate(poses_ego: np.ndarray, initial_state: np.ndarray, interval_s: f
     if poses.ndim == 2:
         poses = poses[None]
     if poses.ndim != 3 or poses.shape[-1] != 3 or poses.shape[1] < 1:
-        raise ValueError(f"poses_ego must have shape (N, K, 3), got {np.shape(poses_ego)}")
+        raise NavsafeError(f"poses_ego must have shape (N, K, 3), got {np.shape(poses_ego)}")
     init = np.asarray(initial_state, dtype=np.float64)
     if init.shape != (len(State),):
-        raise ValueError(f"initial_state must have shape ({len(State)},), got {init.shape}")
+        raise NavsafeError(f"initial_state must have shape ({len(State)},), got {init.shape}")
     n, k, _ = poses.shape
 
     knots_us = knot_times_us(k, interval_s, timestamp_us)

@@ -18,6 +18,7 @@ from functools import cached_property
 import numpy as np
 import shapely
 
+from navsafe.errors import NavsafeError
 from navsafe.pdms.point_in_polygon import MembershipGrid, PolygonGrid, contains_masks
 from navsafe.pdms.states import MapLayer
 
@@ -62,7 +63,7 @@ def _as_polygon(ring_or_polygon, what: str) -> shapely.Polygon:
         return ring_or_polygon
     ring = np.asarray(ring_or_polygon, dtype=np.float64)
     if ring.ndim != 2 or ring.shape[1] != 2 or len(ring) < 3:
-        raise ValueError(f"{what}: a polygon needs an (V >= 3, 2) coordinate array, got shape {ring.shape}")
+        raise NavsafeError(f"{what}: a polygon needs an (V >= 3, 2) coordinate array, got shape {ring.shape}")
     return shapely.Polygon(ring)
 
 
@@ -92,15 +93,15 @@ class MapContext:
         object.__setattr__(self, "polygon_types", tuple(MapLayer(t) for t in self.polygon_types))
         object.__setattr__(self, "route_lane_ids", frozenset(str(i) for i in self.route_lane_ids))
         if not (len(self.polygon_ids) == len(self.polygon_types) == len(polys)):
-            raise ValueError(
+            raise NavsafeError(
                 f"polygon_ids / polygon_types / polygons have unequal lengths "
                 f"({len(self.polygon_ids)}/{len(self.polygon_types)}/{len(polys)})"
             )
         if polys.ndim != 1 or not all(isinstance(p, shapely.Polygon) for p in polys):
-            raise ValueError("polygons: expected a 1-D sequence of shapely Polygons")
+            raise NavsafeError("polygons: expected a 1-D sequence of shapely Polygons")
         line = np.asarray(self.centerline, dtype=np.float64)
         if line.ndim != 2 or line.shape[1] not in (2, 3) or len(line) < 2:
-            raise ValueError(f"centerline: expected an (M >= 2, 3) array, got shape {line.shape}")
+            raise NavsafeError(f"centerline: expected an (M >= 2, 3) array, got shape {line.shape}")
         object.__setattr__(self, "centerline", line)
 
     # ------------------------------------------------------------------ construction
@@ -158,7 +159,7 @@ class MapContext:
                     types.append(layer)
                     polys.append(op)
         if centerline is None:
-            raise ValueError("centerline: required")
+            raise NavsafeError("centerline: required")
         return cls(tuple(ids), tuple(types), _object_array(polys),
                    frozenset(route_lane_ids), np.asarray(centerline, dtype=np.float64))
 

@@ -44,6 +44,7 @@ import numpy as np
 import shapely
 from shapely.errors import GEOSException
 
+from navsafe.errors import NavsafeError
 from navsafe.pdms.api import ScoringContext
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.map_context import MapContext
@@ -68,7 +69,7 @@ _HEADER_LEN = struct.Struct("<Q")
 ProgressCallback = Callable[[int, int, str], None]
 
 
-class MetricCacheError(ValueError):
+class MetricCacheError(NavsafeError):
     """A token whose metric cache cannot be built or read; the message gives the reason."""
 
 
@@ -147,7 +148,7 @@ class MetricCache:
             if arr.ndim != len(shape) or any(
                 e is not None and e != a for e, a in zip(shape, arr.shape, strict=False)
             ):
-                raise ValueError(
+                raise NavsafeError(
                     f"MetricCache.{name} (token {self.token}): expected shape "
                     f"{tuple('n' if e is None else e for e in shape)}, got {arr.shape}"
                 )
@@ -155,7 +156,7 @@ class MetricCache:
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
         if len(self.trajectory_times_us) != len(self.trajectory_poses):
-            raise ValueError(
+            raise NavsafeError(
                 f"MetricCache.trajectory_times_us (token {self.token}): one time per pose expected"
             )
         for name in (
@@ -168,15 +169,15 @@ class MetricCache:
         ):
             object.__setattr__(self, name, tuple(str(v) for v in getattr(self, name)))
         if len(self.track_types) != m:
-            raise ValueError(f"MetricCache.track_types (token {self.token}): expected {m} entries")
+            raise NavsafeError(f"MetricCache.track_types (token {self.token}): expected {m} entries")
         polys = np.empty(len(self.map_polygons), dtype=object)
         polys[:] = list(self.map_polygons)
         object.__setattr__(self, "map_polygons", polys)
         if not (len(self.map_polygon_ids) == len(self.map_polygon_types) == len(polys)):
-            raise ValueError(f"MetricCache.map_polygon_* (token {self.token}): unequal lengths")
+            raise NavsafeError(f"MetricCache.map_polygon_* (token {self.token}): unequal lengths")
         unknown = set(self.map_polygon_types) - set(MapLayer.__members__)
         if unknown:
-            raise ValueError(
+            raise NavsafeError(
                 f"MetricCache.map_polygon_types (token {self.token}): unknown layers {sorted(unknown)}"
             )
 
@@ -318,7 +319,7 @@ class MetricCache:
                 dtype, shape = np.dtype(item["dtype"]), tuple(int(n) for n in item["shape"])
                 count, offset = math.prod(shape), int(item["offset"])
                 if dtype.hasobject or count * dtype.itemsize != item["nbytes"] or offset + item["nbytes"] > len(raw):
-                    raise ValueError(f"array {item['name']!r} does not fit the payload")
+                    raise NavsafeError(f"array {item['name']!r} does not fit the payload")
                 arrays[item["name"]] = np.frombuffer(raw, dtype, count, offset).reshape(shape)
         except (KeyError, TypeError, ValueError) as exc:
             raise MetricCacheError(f"{path}: invalid array index ({exc})") from None

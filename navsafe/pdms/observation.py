@@ -16,6 +16,7 @@ from functools import cached_property
 import numpy as np
 import shapely
 
+from navsafe.errors import NavsafeError
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.footprint import box_corners
 
@@ -48,21 +49,21 @@ class Observation:
         object.__setattr__(self, "track_types", tuple(str(t).lower() for t in self.track_types))
         m = len(self.track_ids)
         if len(set(self.track_ids)) != m:
-            raise ValueError("track_ids: track tokens must be unique")
+            raise NavsafeError("track_ids: track tokens must be unique")
         if len(self.track_types) != m:
-            raise ValueError(f"track_types: expected {m} entries, got {len(self.track_types)}")
+            raise NavsafeError(f"track_types: expected {m} entries, got {len(self.track_types)}")
         unknown = sorted(set(self.track_types) - set(TRACK_TYPES))
         if unknown:
-            raise ValueError(f"track_types: unknown type(s) {unknown}; expected one of {TRACK_TYPES}")
+            raise NavsafeError(f"track_types: unknown type(s) {unknown}; expected one of {TRACK_TYPES}")
         present = np.asarray(self.present, dtype=bool)
         if present.ndim != 2 or present.shape[1] != m:
-            raise ValueError(f"present: expected shape (S, {m}), got {present.shape}")
+            raise NavsafeError(f"present: expected shape (S, {m}), got {present.shape}")
         corners = np.asarray(self.corners, dtype=np.float64)
         if corners.shape != present.shape + (4, 2):
-            raise ValueError(f"corners: expected shape {present.shape + (4, 2)}, got {corners.shape}")
+            raise NavsafeError(f"corners: expected shape {present.shape + (4, 2)}, got {corners.shape}")
         corners = np.where(present[..., None, None], corners, np.nan)
         if not np.isfinite(corners[present]).all():
-            raise ValueError("corners: non-finite coordinates for a present track")
+            raise NavsafeError("corners: non-finite coordinates for a present track")
         heading = np.asarray(self.first_heading_rad, dtype=np.float64).reshape(m)
         velocity = np.asarray(self.first_velocity_mps, dtype=np.float64).reshape(m, 2)
         for name, arr in (("present", present), ("corners", corners), ("first_heading_rad", heading),
@@ -88,7 +89,7 @@ class Observation:
         ``velocities_mps (S, M, 2)`` global (optional, zero if missing), ``present (S, M)`` (default all)."""
         centers = np.asarray(centers_xy, dtype=np.float64)
         if centers.ndim != 3 or centers.shape[-1] != 2:
-            raise ValueError(f"centers_xy: expected shape (S, M, 2), got {centers.shape}")
+            raise NavsafeError(f"centers_xy: expected shape (S, M, 2), got {centers.shape}")
         s, m, _ = centers.shape
         headings = np.asarray(headings_rad, dtype=np.float64).reshape(s, m)
         pres = np.ones((s, m), dtype=bool) if present is None else np.asarray(present, dtype=bool).reshape(s, m)

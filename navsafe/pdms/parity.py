@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from navsafe.errors import NavsafeError
 from navsafe.geometry import wrap_angle
 from navsafe.pdms.api import ScoringContext
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
@@ -91,7 +92,7 @@ class ParityResult:
         }
 
 
-class ParityFileError(ValueError):
+class ParityFileError(NavsafeError):
     """A parity file that cannot be read; the message is one line naming the file."""
 
 

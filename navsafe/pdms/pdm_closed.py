@@ -36,6 +36,7 @@ from navsafe.agents.base import SensorlessAgent
 from navsafe.data.map_api import MapLayer as NuPlanLayer
 from navsafe.data.map_api import NuPlanMap
 from navsafe.data.scene import DEFAULT_SAMPLING, AgentInput, Frame, Scene, Trajectory
+from navsafe.errors import NavsafeError
 from navsafe.geometry import global_to_ego
 from navsafe.pdms.config import AGENT_TYPES, DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.footprint import box_corners
@@ -540,7 +541,7 @@ class PDMClosedAgent(SensorlessAgent):
         step = round(self.sampling.interval_s / self.pdm.interval_s)
         idx = step * np.arange(1, self.sampling.num_poses + 1)
         if idx[-1] >= len(result.poses):
-            raise ValueError(
+            raise NavsafeError(
                 f"PDMClosedAgent: plan of {len(result.poses)} poses is shorter than the output horizon"
             )
         local = global_to_ego(result.poses[idx], scene.current_frame.ego_status.ego_pose)

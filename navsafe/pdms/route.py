@@ -25,6 +25,7 @@ import numpy as np
 import shapely
 
 from navsafe.data.map_api import Lane, LaneConnector, MapLayer, NuPlanMap, Roadblock
+from navsafe.errors import NavsafeError
 
 #: route_utils.get_current_roadblock_candidates defaults
 START_HEADING_ERROR_RAD = np.pi / 4
@@ -52,7 +53,7 @@ def next_edge(map_api: NuPlanMap, edge: LaneEdge, edge_id: str) -> LaneEdge:
     return map_api.lane_connector(edge_id) if edge.layer == MapLayer.LANE else map_api.lane(edge_id)
 
 
-class RouteError(ValueError):
+class RouteError(NavsafeError):
     """A route that PDM-Closed cannot use (empty, or ids missing from the map); the message says which."""
 
 
@@ -343,7 +344,7 @@ class PDMPath:
     def __init__(self, discrete_path: np.ndarray) -> None:
         path = np.array(discrete_path, dtype=np.float64)
         if path.ndim != 2 or path.shape[1] != 3 or len(path) < 2:
-            raise ValueError(f"discrete_path: expected an (M >= 2, 3) array, got shape {path.shape}")
+            raise NavsafeError(f"discrete_path: expected an (M >= 2, 3) array, got shape {path.shape}")
         self.discrete_path = path.copy()
         self.discrete_path.setflags(write=False)
         states = path.copy()

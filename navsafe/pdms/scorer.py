@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from navsafe.errors import NavsafeError
 from navsafe.pdms.areas import ego_areas
 from navsafe.pdms.box_hits import ego_frame, rectangle_table
 from navsafe.pdms.collisions import no_at_fault_collisions
@@ -55,7 +56,7 @@ def score_states(states: np.ndarray, observation: Observation, map_context: MapC
     :func:`~navsafe.pdms.simulation.simulate_with_trig` returns them.
     """
     if states.ndim != 3 or states.shape[-1] != len(State):
-        raise ValueError(f"states must have shape (N, T, {len(State)}), got {states.shape}")
+        raise NavsafeError(f"states must have shape (N, T, {len(State)}), got {states.shape}")
     footprint = ego_footprint(states, config, heading_trig)
     coords = footprint.coords
     areas = ego_areas(coords, map_context)

@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+from navsafe.errors import NavsafeError
 from navsafe.geometry import wrap_angle
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 from navsafe.pdms.states import State
@@ -43,7 +44,7 @@ def simulate_with_trig(reference_states: np.ndarray, initial_state: np.ndarray,
     rollout computes them anyway (the Euler step), and the footprint needs them again."""
     refs = np.asarray(reference_states, dtype=np.float64)
     if refs.ndim != 3 or refs.shape[-1] not in (3, len(State)):
-        raise ValueError(f"reference_states must have shape (N, T, {len(State)}) or (N, T, 3), got {refs.shape}")
+        raise NavsafeError(f"reference_states must have shape (N, T, {len(State)}) or (N, T, 3), got {refs.shape}")
     n, t_len, _ = refs.shape
     init = np.asarray(initial_state, dtype=np.float64)
     tracker = BatchLQRTracker(refs, config)

@@ -24,6 +24,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from navsafe.errors import NavsafeError
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
 
 #: Below this magnitude :func:`normalize_angle` returns its input: ``atan2(sin a, cos a)`` is ``a`` there.
@@ -244,7 +245,7 @@ class BatchLQRTracker:
         self.poses = poses
         q = config.q_lateral
         if q[2] != 0.0:
-            raise ValueError("q_lateral[2] (steering angle weight) must be 0 for the closed-form lateral LQR")
+            raise NavsafeError("q_lateral[2] (steering angle weight) must be 0 for the closed-form lateral LQR")
         h = config.tracking_horizon
         num = poses.shape[1] - 1
         # per step, (N,) arrays: reference pose and sin/cos of its heading (the latter shared with the fit)

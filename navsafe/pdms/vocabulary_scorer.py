@@ -39,6 +39,7 @@ import numpy as np
 import pandas as pd
 import shapely
 
+from navsafe.errors import NavsafeError
 from navsafe.geometry import wrap_angle
 from navsafe.pdms.api import ScoringContext, _blas_limit, hint_query_region, validated_trajectories
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
@@ -94,9 +95,9 @@ class VocabularyScorer:
     def __init__(self, trajectories: np.ndarray, interval_s: float = 0.5, batch_size: int = 2048,
                  max_plans: int = DEFAULT_MAX_PLANS, config: PDMSConfig = DEFAULT_CONFIG):
         if batch_size < 1:
-            raise ValueError("batch_size: must be >= 1")
+            raise NavsafeError("batch_size: must be >= 1")
         if max_plans < 1:
-            raise ValueError("max_plans: must be >= 1")
+            raise NavsafeError("max_plans: must be >= 1")
         traj = validated_trajectories(trajectories, interval_s, config).copy()
         traj.setflags(write=False)
         self.trajectories = traj
@@ -174,7 +175,7 @@ class VocabularyScorer:
         """The table of :func:`~navsafe.pdms.api.score_trajectories` for this scene (same columns and rows)."""
         cfg = self.config
         if context.config != cfg:
-            raise ValueError("context: its PDMSConfig differs from the VocabularyScorer's; build a scorer with it")
+            raise NavsafeError("context: its PDMSConfig differs from the VocabularyScorer's; build a scorer with it")
         table = np.zeros((len(self.trajectories), len(RESULT_COLUMNS)), dtype=np.float64)
         if len(self.trajectories):
             hint_query_region(self._hull_xy, context)

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from navsafe.data.scene import Scene
+from navsafe.errors import NavsafeError
 from navsafe.geometry import global_to_ego
 from navsafe.render.figures import save_figure
 
@@ -203,7 +204,7 @@ def _draw_trajectory(ax, name: str, poses: np.ndarray, colour: str) -> None:
     """``poses: (K, 3)`` ego frame, drawn from the ego's position (the origin) with a legend entry."""
     poses = np.asarray(poses, dtype=np.float64)
     if poses.ndim != 2 or poses.shape[1] < 2:
-        raise ValueError(f"render_scene: trajectory {name!r}: expected (K, 3) poses, got shape {poses.shape}")
+        raise NavsafeError(f"render_scene: trajectory {name!r}: expected (K, 3) poses, got shape {poses.shape}")
     xy = _page(np.vstack([[0.0, 0.0], poses[:, :2]]))
     ax.plot(xy[:, 0], xy[:, 1], "o-", color=colour, ms=3.5, lw=2.0, zorder=9, label=name)
 

@@ -9,6 +9,7 @@ import typer
 from rich.table import Table
 
 from navsafe.clikit import console, domain_errors, progress_bar, styled
+from navsafe.errors import NavsafeError
 
 app = typer.Typer(help="Generate the embedded synthetic world (NAVSIM formats, labelled synthetic).",
                   no_args_is_help=True)
@@ -29,7 +30,7 @@ def generate_command(
     from navsafe.world.generate import PRESETS, generate_world
 
     if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+        raise NavsafeError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
     t0 = time.perf_counter()
     with progress_bar(f"generating '{preset}' world") as progress:
         manifest = generate_world(out, preset, seed=seed, workers=workers, progress=progress, overwrite=overwrite)

@@ -41,6 +41,7 @@ from navsafe.data.logs import write_log
 from navsafe.data.root import DataRoot, write_marker
 from navsafe.data.scene_filter import SceneFilter, write_scene_filter
 from navsafe.data.sensors import write_image, write_pcd
+from navsafe.errors import NavsafeError
 from navsafe.world.network import RoadNetwork
 from navsafe.world.traffic import DT_S, REAR_AXLE_TO_CENTER_M, TrafficSim
 
@@ -416,9 +417,9 @@ def generate_world(out: str | Path, preset: str | Preset = "mini", seed: int = 0
 
     preset = PRESETS[preset] if isinstance(preset, str) else preset
     if seed < 0:
-        raise ValueError(f"--seed must be >= 0, got {seed}")
+        raise NavsafeError(f"--seed must be >= 0, got {seed}")
     if workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {workers}")
+        raise NavsafeError(f"--workers must be >= 1, got {workers}")
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"--out {out}: is a file, not a folder; give a folder for the world")

@@ -17,6 +17,7 @@ import importlib
 import pkgutil
 
 from navsafe.categories import ORDINARY, navsafe_categories
+from navsafe.errors import NavsafeError
 from navsafe.world.scenarios.common import ScenarioSpec, Setup
 from navsafe.world.scenarios.right_of_way import apply_right_of_way
 
@@ -31,7 +32,7 @@ def _collect() -> dict[str, ScenarioSpec]:
         module = importlib.import_module(f"{__name__}.{info.name}")
         for spec in getattr(module, "SPECS", ()):
             if spec.name in specs:
-                raise ValueError(f"scenario {spec.name!r} is defined twice ({info.name}.py)")
+                raise NavsafeError(f"scenario {spec.name!r} is defined twice ({info.name}.py)")
             _check_against_table(spec, info.name)
             specs[spec.name] = spec
     return specs
@@ -42,10 +43,10 @@ def _check_against_table(spec: ScenarioSpec, module: str) -> None:
     table = navsafe_categories()
     cat = table.find(spec.name)
     if cat is not None and (cat.code != spec.name or cat.name != spec.category):
-        raise ValueError(f"scenario {spec.name!r} ({module}.py) makes {spec.category!r}, but navsafe.categories "
+        raise NavsafeError(f"scenario {spec.name!r} ({module}.py) makes {spec.category!r}, but navsafe.categories "
                          f"names {cat.code} {cat.name!r}")
     if cat is None and spec.category != ORDINARY and spec.category in table:
-        raise ValueError(f"scenario {spec.name!r} ({module}.py) makes {spec.category!r}: name it by that "
+        raise NavsafeError(f"scenario {spec.name!r} ({module}.py) makes {spec.category!r}: name it by that "
                          f"category's code, {table.code_of(spec.category)}")
 
 

@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from navsafe.errors import NavsafeError
+
 
 @dataclass
 class Point2D:
@@ -33,7 +35,7 @@ class StateSE2(Point2D):
     @staticmethod
     def deserialize(vector: list[float]) -> StateSE2:
         if len(vector) != 3:
-            raise ValueError(f"StateSE2.deserialize: expected [x, y, heading], got {len(vector)} values")
+            raise NavsafeError(f"StateSE2.deserialize: expected [x, y, heading], got {len(vector)} values")
         return StateSE2(float(vector[0]), float(vector[1]), float(vector[2]))
 
     def __iter__(self):
