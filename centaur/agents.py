@@ -6,7 +6,6 @@ A checkpoint folder is what ``navsafe centaur train`` writes: ``config.json`` + 
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -425,11 +424,14 @@ class HydraFallbackAgent(HydraAgent):
 
         where = f"agent {self.agent_name}: replay={run}"
         try:
-            manifest = json.loads((run / "manifest.json").read_text())
+            manifest = read_json(run / "manifest.json", "run manifest")
             results = pd.read_parquet(run / "results.parquet")
         except (OSError, ValueError) as exc:
             raise AgentError(f"{where}: not a finished eval run ({exc})") from None
-        kw = manifest.get("config", {}).get("agent_kwargs", {})
+        config = manifest.get("config")
+        kw = config.get("agent_kwargs", {}) if isinstance(config, dict) else {}
+        if not isinstance(kw, dict):
+            raise AgentError(f"{where}: its manifest.json's config.agent_kwargs is {type(kw).__name__}, not an object")
         if manifest.get("agent") != "hydra":
             raise AgentError(f"{where}: a run of agent {manifest.get('agent')!r}, not of 'hydra'")
         theirs = (str(Path(kw.get("checkpoint", "")).resolve()), _int(kw.get("candidates", 100), "candidates", "hydra"),

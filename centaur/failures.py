@@ -141,13 +141,13 @@ def analyse_run(run_dir: str | Path, out_dir: str | Path,
     """Table 3 for the run in ``run_dir``, once per failure definition (the first, by default the
     paper's PDMS = 0, is returned and drawn): writes ``failures.md`` (a table per definition),
     ``failures.csv`` (every row, with its ``definition``) and the pictures."""
-    import json
 
     from navsafe.evaluate.results import MANIFEST, read_results
+    from navsafe.user_files import read_json
 
     results = read_results(run_dir)
     manifest = Path(run_dir) / MANIFEST
-    label = json.loads(manifest.read_text()).get("data_label") if manifest.is_file() else None
+    label = read_json(manifest, "run manifest").get("data_label") if manifest.is_file() else None
     tables = [failure_table(results, d) for d in definitions]
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -26,7 +26,8 @@ PLUGINS: tuple[str, ...] = ("centaur", "curation", "leaderboard")
 #: package, everything under it. The bare "navsafe" is the package's ``__init__`` only.
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("data", ("navsafe", "navsafe.data", "navsafe.geometry", "navsafe.categories", "navsafe.splits",
-              "navsafe.parallel", "navsafe.vocab", "navsafe.clikit", "navsafe.safe_text")),
+              "navsafe.parallel", "navsafe.vocab", "navsafe.clikit", "navsafe.safe_text", "navsafe.errors",
+              "navsafe.limits", "navsafe.user_files", "navsafe.process_group")),
     ("agents", ("navsafe.agents", "navsafe.compat")),
     ("pdms", ("navsafe.pdms",)),
     ("evaluate", ("navsafe.evaluate",)),
