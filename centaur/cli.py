@@ -197,6 +197,30 @@ def train_command(
     console.print(f"checkpoint: {folder} (model.pt, config.json, loss_curve.png)")
 
 
+@app.command("pretrained")
+@domain_errors
+def pretrained_command(
+    name: str = typer.Argument(None, help="A shipped checkpoint (hydra-mini, ego-mini); none: list them."),
+    out: Path = typer.Option(None, "--out", help="Copy it to this folder (for --agent-arg checkpoint=OUT)."),
+) -> None:
+    """The small checkpoints shipped with navsafe (trained on the mini world; navsafe demo --quick
+    plans with them): list them, or copy one to a folder."""
+    from centaur.pretrained import copy_pretrained, shipped
+
+    known = shipped()
+    if name is None:
+        for ck in known.values():
+            console.print(f"{ck.name}: {ck.model}, trained on {ck.trained_on}")
+            console.print(f"  made by: {ck.command}")
+        if not known:
+            console.print("no checkpoints are shipped with this installation")
+        return
+    if out is None:
+        raise NavsafeError(f"{name}: give --out FOLDER to copy it to")
+    folder = copy_pretrained(name, out)
+    console.print(f"{name}: {folder} (use --agent-arg checkpoint={folder})")
+
+
 # ------------------------------------------------------------------------------- failures
 @app.command("failures")
 @domain_errors

@@ -62,12 +62,14 @@ class DemoConfig:
 
     @property
     def train_preset(self) -> str:
-        return "tiny" if self.quick else "mini"
+        return "shipped" if self.quick else "mini"
 
     def identity(self) -> dict:
         d = dataclasses.asdict(self)
         d.pop("out")
         d.pop("workers")  # results do not depend on it
+        if self.quick:
+            d["planners"] = "shipped checkpoints"  # a quick demo of before (trained for seconds) is not resumed
         return d
 
 
@@ -111,18 +113,25 @@ def plan(cfg: DemoConfig) -> list[Step]:
     for agent in ("human", "constant_velocity", "pdm_closed"):
         steps.append(Step(f"eval_{agent}", f"evaluate {agent} on the filtered navtest",
                           [*ev, *ev_workers(agent), "--agent", agent, "--out", str(p["runs"] / agent)]))
-    steps.append(Step("train_sample", f"sample {cfg.train_tokens} filtered navtrain tokens for targets and training",
-                      func=lambda: _train_sample(p, cfg)))
-    steps.append(Step("targets", "PDMS targets of the 8192-trajectory vocabulary (the sampled train tokens)",
-                      ["centaur", "targets", "--data-root", w, "--split", "trainval", "--filter", str(p["train_sample"]),
-                       "--vocab", "hydra_mdp_8192", "--out", str(p["targets"]), "--workers", n]))
     hydra, ego = p["models"] / "hydra-s0", p["models"] / "ego-s0"
-    common = ["--data-root", w, "--filter", str(p["train_sample"]), "--seed", str(cfg.seed), "--preset",
-              cfg.train_preset, "--workers", n]
-    steps.append(Step("train_hydra", f"train the Hydra-style scorer ('{cfg.train_preset}' preset)",
-                      ["centaur", "train", "--model", "hydra", *common, "--targets", str(p["targets"]), "--out", str(hydra)]))
-    steps.append(Step("train_ego", "train the Ego Status MLP",
-                      ["centaur", "train", "--model", "ego_status_mlp", *common, "--out", str(ego)]))
+    steps.append(Step("train_sample", f"sample {cfg.train_tokens} filtered navtrain tokens for targets and "
+                      "training", func=lambda: _train_sample(p, cfg)))
+    steps.append(Step("targets", "PDMS targets of the 8192-trajectory vocabulary (the sampled train tokens)",
+                      ["centaur", "targets", "--data-root", w, "--split", "trainval", "--filter",
+                       str(p["train_sample"]), "--vocab", "hydra_mdp_8192", "--out", str(p["targets"]),
+                       "--workers", n]))
+    if cfg.quick:  # planners that plan: the checkpoints shipped with navsafe (trained on the mini world)
+        for key, name, folder in (("pretrained_hydra", "hydra-mini", hydra), ("pretrained_ego", "ego-mini", ego)):
+            steps.append(Step(key, f"the shipped checkpoint {name} (trained on the mini world of seed 84)",
+                              ["centaur", "pretrained", name, "--out", str(folder)]))
+    else:
+        common = ["--data-root", w, "--filter", str(p["train_sample"]), "--seed", str(cfg.seed), "--preset",
+                  cfg.train_preset, "--workers", n]
+        steps.append(Step("train_hydra", f"train the Hydra-style scorer ('{cfg.train_preset}' preset)",
+                          ["centaur", "train", "--model", "hydra", *common, "--targets", str(p["targets"]), "--out",
+                           str(hydra)]))
+        steps.append(Step("train_ego", "train the Ego Status MLP",
+                          ["centaur", "train", "--model", "ego_status_mlp", *common, "--out", str(ego)]))
     ck = ["--agent-arg", f"checkpoint={hydra}", "--agent-arg", "threads=1"]
     for agent, title in (("hydra", "Hydra (base)"), ("centaur", "Centaur (TTT, Cluster Entropy)"),
                          ("hydra_se", "Hydra-SE (TTT, Semantic Entropy)"),
@@ -308,6 +317,41 @@ PICTURES = (("report/plots/pdms_by_category.png", "PDMS per category (the leader
             ("models/hydra-s0/loss_curve.png", "hydra's training loss"))
 
 
+def _ttt_changes(out: Path) -> list[str]:
+    """How many of Centaur's choices TTT changed (its run records ``ttt_changed_choice``), and
+    where: per category, with the PDMS before (Hydra's run) and after."""
+    import pandas as pd
+
+    path, base_path = out / "runs" / "centaur" / "results.parquet", out / "runs" / "hydra" / "results.parquet"
+    if not path.is_file():
+        return []
+    r = pd.read_parquet(path).set_index("token")
+    if "agent_ttt_changed_choice" not in r:
+        return []
+    changed = r["agent_ttt_changed_choice"] == 1.0
+    base = pd.read_parquet(base_path).set_index("token") if base_path.is_file() else None
+    from navsafe.categories import normalise
+    from navsafe.data.root import DataRoot
+
+    truth = DataRoot(out / "world").token_categories() if (out / "world").is_dir() else None
+    cats = pd.Series([normalise((truth or {}).get(t)) for t in r.index], index=r.index)
+    lines = [f"<h2>What test-time training changed</h2><p>Centaur's one TTT step changed the chosen trajectory on "
+             f"<strong>{int(changed.sum())} of {len(r)}</strong> tokens.</p>",
+             "<table><tr><th>category</th><th>tokens</th><th>choice changed</th><th>PDMS of Hydra there</th>"
+             "<th>PDMS of Centaur there</th></tr>"]
+    for cat in sorted(cats.unique(), key=lambda c: (c == "ordinary", c)):
+        idx = cats.index[cats == cat]
+        moved = idx[changed.reindex(idx).to_numpy()]
+        after = r.loc[moved, "pdms"].where(r.loc[moved, "valid"], 0.0).fillna(0.0)
+        before = (base.reindex(moved)["pdms"].where(base.reindex(moved)["valid"], 0.0).fillna(0.0)
+                  if base is not None else None)
+        fmt = (lambda s: f"{100 * s.mean():.1f}" if s is not None and len(s) else "-")
+        lines.append(f"<tr><td>{html.escape(str(cat))}</td><td>{len(idx)}</td><td>{len(moved)}</td>"
+                     f"<td>{fmt(before)}</td><td>{fmt(after)}</td></tr>")
+    lines.append("</table>")
+    return lines
+
+
 def _glance(out: Path) -> list[str]:
     """A table of every finished run (overall and category PDMS) and the main pictures, inline."""
     import pandas as pd
@@ -357,9 +401,11 @@ def write_index(cfg: DemoConfig) -> Path:
         ("Evaluations (per-category tables)",
          [(f"runs/{a}/categories.md", a) for a in ("human", "constant_velocity", "pdm_closed", "ego_status_mlp", "hydra",
                                                    "centaur", "hydra_se", "hydra_fallback")]),
-        ("Planners", [("targets/manifest.json", "targets manifest"), ("models/hydra-s0/loss_curve.png",
-                                                                      "hydra loss curve"),
-                      ("models/ego-s0/loss_curve.png", "Ego Status MLP loss curve")]),
+        ("Planners", [("targets/manifest.json", "targets manifest")] + (
+            [("models/hydra-s0/config.json", "hydra: the shipped checkpoint's configuration"),
+             ("models/ego-s0/config.json", "Ego Status MLP: the shipped checkpoint's configuration")] if cfg.quick else
+            [("models/hydra-s0/loss_curve.png", "hydra loss curve"),
+             ("models/ego-s0/loss_curve.png", "Ego Status MLP loss curve")])),
         ("Curation", [("curation/ranking.md", "ranking of the weakest clips"), ("split/datasheet.md",
                                                                                "datasheet of the curated split"),
                       ("split/categories.csv", "curated labels"), ("split/navsafe_split.yaml", "the split as a scene filter"),
@@ -371,17 +417,22 @@ def write_index(cfg: DemoConfig) -> Path:
         ("How it was made", [("commands.sh", "every command, in order"), ("demo.json", "the step journal"),
                              ("logs", "logs of every step")]),
     ]
-    body = ["<h1>navsafe demo</h1>", f'<p class="synthetic"><strong>{html.escape(label)}</strong></p>' if label else "",
-            f"<p>World preset <code>{cfg.world_preset}</code>, training preset <code>{cfg.train_preset}</code> on "
-            f"{cfg.train_tokens if not cfg.quick else 'a few'} sampled navtrain tokens, seed {cfg.seed}. The models are "
-            "small and briefly trained: these pages show the machinery end to end, not the paper's results "
-            "(<code>navsafe centaur reproduce</code> is the long run; docs/centaur.md has its measured numbers).</p>"]
+    body = ["<h1>navsafe demo</h1>", f'<p class="synthetic"><strong>{html.escape(label)}</strong></p>' if label else ""]
     if cfg.quick:
-        body.append("<p><strong>--quick:</strong> the learned planners (Hydra and what builds on it, the Ego Status "
-                    "MLP) saw about 50 training tokens for a few seconds with the <code>tiny</code> preset; they "
-                    "can score below constant velocity. Run <code>navsafe demo</code> without <code>--quick</code> "
-                    "for planners trained on 1000 tokens.</p>")
+        body.append(f"<p>World preset <code>{cfg.world_preset}</code>, seed {cfg.seed}. <strong>--quick:</strong> the "
+                    "learned planners (Hydra and what builds on it, the Ego Status MLP) are the checkpoints shipped "
+                    "with navsafe (<code>navsafe centaur pretrained</code>): trained on the filtered navtrain of the "
+                    "mini world of seed 84, another world than this one, by "
+                    "<code>scripts/build_demo_checkpoints.sh</code>. These pages show the machinery end to end, not "
+                    "the paper's results (<code>navsafe centaur reproduce</code> is the long run; docs/centaur.md has "
+                    "its measured numbers).</p>")
+    else:
+        body.append(f"<p>World preset <code>{cfg.world_preset}</code>, training preset <code>{cfg.train_preset}</code> "
+                    f"on {cfg.train_tokens} sampled navtrain tokens, seed {cfg.seed}. The models are small and briefly "
+                    "trained: these pages show the machinery end to end, not the paper's results (<code>navsafe "
+                    "centaur reproduce</code> is the long run; docs/centaur.md has its measured numbers).</p>")
     body += _glance(out)
+    body += _ttt_changes(out)
     for title, links in sections:
         body.append(f"<h2>{html.escape(title)}</h2><ul>")
         body += [f"<li>{_link(out, rel, text)}</li>" for rel, text in links]

@@ -40,7 +40,7 @@ def test_runs_journals_and_skips_finished_steps(tmp_path: Path, monkeypatch):
     assert "navsafe --version" in (tmp_path / "d" / "commands.sh").read_text()
     page = index.read_text()
     assert "SYNTHETIC DATA" in page and "fell back" in page and "print the version" in page
-    assert "can score below constant velocity" in page  # --quick says its planners are barely trained
+    assert "checkpoints shipped with navsafe" in page  # --quick says where its planners come from
     # again: every step skipped, nothing re-run
     lines.clear()
     run_demo(cfg, echo=lines.append)
@@ -81,4 +81,31 @@ def test_the_plan_covers_the_whole_loop_and_every_command_exists():
         if s.argv:
             assert check_command(root, "navsafe " + " ".join(s.argv)) is None, s.argv
     quick = plan(DemoConfig(out="demo", quick=True))
-    assert "quick" in quick[0].argv and "tiny" in next(s for s in quick if s.key == "train_hydra").argv
+    assert "quick" in quick[0].argv
+    quick_keys = [s.key for s in quick]
+    assert "train_hydra" not in quick_keys and "train_ego" not in quick_keys  # no planners trained for seconds
+    shipped = {s.key: s.argv for s in quick if s.key.startswith("pretrained_")}
+    assert shipped == {"pretrained_hydra": ["centaur", "pretrained", "hydra-mini", "--out", "demo/models/hydra-s0"],
+                       "pretrained_ego": ["centaur", "pretrained", "ego-mini", "--out", "demo/models/ego-s0"]}
+    for s in quick:
+        if s.argv:
+            assert check_command(root, "navsafe " + " ".join(s.argv)) is None, s.argv
+
+
+def test_the_page_says_how_many_choices_ttt_changed_and_where(tmp_path: Path):
+    import pandas as pd
+
+    from navsafe.demo import _ttt_changes
+
+    out = tmp_path / "d"
+    for name, pdms, changed in (("hydra", [0.2, 0.5, 0.9, 0.4], None), ("centaur", [0.8, 0.5, 0.9, 0.1],
+                                                                         [1.0, 0.0, 0.0, 1.0])):
+        (out / "runs" / name).mkdir(parents=True)
+        frame = pd.DataFrame({"token": ["a", "b", "c", "d"], "pdms": pdms, "valid": True})
+        if changed is not None:
+            frame["agent_ttt_changed_choice"] = changed
+        frame.to_parquet(out / "runs" / name / "results.parquet")
+    html_text = "\n".join(_ttt_changes(out))
+    assert "changed the chosen trajectory on <strong>2 of 4</strong> tokens" in html_text
+    # no world here: every token is ordinary; Hydra had 0.2 and 0.4 where Centaur has 0.8 and 0.1
+    assert "<td>ordinary</td><td>4</td><td>2</td><td>30.0</td><td>45.0</td>" in html_text
