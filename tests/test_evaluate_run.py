@@ -152,3 +152,28 @@ def test_missing_maps_fail_fast_with_what_to_set(tmp_path: Path, monkeypatch):
     shutil.copytree(REALFORMAT, root, ignore=shutil.ignore_patterns("maps"))
     with pytest.raises(ValueError, match="NUPLAN_MAPS_ROOT"):
         evaluate(EvalConfig(agent="human", data_root=str(root)), tmp_path / "run", backend="sequential")
+
+
+def test_one_worker_digests_each_tokens_inputs_once(sample: Path, tmp_path: Path, monkeypatch):
+    """The up-front pass (which caches are missing or stale) and the scoring share one input
+    digest per token in the run's own process: reading every log and map twice cost ~10 % of a
+    token's evaluation."""
+    from navsafe.evaluate.run import EvalConfig, evaluate
+    from navsafe.pdms.cache_store import MetricCacheStore
+
+    calls: list[str] = []
+    original = MetricCacheStore.inputs_of
+
+    def counted(self, loader, token):
+        calls.append(token)
+        return original(self, loader, token)
+
+    monkeypatch.setattr(MetricCacheStore, "inputs_of", counted)
+    cfg = EvalConfig(agent="human", data_root=str(sample),
+                     scene_filter=str(sample / "scene_filter" / "realformat_sample.yaml"))
+    evaluate(cfg, tmp_path / "first", workers=1)  # builds the metric caches (which digests them too)
+    calls.clear()
+    evaluate(cfg, tmp_path / "run", workers=1)  # the path of every later run: caches present
+    tokens = pd.read_parquet(tmp_path / "run" / "results.parquet")["token"].tolist()
+    assert len(tokens) > 0
+    assert sorted(calls) == sorted(tokens)  # once each

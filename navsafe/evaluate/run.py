@@ -99,8 +99,11 @@ def _init_worker(config: EvalConfig) -> None:
     sf = read_scene_filter(config.scene_filter) if config.scene_filter else None
     prepared = _PREPARED.get("agent")
     agent = prepared if prepared is not None and _PREPARED.get("config") == config else start_agent(config)
+    # in the run's own process (one worker) the input digests of the up-front pass are reused:
+    # computed once a token, not twice; a pool's worker computes its own
+    digests = _PREPARED.get("digests") if _PREPARED.get("config") == config else None
     _STATE.update(
-        config=config, agent=agent, store=MetricCacheStore(config.cache_dir),
+        config=config, agent=agent, store=MetricCacheStore(config.cache_dir), digests=digests or {},
         loader=SceneLoader(config.data_root, config.split, sf, maps_root=config.maps_root,
                            sensor_config=agent.get_sensor_config()),
     )
@@ -131,7 +134,7 @@ def _evaluate_token(token: str) -> dict[str, Any]:
     loader, agent, store = _STATE["loader"], _STATE["agent"], _STATE["store"]
     log_name = loader.log_of(token)
     try:
-        inputs = store.inputs_of(loader, token)
+        inputs = _STATE["digests"].get(token) or store.inputs_of(loader, token)
         if not store.has(token, inputs):
             return _infrastructure(token, f"no metric cache built from this data ({store.failures().get(token) or 'missing or stale'})")
         agent_input = loader.agent_input(token)
@@ -233,7 +236,9 @@ def evaluate(config: EvalConfig, out_dir: str | Path, workers: int = 1, backend:
     todo = [t for t in tokens if t not in done]
     _PREPARED.update(config=config, agent=start_agent(config))  # fail fast, here, before any work is spread
     store = MetricCacheStore(config.cache_dir)
-    missing = [t for t in todo if not store.has(t, store.inputs_of(loader, t))]
+    digests = {t: store.inputs_of(loader, t) for t in todo}
+    _PREPARED["digests"] = digests
+    missing = [t for t in todo if not store.has(t, digests[t])]
     if missing and loader.maps_root is None:
         from navsafe.data.loader import DataRootError
 
