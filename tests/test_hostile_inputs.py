@@ -55,6 +55,19 @@ def test_a_small_parquet_of_many_repeated_rows_is_refused_from_its_footer(tmp_pa
         sub.read_submission(path)
 
 
+def test_the_findings_2m_row_parquet_is_refused_at_the_default_limit(tmp_path):
+    """The finding's file: 2 M rows in a few KB (the poses all null here, so that writing it is
+    cheap); refused from the footer at the default bound, before a row is decoded."""
+    n = 2_000_000
+    table = pa.table({"token": pa.DictionaryArray.from_arrays(pa.array(np.zeros(n, dtype=np.int32)), pa.array(["t"])),
+                      "poses": pa.nulls(n, pa.list_(pa.list_(pa.float64(), 3)))})
+    path = tmp_path / "bomb2m.parquet"
+    pq.write_table(table, path, compression="zstd")
+    assert path.stat().st_size < 100_000
+    with pytest.raises(LimitError, match=r"bomb2m\.parquet: 2,000,000 rows, over the limit of 200,000"):
+        sub.read_submission(path)
+
+
 def test_a_42_byte_pickle_cannot_build_500_mb(tmp_path):
     class Bomb:
         def __reduce__(self):
