@@ -40,6 +40,7 @@ from typing import Any
 from curation.categories import NONE_CATEGORY, NONE_CODE, Category, builtin_categories, validate_code
 from navsafe.categories import CategoryTable, navsafe_categories
 from navsafe.errors import NavsafeError
+from navsafe.process_group import cmdline
 from navsafe.safe_text import check_name, check_text
 
 APP_ID = "navsafe-curation-queue"
@@ -584,7 +585,7 @@ def holders(path: Path) -> list[str]:
             continue
         try:
             if any(os.readlink(fd) in names for fd in (pid_dir / "fd").iterdir()):
-                cmd = (pid_dir / "cmdline").read_bytes().replace(b"\0", b" ").decode("utf-8", "replace").strip()
+                cmd = cmdline(int(pid_dir.name)) or ""
                 out.append(f"pid {pid_dir.name} ({''.join(ch for ch in cmd if ch.isprintable())[:100] or '?'})")
         except OSError:
             continue

@@ -310,15 +310,12 @@ def _intro(report: Report) -> list[str]:
 
 
 # ----------------------------------------------------------------------------------- markdown
-_md_escape = md_cell  # the one Markdown escaping (navsafe.safe_text)
-
-
 def table_markdown(table: Table) -> str:
     def fmt(c: Cell) -> str:
-        t = _md_escape(c.text)
+        t = md_cell(c.text)
         return f"**{t}**" if c.best else t
 
-    lines = [f"### {table.title}", "", "| " + " | ".join(_md_escape(c) for c in table.columns) + " |",
+    lines = [f"### {table.title}", "", "| " + " | ".join(md_cell(c) for c in table.columns) + " |",
              "|" + "|".join(["---"] + ["---:"] * (len(table.columns) - 1)) + "|"]
     for row in table.head + table.body:
         lines.append("| " + " | ".join(fmt(c) for c in row) + " |")
@@ -334,7 +331,7 @@ def _stale_lines(report: Report) -> list[str]:
         return []
     lines = ["## Stale entries", "", f"_{STALE_NOTE}._", ""]
     for s in report.stale:
-        lines.append(f"- {_md_escape(s.name)} (seeds {', '.join(map(str, s.seeds))}): {_md_escape(s.reason)}")
+        lines.append(f"- {md_cell(s.name)} (seeds {', '.join(map(str, s.seeds))}): {md_cell(s.reason)}")
     return lines + [""]
 
 
@@ -342,7 +339,7 @@ def report_markdown(report: Report, plots: dict[str, Path] | None = None, out: P
     lines = []
     if report.synthetic_label:
         lines += [f"> **{report.synthetic_label}**", ""]
-    lines += [f"# {_md_escape(report.title)}", ""] + [f"- {_md_escape(x)}" for x in _intro(report)] + [""]
+    lines += [f"# {md_cell(report.title)}", ""] + [f"- {md_cell(x)}" for x in _intro(report)] + [""]
     legend = _legend(report)
     if legend:
         lines += ["Codes: " + "; ".join(legend) + ".", ""]
@@ -665,7 +662,7 @@ def comparison_markdown(board: Board, a: str, b: str, metric: str, table: pd.Dat
               "|---|---:|---:|---:|---:|---:|---:|---|"]
     for _, r in table.iterrows():
         label = category_code(r["category"]) if r["category"] not in OVERALL_LABELS else OVERALL_LABELS[r["category"]]
-        lines.append(f"| {_md_escape(label)} | {r['n_tokens']} | {100 * r['mean_a']:.1f} | {100 * r['mean_b']:.1f} | "
+        lines.append(f"| {md_cell(label)} | {r['n_tokens']} | {100 * r['mean_a']:.1f} | {100 * r['mean_b']:.1f} | "
                      f"{100 * r['diff']:+.1f} | [{100 * r['ci_low']:+.1f}, {100 * r['ci_high']:+.1f}] | "
                      f"{_fmt_p(r['p_value'])} | {('yes (' + r['reason'] + ')') if r['unresolved'] else 'no'} |")
     return "\n".join(lines) + "\n"

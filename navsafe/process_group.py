@@ -93,14 +93,16 @@ def stop_leftover(record: Path) -> str | None:
         return None
     members = group_members(pgid)
     # the group is ours only if its leader's command line is the recorded one (a pgid can be reused)
-    if members and _cmdline(pgid) not in (None, info.get("cmdline")):
+    if members and cmdline(pgid) not in (None, info.get("cmdline")):
         members = []
     stopped = end_group(pgid) if members else False
     record.unlink(missing_ok=True)
     return f"{command} (process group {pgid}, {len(members)} process(es))" if stopped else None
 
 
-def _cmdline(pid: int) -> str | None:
+def cmdline(pid: int) -> str | None:
+    """A process's command line from /proc, arguments joined by spaces; None when it cannot be
+    read (no /proc, the process gone, a zombie)."""
     try:
         text = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode("utf-8", "replace").strip()
     except OSError:

@@ -173,14 +173,20 @@ def test_the_whole_cycle_through_the_cli(world, tmp_path):
     assert not {it.log_name for it in new} & labelled_logs
 
 
-def test_import_checks_every_row_before_writing(world, tmp_path):
-    cur = tmp_path / "cur"
-    r = rank([read_run(world["runs"]["human"])])
+def _queue_of_the_human_run(world, cur: Path):
+    """The human run ranked into ``cur`` and its 6 weakest frames queued; the ranking."""
     from curation.rank import write_ranking
 
+    r = rank([read_run(world["runs"]["human"])])
     write_ranking(r, cur, {}, 0.0)
     q, _ = queue_from_ranking(cur / "queue.db", cur / "ranking.parquet", 6)
     q.close()
+    return r
+
+
+def test_import_checks_every_row_before_writing(world, tmp_path):
+    cur = tmp_path / "cur"
+    r = _queue_of_the_human_run(world, cur)
     tokens = list(r.frames["token"][:3])
     bad = tmp_path / "bad.csv"
     pd.DataFrame({"token": tokens, "category": ["RDBT", "Yielding", "NOPE"]}).to_csv(bad, index=False)
@@ -250,14 +256,10 @@ def test_repopulate_moves_the_nearest_frames_in_clip_space_to_the_front(world, t
 
 
 def test_export_neutralises_formulas_and_leaves_no_half_written_files(world, tmp_path):
-    from curation.rank import write_ranking
     from curation.workflow import export_split
 
     cur = tmp_path / "cur"
-    r = rank([read_run(world["runs"]["human"])])
-    write_ranking(r, cur, {}, 0.0)
-    q, _ = queue_from_ranking(cur / "queue.db", cur / "ranking.parquet", 6)
-    q.close()
+    r = _queue_of_the_human_run(world, cur)
     csv = tmp_path / "labels.csv"
     pd.DataFrame({"token": list(r.frames["token"][:2]), "category": ["RDBT", "YLD"],
                   "curator": ["=HYPERLINK(\"x\")", "@SUM(1)"]}).to_csv(csv, index=False)

@@ -76,11 +76,16 @@ def test_submit_needs_exactly_one_source(world, tmp_path):
     assert not (tmp_path / "b").exists()
 
 
+def _human_poses(world) -> dict:
+    """token -> the logged human's (8, 3) poses, for every token of the world's test split."""
+    loader = SceneLoader(world["root"], "test")
+    return {t: loader.human_trajectory(t).poses for t in world["tokens"]}
+
+
 def test_a_trajectories_file_scores_like_the_agent_it_came_from(world, tmp_path):
     from leaderboard.submission import write_trajectories_parquet
 
-    loader = SceneLoader(world["root"], "test")
-    poses = {t: loader.human_trajectory(t).poses for t in world["tokens"]}
+    poses = _human_poses(world)
     file = write_trajectories_parquet(tmp_path / "human.parquet", poses, {"team_name": "us"})
     board = tmp_path / "board"
     (r,) = submit(board, "human-file", 0, world["root"], file=file)
@@ -193,8 +198,7 @@ def test_a_failing_or_refused_submission_changes_nothing_on_the_board(world, tmp
 def test_a_file_is_read_once_scored_as_validated_and_kept_with_its_entry(world, tmp_path):
     from leaderboard.submission import write_trajectories_parquet
 
-    loader = SceneLoader(world["root"], "test")
-    poses = {t: loader.human_trajectory(t).poses for t in world["tokens"]}
+    poses = _human_poses(world)
     path = write_trajectories_parquet(tmp_path / "sub.parquet", poses, {"team_name": "t"})
     board = tmp_path / "board"
     (r,) = submit(board, "file", 0, world["root"], file=path)
