@@ -147,6 +147,10 @@ class SceneLoader:
         self._log_frames: dict[str, list[dict[str, Any]]] = {}
         self._windows: dict[str, SceneWindow] = {}
         self._logs: dict[str, LogInfo] = {}
+        #: per log (the last :data:`_MEMO_LOGS` used): frame index -> parsed sensorless Frame, and
+        #: frame index -> global EgoStatus. Consecutive tokens share 13 of their 14 frames, so each
+        #: frame is parsed once, not once per token (eval and cache builds go in log order).
+        self._memo: dict[str, tuple[dict[int, Frame], dict[int, EgoStatus]]] = {}
         self._index(progress)
 
     # ----------------------------------------------------------------------------------- index
@@ -212,6 +216,22 @@ class SceneLoader:
             out.setdefault(w.log_name, []).append(token)
         return out
 
+    def _log_memo(self, log_name: str) -> tuple[dict[int, Frame], dict[int, EgoStatus]]:
+        memo = self._memo.pop(log_name, None)
+        if memo is None:
+            memo = ({}, {})
+            while len(self._memo) >= _MEMO_LOGS:
+                self._memo.pop(next(iter(self._memo)))
+        self._memo[log_name] = memo  # most recently used last
+        return memo
+
+    def _global_status(self, log_name: str, index: int, frame: Mapping[str, Any]) -> EgoStatus:
+        statuses = self._log_memo(log_name)[1]
+        status = statuses.get(index)
+        if status is None:
+            status = statuses[index] = ego_status_from_frame(frame)
+        return status
+
     def frame_dicts(self, token: str) -> list[dict[str, Any]]:
         """The raw log frame dicts of a scene's window (history + future)."""
         w = self._window(token)
@@ -239,19 +259,26 @@ class SceneLoader:
             map_name=normalize_map_name(str(current["map_location"])), initial_token=str(current["token"]),
             num_history_frames=h, num_future_frames=self.scene_filter.num_future_frames,
         )
+        w = self._window(token)
+        parsed = self._log_memo(log_name)[0] if _reads_no_sensors(sensors) else None
         built = []
         for i, f in enumerate(frames):
+            if parsed is not None and (w.start + i) in parsed:
+                built.append(parsed[w.start + i])
+                continue
             try:
-                built.append(
-                    Frame(
-                        token=str(f["token"]), timestamp_us=int(f["timestamp"]),
-                        roadblock_ids=tuple(f["roadblock_ids"]), traffic_lights=tuple(f["traffic_lights"]),
-                        annotations=annotations_from_frame(f), ego_status=ego_status_from_frame(f),
-                        lidar=self._lidar(f, sensors, i), cameras=self._cameras(f, sensors, i),
-                    )
+                frame = Frame(
+                    token=str(f["token"]), timestamp_us=int(f["timestamp"]),
+                    roadblock_ids=tuple(f["roadblock_ids"]), traffic_lights=tuple(f["traffic_lights"]),
+                    annotations=annotations_from_frame(f),
+                    ego_status=self._global_status(log_name, w.start + i, f),
+                    lidar=self._lidar(f, sensors, i), cameras=self._cameras(f, sensors, i),
                 )
             except ValueError as exc:
                 raise LogFormatError(f"{self._logs[log_name].path}: frame token {f.get('token')}: {exc}") from None
+            if parsed is not None:
+                parsed[w.start + i] = frame
+            built.append(frame)
         map_api = self.map_api(metadata.map_name) if with_map else None
         return Scene(metadata=metadata, frames=tuple(built), map_api=map_api)
 
@@ -261,7 +288,8 @@ class SceneLoader:
         frames = self.frame_dicts(token)
         h = self.scene_filter.num_history_frames
         sensors = sensor_config or self.sensor_config
-        statuses_global = [ego_status_from_frame(f) for f in frames[:h]]
+        w = self._window(token)
+        statuses_global = [self._global_status(w.log_name, w.start + i, f) for i, f in enumerate(frames[:h])]
         origin = statuses_global[-1].ego_pose
         statuses = tuple(
             EgoStatus(global_to_ego(s.ego_pose, origin), s.ego_velocity_mps, s.ego_acceleration_mps2,
@@ -346,8 +374,20 @@ class SceneLoader:
                 "frames": sum(info.num_frames for info in self._logs.values())}
 
 
+#: how many logs' parsed frames a loader keeps (:meth:`SceneLoader.load`)
+_MEMO_LOGS = 2
+
+
+_SENSOR_FIELDS = (*(name.lower() for name in CAMERA_NAMES), "lidar_pc")
+
+
+def _reads_no_sensors(sensors: SensorConfig) -> bool:
+    """Whether ``sensors`` asks for no camera and no lidar at any history index."""
+    return not any(getattr(sensors, name, True) for name in _SENSOR_FIELDS)
+
+
 @functools.lru_cache(maxsize=4096)
-def _file_digest_cached(path: str, size: int, mtime_ns: int) -> str:
+def _file_digest_cached(path: str, device: int, inode: int, size: int, mtime_ns: int) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
@@ -358,7 +398,9 @@ def _file_digest_cached(path: str, size: int, mtime_ns: int) -> str:
 def file_digest(path: str | Path) -> str:
     """SHA-256 of a file's content (re-read only when its size or modification time changes)."""
     st = os.stat(path)
-    return _file_digest_cached(str(Path(path).resolve()), st.st_size, st.st_mtime_ns)
+    # keyed by the file's identity (device, inode) and state, not its resolved path: resolving
+    # costs a system call per path component, and this runs three times a scene
+    return _file_digest_cached(os.fspath(path), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
 
 
 def available_splits(data_root: str | Path) -> list[str]:

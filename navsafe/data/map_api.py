@@ -911,10 +911,17 @@ def load_map(maps_root: str | os.PathLike[str], location: str, version: str | No
     Raises:
         MapFormatError: json or location missing, or ``map.gpkg`` / its ``meta`` unreadable.
     """
-    root = str(Path(maps_root).expanduser().resolve())
-    return _load_map_cached(root, location.replace(".gpkg", ""), version or gp.NUPLAN_MAP_VERSION)
+    return _load_map_cached(_resolved(str(maps_root)), location.replace(".gpkg", ""), version or gp.NUPLAN_MAP_VERSION)
+
+
+@lru_cache(maxsize=64)
+def _resolved(maps_root: str) -> str:
+    """``maps_root`` absolute, links resolved (once per root: resolving costs a few system calls,
+    and :func:`load_map` is called for every scene)."""
+    return str(Path(maps_root).expanduser().resolve())
 
 
 def clear_map_cache() -> None:
     """Forget every map :func:`load_map` returned (e.g. after rewriting a maps root)."""
     _load_map_cached.cache_clear()
+    _resolved.cache_clear()

@@ -89,24 +89,46 @@ _PREPARED: dict[str, Any] = {}
 
 
 def _init_worker(config: EvalConfig) -> None:
-    from navsafe.pdms.api import limit_blas_for_process
+    # in the run's own process (one worker) the agent and the input digests of the up-front pass
+    # are reused: built once, digests computed once a token; a pool's worker makes its own
+    same = _PREPARED.get("config") == config
+    _STATE["evaluator"] = TokenEvaluator(config, agent=_PREPARED.get("agent") if same else None,
+                                         digests=_PREPARED.get("digests") if same else None)
 
-    limit_blas_for_process()
-    from navsafe.data.loader import SceneLoader
-    from navsafe.data.scene_filter import read_scene_filter
-    from navsafe.pdms.cache_store import MetricCacheStore
 
-    sf = read_scene_filter(config.scene_filter) if config.scene_filter else None
-    prepared = _PREPARED.get("agent")
-    agent = prepared if prepared is not None and _PREPARED.get("config") == config else start_agent(config)
-    # in the run's own process (one worker) the input digests of the up-front pass are reused:
-    # computed once a token, not twice; a pool's worker computes its own
-    digests = _PREPARED.get("digests") if _PREPARED.get("config") == config else None
-    _STATE.update(
-        config=config, agent=agent, store=MetricCacheStore(config.cache_dir), digests=digests or {},
-        loader=SceneLoader(config.data_root, config.split, sf, maps_root=config.maps_root,
-                           sensor_config=agent.get_sensor_config()),
-    )
+class TokenEvaluator:
+    """The per-token body of ``navsafe eval``: one token's agent input (and scene, for an agent that
+    asks for it), the agent's trajectory, validation, scoring against the token's metric cache, and
+    the result row. Built once per worker; :meth:`evaluate` is what every token costs.
+
+    Args:
+        config: the run's :class:`EvalConfig` (its ``cache_dir`` must hold the tokens' caches).
+        agent: an initialised agent to use (default: :func:`start_agent` of ``config``).
+        digests: token -> input digest already computed (default: computed per token).
+    """
+
+    def __init__(self, config: EvalConfig, agent: Any = None, digests: dict[str, str] | None = None):
+        from navsafe.pdms.api import limit_blas_for_process
+
+        limit_blas_for_process()
+        from navsafe.data.loader import SceneLoader
+        from navsafe.data.scene_filter import read_scene_filter
+        from navsafe.pdms.cache_store import MetricCacheStore
+
+        if config.cache_dir is None:
+            raise EvalInputError("TokenEvaluator needs config.cache_dir (the folder of the metric caches)")
+        sf = read_scene_filter(config.scene_filter) if config.scene_filter else None
+        self.config = config
+        self.agent = agent if agent is not None else start_agent(config)
+        self.store = MetricCacheStore(config.cache_dir)
+        self.digests = dict(digests or {})
+        self.loader = SceneLoader(config.data_root, config.split, sf, maps_root=config.maps_root,
+                                  sensor_config=self.agent.get_sensor_config())
+
+    def evaluate(self, token: str) -> dict[str, Any]:
+        """One token's result row (``valid`` False with the reason when the agent failed), or
+        ``{"token", INFRASTRUCTURE_ERROR: reason}`` when the data or the scorer failed."""
+        return _evaluate_with(self, token)
 
 
 def start_agent(config: EvalConfig):
@@ -126,15 +148,20 @@ def _infrastructure(token: str, reason: str) -> dict[str, Any]:
 
 
 def _evaluate_token(token: str) -> dict[str, Any]:
+    """One token in a worker (:meth:`TokenEvaluator.evaluate` of the worker's evaluator)."""
+    return _STATE["evaluator"].evaluate(token)
+
+
+def _evaluate_with(ev: TokenEvaluator, token: str) -> dict[str, Any]:
     """One token: the agent's trajectory, validated and scored. An agent's failure is an invalid
     row; a failure of the data or the scorer comes back as an infrastructure error (not a row)."""
     from navsafe.evaluate.validate import InvalidAgentOutput, trajectory_poses
     from navsafe.pdms.api import score_trajectories
 
-    loader, agent, store = _STATE["loader"], _STATE["agent"], _STATE["store"]
+    loader, agent, store = ev.loader, ev.agent, ev.store
     log_name = loader.log_of(token)
     try:
-        inputs = _STATE["digests"].get(token) or store.inputs_of(loader, token)
+        inputs = ev.digests.get(token) or store.inputs_of(loader, token)
         if not store.has(token, inputs):
             return _infrastructure(token, f"no metric cache built from this data ({store.failures().get(token) or 'missing or stale'})")
         agent_input = loader.agent_input(token)

@@ -50,6 +50,41 @@ class BuildReport:
 _WORKER: dict[str, Any] = {}
 
 
+class CacheBuilder:
+    """The per-token body of a metric-cache build (``navsafe pdms cache``, and ``eval``'s up-front
+    pass): load the scene without sensors, run PDM-Closed, write ``<cache_dir>/<log>/<token>.nsmc``
+    atomically. Built once per worker; :meth:`build` is what every token costs. The store's
+    manifest is not touched (:meth:`MetricCacheStore.build` records what the builders return).
+
+    Args:
+        loader: a :class:`navsafe.data.loader.SceneLoader` with a maps root.
+        cache_dir: the store's folder.
+    """
+
+    def __init__(self, loader: Any, cache_dir: str | Path, config: PDMSConfig = DEFAULT_CONFIG,
+                 pdm: PDMClosedConfig = DEFAULT_PDM_CLOSED):
+        self.loader, self.cache_dir, self.config, self.pdm = loader, Path(cache_dir), config, pdm
+        self.config_hash = cache_config_hash(config, pdm)
+
+    def build(self, token: str) -> tuple[str, str | None, str | None, str | None, str | None]:
+        """``(token, log_name, path relative to the cache folder, error, input digest)``; a token
+        that fails is reported by its error (``None`` path), never raised."""
+        from navsafe.data.scene import SensorConfig
+
+        log_name = inputs = None
+        try:
+            log_name = self.loader.log_of(token)
+            inputs = input_digest(self.loader, token, self.config_hash)
+            scene = self.loader.load(token, sensor_config=SensorConfig.none())
+            cache = build_metric_cache(scene, self.config, self.pdm)
+            cache.info["inputs"] = inputs
+            rel = Path(cache.log_name) / f"{token}{SUFFIX}"
+            cache.save(self.cache_dir / rel)
+            return token, cache.log_name, rel.as_posix(), None, inputs
+        except Exception as exc:  # noqa: BLE001 - a failed token is reported, never a crash
+            return token, log_name, None, f"{type(exc).__name__}: {exc}", inputs
+
+
 def _init_worker(loader_or_spec: Any, cache_dir: str, config: PDMSConfig, pdm: PDMClosedConfig) -> None:
     from navsafe.pdms.api import limit_blas_for_process
 
@@ -58,28 +93,12 @@ def _init_worker(loader_or_spec: Any, cache_dir: str, config: PDMSConfig, pdm: P
         from navsafe.data.loader import SceneLoader
 
         loader_or_spec = SceneLoader(**loader_or_spec)
-    _WORKER.update(loader=loader_or_spec, cache_dir=Path(cache_dir), config=config, pdm=pdm,
-                   config_hash=cache_config_hash(config, pdm))
+    _WORKER["builder"] = CacheBuilder(loader_or_spec, cache_dir, config, pdm)
 
 
 def _build_one(token: str) -> tuple[str, str | None, str | None, str | None, str | None]:
-    """``(token, log_name, relative path, error, input digest)`` after building and writing one
-    cache file."""
-    from navsafe.data.scene import SensorConfig
-
-    loader = _WORKER["loader"]
-    log_name = inputs = None
-    try:
-        log_name = loader.log_of(token)
-        inputs = input_digest(loader, token, _WORKER["config_hash"])
-        scene = loader.load(token, sensor_config=SensorConfig.none())
-        cache = build_metric_cache(scene, _WORKER["config"], _WORKER["pdm"])
-        cache.info["inputs"] = inputs
-        rel = Path(cache.log_name) / f"{token}{SUFFIX}"
-        cache.save(_WORKER["cache_dir"] / rel)
-        return token, cache.log_name, rel.as_posix(), None, inputs
-    except Exception as exc:  # noqa: BLE001 - a failed token is reported, never a crash
-        return token, log_name, None, f"{type(exc).__name__}: {exc}", inputs
+    """One token in a worker (:meth:`CacheBuilder.build` of the worker's builder)."""
+    return _WORKER["builder"].build(token)
 
 
 def input_digest(loader: Any, token: str, config_hash: str) -> str:
