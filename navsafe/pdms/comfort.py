@@ -18,14 +18,19 @@ The derivative step is ``mean(diff(t))`` of ``t = arange(T) * 0.1``, as NAVSIM c
 filter is applied as the ``(T, T)`` matrix that SciPy itself produces from the identity, one matrix
 product for all proposals. This is SciPy's filter to the last few ulps (summation order differs),
 well below the 8-decimal rounding NAVSIM applies before the bounds.
+
+The matrices of NAVSIM's 41 states are stored in ``navsafe/resources/savgol/savgol_matrices.npz``
+(computed by ``savgol_filter``: ``scripts/build_savgol_matrices.py``; a test compares them with
+SciPy's), so scoring does not import ``scipy.signal``, which costs about 1 s in every process that
+scores. Any other length or window is computed with SciPy on first use.
 """
 
 from __future__ import annotations
 
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from navsafe.geometry import planar_norm
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
@@ -46,15 +51,57 @@ def _phase_unwrap(headings: np.ndarray) -> np.ndarray:
     return h - adjustments
 
 
+#: the stored matrices of NAVSIM's 41 states (see the module docstring)
+STORED = Path(__file__).resolve().parents[1] / "resources" / "savgol" / "savgol_matrices.npz"
+
+
+def matrix_name(n_time: int, window: int, poly_order: int, deriv: int = 0, delta: float = 1.0) -> str:
+    """The key of one filter's matrix in :data:`STORED` (``delta`` exactly, as a float's hex)."""
+    return f"T{n_time}_w{min(window, n_time)}_p{poly_order}_d{deriv}_delta{float(delta).hex()}"
+
+
+@lru_cache(maxsize=1)
+def stored_matrices() -> dict[str, np.ndarray]:
+    """The matrices in :data:`STORED` by :func:`matrix_name` (empty when the file is missing)."""
+    if not STORED.is_file():
+        return {}
+    with np.load(STORED, allow_pickle=False) as data:
+        return {name: data[name] for name in data.files}
+
+
+def scipy_savgol_matrix(n_time: int, window: int, poly_order: int, deriv: int = 0, delta: float = 1.0) -> np.ndarray:
+    """``(T, T)`` matrix ``M`` with ``savgol_filter(y, ...) == y @ M.T`` (mode 'interp'), from SciPy."""
+    from scipy.signal import savgol_filter  # imported only for a filter not stored
+
+    window = min(window, n_time)
+    return savgol_filter(np.eye(n_time), window_length=window, polyorder=poly_order, deriv=deriv,
+                         delta=delta, axis=-1).T
+
+
 @lru_cache(maxsize=32)
 def savgol_matrix(n_time: int, window: int, poly_order: int, deriv: int = 0, delta: float = 1.0) -> np.ndarray:
-    """``(T, T)`` matrix ``M`` with ``savgol_filter(y, ...) == y @ M.T`` (mode 'interp')."""
-    window = min(window, n_time)
-    matrix = savgol_filter(np.eye(n_time), window_length=window, polyorder=poly_order, deriv=deriv,
-                           delta=delta, axis=-1).T
-    matrix = np.ascontiguousarray(matrix)
+    """``(T, T)`` matrix ``M`` with ``savgol_filter(y, ...) == y @ M.T`` (mode 'interp'): the stored
+    one where there is one, else SciPy's."""
+    matrix = stored_matrices().get(matrix_name(n_time, window, poly_order, deriv, delta))
+    if matrix is None:
+        matrix = scipy_savgol_matrix(n_time, window, poly_order, deriv, delta)
+    matrix = np.ascontiguousarray(matrix, dtype=np.float64)
     matrix.setflags(write=False)
     return matrix
+
+
+def derivative_step_s(n_time: int, config: PDMSConfig = DEFAULT_CONFIG) -> float:
+    """NAVSIM's derivative step: ``mean(diff(t))`` of ``t = arange(T) * interval``."""
+    time_s = np.arange(0, n_time).astype(np.float64) * config.interval_s
+    return float(np.diff(time_s).mean())
+
+
+def comfort_filter_keys(n_time: int, config: PDMSConfig = DEFAULT_CONFIG) -> list[tuple]:
+    """The ``(n_time, window, poly_order, deriv, delta)`` of every filter :func:`comfort_checks` uses."""
+    poly, dx = config.comfort_poly_order, derivative_step_s(n_time, config)
+    pre, yaw = config.comfort_accel_presmooth_window, config.comfort_yaw_window
+    return [(n_time, n_time, poly, 0, 1.0), (n_time, pre, poly, 0, 1.0), (n_time, n_time, poly, 1, dx),
+            (n_time, yaw, config.comfort_yaw_accel_poly_order, 2, dx), (n_time, yaw, poly, 1, dx)]
 
 
 def _apply(signal: np.ndarray, matrix: np.ndarray) -> np.ndarray:
@@ -86,8 +133,7 @@ def comfort_checks(states: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> n
     n_time = states.shape[1]
     dec = config.comfort_decimals
     poly = config.comfort_poly_order
-    time_s = np.arange(0, n_time).astype(np.float64) * config.interval_s
-    dx = np.diff(time_s).mean()
+    dx = derivative_step_s(n_time, config)
     ax = states[..., State.ACCELERATION_X]
     ay = states[..., State.ACCELERATION_Y]
 
@@ -95,7 +141,7 @@ def comfort_checks(states: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> n
         return np.round(_apply(signal, savgol_matrix(n_time, window, poly)), dec)
 
     def derivative(signal: np.ndarray, window: int, poly_order: int, deriv: int) -> np.ndarray:
-        return _apply(signal, savgol_matrix(n_time, window, poly_order, deriv, float(dx)))
+        return _apply(signal, savgol_matrix(n_time, window, poly_order, deriv, dx))
 
     pre = config.comfort_accel_presmooth_window
     # filters of one signal share one product: (N, T) @ (T, 2 T)
@@ -110,8 +156,8 @@ def comfort_checks(states: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> n
     lon_jerk = np.round(derivative(lon_pre, n_time, poly, 1), dec)
     headings = _phase_unwrap(states[..., State.HEADING])
     yaw_window = config.comfort_yaw_window
-    yaw_accel, yaw_rate = _apply_pair(headings, (yaw_window, config.comfort_yaw_accel_poly_order, 2, float(dx)),
-                                      (yaw_window, poly, 1, float(dx)))
+    yaw_accel, yaw_rate = _apply_pair(headings, (yaw_window, config.comfort_yaw_accel_poly_order, 2, dx),
+                                      (yaw_window, poly, 1, dx))
     yaw_accel, yaw_rate = np.round(yaw_accel, dec), np.round(yaw_rate, dec)
 
     return np.stack(

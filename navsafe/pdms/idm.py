@@ -215,6 +215,7 @@ class ProposalGenerator:
         self.leading = np.zeros((self.n_proposals, t, 3), dtype=np.float64)
         self._corridors: dict[int, shapely.Geometry] = {}
         self._lengths: dict[int, float] = {}
+        self._located: dict[int, dict[tuple[float, float], float]] = {}
         self.num_generated = 0
 
     # ------------------------------------------------------------------ public
@@ -238,15 +239,30 @@ class ProposalGenerator:
         groups = self._groups(every)
         for time_idx in range(1, num_poses + 1):
             self._step(every, time_idx, groups)
+        self._fill_poses(groups, 1, num_poses + 1)
         self.num_generated = num_poses
         return self.poses
 
     def extend(self, proposal_idx: int) -> np.ndarray:
         """``generate_trajectory``: continue proposal ``proposal_idx`` to ``trajectory_num_poses``;
         returns its ``(trajectory_num_poses + 1, 3)`` poses."""
+        idcs = np.array([proposal_idx])
         for time_idx in range(self.num_generated + 1, self.trajectory_num_poses + 1):
-            self._step(np.array([proposal_idx]), time_idx)
+            self._step(idcs, time_idx)
+        self._fill_poses(self._groups(idcs), self.num_generated + 1, self.trajectory_num_poses + 1)
         return self.poses[proposal_idx].copy()
+
+    def _fill_poses(self, groups: list[tuple[int, np.ndarray]], start: int, stop: int) -> None:
+        """``poses[:, start:stop]`` of the groups' proposals from their IDM progress, one path
+        interpolation per path for all steps. A pose is a function of its progress alone, so this
+        equals interpolating step by step; the steps themselves need poses only where a leader is
+        measured (:meth:`_update_leading` interpolates those)."""
+        if stop <= start:
+            return
+        for lateral, sel in groups:
+            progress = self.idm_states[sel, start:stop, 0]
+            self.poses[sel, start:stop] = self.paths[lateral].interpolate(progress.reshape(-1)).reshape(
+                len(sel), stop - start, 3)
 
     # ------------------------------------------------------------------ internals
     def _batch(self, lateral: int) -> np.ndarray:
@@ -274,8 +290,6 @@ class ProposalGenerator:
         )
         self.idm_states[idcs, time_idx, 0] = progress
         self.idm_states[idcs, time_idx, 1] = speed
-        for lateral, sel in groups:
-            self.poses[sel, time_idx] = self.paths[lateral].interpolate(self.idm_states[sel, time_idx, 0])
 
     def corridor(self, lateral: int) -> shapely.Geometry:
         """``_get_driving_corridor`` of path ``lateral`` (needs its initial progress set)."""
@@ -298,6 +312,19 @@ class ProposalGenerator:
             self._lengths[lateral] = float(shapely.length(self.paths[lateral].linestring))
         return self._lengths[lateral]
 
+    def _locate(self, lateral: int, points: np.ndarray) -> np.ndarray:
+        """``line_locate_point`` of ``(K,)`` shapely points on path ``lateral``, remembered per point
+        coordinates: objects that stand still (parked cars, cones, red lights) are located once,
+        not at every update step (a point's arc length depends on its coordinates alone)."""
+        memo = self._located.setdefault(lateral, {})
+        keys = [tuple(xy) for xy in shapely.get_coordinates(points).tolist()]
+        missing = [i for i, key in enumerate(keys) if key not in memo]
+        if missing:
+            located = shapely.line_locate_point(self.paths[lateral].linestring, points[missing])
+            for i, value in zip(missing, located.tolist()):
+                memo[keys[i]] = value
+        return np.array([memo[key] for key in keys], dtype=np.float64)
+
     def _update_leading(self, groups: list[tuple[int, np.ndarray]], time_idx: int) -> None:
         if time_idx % self.idm.leading_agent_update_rate != 0:
             for _, sel in groups:
@@ -312,7 +339,7 @@ class ProposalGenerator:
             keep = np.array([int(j) for j in hits if tokens[int(j)] not in obs.collided_tokens], dtype=np.int64)
             ego_progress = self.idm_states[sel, time_idx - 1, 0]
             if len(keep):
-                object_progress = shapely.line_locate_point(path.linestring, obs.centroids_at(time_idx)[keep])
+                object_progress = self._locate(lateral, obs.centroids_at(time_idx)[keep])
                 ahead = object_progress[None, :] > ego_progress[:, None]  # (proposals, candidates)
             else:
                 ahead = np.zeros((len(sel), 0), dtype=bool)
@@ -322,7 +349,7 @@ class ProposalGenerator:
             speed = np.zeros(len(sel), dtype=np.float64)
             writes_speed = np.zeros(len(sel), dtype=bool)
             if led.any():
-                poses = self.poses[sel[led], time_idx - 1]
+                poses = path.interpolate(self.idm_states[sel[led], time_idx - 1, 0])  # = poses[.., time_idx - 1]
                 footprints = ego_footprints(poses, self.config)
                 distances = shapely.distance(footprints[:, None], polygons[keep][None, :])
                 distances = np.where(ahead[led], distances, np.inf)
