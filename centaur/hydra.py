@@ -135,11 +135,28 @@ class ScoreDecoder(nn.Module):
         self.layers = nn.ModuleList(DecoderLayer(d, cfg.num_heads, cfg.ffn_mult) for _ in range(cfg.num_layers))
         self.heads = nn.Linear(d, len(HEADS))
 
+    def query_embedding(self, vocab: torch.Tensor) -> torch.Tensor:
+        """``(K, d)`` embedding of the ``(K, T, 3)`` vocabulary. It depends on the vocabulary and the
+        embedding's weights only, not on the scene, so inference (no gradient) reuses the last one
+        while the same vocabulary tensor and the same weights (same objects, unchanged versions: any
+        in-place update, e.g. an optimiser or test-time step, changes them) come back; about a
+        quarter of a planning step of the CPU model."""
+        if torch.is_grad_enabled() or torch.is_inference_mode_enabled() or vocab.is_inference():
+            return self.embed(vocab.flatten(1).float())  # (inference tensors carry no version)
+        state = [(vocab, vocab._version)] + [(p, p._version) for p in self.embed.parameters()]
+        cached = self.__dict__.get("_query_cache")
+        if cached is not None and len(cached[0]) == len(state) and all(
+                a is b and va == vb for (a, va), (b, vb) in zip(cached[0], state)):
+            return cached[1]
+        out = self.embed(vocab.flatten(1).float())
+        self.__dict__["_query_cache"] = (state, out)
+        return out
+
     def forward(self, scene: torch.Tensor, vocab: torch.Tensor, ego: torch.Tensor) -> torch.Tensor:
         """``scene`` ``(B, S, d)``; ``vocab`` ``(K, T, 3)`` poses (ego frame, m / rad); ``ego``
         ``(B, 8)``. Returns ``(B, K, 6)`` logits."""
         b = scene.shape[0]
-        q = self.embed(vocab.flatten(1).float()).unsqueeze(0) + self.ego_to_query(ego.float()).unsqueeze(1)
+        q = self.query_embedding(vocab).unsqueeze(0) + self.ego_to_query(ego.float()).unsqueeze(1)
         q = q.expand(b, -1, -1) if q.shape[0] == 1 else q
         for layer in self.layers:
             q = layer(q, scene)

@@ -132,11 +132,15 @@ def plan(cfg: DemoConfig) -> list[Step]:
                            str(hydra)]))
         steps.append(Step("train_ego", "train the Ego Status MLP",
                           ["centaur", "train", "--model", "ego_status_mlp", *common, "--out", str(ego)]))
-    ck = ["--agent-arg", f"checkpoint={hydra}", "--agent-arg", "threads=1"]
+    def ck(agent: str) -> list[str]:
+        # one torch thread per worker; a planner run in one process (quick) gets the cores as threads
+        threads = n if ev_workers(agent)[1] == "1" else "1"
+        return ["--agent-arg", f"checkpoint={hydra}", "--agent-arg", f"threads={threads}"]
     for agent, title in (("hydra", "Hydra (base)"), ("centaur", "Centaur (TTT, Cluster Entropy)"),
                          ("hydra_se", "Hydra-SE (TTT, Semantic Entropy)"),
                          ("hydra_fallback", "the fallback layer (Cluster Entropy)")):
-        steps.append(Step(f"eval_{agent}", f"evaluate {title}", [*ev, *ev_workers(agent), "--agent", agent, *ck, "--out", str(p["runs"] / agent)]))
+        steps.append(Step(f"eval_{agent}", f"evaluate {title}",
+                          [*ev, *ev_workers(agent), "--agent", agent, *ck(agent), "--out", str(p["runs"] / agent)]))
     steps.append(Step("eval_ego_status_mlp", "evaluate the Ego Status MLP",
                       [*ev, *ev_workers("ego_status_mlp"), "--agent", "ego_status_mlp", "--agent-arg", f"checkpoint={ego}",
                        "--out", str(p["runs"] / "ego_status_mlp")]))
