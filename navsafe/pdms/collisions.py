@@ -57,14 +57,14 @@ def _hit_conditions(states: np.ndarray, observation: Observation, n: np.ndarray,
     speed = planar_norm(s[:, State.VELOCITY_X], s[:, State.VELOCITY_Y])
     ego_stopped = speed <= config.collision_ego_stopped_speed_threshold_mps
     track_stopped = observation.is_stopped(config)[j]
-    angle = relative_angle(s[:, State.X], s[:, State.Y], s[:, State.HEADING], observation.centroids[t, j])
+    angle = relative_angle(s[:, State.X], s[:, State.Y], s[:, State.HEADING], observation.centroids_of(t, j))
     return ego_stopped, track_stopped, angle > np.deg2rad(config.behind_angle_tolerance_deg)
 
 
 def _front_hits(coords: np.ndarray, observation: Observation, n: np.ndarray, t: np.ndarray, j: np.ndarray) -> np.ndarray:
     """``(H,) bool``: the front-bumper segment FL-FR of the ego at ``(n, t)`` meets track ``j`` (GEOS)."""
     bumper = shapely.linestrings(coords[n, t][:, [BoxPoint.FRONT_LEFT, BoxPoint.FRONT_RIGHT]])
-    return shapely.intersects(bumper, observation.polygons[t, j])
+    return shapely.intersects(bumper, observation.polygons_of(t, j))
 
 
 def classify_collisions(states: np.ndarray, coords: np.ndarray, observation: Observation,

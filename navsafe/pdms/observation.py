@@ -133,6 +133,30 @@ class Observation:
             out[self.present] = shapely.get_coordinates(shapely.centroid(self.polygons[self.present]))
         return out
 
+    def polygons_of(self, t: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """``(H,)`` box polygons of the boxes ``(t[h], j[h])`` (None where absent): those of
+        :attr:`polygons`, built for these boxes only (scoring needs a few hit boxes, not every box of
+        every step)."""
+        if "polygons" in self.__dict__:
+            return self.__dict__["polygons"][t, j]
+        present = self.present[t, j]
+        out = np.empty(present.shape, dtype=object)  # None where absent, as in :attr:`polygons`
+        if present.any():
+            corners = self.corners[t, j][present]
+            out[present] = shapely.polygons(np.concatenate([corners, corners[:, :1]], axis=1))
+        return out
+
+    def centroids_of(self, t: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """``(H, 2)`` shapely centroids of the boxes ``(t[h], j[h])`` (NaN where absent): those of
+        :attr:`centroids`, computed for these boxes only."""
+        if "centroids" in self.__dict__:
+            return self.__dict__["centroids"][t, j]
+        present = self.present[t, j]
+        out = np.full(present.shape + (2,), np.nan)  # NaN where absent, as in :attr:`centroids`
+        if present.any():
+            out[present] = shapely.get_coordinates(shapely.centroid(self.polygons_of(t, j)[present]))
+        return out
+
     @cached_property
     def aabbs(self) -> np.ndarray:
         """``(S, M, 4)`` axis-aligned bounds (xmin, ymin, xmax, ymax) of the boxes (NaN where absent)."""

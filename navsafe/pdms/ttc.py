@@ -134,7 +134,7 @@ def time_to_collision(
     t = row_t[r]
     s = states[n, t]
     angle = relative_angle(s[:, State.X], s[:, State.Y], s[:, State.HEADING],
-                           observation.centroids[t + offsets[row_k[r]], j])
+                           observation.centroids_of(t + offsets[row_k[r]], j))
     ahead = angle < np.deg2rad(config.ahead_angle_tolerance_deg)
     behind = angle > np.deg2rad(config.behind_angle_tolerance_deg)
     in_intersection = map_context.in_layer(s[:, State.X], s[:, State.Y], [MapLayer.INTERSECTION])
