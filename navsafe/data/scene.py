@@ -200,6 +200,10 @@ class Camera:
                 _freeze(self, name, _as_array(value, f"Camera.{name}", shape))
 
 
+#: the camera of a frame that read none (frozen and empty: one object shared by every frame)
+_NO_IMAGE = Camera()
+
+
 @dataclass(frozen=True)
 class Cameras:
     """The 8 cameras of a frame, by name (``CAMERA_NAMES``); absent ones are empty ``Camera()``."""
@@ -210,7 +214,7 @@ class Cameras:
         unknown = set(self.cameras) - set(CAMERA_NAMES)
         if unknown:
             raise NavsafeError(f"Cameras.cameras: unknown camera names {sorted(unknown)}; expected {CAMERA_NAMES}")
-        object.__setattr__(self, "cameras", {n: self.cameras.get(n, Camera()) for n in CAMERA_NAMES})
+        object.__setattr__(self, "cameras", {n: self.cameras.get(n, _NO_IMAGE) for n in CAMERA_NAMES})
 
     def __getitem__(self, name: str) -> Camera:
         return self.cameras[name]
