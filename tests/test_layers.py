@@ -32,7 +32,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("pdms", ("navsafe.pdms",)),
     ("evaluate", ("navsafe.evaluate",)),
     ("world", ("navsafe.world", "navsafe.render")),
-    ("cli", ("navsafe.cli", "navsafe.demo", "navsafe.demo_cli", "navsafe.scenes_cli")),
+    ("cli", ("navsafe.cli", "navsafe.__main__", "navsafe.demo", "navsafe.demo_cli", "navsafe.scenes_cli")),
 )
 PLUGIN_LEVEL = len(LAYERS)
 
