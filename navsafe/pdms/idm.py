@@ -159,6 +159,8 @@ class ForecastOccupancy(Protocol):
 
     def intersecting(self, time_idx: int, geometry: shapely.Geometry) -> np.ndarray: ...
 
+    def intersecting_each(self, time_idx: int, geometries: np.ndarray) -> list[np.ndarray]: ...
+
     def lead_speed_mps(self, token: str, ego_heading_rad: float) -> float: ...
 
 
@@ -325,7 +327,18 @@ class ProposalGenerator:
                 memo[keys[i]] = value
         return np.array([memo[key] for key in keys], dtype=np.float64)
 
+    def _usable(self, tokens: Sequence[str]) -> np.ndarray:
+        """``(K,)`` bool: the objects of ``tokens`` that are not collided (kept while the tokens are)."""
+        cached = getattr(self, "_usable_of", None)
+        if cached is None or cached[0] is not tokens:
+            collided = self.observation.collided_tokens
+            cached = (tokens, np.fromiter((t not in collided for t in tokens), dtype=bool, count=len(tokens)))
+            self._usable_of = cached
+        return cached[1]
+
     def _update_leading(self, groups: list[tuple[int, np.ndarray]], time_idx: int) -> None:
+        """The leading-agent rows of ``groups``' proposals at ``time_idx`` (NAVSIM's per-path loop,
+        with the STRtree query, the ego footprints and the distances of all paths in one call each)."""
         if time_idx % self.idm.leading_agent_update_rate != 0:
             for _, sel in groups:
                 self.leading[sel, time_idx] = self.leading[sel, time_idx - 1]
@@ -333,35 +346,60 @@ class ProposalGenerator:
         obs = self.observation
         tokens = obs.tokens_at(time_idx)
         polygons = obs.polygons_at(time_idx)
-        for lateral, sel in groups:
-            path = self.paths[lateral]
-            hits = obs.intersecting(time_idx, self.corridor(lateral))
-            keep = np.array([int(j) for j in hits if tokens[int(j)] not in obs.collided_tokens], dtype=np.int64)
+        usable = self._usable(tokens)
+        corridors = np.empty(len(groups), dtype=object)
+        corridors[:] = [self.corridor(lateral) for lateral, _ in groups]
+        hits_of = obs.intersecting_each(time_idx, corridors)
+        # per path: its candidates, which proposals they lead, and the led proposals' poses
+        plan = []
+        led_poses = []
+        for g, (lateral, sel) in enumerate(groups):
+            hits = hits_of[g]
+            keep = hits[usable[hits]] if len(hits) else hits
             ego_progress = self.idm_states[sel, time_idx - 1, 0]
             if len(keep):
                 object_progress = self._locate(lateral, obs.centroids_at(time_idx)[keep])
                 ahead = object_progress[None, :] > ego_progress[:, None]  # (proposals, candidates)
+                led = ahead.any(axis=1)
             else:
-                ahead = np.zeros((len(sel), 0), dtype=bool)
-            led = ahead.any(axis=1)
+                ahead = None
+                led = np.zeros(len(sel), dtype=bool)
+            if led.any():
+                # = poses[.., time_idx - 1]
+                led_poses.append(self.paths[lateral].interpolate(self.idm_states[sel[led], time_idx - 1, 0]))
+            plan.append((keep, ahead, led, ego_progress))
+        if led_poses:
+            poses = np.concatenate(led_poses)
+            footprints = ego_footprints(poses, self.config)
+            rows, cols = [], []
+            first = 0
+            for keep, _, led, _ in plan:
+                n_led = int(np.count_nonzero(led))
+                if n_led:
+                    rows.append(np.repeat(np.arange(first, first + n_led), len(keep)))
+                    cols.append(np.tile(keep, n_led))
+                    first += n_led
+            flat = shapely.distance(footprints[np.concatenate(rows)], polygons[np.concatenate(cols)])
+        first = flat_at = 0
+        for (lateral, sel), (keep, ahead, led, ego_progress) in zip(groups, plan):
             progress = np.full(len(sel), self._path_length(lateral))
             # the speed a proposal writes: its leader's projected speed; red lights write none
             speed = np.zeros(len(sel), dtype=np.float64)
             writes_speed = np.zeros(len(sel), dtype=bool)
-            if led.any():
-                poses = path.interpolate(self.idm_states[sel[led], time_idx - 1, 0])  # = poses[.., time_idx - 1]
-                footprints = ego_footprints(poses, self.config)
-                distances = shapely.distance(footprints[:, None], polygons[keep][None, :])
+            n_led = int(np.count_nonzero(led))
+            if n_led:
+                distances = flat[flat_at:flat_at + n_led * len(keep)].reshape(n_led, len(keep))
+                flat_at += n_led * len(keep)
                 distances = np.where(ahead[led], distances, np.inf)
                 arg = np.argmin(distances, axis=1)  # the first nearest, in candidate order as NAVSIM
-                progress[led] = ego_progress[led] + distances[np.arange(len(arg)), arg]
-                for r, k, heading in zip(np.flatnonzero(led), arg, poses[:, 2]):
+                progress[led] = ego_progress[led] + distances[np.arange(n_led), arg]
+                for r, k, heading in zip(np.flatnonzero(led), arg, poses[first:first + n_led, 2]):
                     nearest = tokens[keep[k]]
                     if RED_LIGHT_TOKEN not in nearest:
                         speed[r] = obs.lead_speed_mps(nearest, float(heading))
                         writes_speed[r] = True
+                first += n_led
             self.leading[sel, time_idx] = leading_rows(
                 progress, speed, writes_speed, led, self.config.vehicle_length_m / 2,
                 fresh=self.config.fresh_leading_agent_row_per_proposal,
             )
-

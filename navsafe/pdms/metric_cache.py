@@ -28,6 +28,7 @@ The format is described in ``docs/metric_cache.md``.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import itertools
 import json
@@ -73,8 +74,10 @@ class MetricCacheError(NavsafeError):
     """A token whose metric cache cannot be built or read; the message gives the reason."""
 
 
+@functools.lru_cache(maxsize=16)
 def cache_config_hash(config: PDMSConfig = DEFAULT_CONFIG, pdm: PDMClosedConfig = DEFAULT_PDM_CLOSED) -> str:
-    """Hash of everything a cache entry depends on (PDMS constants, PDM-Closed set-up, format)."""
+    """Hash of everything a cache entry depends on (PDMS constants, PDM-Closed set-up, format). Memoised: both
+    configs are frozen."""
     payload = json.dumps(
         {"pdms": config.config_hash(), "pdm_closed": repr(pdm), "format": FORMAT_VERSION}, sort_keys=True
     )

@@ -343,6 +343,14 @@ class ForecastObservation:
     def intersecting(self, time_idx: int, geometry: shapely.Geometry) -> np.ndarray:
         return np.sort(self._trees[self.map_index(time_idx)].query(geometry, predicate="intersects"))
 
+    def intersecting_each(self, time_idx: int, geometries: np.ndarray) -> list[np.ndarray]:
+        """:meth:`intersecting` of each of ``(G,)`` geometries, in one tree query."""
+        pairs = self._trees[self.map_index(time_idx)].query(geometries, predicate="intersects")
+        order = np.lexsort((pairs[1], pairs[0]))
+        which, hits = pairs[0][order], pairs[1][order]
+        bounds = np.searchsorted(which, np.arange(len(geometries) + 1))
+        return [hits[bounds[g]:bounds[g + 1]] for g in range(len(geometries))]
+
     def lead_speed_mps(self, token: str, ego_heading_rad: float) -> float:
         i = self.object_tokens.index(token)
         if self.object_types[i] not in AGENT_TYPES:
