@@ -361,7 +361,9 @@ class SceneLoader:
             versions = gp.map_versions_path(self.maps_root)
             parts.append(file_digest(versions) if versions.is_file() else "no-map-versions")
             try:
-                parts.append(file_digest(self.map_api(log.map_location).gpkg_path))
+                from navsafe.data.map_api import map_gpkg_file
+
+                parts.append(file_digest(map_gpkg_file(self.maps_root, normalize_map_name(log.map_location))))
             except (ValueError, OSError) as exc:
                 parts.append(f"no-map: {exc}")
         else:

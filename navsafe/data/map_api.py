@@ -888,7 +888,8 @@ class NuPlanMap:
 
 
 @lru_cache(maxsize=32)
-def _load_map_cached(maps_root: str, location: str, map_version: str) -> NuPlanMap:
+def _gpkg_of(maps_root: str, location: str, map_version: str) -> tuple[Path, str]:
+    """``(map.gpkg path, location version)`` from the maps root's version json (the file is not read)."""
     versions = gp.read_map_versions(maps_root, map_version)
     if location not in versions:
         close = difflib.get_close_matches(location, list(versions), n=1)
@@ -897,8 +898,13 @@ def _load_map_cached(maps_root: str, location: str, map_version: str) -> NuPlanM
             f"{gp.map_versions_path(maps_root, map_version)}: no location '{location}' "
             f"(locations: {', '.join(sorted(versions))}){hint}"
         )
-    path = gp.map_gpkg_path(maps_root, location, versions[location])
-    return NuPlanMap(path, location, versions[location], map_version)
+    return Path(gp.map_gpkg_path(maps_root, location, versions[location])), versions[location]
+
+
+@lru_cache(maxsize=32)
+def _load_map_cached(maps_root: str, location: str, map_version: str) -> NuPlanMap:
+    path, location_version = _gpkg_of(maps_root, location, map_version)
+    return NuPlanMap(path, location, location_version, map_version)
 
 
 def load_map(maps_root: str | os.PathLike[str], location: str, version: str | None = None) -> NuPlanMap:
@@ -914,6 +920,16 @@ def load_map(maps_root: str | os.PathLike[str], location: str, version: str | No
     return _load_map_cached(_resolved(str(maps_root)), location.replace(".gpkg", ""), version or gp.NUPLAN_MAP_VERSION)
 
 
+def map_gpkg_file(maps_root: str | os.PathLike[str], location: str, version: str | None = None) -> Path:
+    """The ``map.gpkg`` that :func:`load_map` would open for ``location``, without opening it (what
+    a cache's input digest needs: reading the map's ``meta`` costs the GDAL import).
+
+    Raises:
+        MapFormatError: the version json or the location is missing.
+    """
+    return _gpkg_of(_resolved(str(maps_root)), location.replace(".gpkg", ""), version or gp.NUPLAN_MAP_VERSION)[0]
+
+
 @lru_cache(maxsize=64)
 def _resolved(maps_root: str) -> str:
     """``maps_root`` absolute, links resolved (once per root: resolving costs a few system calls,
@@ -924,4 +940,5 @@ def _resolved(maps_root: str) -> str:
 def clear_map_cache() -> None:
     """Forget every map :func:`load_map` returned (e.g. after rewriting a maps root)."""
     _load_map_cached.cache_clear()
+    _gpkg_of.cache_clear()
     _resolved.cache_clear()
