@@ -688,3 +688,21 @@ def test_vectorised_queries_match_loop(built_root: tuple[Path, MapBuilder, dict[
             d = np.array([g.distance(shapely.Point(xy)) for g in geoms])
             assert got_d == pytest.approx(d.min())
             assert got_id == m.layer_ids(layer)[int(np.argmin(d))]
+
+
+@needs_sample
+def test_map_gpkg_file_is_the_loaded_maps_file_without_reading_it(sample_root: Path, sample_map: NuPlanMap,
+                                                                  tmp_path: Path) -> None:
+    from navsafe.data.map_api import map_gpkg_file
+
+    assert map_gpkg_file(sample_root, SAMPLE_LOCATION) == sample_map.gpkg_path
+    assert map_gpkg_file(sample_root, SAMPLE_LOCATION + ".gpkg") == sample_map.gpkg_path
+    with pytest.raises(MapFormatError, match="no location 'nowhere'"):
+        map_gpkg_file(sample_root, "nowhere")
+    # a map file that is not a GeoPackage: its path is found (nothing read), the load fails
+    root = tmp_path / "broken"
+    shutil.copytree(sample_root, root)
+    path = map_gpkg_file(root, SAMPLE_LOCATION)
+    path.write_bytes(b"not a geopackage")
+    with pytest.raises(MapFormatError):
+        load_map(root, SAMPLE_LOCATION)

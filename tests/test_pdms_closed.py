@@ -328,3 +328,37 @@ def test_route_not_in_map_is_a_route_error(plans):
     scene, _ = plans[TOKENS[0]]
     with pytest.raises(RouteError, match="31337"):
         load_route(scene.map_api, ["62101", "31337"])
+
+
+def test_intersecting_each_equals_one_query_per_geometry():
+    rows = [(f"car{i}", "vehicle", 12.0 + 4.0 * i, (-1.0) ** i * 1.5 * (i % 3), 0.1 * i, 4.5, 1.9, 3.0)
+            for i in range(9)] + [("cone", "traffic_cone", 30.0, 0.5, 0.0, 0.5, 0.5, 0.0)]
+    obs = ForecastObservation(_tracks(rows), EGO, (), {})
+    geometries = np.empty(4, dtype=object)
+    geometries[:] = [shapely.box(10, -1, 25, 1), shapely.box(0, -5, 1, -4),  # the second hits nothing
+                     shapely.box(20, -3, 45, 3), shapely.Point(30.0, 0.5).buffer(0.1)]
+    for time_idx in (0, 2, 8, 40):
+        each = obs.intersecting_each(time_idx, geometries)
+        assert len(each) == len(geometries)
+        for got, geometry in zip(each, geometries):
+            assert got.tolist() == obs.intersecting(time_idx, geometry).tolist()
+        assert each[1].size == 0 and each[0].size > 0
+
+
+def test_generator_on_three_paths_matches_each_path_alone():
+    # the leading-agent update measures all paths in one query; a path's proposals must come out
+    # as they do when that path is unrolled by itself
+    rows = [("lead", "vehicle", 30.0, 0.0, 0.0, 4.5, 1.9, 2.0), ("left", "vehicle", 22.0, 3.0, 0.0, 4.5, 1.9, 0.0),
+            ("red", "vehicle", 40.0, -3.0, 0.0, 4.5, 1.9, -4.0)]
+    paths = [STRAIGHT] + [PDMPath(np.column_stack([np.arange(201.0), np.full(201, o), np.zeros(201)]))
+                          for o in (3.0, -3.0)]
+    obs = ForecastObservation(_tracks(rows), EGO, (), {})
+    together = ProposalGenerator(paths, np.asarray([5.0, 10.0]), obs)
+    together.generate(EGO, 8.0, 20)
+    for lateral, path in enumerate(paths):
+        alone = ProposalGenerator([path], np.asarray([5.0, 10.0]), ForecastObservation(_tracks(rows), EGO, (), {}))
+        alone.generate(EGO, 8.0, 20)
+        sel = slice(2 * lateral, 2 * lateral + 2)
+        assert np.array_equal(together.poses[sel, :21], alone.poses[:, :21])
+        assert np.array_equal(together.leading[sel, :21], alone.leading[:, :21])
+    assert (together.leading[:, 1:21, 0] < 190).any()  # someone was led (not only path ends)
