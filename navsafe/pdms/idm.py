@@ -218,6 +218,7 @@ class ProposalGenerator:
         self._corridors: dict[int, shapely.Geometry] = {}
         self._lengths: dict[int, float] = {}
         self._located: dict[int, dict[tuple[float, float], float]] = {}
+        self._usable_of: tuple[Sequence[str], np.ndarray] | None = None  # (tokens, not collided)
         self.num_generated = 0
 
     # ------------------------------------------------------------------ public
@@ -329,7 +330,7 @@ class ProposalGenerator:
 
     def _usable(self, tokens: Sequence[str]) -> np.ndarray:
         """``(K,)`` bool: the objects of ``tokens`` that are not collided (kept while the tokens are)."""
-        cached = getattr(self, "_usable_of", None)
+        cached = self._usable_of
         if cached is None or cached[0] is not tokens:
             collided = self.observation.collided_tokens
             cached = (tokens, np.fromiter((t not in collided for t in tokens), dtype=bool, count=len(tokens)))
