@@ -167,7 +167,7 @@ def plan(cfg: DemoConfig) -> list[Step]:
                  "hydra_fallback"):
         steps.append(Step(f"submit_{name}", f"put {name} on the leaderboard",
                           ["leaderboard", "submit", "--run", str(p["runs"] / name), "--board", board, "--name", name,
-                           "--data-root", w, "--filter", tf]))
+                           "--data-root", w, "--filter", tf, "--workers", str(cfg.workers)]))
     steps.append(Step("report", "leaderboard report (Markdown, CSV, HTML with plots)",
                       ["leaderboard", "report", "--board", board, "--out", str(p["report"]), "--format", "md,csv,html",
                        "--gallery", "1", "--workers", str(cfg.workers)]))
