@@ -49,7 +49,8 @@ def test_a_small_parquet_of_many_repeated_rows_is_refused_from_its_footer(tmp_pa
                       "poses": pa.array([POSES.tolist()] * n, pa.list_(pa.list_(pa.float64(), 3)))})
     path = tmp_path / "bomb.parquet"
     pq.write_table(table, path, use_dictionary=True, compression="zstd")
-    assert path.stat().st_size < 20_000
+    # small beside what it decodes to (5,000 x 24 float64, 960 kB): 1.1 kB with pyarrow 26, 31 kB with 27
+    assert path.stat().st_size < n * POSES.size * 8 / 20
     with pytest.raises(LimitError, match=r"bomb\.parquet: 5,000 rows, over the limit of 1,000 \(raise it with "
                                          r"\$NAVSAFE_LIMIT_ROWS\)"):
         sub.read_submission(path)
