@@ -30,6 +30,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from docs_report import cpu_model
 
 
 def main() -> None:
@@ -95,7 +96,7 @@ def main() -> None:
             if args.compare:
                 other_s.append(other_seconds)
     total = np.array(read_s) + np.array(ctx_s) + np.array(score_s)
-    print(f"machine: {_cpu_model()} ({platform.machine()}), {time.strftime('%Y-%m-%d %H:%M')}; one core "
+    print(f"machine: {cpu_model()} ({platform.machine()}), {time.strftime('%Y-%m-%d %H:%M')}; one core "
           "(BLAS limited to 1 thread)")
     print(f"vocabulary {vocab.name}: {vocab.size} trajectories x {vocab.num_poses} poses; {len(total)} tokens of "
           f"{args.split} in {args.data_root} (runs of {args.run_length}, every {args.stride}. token); path "
@@ -216,16 +217,6 @@ def stage_times(store, tokens: list[str], poses: np.ndarray, interval_s: float, 
     for name, seconds in spent.items():
         print(f"  {name:32s} {seconds / len(tokens) * 1e3:7.1f} ms per token  {seconds / total * 100:5.1f} %")
     print(f"  {'total':32s} {total / len(tokens) * 1e3:7.1f} ms per token")
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "?"
 
 
 if __name__ == "__main__":

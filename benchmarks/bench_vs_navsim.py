@@ -44,11 +44,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from docs_report import machine, write_between_markers
 
 REPO = Path(__file__).resolve().parents[1]
 ORACLE_SCRIPTS = REPO.parent / "shared" / "oracle"
@@ -190,24 +191,6 @@ def oracle_python(given: str | None) -> str | None:
     return python if ok else None
 
 
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    mem = ""
-    try:
-        kib = int(Path("/proc/meminfo").read_text().split()[1])
-        mem = f", {kib / 2**20:.0f} GiB"
-    except (OSError, ValueError, IndexError):
-        pass
-    return f"{platform.system()} {platform.machine()}, {os.cpu_count()} cores ({cpu}){mem}"
-
-
 def _row(name: str, e: dict, goal_key: str | None, extra: str = "") -> str:
     nav, ns = e["navsim_ms_median"], e["navsafe_ms_median"]
     ratio = e["ratio_of_medians"]
@@ -250,13 +233,7 @@ def table(summary: dict, meta: dict) -> str:
 
 
 def write_docs(text: str) -> None:
-    doc = DOCS.read_text()
-    block = f"{START}\n{text}{END}"
-    if START in doc and END in doc:
-        doc = doc[: doc.index(START)] + block + doc[doc.index(END) + len(END):]
-    else:
-        doc = doc.rstrip("\n") + "\n\n## Beside NAVSIM v1.1 (benchmarks/bench_vs_navsim.py)\n\n" + block + "\n"
-    DOCS.write_text(doc)
+    write_between_markers(DOCS, START, END, text, "Beside NAVSIM v1.1 (benchmarks/bench_vs_navsim.py)")
 
 
 def main() -> None:

@@ -43,6 +43,8 @@ import sys
 import time
 from pathlib import Path
 
+from docs_report import machine, write_between_markers
+
 REPO = Path(__file__).resolve().parents[1]
 DOCS = REPO / "docs" / "benchmarks.md"
 START, END = "<!-- wall_times:start -->", "<!-- wall_times:end -->"
@@ -150,13 +152,7 @@ def table(records: list[dict], meta: dict) -> str:
 
 
 def write_docs(text: str) -> None:
-    doc = DOCS.read_text()
-    block = f"{START}\n{text}{END}"
-    if START in doc and END in doc:
-        doc = doc[: doc.index(START)] + block + doc[doc.index(END) + len(END):]
-    else:
-        doc = doc.rstrip("\n") + "\n\n## The user's wall times (benchmarks/wall_times.py)\n\n" + block + "\n"
-    DOCS.write_text(doc)
+    write_between_markers(DOCS, START, END, text, "The user's wall times (benchmarks/wall_times.py)")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -172,9 +168,6 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [j for j in jobs if j not in JOBS]
     if unknown:
         p.error(f"--jobs: unknown {', '.join(unknown)} (jobs: {', '.join(JOBS)})")
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from bench_vs_navsim import machine
-
     work = a.work.resolve()
     work.mkdir(parents=True, exist_ok=True)
     meta = {"date": time.strftime("%Y-%m-%d"), "machine": machine(), "commit": _git(), "workers": a.workers}

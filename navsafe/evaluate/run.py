@@ -127,8 +127,44 @@ class TokenEvaluator:
 
     def evaluate(self, token: str) -> dict[str, Any]:
         """One token's result row (``valid`` False with the reason when the agent failed), or
-        ``{"token", INFRASTRUCTURE_ERROR: reason}`` when the data or the scorer failed."""
-        return _evaluate_with(self, token)
+        ``{"token", INFRASTRUCTURE_ERROR: reason}`` when the data or the scorer failed (an agent's
+        failure is that token's result; the data's or the scorer's is not a row)."""
+        from navsafe.evaluate.validate import InvalidAgentOutput, trajectory_poses
+        from navsafe.pdms.api import score_trajectories
+
+        loader, agent, store = self.loader, self.agent, self.store
+        log_name = loader.log_of(token)
+        try:
+            inputs = self.digests.get(token) or store.inputs_of(loader, token)
+            if not store.has(token, inputs):
+                return _infrastructure(token, f"no metric cache built from this data ({store.failures().get(token) or 'missing or stale'})")
+            agent_input = loader.agent_input(token)
+            scene = loader.load(token) if getattr(agent, "requires_scene", False) else None
+        except Exception as exc:  # noqa: BLE001 - logs, sensors, maps: not the agent's fault
+            return _infrastructure(token, f"reading the scene failed: {type(exc).__name__}: {exc}")
+        try:
+            if scene is not None:
+                output = agent.compute_trajectory(agent_input, scene)
+            else:
+                output = agent.compute_trajectory(agent_input)
+        except Exception as exc:  # noqa: BLE001 - an agent's failure is that token's result
+            return invalid_row(token, log_name, f"agent raised {type(exc).__name__}: {exc}")
+        try:
+            poses = trajectory_poses(output)
+        except InvalidAgentOutput as exc:
+            return invalid_row(token, log_name, f"invalid agent output: {exc}")
+        try:
+            scores = score_trajectories(poses[None], store.load(token, inputs).scoring_context()).iloc[0]
+        except Exception as exc:  # noqa: BLE001 - the scorer failing on a valid trajectory is ours
+            tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
+            return _infrastructure(token, f"scoring failed: {tb}")
+        row = {"token": token, "log_name": log_name, "valid": True, "error": None,
+               "pdms": float(scores["score"]), "progress_raw_m": float(scores.get("progress_raw_m", math.nan))}
+        for name in SUBSCORES:
+            row[name] = float(scores[name])
+        row.update(agent_extras(agent))
+        row[POSES_KEY] = poses.tolist()
+        return row
 
 
 def start_agent(config: EvalConfig):
@@ -150,47 +186,6 @@ def _infrastructure(token: str, reason: str) -> dict[str, Any]:
 def _evaluate_token(token: str) -> dict[str, Any]:
     """One token in a worker (:meth:`TokenEvaluator.evaluate` of the worker's evaluator)."""
     return _STATE["evaluator"].evaluate(token)
-
-
-def _evaluate_with(ev: TokenEvaluator, token: str) -> dict[str, Any]:
-    """One token: the agent's trajectory, validated and scored. An agent's failure is an invalid
-    row; a failure of the data or the scorer comes back as an infrastructure error (not a row)."""
-    from navsafe.evaluate.validate import InvalidAgentOutput, trajectory_poses
-    from navsafe.pdms.api import score_trajectories
-
-    loader, agent, store = ev.loader, ev.agent, ev.store
-    log_name = loader.log_of(token)
-    try:
-        inputs = ev.digests.get(token) or store.inputs_of(loader, token)
-        if not store.has(token, inputs):
-            return _infrastructure(token, f"no metric cache built from this data ({store.failures().get(token) or 'missing or stale'})")
-        agent_input = loader.agent_input(token)
-        scene = loader.load(token) if getattr(agent, "requires_scene", False) else None
-    except Exception as exc:  # noqa: BLE001 - logs, sensors, maps: not the agent's fault
-        return _infrastructure(token, f"reading the scene failed: {type(exc).__name__}: {exc}")
-    try:
-        if scene is not None:
-            output = agent.compute_trajectory(agent_input, scene)
-        else:
-            output = agent.compute_trajectory(agent_input)
-    except Exception as exc:  # noqa: BLE001 - an agent's failure is that token's result
-        return invalid_row(token, log_name, f"agent raised {type(exc).__name__}: {exc}")
-    try:
-        poses = trajectory_poses(output)
-    except InvalidAgentOutput as exc:
-        return invalid_row(token, log_name, f"invalid agent output: {exc}")
-    try:
-        scores = score_trajectories(poses[None], store.load(token, inputs).scoring_context()).iloc[0]
-    except Exception as exc:  # noqa: BLE001 - the scorer failing on a valid trajectory is ours
-        tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
-        return _infrastructure(token, f"scoring failed: {tb}")
-    row = {"token": token, "log_name": log_name, "valid": True, "error": None,
-           "pdms": float(scores["score"]), "progress_raw_m": float(scores.get("progress_raw_m", math.nan))}
-    for name in SUBSCORES:
-        row[name] = float(scores[name])
-    row.update(agent_extras(agent))
-    row[POSES_KEY] = poses.tolist()
-    return row
 
 
 def agent_extras(agent: Any) -> dict[str, float]:

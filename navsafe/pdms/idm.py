@@ -365,29 +365,28 @@ class ProposalGenerator:
             else:
                 ahead = None
                 led = np.zeros(len(sel), dtype=bool)
-            if led.any():
+            n_led = int(np.count_nonzero(led))
+            if n_led:
                 # = poses[.., time_idx - 1]
                 led_poses.append(self.paths[lateral].interpolate(self.idm_states[sel[led], time_idx - 1, 0]))
-            plan.append((keep, ahead, led, ego_progress))
+            plan.append((keep, ahead, led, n_led, ego_progress))
         if led_poses:
             poses = np.concatenate(led_poses)
             footprints = ego_footprints(poses, self.config)
             rows, cols = [], []
             first = 0
-            for keep, _, led, _ in plan:
-                n_led = int(np.count_nonzero(led))
+            for keep, _, _, n_led, _ in plan:
                 if n_led:
                     rows.append(np.repeat(np.arange(first, first + n_led), len(keep)))
                     cols.append(np.tile(keep, n_led))
                     first += n_led
             flat = shapely.distance(footprints[np.concatenate(rows)], polygons[np.concatenate(cols)])
         first = flat_at = 0
-        for (lateral, sel), (keep, ahead, led, ego_progress) in zip(groups, plan):
+        for (lateral, sel), (keep, ahead, led, n_led, ego_progress) in zip(groups, plan):
             progress = np.full(len(sel), self._path_length(lateral))
             # the speed a proposal writes: its leader's projected speed; red lights write none
             speed = np.zeros(len(sel), dtype=np.float64)
             writes_speed = np.zeros(len(sel), dtype=bool)
-            n_led = int(np.count_nonzero(led))
             if n_led:
                 distances = flat[flat_at:flat_at + n_led * len(keep)].reshape(n_led, len(keep))
                 flat_at += n_led * len(keep)
