@@ -36,6 +36,7 @@ def build_metric_cache(
         raise MetricCacheError(f"scene {scene.token}: PDM-Closed failed: {exc}") from None
     tracks = interpolate_gt_tracks(scene)
     frame = scene.current_frame
+    epdms = _epdms_inputs(scene, frame, result)
     info = {
         "navsafe_version": __version__,
         "config_hash": cache_config_hash(config, pdm),
@@ -73,4 +74,19 @@ def build_metric_cache(
         route_roadblock_ids=result.route_roadblock_ids,
         centerline=result.centerline,
         info=info,
+        epdms=epdms,
     )
+
+
+def _epdms_inputs(scene: Scene, frame, result: PDMClosedResult):
+    """NAVSIM v2's additions (:func:`~navsafe.pdms.epdms_inputs.build_epdms_inputs`); the red lights
+    come from the lanes of the logged route's roadblocks, as v2's ``_load_route_dicts`` loads them."""
+    from navsafe.pdms.epdms_inputs import build_epdms_inputs
+    from navsafe.pdms.route import RouteError, load_route
+
+    try:
+        route = load_route(scene.map_api, frame.roadblock_ids)
+    except RouteError as exc:
+        raise MetricCacheError(f"scene {scene.token}: the logged route: {exc}") from None
+    plan = result.v2_poses if result.v2_poses is not None else result.poses
+    return build_epdms_inputs(scene, {lane.id: lane.polygon for lane in route.lanes}, plan)

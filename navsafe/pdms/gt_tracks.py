@@ -72,20 +72,22 @@ class InterpolatedTracks:
     heights_m: np.ndarray
 
 
-def interpolate_gt_tracks(scene: Scene) -> InterpolatedTracks:
-    """``MetricCacheProcessor._interpolate_gt_observation``: 2 Hz boxes of iterations 0..10 -> 51 steps.
+def interpolate_gt_tracks(scene: Scene, horizon_s: float = GT_HORIZON_S) -> InterpolatedTracks:
+    """``MetricCacheProcessor._interpolate_gt_observation``: 2 Hz boxes of iterations 0..10 -> 51 steps
+    (NAVSIM v1.1's 5 s; NAVSIM v2 interpolates its proposal horizon, ``horizon_s=4.0``: iterations 0..8
+    -> 41 steps, so a track first or last seen later than 4 s is interpolated differently).
 
     Raises:
         MetricCacheError: fewer than 10 future frames, or frames without annotations.
     """
     h = scene.metadata.num_history_frames
-    n_iter = int(GT_HORIZON_S / GT_RESOLUTION_S) + 1
+    n_iter = int(horizon_s / GT_RESOLUTION_S) + 1
     if len(scene.frames) < h - 1 + n_iter:
         raise MetricCacheError(
             f"scene {scene.token}: the observation needs {n_iter - 1} future frames "
-            f"(0..{GT_HORIZON_S} s), the scene has {len(scene.frames) - h}"
+            f"(0..{horizon_s} s), the scene has {len(scene.frames) - h}"
         )
-    rel_time_s = np.arange(0, GT_HORIZON_S / GT_RESOLUTION_S + 1, 1, dtype=float) * GT_RESOLUTION_S
+    rel_time_s = np.arange(0, horizon_s / GT_RESOLUTION_S + 1, 1, dtype=float) * GT_RESOLUTION_S
     samples: dict[str, list[np.ndarray]] = {}
     first: dict[str, tuple[str, float, float, float]] = {}
     for k, time_s in enumerate(rel_time_s):
@@ -105,7 +107,7 @@ def interpolate_gt_tracks(scene: Scene) -> InterpolatedTracks:
                 first[token] = (tracks.types[i], tracks.lengths_m[i], tracks.widths_m[i], tracks.heights_m[i])
             else:
                 samples[token].append(state)
-    steps = np.arange(0, int(GT_HORIZON_S / GT_INTERPOLATE_S) + 1, 1, dtype=float) * GT_INTERPOLATE_S
+    steps = np.arange(0, int(horizon_s / GT_INTERPOLATE_S) + 1, 1, dtype=float) * GT_INTERPOLATE_S
     ids = list(samples)
     m, s = len(ids), len(steps)
     present = np.zeros((s, m), dtype=bool)

@@ -48,6 +48,7 @@ from shapely.errors import GEOSException
 from navsafe.errors import NavsafeError
 from navsafe.pdms.api import ScoringContext
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
+from navsafe.pdms.epdms_inputs import EPDMSInputs
 from navsafe.pdms.map_context import MapContext
 from navsafe.pdms.observation import Observation
 from navsafe.pdms.pdm_closed import (
@@ -57,7 +58,7 @@ from navsafe.pdms.pdm_closed import (
 from navsafe.pdms.states import MapLayer, State
 
 FORMAT_NAME = "navsafe-metric-cache"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3  # 3: NAVSIM v2's additions (EPDMS) in every file
 MANIFEST = "manifest.json"
 #: file name suffix of one token's cache
 SUFFIX = ".nsmc"
@@ -104,6 +105,8 @@ class MetricCache:
         centerline: ``(K, 3)`` PDM-Closed's discrete centerline (x, y, heading).
         info: PDM-Closed diagnostics (starting lane, centerline lanes, chosen proposal, proposal
             scores, collided tokens) and provenance (navsafe version, config hash).
+        epdms: NAVSIM v2's additions for the Extended PDM Score (:class:`EPDMSInputs`); ``None`` in a
+            cache built by hand without them (EPDMS then refuses the token).
     """
 
     token: str
@@ -129,6 +132,7 @@ class MetricCache:
     route_roadblock_ids: tuple[str, ...]
     centerline: np.ndarray
     info: dict[str, Any] = field(default_factory=dict)
+    epdms: EPDMSInputs | None = None
 
     def __post_init__(self) -> None:
         m = len(self.track_ids)
@@ -251,6 +255,7 @@ class MetricCache:
             "route_lane_ids": list(self.route_lane_ids),
             "route_roadblock_ids": list(self.route_roadblock_ids),
             "info": self.info,
+            "epdms": self.epdms.metadata() if self.epdms is not None else None,
         }
 
     def to_arrays(self) -> dict[str, np.ndarray]:
@@ -271,6 +276,7 @@ class MetricCache:
             "map_polygons_wkb": np.frombuffer(b"".join(wkb), dtype=np.uint8),
             "map_polygons_offsets": offsets,
             "centerline": self.centerline,
+            **(self.epdms.to_arrays() if self.epdms is not None else {}),
         }
 
     def to_bytes(self) -> bytes:
@@ -329,6 +335,7 @@ class MetricCache:
         try:
             blob = arrays.pop("map_polygons_wkb").tobytes()
             offsets = arrays.pop("map_polygons_offsets")
+            epdms = EPDMSInputs.from_arrays(meta["epdms"], arrays) if meta.get("epdms") is not None else None
             polygons = (
                 shapely.from_wkb([blob[a:b] for a, b in itertools.pairwise(offsets)])
                 if len(offsets) > 1
@@ -347,9 +354,10 @@ class MetricCache:
                 route_lane_ids=tuple(meta["route_lane_ids"]),
                 route_roadblock_ids=tuple(meta["route_roadblock_ids"]),
                 info=meta.get("info", {}),
+                epdms=epdms,
                 **arrays,
             )
-        except (KeyError, TypeError, GEOSException) as exc:
+        except (KeyError, TypeError, GEOSException, NavsafeError) as exc:
             raise MetricCacheError(f"{path}: incomplete metric cache ({type(exc).__name__}: {exc})") from None
 
 

@@ -298,6 +298,7 @@ class ForecastObservation:
         self.map_times_s = np.array([float(s) * pdm.interval_s for s in samples])
         red_arr = np.empty(len(red_polys), dtype=object)
         red_arr[:] = red_polys
+        self.red_light_polygons = red_arr
         self._maps: list[np.ndarray] = []
         self._trees: list[shapely.STRtree] = []
         for dt in self.map_times_s:
@@ -414,6 +415,10 @@ class PDMClosedResult:
     best: int
     collided_tokens: tuple[str, ...]
     metrics: MetricArrays | None = None
+    #: NAVSIM v2's choice: its proposal scores ``(K,)``, the chosen index and that proposal extended to 5 s
+    v2_scores: np.ndarray | None = None
+    v2_best: int | None = None
+    v2_poses: np.ndarray | None = None
 
     def map_context(self) -> MapContext:
         return MapContext(
@@ -497,13 +502,16 @@ def run_pdm_closed(
         drivable.ids, drivable.types, drivable.polygons, frozenset(route.lane_ids), centerline
     )
     states = simulate(refs, init, config)
-    metrics = score_states(
-        states, forecast.scoring_observation(config.num_observation_steps, config), drivable_context, config
-    )
+    scoring_observation = forecast.scoring_observation(config.num_observation_steps, config)
+    metrics = score_states(states, scoring_observation, drivable_context, config)
     scores = score_proposal_set(metrics, config)
     best = int(np.argmax(scores))
+    # NAVSIM v2's PDM-Closed chooses with v2's scorer (TLC, DDC as a multiplier, LK, ...): its own plan
+    v2_scores = pdm_closed_scores_v2(states, scoring_observation, drivable_context, forecast, config)
+    v2_best = int(np.argmax(v2_scores))
     # 7. extend the best proposal to 5 s
     poses = generator.extend(best)
+    v2_poses = poses if v2_best == best else generator.extend(v2_best)
     times = frame.timestamp_us + np.arange(pdm.trajectory_num_poses + 1, dtype=np.int64) * int(
         pdm.interval_s * 1e6
     )
@@ -522,7 +530,21 @@ def run_pdm_closed(
         best=best,
         collided_tokens=forecast.collided_order,
         metrics=metrics,
+        v2_scores=v2_scores,
+        v2_best=v2_best,
+        v2_poses=v2_poses,
     )
+
+
+def pdm_closed_scores_v2(states: np.ndarray, observation: Observation, drivable_context: MapContext,
+                         forecast: ForecastObservation, config: PDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
+    """NAVSIM v2's scores of PDM-Closed's proposals (``AbstractPDMClosedPlanner._get_closed_loop_trajectory``
+    takes the ``pdm_score`` column of v2's ``score_proposals``, called without a past, so HC = 1): the
+    forecast's red lights count for TLC at every step."""
+    from navsafe.pdms.epdms import proposal_scores_v2, v2_metrics
+
+    reds = [(poly, np.ones(states.shape[1], dtype=bool)) for poly in forecast.red_light_polygons]
+    return proposal_scores_v2(v2_metrics(states, observation, drivable_context, reds, None, config))
 
 
 # ------------------------------------------------------------------------------------------ agent
