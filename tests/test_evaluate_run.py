@@ -177,3 +177,35 @@ def test_one_worker_digests_each_tokens_inputs_once(sample: Path, tmp_path: Path
     tokens = pd.read_parquet(tmp_path / "run" / "results.parquet")["token"].tolist()
     assert len(tokens) > 0
     assert sorted(calls) == sorted(tokens)  # once each
+
+
+def test_eval_score_epdms_adds_navsim_v2_columns_and_keeps_pdms(sample: Path, tmp_path: Path):
+    import math
+
+    from navsafe.pdms.epdms import SUBSCORES as V2
+    from navsafe.pdms.epdms import final_score
+
+    filt = str(sample / "scene_filter" / "realformat_sample.yaml")
+    args = ["eval", "--agent", "constant_velocity", "--data-root", str(sample), "--filter", filt,
+            "--backend", "sequential"]
+    plain = runner.invoke(build_app(), [*args, "--out", str(tmp_path / "pdms")])
+    both = runner.invoke(build_app(), [*args, "--out", str(tmp_path / "epdms"), "--score", "epdms"])
+    assert plain.exit_code == 0 and both.exit_code == 0, both.output
+    assert "EPDMS" in both.output and "EPDMS" not in plain.output
+    a = pd.read_parquet(tmp_path / "pdms" / "results.parquet").set_index("token")
+    b = pd.read_parquet(tmp_path / "epdms" / "results.parquet").set_index("token")
+    assert not any(c.startswith("epdms") for c in a.columns)
+    pd.testing.assert_frame_equal(a, b[a.columns])  # PDMS is what it was
+    for token, row in b.iterrows():
+        first = {name: row[f"epdms_{name}"] for name in V2}
+        first["multiplicative_metrics_prod"] = row["epdms_multiplicative_metrics_prod"]
+        ec = row["epdms_two_frame_extended_comfort"]
+        assert row["epdms"] == pytest.approx(final_score(first, ec)), token
+        assert math.isnan(ec) or ec in (0.0, 1.0)
+        assert 0.0 <= row["epdms"] <= 1.0
+    manifest = json.loads((tmp_path / "epdms" / "manifest.json").read_text())
+    assert manifest["score"] == "epdms" and manifest["config"]["score"] == "epdms"
+    assert "score" not in json.loads((tmp_path / "pdms" / "manifest.json").read_text())["config"]
+    assert (tmp_path / "epdms" / "categories_epdms.md").read_text().count("EPDMS") >= 1
+    bad = runner.invoke(build_app(), [*args, "--out", str(tmp_path / "bad"), "--score", "pdms2"])
+    assert bad.exit_code != 0 and "--score must be one of pdms, epdms" in bad.output

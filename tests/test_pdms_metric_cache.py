@@ -148,6 +148,16 @@ def test_round_trip_is_bit_identical(caches, tmp_path):
                 assert ca.tobytes() == cb.tobytes() and shapely.equals_exact(pa, pb, tolerance=0.0)
         elif isinstance(a, np.ndarray):
             assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes(), f.name
+        elif f.name == "epdms":  # NAVSIM v2's additions: every array bit for bit, ids, polygons exactly
+            assert a is not None and b is not None
+            for g in dataclasses.fields(a):
+                x, y = getattr(a, g.name), getattr(b, g.name)
+                if g.name == "red_light_polygons":
+                    assert all(shapely.equals_exact(p, q, tolerance=0.0) for p, q in zip(x, y, strict=True))
+                elif isinstance(x, np.ndarray):
+                    assert x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes(), g.name
+                else:
+                    assert x == y, g.name
         else:
             assert a == b, f.name
     assert read_metadata(path)["token"] == mc.token

@@ -23,6 +23,13 @@ OVERALL = "overall"
 UNCATEGORISED = ORDINARY
 #: every NAVSIM v1.1 subscore (DDC too: computed and reported by NAVSIM, weight 0 in the PDMS)
 TABLE_COLUMNS: tuple[str, ...] = (*DISPLAY_ORDER, "pdms")
+#: NAVSIM v2's columns of an ``--score epdms`` run (multipliers, weighted subscores, the score)
+EPDMS_TABLE_COLUMNS: tuple[str, ...] = tuple(
+    f"epdms_{name}" for name in ("no_at_fault_collisions", "drivable_area_compliance", "driving_direction_compliance",
+                                 "traffic_light_compliance", "ego_progress", "time_to_collision_within_bound",
+                                 "lane_keeping", "history_comfort", "two_frame_extended_comfort")) + ("epdms",)
+EPDMS_SHORT_NAMES: dict[str, str] = dict(zip(EPDMS_TABLE_COLUMNS, ("NC", "DAC", "DDC", "TLC", "EP", "TTC", "LK", "HC",
+                                                                   "EC", "EPDMS"), strict=True))
 
 
 def read_category_map(path: str | Path) -> dict[str, str]:
@@ -56,7 +63,7 @@ def read_category_map(path: str | Path) -> dict[str, str]:
 
 
 def category_table(results: pd.DataFrame, categories: dict[str, str] | None = None,
-                   invalid_as_zero: bool = True) -> pd.DataFrame:
+                   invalid_as_zero: bool = True, columns: tuple[str, ...] = TABLE_COLUMNS) -> pd.DataFrame:
     """Mean of each subscore and PDMS per category (the navsafe ten in the paper's order, then
     any others), ``ordinary``, and the overall rows with counts: ``overall (navsafe micro)`` (the
     category tokens, the paper's "Overall"), ``overall (macro)`` (the mean of the category means),
@@ -73,7 +80,7 @@ def category_table(results: pd.DataFrame, categories: dict[str, str] | None = No
     cats = {str(t): c for t, c in (categories or {}).items()}
     df["category"] = df["token"].astype(str).map(cats).astype(object).map(normalise)
     valid = df["valid"].astype(bool).to_numpy()
-    values = df[list(TABLE_COLUMNS)].to_numpy(np.float64, copy=True)
+    values = df[list(columns)].to_numpy(np.float64, copy=True)
     if invalid_as_zero:
         values = np.stack([stats.invalid_as_zero(values[:, j], valid) for j in range(values.shape[1])], axis=1)
     else:
@@ -85,7 +92,7 @@ def category_table(results: pd.DataFrame, categories: dict[str, str] | None = No
     rows = {}
     for label, n, mean in stats.category_means(values, codes, order, ordinary=UNCATEGORISED):
         label = OVERALL if label == stats.ALL_TOKENS else label
-        out = {c: float(mean[j]) for j, c in enumerate(TABLE_COLUMNS)}
+        out = {c: float(mean[j]) for j, c in enumerate(columns)}
         out["n_tokens"] = n
         if label == stats.MACRO:  # the mean of the categories' invalid shares is no count: the categories' sum
             out["n_invalid"] = int(round(sum(r["n_invalid"] for k, r in rows.items() if k in order)))
@@ -99,8 +106,9 @@ def category_table(results: pd.DataFrame, categories: dict[str, str] | None = No
 
 def to_markdown(table: pd.DataFrame, title: str | None = None, note: str | None = None) -> str:
     """A Markdown table: scores in percent with one decimal (as the paper), counts as integers."""
-    cols = [c for c in TABLE_COLUMNS if c in table.columns]
-    header = ["category", *[SHORT_NAMES[c] for c in cols], "tokens", "invalid"]
+    names = {**SHORT_NAMES, **EPDMS_SHORT_NAMES}
+    cols = [c for c in (*TABLE_COLUMNS, *EPDMS_TABLE_COLUMNS) if c in table.columns]
+    header = ["category", *[names[c] for c in cols], "tokens", "invalid"]
     lines = []
     if title:
         lines += [f"### {title}", ""]
@@ -115,5 +123,6 @@ def to_markdown(table: pd.DataFrame, title: str | None = None, note: str | None 
 
 def to_csv(table: pd.DataFrame, path: str | Path) -> Path:
     path = Path(path)
-    table.rename(columns=SHORT_NAMES).to_csv(path, float_format="%.6f")
+    names = SHORT_NAMES if "pdms" in table.columns else EPDMS_SHORT_NAMES
+    table.rename(columns=names).to_csv(path, float_format="%.6f")
     return path

@@ -45,12 +45,17 @@ def eval_command(
                                       help=f"Exit 3 when more than this share of the tokens is invalid (default "
                                            f"{MAX_INVALID:g}); a run with every token invalid always exits 3. The "
                                            "results are written either way."),
+    score: str = typer.Option("pdms", "--score", metavar="pdms|epdms",
+                              help="pdms: NAVSIM v1.1's PDM Score (the default; the paper's and navtest's). epdms: "
+                                   "NAVSIM v2's Extended PDM Score (one stage, log replay) as well, in every row "
+                                   "and report (categories_epdms.md)."),
     as_json: bool = typer.Option(False, "--json", metavar="",
                                  help="Print one JSON object (the means, per category, invalid reasons, paths) "
                                       "instead of the tables; no progress bars."),
 ) -> None:
-    """Evaluate an agent with NAVSIM v1.1's PDM Score: builds missing metric caches, runs the agent,
-    scores every token, writes per-token Parquet + manifest (resumable) and prints the summary."""
+    """Evaluate an agent with NAVSIM v1.1's PDM Score (and NAVSIM v2's EPDMS with --score epdms): builds missing
+    metric caches, runs the agent, scores every token, writes per-token Parquet + manifest (resumable) and prints
+    the summary."""
     from navsafe.data.loader import resolve_data_root
     from navsafe.evaluate.categories import read_category_map, to_markdown
     from navsafe.evaluate.results import DISPLAY_ORDER, SHORT_NAMES, SUBSCORES
@@ -64,7 +69,7 @@ def eval_command(
     config = EvalConfig(agent=agent, data_root=str(root), split=split,
                         scene_filter=str(scene_filter) if scene_filter else None,
                         maps_root=str(maps_root) if maps_root else None, cache_dir=str(cache) if cache else None,
-                        agent_kwargs=agent_kwargs)
+                        agent_kwargs=agent_kwargs, score=score)
     # the agent is built and initialised once here, by evaluate(), before any work (a bad name fails
     # there with "did you mean"); a worker in this process reuses it
     if as_json:
@@ -88,6 +93,8 @@ def eval_command(
                    "means": {SHORT_NAMES[c]: float(vals[c].mean()) if n else None for c in (*DISPLAY_ORDER, "pdms")},
                    "invalid_reasons": [{"reason": r, "count": k, "example_token": t} for r, k, t in reasons],
                    "results": str(out / "results.parquet"), "manifest": str(out / "manifest.json")}
+        if score == "epdms":
+            summary["epdms_mean"] = float(df["epdms"].fillna(0.0).mean()) if n else None
         if result.category_table is not None:
             summary["per_category"] = {str(name): {**{SHORT_NAMES.get(c, c): (None if v != v else float(v))
                                                       for c, v in row.items() if c not in ("n_tokens", "n_invalid")},
@@ -108,6 +115,15 @@ def eval_command(
     console.print(table)
     if m["pdms_mean_navsim"] is not None and m["n_failed"]:
         console.print(f"NAVSIM-style mean over valid tokens only: {100 * m['pdms_mean_navsim']:.1f}")
+    if score == "epdms":
+        from navsafe.evaluate.categories import EPDMS_SHORT_NAMES, EPDMS_TABLE_COLUMNS
+
+        v2 = Table(title=f"{agent} on {split}: NAVSIM v2 EPDMS (one stage, log replay)")
+        for col in EPDMS_TABLE_COLUMNS:
+            v2.add_column(EPDMS_SHORT_NAMES[col], justify="right")
+        v2.add_row(*[f"{100 * df[c].fillna(0.0).mean():.1f}" if c != "epdms_two_frame_extended_comfort"
+                     else f"{100 * df[c].mean():.1f}" for c in EPDMS_TABLE_COLUMNS])
+        console.print(v2)
     if result.category_table is not None:
         console.print(to_markdown(result.category_table, title="per category"))
     for reason, k, token in reasons:

@@ -126,13 +126,16 @@ class Journal:
 
 #: prefix of the per-token columns an agent adds (its ``last_extras``, e.g. ``agent_uncertainty``)
 AGENT_COLUMN_PREFIX = "agent_"
+#: NAVSIM v2's columns of a run with ``--score epdms``: ``epdms`` and ``epdms_<subscore>``
+EPDMS_COLUMN_PREFIX = "epdms"
 
 
 def rows_to_table(rows: Iterable[Mapping[str, Any]]) -> pa.Table:
     """The rows as a table of :data:`RESULT_SCHEMA`, plus one float64 column for every
-    ``agent_*`` key any row has (NaN where a row lacks it), sorted by name."""
+    ``agent_*`` and ``epdms*`` key any row has (NaN where a row lacks it), sorted by name."""
     rows = list(rows)
-    extra = sorted({k for row in rows for k in row if k.startswith(AGENT_COLUMN_PREFIX)})
+    extra = sorted({k for row in rows for k in row
+                    if k.startswith(AGENT_COLUMN_PREFIX) or k.startswith(EPDMS_COLUMN_PREFIX)})
     schema = pa.schema(list(RESULT_SCHEMA) + [pa.field(name, pa.float64()) for name in extra])
     cols: dict[str, list[Any]] = {f.name: [] for f in schema}
     for row in rows:

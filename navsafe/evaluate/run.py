@@ -57,6 +57,8 @@ class EvalInputError(NavsafeError):
 
 #: the key a worker's result carries instead of a row when data or scorer failed (not the agent)
 INFRASTRUCTURE_ERROR = "_infrastructure_error"
+#: what ``--score`` accepts: NAVSIM v1.1's PDMS, or NAVSIM v2's EPDMS beside it
+SCORES = ("pdms", "epdms")
 
 
 @dataclass(frozen=True)
@@ -70,6 +72,12 @@ class EvalConfig:
     maps_root: str | None = None
     cache_dir: str | None = None
     agent_kwargs: dict = field(default_factory=dict)
+    #: ``pdms`` (NAVSIM v1.1, the default) or ``epdms`` (NAVSIM v2's Extended PDM Score as well)
+    score: str = "pdms"
+
+    def __post_init__(self) -> None:
+        if self.score not in SCORES:
+            raise EvalInputError(f"--score must be one of {', '.join(SCORES)}, got {self.score!r}")
 
     def identity(self) -> dict[str, Any]:
         """What a resumed run must share with the original (paths excluded, contents included)."""
@@ -77,8 +85,13 @@ class EvalConfig:
         from navsafe.pdms.config import DEFAULT_CONFIG
 
         sf = read_scene_filter(self.scene_filter).to_dict() if self.scene_filter else None
-        return {"agent": self.agent, "agent_kwargs": self.agent_kwargs, "split": self.split,
-                "scene_filter": sf, "pdms_config": DEFAULT_CONFIG.config_hash(), "navsafe": __version__}
+        out = {"agent": self.agent, "agent_kwargs": self.agent_kwargs, "split": self.split,
+               "scene_filter": sf, "pdms_config": DEFAULT_CONFIG.config_hash(), "navsafe": __version__}
+        if self.score != "pdms":  # a PDMS run keeps the identity (and resumes) it had before --score
+            from navsafe.pdms.epdms import DEFAULT_EPDMS
+
+            out.update(score=self.score, epdms_config=DEFAULT_EPDMS.config_hash())
+        return out
 
 
 # ---------------------------------------------------------------------------- worker state
@@ -154,7 +167,9 @@ class TokenEvaluator:
         except InvalidAgentOutput as exc:
             return invalid_row(token, log_name, f"invalid agent output: {exc}")
         try:
-            scores = score_trajectories(poses[None], store.load(token, inputs).scoring_context()).iloc[0]
+            cache = store.load(token, inputs)
+            scores = score_trajectories(poses[None], cache.scoring_context()).iloc[0]
+            v2 = epdms_row(poses, cache) if self.config.score == "epdms" else {}
         except Exception as exc:  # noqa: BLE001 - the scorer failing on a valid trajectory is ours
             tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
             return _infrastructure(token, f"scoring failed: {tb}")
@@ -162,9 +177,53 @@ class TokenEvaluator:
                "pdms": float(scores["score"]), "progress_raw_m": float(scores.get("progress_raw_m", math.nan))}
         for name in SUBSCORES:
             row[name] = float(scores[name])
+        row.update(v2)
         row.update(agent_extras(agent))
         row[POSES_KEY] = poses.tolist()
         return row
+
+
+def epdms_row(poses, cache) -> dict[str, float]:
+    """NAVSIM v2's first-stage columns of one token (``epdms_<subscore>``, ``epdms_without_ec``); EC and the
+    final ``epdms`` need the previous frame's rollout and are added after the run (:func:`add_extended_comfort`)."""
+    from navsafe.pdms.epdms import SUBSCORES as V2_SUBSCORES
+    from navsafe.pdms.epdms import EPDMSContext, score_epdms_first_stage
+
+    table, _ = score_epdms_first_stage(poses[None], EPDMSContext.from_cache(cache))
+    first = table.iloc[0]
+    out = {f"epdms_{name}": float(first[name]) for name in V2_SUBSCORES}
+    out["epdms_multiplicative_metrics_prod"] = float(first["multiplicative_metrics_prod"])
+    out["epdms_without_ec"] = float(first["epdms_without_ec"])
+    return out
+
+
+def add_extended_comfort(rows: list[dict[str, Any]], store, digests: dict[str, str]) -> None:
+    """Two-frame extended comfort and the final ``epdms`` of every valid row, in place (NAVSIM v2's one-stage
+    aggregation: a token's rollout against the rollout of the scored token 0.5 s before it in its log;
+    without one, EC is NaN and its weight is left out)."""
+    import numpy as np
+
+    from navsafe.pdms.epdms import SUBSCORES as V2_SUBSCORES
+    from navsafe.pdms.epdms import EPDMSContext, adjacent_previous, final_score, simulate_v2, two_frame_extended_comfort
+
+    valid = [r for r in rows if r.get("valid") and r.get(POSES_KEY) is not None and "epdms_without_ec" in r]
+    caches = {r["token"]: store.load(r["token"], digests.get(r["token"])) for r in valid}
+    prev = adjacent_previous([r["token"] for r in valid], [caches[r["token"]].log_name for r in valid],
+                             [caches[r["token"]].timestamp_us for r in valid])
+    needed = set(prev) | {p for p, _ in prev.values()}
+    states = {}
+    for r in valid:
+        if r["token"] in needed:
+            ctx = EPDMSContext.from_cache(caches[r["token"]])
+            states[r["token"]] = simulate_v2(np.asarray(r[POSES_KEY])[None], ctx)[0][1]
+    for r in valid:
+        tok = r["token"]
+        ec = (two_frame_extended_comfort(states[tok], states[prev[tok][0]], prev[tok][1]) if tok in prev
+              else math.nan)
+        first = {name: r[f"epdms_{name}"] for name in V2_SUBSCORES}
+        first["multiplicative_metrics_prod"] = r["epdms_multiplicative_metrics_prod"]
+        r["epdms_two_frame_extended_comfort"] = ec
+        r["epdms"] = final_score(first, ec)
 
 
 def start_agent(config: EvalConfig):
@@ -292,6 +351,8 @@ def evaluate(config: EvalConfig, out_dir: str | Path, workers: int = 1, backend:
     eval_s = time.perf_counter() - t_eval
     _PREPARED.clear()  # the run's agent is not kept past the run
     rows = [done[t] for t in tokens]
+    if config.score == "epdms":
+        add_extended_comfort(rows, store, {**digests, **{t: store.inputs_of(loader, t) for t in tokens if t not in digests}})
     table = rows_to_table(rows)
     write_table(out / RESULTS, table)
     write_table(out / TRAJECTORIES, trajectories_table(rows))
@@ -306,6 +367,9 @@ def evaluate(config: EvalConfig, out_dir: str | Path, workers: int = 1, backend:
         "n_resumed": len(tokens) - len(todo), "pdms_mean_invalid_as_zero": float(results["pdms"].fillna(0.0).mean()) if len(results) else None,
         "pdms_mean_navsim": float(results.loc[results["valid"], "pdms"].mean()) if results["valid"].any() else None,
         "timing_s": {"metric_cache": cache_s, "evaluation": eval_s, "wall": time.time() - started},
+        "score": config.score,
+        "epdms_mean_invalid_as_zero": (float(results["epdms"].fillna(0.0).mean())
+                                       if config.score == "epdms" and len(results) else None),
         "backend": backend, "workers": workers,
     }
     cat_table = None
@@ -315,6 +379,13 @@ def evaluate(config: EvalConfig, out_dir: str | Path, workers: int = 1, backend:
 
         (out / "categories.md").write_text(to_markdown(cat_table, title=f"{config.agent} per category", note=label))
         to_csv(cat_table, out / "categories.csv")
+        if config.score == "epdms":
+            from navsafe.evaluate.categories import EPDMS_TABLE_COLUMNS
+
+            v2_table = category_table(results, categories, columns=EPDMS_TABLE_COLUMNS)
+            (out / "categories_epdms.md").write_text(
+                to_markdown(v2_table, title=f"{config.agent} per category, NAVSIM v2 EPDMS (one stage)", note=label))
+            to_csv(v2_table, out / "categories_epdms.csv")
         manifest["categories"] = {"n_categories": int(len(cat_table) - 1)}
     write_json(out / MANIFEST, manifest)
     return EvalResult(out, results, manifest, cat_table)
