@@ -49,6 +49,11 @@ def eval_command(
                               help="pdms: NAVSIM v1.1's PDM Score (the default; the paper's and navtest's). epdms: "
                                    "NAVSIM v2's Extended PDM Score (one stage, log replay) as well, in every row "
                                    "and report (categories_epdms.md)."),
+    two_stage: Path = typer.Option(None, "--two-stage", metavar="MAPPING",
+                                   help="NAVSIM v2's two-stage pseudo-simulation: a mapping written by `navsafe world "
+                                        "second-stage` (scene_filters/NAME_two_stage.yaml); scores its first stage "
+                                        "and its synthetic second stage with EPDMS and aggregates them as NAVSIM v2 "
+                                        "(implies --score epdms; --filter is the mapping's)."),
     as_json: bool = typer.Option(False, "--json", metavar="",
                                  help="Print one JSON object (the means, per category, invalid reasons, paths) "
                                       "instead of the tables; no progress bars."),
@@ -72,6 +77,9 @@ def eval_command(
                         agent_kwargs=agent_kwargs, score=score)
     # the agent is built and initialised once here, by evaluate(), before any work (a bad name fails
     # there with "did you mean"); a worker in this process reuses it
+    if two_stage is not None:
+        _two_stage(config, two_stage, out, workers, backend, cats, overwrite, as_json, agent)
+        return
     if as_json:
         result = evaluate(config, out, workers=workers, backend=backend, categories=cats, overwrite=overwrite,
                           warn=print_warning)
@@ -133,6 +141,41 @@ def eval_command(
         what = "every token" if n_bad == n else f"{n_bad} of {n} tokens ({n_bad / n:.1%} > --max-invalid {max_invalid:g})"
         print_error(f"{what} invalid: the agent's output could not be scored (reasons above)")
         raise typer.Exit(3)
+
+
+def _two_stage(config, mapping: Path, out: Path, workers: int, backend: str, cats, overwrite: bool, as_json: bool,
+               agent: str) -> None:
+    import json
+
+    from navsafe.evaluate.two_stage import SCORE_COLUMNS, evaluate_two_stage
+
+    if as_json:
+        result = evaluate_two_stage(config, mapping, out, workers=workers, backend=backend, categories=cats,
+                                    overwrite=overwrite, warn=print_warning)
+        typer.echo(json.dumps(result.summary, indent=1))
+        return
+    with progress_bars("metric caches", f"evaluating {agent}, both stages") as (cache_progress, progress):
+        result = evaluate_two_stage(config, mapping, out, workers=workers, backend=backend, categories=cats,
+                                    overwrite=overwrite, progress=progress, cache_progress=cache_progress,
+                                    warn=print_warning)
+    s = result.summary
+    if s["synthetic"]:
+        console.print(styled((s["data_label"], "bold yellow")))
+    short = ("NC", "DAC", "DDC", "TLC", "EP", "TTC", "LK", "HC", "EC", "EPDMS")
+    table = Table(title=f"{agent}: NAVSIM v2 two-stage EPDMS, {s['n_mappings']} first-stage frames, "
+                        f"{s['n_second_stage_scenes']} second-stage scenes")
+    table.add_column("")
+    for col in short:
+        table.add_column(col, justify="right")
+    for label, key in (("stage one", "stage_one"), ("stage two", "stage_two"), ("combined", "combined")):
+        table.add_row(label, *[f"{100 * s[key][c]:.1f}" for c in SCORE_COLUMNS])
+    console.print(table)
+    if result.category_table is not None:
+        lines = ["| category | two-stage EPDMS | first-stage frames |", "|---|---|---|"]
+        lines += [f"| {k} | {100 * v['epdms_two_stage']:.1f} | {int(v['n_mappings'])} |"
+                  for k, v in result.category_table.iterrows()]
+        console.print("\n".join(lines))
+    console.print(f"summary: {out / 'two_stage_summary.json'}  stages: {out / 'stage_one'}, {out / 'stage_two'}")
 
 
 def _invalid_reasons(df, top: int = 3) -> list[tuple[str, int, str]]:

@@ -114,11 +114,14 @@ class EPDMSContext:
         observation: the 41-step observation after log replay (tracks overlapping the ego box at t = 0
             removed from every step, ``LogReplayTrafficAgents.simulate_environment``).
         inputs: the rest of v2's cache (red lights, the logged past, the human trajectory).
+        synthetic: a second-stage scene (NAVSIM: a 17-character token): no human-penalty filter
+            (``pdm_score`` applies it to ``SceneFrameType.ORIGINAL`` only).
     """
 
     base: ScoringContext
     observation: Observation
     inputs: EPDMSInputs
+    synthetic: bool = False
 
     @classmethod
     def from_cache(cls, cache, config: PDMSConfig = DEFAULT_CONFIG) -> EPDMSContext:
@@ -132,7 +135,9 @@ class EPDMSContext:
         reference = sample_pose_trajectory(e.reference_poses, cache.trajectory_times_us, cache.timestamp_us, config)
         base = ScoringContext(cache.initial_state, reference, cache.observation(config), cache.map_context(),
                               int(cache.timestamp_us), config)
-        return cls(base, log_replay_observation(e, cache.initial_state, config), e)
+        from navsafe.data.two_stage import is_synthetic_token
+
+        return cls(base, log_replay_observation(e, cache.initial_state, config), e, is_synthetic_token(cache.token))
 
 
 def log_replay_observation(inputs: EPDMSInputs, initial_state: np.ndarray,
@@ -386,7 +391,7 @@ def score_epdms_first_stage(trajectories: np.ndarray, ctx: EPDMSContext, interva
     with _blas_limit():
         states, trig = simulate_v2(trajectories, ctx, interval_s)
         m = first_stage_metrics(states, ctx, trig, epdms=epdms)
-        human = human_metrics(ctx, epdms) if epdms.human_penalty_filter else None
+        human = human_metrics(ctx, epdms) if epdms.human_penalty_filter and not ctx.synthetic else None
     rows = []
     for i in range(1, len(states)):
         pair = slice(0, i + 1, i)  # rows 0 and i: NAVSIM scores (PDM-Closed, prediction) together

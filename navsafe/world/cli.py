@@ -39,6 +39,42 @@ def generate_command(
                          f"{len(manifest['logs'])} logs, {n_tokens} key frames in {time.perf_counter() - t0:.1f} s"))
 
 
+@app.command("second-stage")
+@domain_errors
+def second_stage_command(
+    world: Path = typer.Option(..., "--world", help="A folder written by 'navsafe world generate'."),
+    scene_filter: Path = typer.Option(None, "--filter",
+                                      help="First-stage tokens: a scene filter of the world's test split "
+                                           "(default: WORLD/scene_filters/navsafe.yaml, the category tokens)."),
+    name: str = typer.Option(None, "--name", help="Mapping name (default: the filter's): scene_filters/NAME_two_stage.yaml."),
+    offsets: str = typer.Option(None, "--offsets", metavar="LON:LAT,...",
+                                help="Candidate second-stage start offsets in metres, longitudinal:lateral in the "
+                                     "human's frame (default 0:0,-3:0,3:0,0:-1,0:1)."),
+) -> None:
+    """Render NAVSIM v2's second-stage scenes on the world: for every first-stage token, synthetic logs 4 s later
+    with the ego at each offset from the logged human (traffic replayed, camera and lidar rendered there), and
+    the two-stage mapping `navsafe eval --two-stage` reads."""
+    import time
+
+    from navsafe.world.second_stage import DEFAULT_OFFSETS_M, write_second_stage
+
+    parsed = DEFAULT_OFFSETS_M
+    if offsets:
+        try:
+            parsed = tuple((float(a), float(b)) for a, b in (item.split(":") for item in offsets.split(",")))
+        except ValueError:
+            raise NavsafeError(f"--offsets {offsets!r}: expected LON:LAT pairs in metres, comma-separated") from None
+        if not 1 <= len(parsed) <= 32 or any(abs(a) > 20 or abs(b) > 10 for a, b in parsed):
+            raise NavsafeError("--offsets: 1 to 32 pairs, |lon| <= 20 m and |lat| <= 10 m")
+    t0 = time.perf_counter()
+    sf = scene_filter or world / "scene_filters" / "navsafe.yaml"
+    with progress_bar("rendering second-stage scenes") as progress:
+        two = write_second_stage(world, sf, name=name, offsets_m=parsed, progress=progress)
+    console.print(styled(("SYNTHETIC DATA", "bold yellow"), f" second stage of {len(two.mapping)} first-stage frames: "
+                         f"{len(two.second_stage_tokens)} synthetic scenes in {time.perf_counter() - t0:.1f} s; "
+                         f"mapping {two.path}"))
+
+
 @app.command("stats")
 @domain_errors
 def stats_command(root: Path = typer.Argument(..., help="A folder written by 'navsafe world generate'.")) -> None:

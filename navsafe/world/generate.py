@@ -136,8 +136,27 @@ class LogRecord:
     reaction_s: float = float("inf")
 
 
-def _simulate_and_write(world: World, out: Path, split: str, index: int, scenario: str, preset: Preset,
-                        seed: int) -> LogRecord:
+@dataclass
+class SimRun:
+    """One log's simulation before anything is written: the set-up, the 2 Hz snapshots and the 10 Hz
+    ego dynamics (what :func:`_simulate_and_write` writes, and what the second stage re-renders)."""
+
+    spec: Any
+    setup: Any
+    net: RoadNetwork
+    location: str
+    log_name: str
+    log_token: str
+    scene_token: str
+    samples: list
+    track10: list
+    ego_track: np.ndarray
+    accel10: np.ndarray
+    yaw_rate10: np.ndarray
+
+
+def simulate_log(world: World, split: str, index: int, scenario: str, preset: Preset, seed: int) -> SimRun:
+    """Simulate log ``index`` of ``split`` (deterministic in ``(seed, split, index)``), writing nothing."""
     from navsafe.world.scenarios import SCENARIOS, apply_right_of_way
 
     rng = np.random.default_rng([seed, 1 if split == "test" else 2, index])
@@ -165,6 +184,17 @@ def _simulate_and_write(world: World, out: Path, split: str, index: int, scenari
         sim.step()
     ego_track = np.array([s["ego"] for s in samples])  # (K, 4): x, y, heading (centre), speed
     accel10, yaw_rate10 = instantaneous_dynamics(np.array(track10)[:, :2])
+    return SimRun(spec, setup, net, location, log_name, log_token, scene_token, samples, track10, ego_track,
+                  accel10, yaw_rate10)
+
+
+def _simulate_and_write(world: World, out: Path, split: str, index: int, scenario: str, preset: Preset,
+                        seed: int) -> LogRecord:
+    run = simulate_log(world, split, index, scenario, preset, seed)
+    spec, setup, net, location = run.spec, run.setup, run.net, run.location
+    log_name, log_token, scene_token = run.log_name, run.log_token, run.scene_token
+    samples, track10, ego_track, accel10, yaw_rate10 = run.samples, run.track10, run.ego_track, run.accel10, run.yaw_rate10
+    ego = setup.ego
     frames = []
     tokens = [token_hex(seed, split, index, k) for k in range(len(samples))]
     weather = setup.weather
