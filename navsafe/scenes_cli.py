@@ -76,3 +76,21 @@ def show_command(
     scene = loader.load(token, sensor_config=SensorConfig(cam_f0=True), with_map=loader.maps_root is not None)
     path = render_scene(scene, out, radius_m=radius_m, synthetic_note=DataRoot(loader.data_root).synthetic_label())
     console.print(f"wrote {path}")
+
+
+@app.command("import-synthetic")
+@domain_errors
+def import_synthetic_command(
+    scenes: Path = typer.Option(..., "--scenes", help="NAVSIM v2's synthetic_scenes folder (one <scene_token>.pkl per "
+                                                      "scene, as Scene.save_to_disk writes them)."),
+    data_root: Path = DataRootOption,
+) -> None:
+    """Turn NAVSIM v2's synthetic (second-stage) scenes into logs of DATA_ROOT's `synthetic` split, which
+    `navsafe eval --two-stage` scores. Sensor paths are kept: point DATA_ROOT/sensor_blobs/synthetic at NAVSIM's
+    synthetic sensor folder. All scenes are checked before anything is written."""
+    from navsafe.data.root import DataRoot
+    from navsafe.data.synthetic_scenes import import_synthetic_scenes
+
+    root = DataRoot.resolve(data_root)
+    tokens = import_synthetic_scenes(scenes, root.path)
+    console.print(f"{len(tokens)} synthetic scenes written to {root.logs_dir('synthetic')}")

@@ -37,6 +37,9 @@ _ALLOWED_GLOBALS: frozenset[tuple[str, str]] = frozenset(
         ("numpy._core.multiarray", "_reconstruct"),
         ("numpy.core.multiarray", "scalar"),
         ("numpy._core.multiarray", "scalar"),
+        # pickle protocol 5 (NAVSIM v2's Scene.save_to_disk: HIGHEST_PROTOCOL) rebuilds arrays from their bytes
+        ("numpy.core.numeric", "_frombuffer"),
+        ("numpy._core.numeric", "_frombuffer"),
         ("numpy", "ndarray"),
         ("numpy", "dtype"),
         ("collections", "OrderedDict"),
@@ -61,8 +64,8 @@ class RestrictedUnpickler(pickle.Unpickler):
     def find_class(self, module: str, name: str) -> Any:
         if (module, name) not in _ALLOWED_GLOBALS:
             raise pickle.UnpicklingError(f"refusing to load global {module}.{name}")
-        if module == "numpy.core.multiarray":  # numpy 2 keeps numpy.core only as a deprecated alias
-            module = "numpy._core.multiarray" if hasattr(np, "_core") else module
+        if module in ("numpy.core.multiarray", "numpy.core.numeric"):  # numpy 2 keeps numpy.core only as an alias
+            module = module.replace("numpy.core", "numpy._core") if hasattr(np, "_core") else module
         return super().find_class(module, name)
 
 
