@@ -142,3 +142,20 @@ def test_human_penalty_filter_exempts_exactly_what_the_human_scores_0_on(parity,
 
     off = score_epdms_first_stage(poses, ctx, epdms=replace(DEFAULT_EPDMS, human_penalty_filter=False))[0]
     np.testing.assert_array_equal(off["drivable_area_compliance"], plain["drivable_area_compliance"])
+
+
+def test_stored_human_subscores_are_the_computed_ones(parity):
+    """The cache stores the human's filter subscores (they depend on the token only); scoring reads them and
+    gives what computing them gives."""
+    import dataclasses
+
+    from navsafe.pdms.epdms import compute_human_metrics, human_metrics
+
+    _, agents, caches = parity
+    for token, cache in caches.items():
+        assert cache.epdms.human_subscores is not None and cache.epdms.human_config_hash == DEFAULT_EPDMS.config_hash()
+        ctx = EPDMSContext.from_cache(cache)
+        bare = EPDMSContext(ctx.base, ctx.observation, dataclasses.replace(ctx.inputs, human_subscores=None))
+        assert human_metrics(ctx) == compute_human_metrics(bare)
+        poses = np.asarray(agents["vocab_2048"][token])[None]
+        assert score_epdms_first_stage(poses, ctx)[0].equals(score_epdms_first_stage(poses, bare)[0])

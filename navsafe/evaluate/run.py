@@ -187,10 +187,10 @@ def epdms_row(poses, cache) -> dict[str, float]:
     """NAVSIM v2's first-stage columns of one token (``epdms_<subscore>``, ``epdms_without_ec``); EC and the
     final ``epdms`` need the previous frame's rollout and are added after the run (:func:`add_extended_comfort`)."""
     from navsafe.pdms.epdms import SUBSCORES as V2_SUBSCORES
-    from navsafe.pdms.epdms import EPDMSContext, score_epdms_first_stage
+    from navsafe.pdms.epdms import EPDMSContext, first_stage_rows
 
-    table, _ = score_epdms_first_stage(poses[None], EPDMSContext.from_cache(cache))
-    first = table.iloc[0]
+    rows, _ = first_stage_rows(poses[None], EPDMSContext.from_cache(cache))
+    first = rows[0]
     out = {f"epdms_{name}": float(first[name]) for name in V2_SUBSCORES}
     out["epdms_multiplicative_metrics_prod"] = float(first["multiplicative_metrics_prod"])
     out["epdms_without_ec"] = float(first["epdms_without_ec"])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from navsafe import __version__
 from navsafe.data.scene import Scene
 from navsafe.pdms.config import DEFAULT_CONFIG, PDMSConfig
@@ -50,7 +52,7 @@ def build_metric_cache(
             "logged_route_roadblock_ids": list(frame.roadblock_ids),
         },
     }
-    return MetricCache(
+    cache = MetricCache(
         token=scene.token,
         log_name=scene.metadata.log_name,
         map_name=scene.metadata.map_name,
@@ -76,6 +78,23 @@ def build_metric_cache(
         info=info,
         epdms=epdms,
     )
+    return _with_human_subscores(cache, config)
+
+
+def _with_human_subscores(cache: MetricCache, config: PDMSConfig) -> MetricCache:
+    """The cache with the logged human's v2 subscores stored (they depend on the token alone; every EPDMS
+    evaluation of it would otherwise simulate and score the human again)."""
+    import dataclasses
+
+    from navsafe.data.two_stage import is_synthetic_token
+    from navsafe.pdms.epdms import DEFAULT_EPDMS, SUBSCORES, EPDMSContext, compute_human_metrics
+
+    if cache.epdms is None or is_synthetic_token(cache.token):  # no human filter on a synthetic scene
+        return cache
+    human = compute_human_metrics(EPDMSContext.from_cache(cache, config), DEFAULT_EPDMS)
+    inputs = dataclasses.replace(cache.epdms, human_subscores=np.array([human[k] for k in SUBSCORES]),
+                                 human_config_hash=DEFAULT_EPDMS.config_hash())
+    return dataclasses.replace(cache, epdms=inputs)
 
 
 def _epdms_inputs(scene: Scene, frame, result: PDMClosedResult):

@@ -31,7 +31,7 @@ import shapely
 
 from navsafe.errors import NavsafeError
 from navsafe.geometry import planar_norm, wrap_angle
-from navsafe.pdms.api import ScoringContext, _blas_limit, validated_trajectories, with_reference
+from navsafe.pdms.api import _blas_limit, validated_trajectories, with_reference
 from navsafe.pdms.areas import ego_areas
 from navsafe.pdms.box_hits import ego_frame, rectangle_table
 from navsafe.pdms.collisions import no_at_fault_collisions
@@ -105,6 +105,18 @@ WEIGHTED = ("ego_progress", "time_to_collision_within_bound", "lane_keeping", "h
 
 
 @dataclass(frozen=True, eq=False)
+class V2Base:
+    """What v2's scoring reads of a token besides :class:`EPDMSInputs`: the initial ego state ``(len(State),)``,
+    v2's PDM-Closed reference ``(41, len(State))``, the drivable map, the timestamp and the constants."""
+
+    initial_state: np.ndarray
+    reference_states: np.ndarray
+    map_context: MapContext
+    timestamp_us: int
+    config: PDMSConfig = DEFAULT_CONFIG
+
+
+@dataclass(frozen=True, eq=False)
 class EPDMSContext:
     """One token's NAVSIM v2 metric cache as the scorer needs it.
 
@@ -118,7 +130,7 @@ class EPDMSContext:
             (``pdm_score`` applies it to ``SceneFrameType.ORIGINAL`` only).
     """
 
-    base: ScoringContext
+    base: V2Base
     observation: Observation
     inputs: EPDMSInputs
     synthetic: bool = False
@@ -133,8 +145,8 @@ class EPDMSContext:
 
         e = cache.epdms
         reference = sample_pose_trajectory(e.reference_poses, cache.trajectory_times_us, cache.timestamp_us, config)
-        base = ScoringContext(cache.initial_state, reference, cache.observation(config), cache.map_context(),
-                              int(cache.timestamp_us), config)
+        base = V2Base(np.asarray(cache.initial_state, dtype=np.float64), reference, cache.map_context(),
+                      int(cache.timestamp_us), config)
         from navsafe.data.two_stage import is_synthetic_token
 
         return cls(base, log_replay_observation(e, cache.initial_state, config), e, is_synthetic_token(cache.token))
@@ -336,13 +348,14 @@ def _lane_keeping(center: np.ndarray, in_intersection: np.ndarray, mc: MapContex
     dist = shapely.distance(shapely.points(center.reshape(-1, 2)), mc.centerline_linestring).reshape(n, t_len)
     exceed = dist > epdms.lane_keeping_deviation_limit_m
     required = int(np.ceil(epdms.lane_keeping_horizon_s / config.interval_s))
-    run = np.zeros(n, dtype=np.int64)
-    failed = np.zeros(n, dtype=bool)
-    for t in range(t_len):
-        counted = ~in_intersection[:, t]
-        run = np.where(counted, np.where(exceed[:, t], run + 1, 0), run)
-        failed |= run >= required
-    return np.where(failed, 0.0, 1.0)
+    out = np.ones(n, dtype=np.float64)
+    for i in range(n):  # the counted steps of each row in order; a run of `required` exceedances fails it
+        e = exceed[i, ~in_intersection[i]].astype(np.int8)
+        if len(e) >= required:
+            edges = np.diff(np.concatenate([[0], e, [0]]))
+            if (np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)).max(initial=0) >= required:
+                out[i] = 0.0
+    return out
 
 
 def normalised_progress(raw_m: np.ndarray, multiplier: np.ndarray, epdms: EPDMSConfig = DEFAULT_EPDMS) -> np.ndarray:
@@ -367,7 +380,16 @@ def simulate_v2(trajectories: np.ndarray, ctx: EPDMSContext, interval_s: float =
 
 def human_metrics(ctx: EPDMSContext, epdms: EPDMSConfig = DEFAULT_EPDMS) -> dict[str, float]:
     """The logged human's subscores in the penalty filter: its trajectory scored alone (one proposal, so EP
-    is normalised by itself), without the logged past (HC = 1)."""
+    is normalised by itself), without the logged past (HC = 1). They depend on the token only: a cache stores
+    them (:attr:`EPDMSInputs.human_subscores`, with the hash of the config they were computed with)."""
+    stored = ctx.inputs.human_subscores
+    if stored is not None and ctx.inputs.human_config_hash == epdms.config_hash():
+        return dict(zip(SUBSCORES, (float(v) for v in stored), strict=True))
+    return compute_human_metrics(ctx, epdms)
+
+
+def compute_human_metrics(ctx: EPDMSContext, epdms: EPDMSConfig = DEFAULT_EPDMS) -> dict[str, float]:
+    """:func:`human_metrics` computed (not read from the cache)."""
     cfg = ctx.base.config
     refs = interpolate_poses(ctx.inputs.human_poses[None], ctx.base.initial_state, 0.5, ctx.base.timestamp_us, cfg)
     states, cos, sin = simulate_with_trig(refs, ctx.base.initial_state, cfg)
@@ -388,6 +410,17 @@ def score_epdms_first_stage(trajectories: np.ndarray, ctx: EPDMSContext, interva
         ``progress_raw_m``; ``states`` ``(N, 41, len(State))`` are the simulated rollouts (EC compares
         them between adjacent frames, :func:`two_frame_extended_comfort`).
     """
+    rows, states = first_stage_rows(trajectories, ctx, interval_s, epdms)
+    return pd.DataFrame(rows, columns=ROW_COLUMNS), states
+
+
+#: the columns of :func:`score_epdms_first_stage`
+ROW_COLUMNS = (*SUBSCORES, "multiplicative_metrics_prod", "epdms_without_ec", "progress_raw_m")
+
+
+def first_stage_rows(trajectories: np.ndarray, ctx: EPDMSContext, interval_s: float = 0.5,
+                     epdms: EPDMSConfig = DEFAULT_EPDMS) -> tuple[list[dict[str, float]], np.ndarray]:
+    """:func:`score_epdms_first_stage` as a list of row dicts (no DataFrame: what ``navsafe eval`` calls)."""
     with _blas_limit():
         states, trig = simulate_v2(trajectories, ctx, interval_s)
         m = first_stage_metrics(states, ctx, trig, epdms=epdms)
@@ -405,8 +438,7 @@ def score_epdms_first_stage(trajectories: np.ndarray, ctx: EPDMSContext, interva
         row["epdms_without_ec"] = final_score(row, float("nan"), epdms)
         row["progress_raw_m"] = float(m.progress_raw_m[i])
         rows.append(row)
-    columns = [*SUBSCORES, "multiplicative_metrics_prod", "epdms_without_ec", "progress_raw_m"]
-    return pd.DataFrame(rows, columns=columns), states[1:]
+    return rows, states[1:]
 
 
 def final_score(row: dict, two_frame_extended_comfort: float, epdms: EPDMSConfig = DEFAULT_EPDMS) -> float:

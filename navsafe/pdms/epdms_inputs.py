@@ -79,6 +79,10 @@ class EPDMSInputs:
     past_times_us: np.ndarray
     human_poses: np.ndarray
     reference_poses: np.ndarray
+    #: the human's v2 subscores in the penalty filter (``epdms.SUBSCORES`` order), and the hash of the
+    #: ``EPDMSConfig`` they were computed with; ``None`` when not stored (computed at score time then)
+    human_subscores: np.ndarray | None = None
+    human_config_hash: str | None = None
 
     def __post_init__(self) -> None:
         m, r, s = len(self.track_ids), len(self.red_light_ids), V2_OBSERVATION_STEPS
@@ -112,13 +116,19 @@ class EPDMSInputs:
         if len(polys) != r:
             raise NavsafeError(f"EPDMSInputs.red_light_polygons: expected {r}, got {len(polys)}")
         object.__setattr__(self, "red_light_polygons", polys)
+        if self.human_subscores is not None:
+            hs = np.asarray(self.human_subscores, dtype=np.float64).reshape(-1).copy()
+            if hs.shape != (8,) or not np.isfinite(hs).all():
+                raise NavsafeError("EPDMSInputs.human_subscores: expected 8 finite values")
+            hs.setflags(write=False)
+            object.__setattr__(self, "human_subscores", hs)
         if not np.isfinite(self.past_states).all() or not np.isfinite(self.human_poses).all():
             raise NavsafeError("EPDMSInputs: past_states and human_poses must be finite")
 
     # ------------------------------------------------------------------ storage
     def metadata(self) -> dict:
         return {"track_ids": list(self.track_ids), "track_types": list(self.track_types),
-                "red_light_ids": list(self.red_light_ids)}
+                "red_light_ids": list(self.red_light_ids), "human_config_hash": self.human_config_hash}
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The arrays, names prefixed ``epdms_``, red-light polygons as WKB bytes with offsets."""
@@ -126,6 +136,8 @@ class EPDMSInputs:
         out = {f"epdms_{name}": getattr(self, name) for name in ARRAY_NAMES}
         out["epdms_red_light_wkb"] = np.frombuffer(b"".join(wkb), dtype=np.uint8)
         out["epdms_red_light_offsets"] = np.cumsum([0] + [len(b) for b in wkb]).astype(np.int64)
+        if self.human_subscores is not None:
+            out["epdms_human_subscores"] = self.human_subscores
         return out
 
     @classmethod
@@ -137,7 +149,9 @@ class EPDMSInputs:
                  if len(offsets) > 1 else [])
         values = {name: arrays.pop(f"epdms_{name}") for name in ARRAY_NAMES}
         return cls(track_ids=tuple(meta["track_ids"]), track_types=tuple(meta["track_types"]),
-                   red_light_ids=tuple(meta["red_light_ids"]), red_light_polygons=polys, **values)
+                   red_light_ids=tuple(meta["red_light_ids"]), red_light_polygons=polys,
+                   human_subscores=arrays.pop("epdms_human_subscores", None),
+                   human_config_hash=meta.get("human_config_hash"), **values)
 
 
 def build_epdms_inputs(scene, route_lane_polygons: dict[str, shapely.Geometry],
