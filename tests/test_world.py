@@ -553,3 +553,51 @@ def test_path_pose_of_one_arc_length_has_the_bits_of_the_array_path():
     for s in arcs:
         for lateral in (0.0, 0.3, -1.2):
             assert np.array_equal(path.pose(float(s), lateral), path.pose(np.array(s), np.array(lateral)))
+
+
+def test_second_stage_scenes_are_the_human_shifted_and_two_stage_eval_runs(small_world: Path, tmp_path: Path):
+    """`navsafe world second-stage`: synthetic logs whose ego is the logged human shifted by each offset 4 s
+    later, with the world's traffic; `navsafe eval --two-stage` scores both stages and aggregates."""
+    import shutil
+
+    from navsafe.data.logs import read_log
+    from navsafe.data.two_stage import is_synthetic_token, read_two_stage
+    from navsafe.geometry import global_to_ego
+
+    world = tmp_path / "w"
+    shutil.copytree(small_world, world)
+    result = runner.invoke(build_app(), ["world", "second-stage", "--world", str(world), "--filter",
+                                         str(world / "scene_filters" / "navtest.yaml"), "--offsets", "0:0,0:1,2:0"])
+    assert result.exit_code == 0, result.output
+    two = read_two_stage(world / "scene_filters" / "navtest_two_stage.yaml")
+    assert two.mapping and all(is_synthetic_token(t) for t in two.second_stage_tokens)
+    now, prev, pairs = two.mapping[0]
+    assert len(pairs) == 3
+    tokens = {str(f["token"]): (p.stem, i) for p in (world / "navsim_logs" / "test").glob("*.pkl")
+              for i, f in enumerate(read_log(p))}
+    log, k = tokens[now]
+    orig = read_log(world / "navsim_logs" / "test" / f"{log}.pkl")
+    human = np.array([*orig[k + 8]["ego2global_translation"][:2], 0.0])
+    for (syn_now, _), (dlon, dlat) in zip(pairs, ((0, 0), (0, 1), (2, 0)), strict=True):
+        syn_log = next((world / "navsim_logs" / "synthetic").glob(f"*{now}-{pairs.index((syn_now, _))}.pkl"))
+        frames = read_log(syn_log)
+        assert str(frames[4]["token"]) == syn_now and frames[4]["timestamp"] == orig[k + 8]["timestamp"]
+        pose = np.array([*frames[4]["ego2global_translation"][:2], 0.0])
+        from navsafe.data.loader import ego_status_from_frame
+
+        heading = ego_status_from_frame(orig[k + 8]).ego_pose[2]
+        local = global_to_ego(pose[None], np.array([human[0], human[1], heading]))[0]
+        np.testing.assert_allclose(local[:2], [dlon, dlat], atol=1e-6)  # the shifted human, in its frame
+        assert set(frames[4]["anns"]["track_tokens"]) <= {t for f in orig for t in f["anns"]["track_tokens"]}
+    out = tmp_path / "two"
+    result = runner.invoke(build_app(), ["eval", "--agent", "constant_velocity", "--data-root", str(world),
+                                         "--two-stage", str(two.path), "--out", str(out), "--json", "--backend",
+                                         "sequential"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((out / "two_stage_summary.json").read_text())
+    assert summary["n_mappings"] == len(two.mapping) and summary["synthetic"] is True
+    for stage in ("combined", "stage_one", "stage_two"):
+        assert 0.0 <= summary[stage]["score"] <= 1.0
+    assert (out / "stage_two" / "results.parquet").is_file()
+    bad = runner.invoke(build_app(), ["world", "second-stage", "--world", str(world), "--offsets", "0:x"])
+    assert bad.exit_code != 0 and "--offsets" in bad.output

@@ -58,12 +58,21 @@ def synthetic_token(seed: int, first_token: str, offset_idx: int, frame: int) ->
     return hashlib.sha1(f"{seed}/second-stage/{first_token}/{offset_idx}/{frame}".encode()).hexdigest()[:SYNTHETIC_TOKEN_LEN]
 
 
-def _world_marker(world: Path) -> dict:
-    marker = world / "SYNTHETIC.json"
-    if not marker.is_file():
-        raise SecondStageError(f"{world}: not an embedded world (no SYNTHETIC.json); second-stage scenes are "
-                               "rendered by the world itself (on real data, bring NAVSIM v2's synthetic scenes)")
-    return json.loads(marker.read_text())
+def _world_preset(world: Path):
+    """The preset and seed the world was generated with (its scenario manifest records the whole preset)."""
+    from navsafe.world.generate import Preset
+
+    manifest = world / "navsafe_world" / "scenarios.json"
+    if not (world / "SYNTHETIC.json").is_file() or not manifest.is_file():
+        raise SecondStageError(f"{world}: not an embedded world (no SYNTHETIC.json / navsafe_world/scenarios.json); "
+                               "second-stage scenes are rendered by the world itself (on real data, bring NAVSIM v2's "
+                               "synthetic scenes: navsafe scenes import-synthetic)")
+    doc = json.loads(manifest.read_text())
+    p = dict(doc["preset"])
+    for key in ("camera_px", "ordinary_mix"):
+        if key in p:
+            p[key] = tuple(p[key])
+    return Preset(**p), int(doc["seed"])
 
 
 def write_second_stage(world: str | Path, scene_filter: str | Path, name: str | None = None,
@@ -76,11 +85,10 @@ def write_second_stage(world: str | Path, scene_filter: str | Path, name: str | 
     frame of a kept one: NAVSIM v2's ``create_scene_aggregators`` updates its table by token and fails on a
     token in two pairs) are left out; the mapping file says how many.
     """
-    from navsafe.world.generate import PRESETS, build_world, plan_jobs
+    from navsafe.world.generate import build_world, plan_jobs
 
     world = Path(world)
-    marker = _world_marker(world)
-    preset, seed = PRESETS[marker["preset"]], int(marker["seed"])
+    preset, seed = _world_preset(world)
     sf = read_scene_filter(scene_filter)
     wanted = list(sf.tokens or [])
     if not wanted:
