@@ -37,6 +37,39 @@ def run_eval(world: Path, agent: str, out: Path, workers: int, checkpoint: Path 
     return time.perf_counter() - t0
 
 
+def run_two_stage(world: Path, agent: str, mapping: Path, out: Path, workers: int, checkpoint: Path | None) -> dict:
+    cmd = [sys.executable, "-m", "navsafe", "eval", "--agent", agent, "--data-root", str(world), "--two-stage",
+           str(mapping), "--out", str(out), "--workers", str(workers), "--json"]
+    if agent in LEARNED:
+        cmd += ["--agent-arg", f"checkpoint={checkpoint}", "--agent-arg", "threads=1"]
+    if not (out / "two_stage_summary.json").is_file():
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    return json.loads((out / "two_stage_summary.json").read_text())
+
+
+def two_stage_table(summaries: dict[str, dict]) -> str:
+    first = next(iter(summaries.values()))
+    lines = [f"Two stages (`navsafe eval --two-stage`, {first['n_mappings']} first-stage frames of the navsafe split, "
+             f"{first['n_second_stage_scenes']} second-stage scenes rendered by the world):", "",
+             "| agent | stage one EPDMS | stage two EPDMS | two-stage EPDMS (combined) | combined EP / TTC / LK / EC |",
+             "|---|---|---|---|---|"]
+    for agent, s in summaries.items():
+        c = s["combined"]
+        lines.append(f"| {agent} | {100 * s['stage_one']['score']:.1f} | {100 * s['stage_two']['score']:.1f} | "
+                     f"{100 * s['extended_pdm_score_combined']:.1f} | {100 * c['ego_progress']:.1f} / "
+                     f"{100 * c['time_to_collision_within_bound']:.1f} / {100 * c['lane_keeping']:.1f} / "
+                     f"{100 * c['two_frame_extended_comfort']:.1f} |")
+    cats = sorted({k for s in summaries.values() for k in s.get("per_category", {}) if k != "overall"})
+    if cats:
+        lines += ["", "| category | frames | " + " | ".join(summaries) + " |", "|---|---|" + "---|" * len(summaries)]
+        for cat in cats:
+            n = next(s["per_category"][cat]["n_mappings"] for s in summaries.values() if cat in s.get("per_category", {}))
+            cells = [f"{100 * s['per_category'][cat]['epdms_two_stage']:.1f}" if cat in s.get("per_category", {}) else "-"
+                     for s in summaries.values()]
+            lines.append(f"| {cat} | {n} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def tables(world: Path, runs: dict[str, Path]) -> str:
     from navsafe.evaluate.categories import EPDMS_TABLE_COLUMNS, category_table
     from navsafe.evaluate.results import read_results
@@ -78,6 +111,7 @@ def main() -> None:
     ap.add_argument("--agents", default="human,constant_velocity,pdm_closed,hydra,centaur")
     ap.add_argument("--hydra-checkpoint", type=Path, help="default: the shipped hydra-mini")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--two-stage", type=Path, help="a mapping of `navsafe world second-stage` to score both stages on")
     ap.add_argument("--write-docs", action="store_true")
     a = ap.parse_args()
     from benchmarks.docs_report import machine, write_between_markers
@@ -99,11 +133,20 @@ def main() -> None:
             print(f"eval {agent}", flush=True)
             seconds[agent] = run_eval(world, agent, out, a.workers, checkpoint)
         runs[agent] = out
+    two = {}
+    if a.two_stage is not None:
+        for agent in agents:
+            print(f"two-stage {agent}", flush=True)
+            t0 = time.perf_counter()
+            two[agent] = run_two_stage(world, agent, a.two_stage.resolve(), work / "two_stage" / agent, a.workers,
+                                       checkpoint)
+            seconds[f"{agent} two-stage"] = time.perf_counter() - t0
     label = json.loads((world / "SYNTHETIC.json").read_text()) if (world / "SYNTHETIC.json").is_file() else {}
     text = (f"Measured {time.strftime('%Y-%m-%d')} on {machine()}: world preset `{label.get('preset', '?')}`, seed "
             f"{label.get('seed', '?')} (synthetic; never tuned on), `navsafe eval --score epdms`, planners from "
             f"`{checkpoint.name if checkpoint else '-'}`; eval wall times "
-            + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items()) + ".\n\n" + tables(world, runs))
+            + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items()) + ".\n\n" + tables(world, runs)
+            + ("\n" + two_stage_table(two) if two else ""))
     (work / "epdms_vs_pdms.md").write_text(text)
     print(text)
     if a.write_docs:

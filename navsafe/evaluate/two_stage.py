@@ -164,8 +164,17 @@ def evaluate_two_stage(config, two_stage_path: str | Path, out_dir: str | Path, 
 
     two = read_two_stage(two_stage_path)
     out = Path(out_dir)
-    first = replace(config, scene_filter=str(two.first_stage_filter_path()), score="epdms")
-    second = replace(config, split=SYNTHETIC_SPLIT, scene_filter=str(two.second_stage_filter_path()), score="epdms")
+    out.mkdir(parents=True, exist_ok=True)
+    first_filter, second_filter = two.first_stage_filter_path(), two.second_stage_filter_path()
+    if not (first_filter.is_file() and second_filter.is_file()):
+        # a mapping without navsafe's filters beside it (NAVSIM's own navhard-style file): filters of its tokens
+        from navsafe.data.scene_filter import SceneFilter, write_scene_filter
+
+        first_filter, second_filter = out / "stage_one_filter.yaml", out / "stage_two_filter.yaml"
+        write_scene_filter(first_filter, SceneFilter(frame_interval=1, tokens=two.first_stage_tokens))
+        write_scene_filter(second_filter, SceneFilter(frame_interval=1, tokens=two.second_stage_tokens))
+    first = replace(config, scene_filter=str(first_filter), score="epdms")
+    second = replace(config, split=SYNTHETIC_SPLIT, scene_filter=str(second_filter), score="epdms")
     r1 = evaluate(first, out / "stage_one", workers=workers, backend=backend, categories=categories,
                   overwrite=overwrite, progress=progress, cache_progress=cache_progress, warn=warn)
     r2 = evaluate(second, out / "stage_two", workers=workers, backend=backend, categories=None, overwrite=overwrite,
