@@ -148,8 +148,9 @@ def speed(python: str, world: Path, tokens, caches, human, log: Path) -> dict:
 def table(summary: dict) -> str:
     from benchmarks.docs_report import machine
 
-    lines = [f"Measured {summary['date']} on {machine()}, world `{summary['world']}`, NAVSIM v2 at "
-             f"`{summary['navsim_commit'][:7]}`, navsafe at `{summary['navsafe_commit'][:7]}`.", "",
+    lines = [f"Measured {summary['date']} on {machine()}, the {summary['world']}, NAVSIM v2 at "
+             f"`{summary['navsim_commit'][:7]}`, navsafe at `{summary['navsafe_commit'][:7]}`, by "
+             "`benchmarks/bench_epdms_vs_navsim_v2.py --oracle-v2-python ORACLE_V2 --world W --speed-tokens 80`.", "",
              "| agent | tokens | unequal subscores (NC DAC DDC TLC EP TTC LK HC EC) | max \\|dEPDMS\\| | "
              "EPDMS navsafe | EPDMS NAVSIM v2 |", "|---|---|---|---|---|---|"]
     for name, e in summary["fidelity"].items():
@@ -219,7 +220,9 @@ def main() -> None:
     print(f"timing {len(sp_tokens)} tokens, interleaved", flush=True)
     sp = speed(a.oracle_v2_python, world, sp_tokens, caches, human, work / "worker.log")
     git = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    summary = {"date": time.strftime("%Y-%m-%d"), "world": str(world.name), "navsim_commit": theirs["meta"]["navsim_commit"],
+    marker = json.loads((world / "SYNTHETIC.json").read_text()) if (world / "SYNTHETIC.json").is_file() else {}
+    name = f"{marker['preset']} world of seed {marker['seed']} (synthetic)" if marker else str(world)
+    summary = {"date": time.strftime("%Y-%m-%d"), "world": name, "navsim_commit": theirs["meta"]["navsim_commit"],
                "navsafe_commit": git or "unknown", "fidelity": fidelity, "speed": sp}
     (work / "summary.json").write_text(json.dumps(summary, indent=1))
     text = table(summary)
