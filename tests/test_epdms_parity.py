@@ -153,9 +153,42 @@ def test_stored_human_subscores_are_the_computed_ones(parity):
 
     _, agents, caches = parity
     for token, cache in caches.items():
-        assert cache.epdms.human_subscores is not None and cache.epdms.human_config_hash == DEFAULT_EPDMS.config_hash()
+        assert cache.epdms.human_subscores is not None and cache.epdms.human_config_hash == DEFAULT_EPDMS.human_metrics_hash()
         ctx = EPDMSContext.from_cache(cache)
         bare = EPDMSContext(ctx.base, ctx.observation, dataclasses.replace(ctx.inputs, human_subscores=None))
         assert human_metrics(ctx) == compute_human_metrics(bare)
         poses = np.asarray(agents["vocab_2048"][token])[None]
         assert score_epdms_first_stage(poses, ctx)[0].equals(score_epdms_first_stage(poses, bare)[0])
+
+
+def test_before_the_issue_151_fix_the_exemption_did_not_reach_the_score(parity, monkeypatch):
+    """NAVSIM v2.0 .. v2.2 set an exempted subscore to 1 but kept the unfiltered multiplier and weighted
+    metrics; main recomputes them (359c7f7). Both are reproduced."""
+    from dataclasses import replace
+
+    import navsafe.pdms.epdms as epdms_mod
+    from navsafe.pdms.epdms import first_stage_rows
+
+    _, agents, caches = parity
+    token = "454ba6d0f44ac59c"
+    ctx = EPDMSContext.from_cache(caches[token])
+    off = replace(DEFAULT_EPDMS, human_penalty_filter=False)
+    def only_offroad(r):
+        row = first_stage_rows(np.asarray([agents[f"vocab_{r}"][token]]), ctx, epdms=off)[0][0]
+        others = ("no_at_fault_collisions", "driving_direction_compliance", "traffic_light_compliance")
+        return row["drivable_area_compliance"] == 0 and all(row[k] > 0 for k in others)
+
+    offroad = [r for r in (11, 777, 2048, 4095, 5000, 6001, 7777, 8190) if only_offroad(r)]
+    assert offroad, "the cases have a trajectory failing DAC alone"
+    poses = np.asarray([agents[f"vocab_{offroad[0]}"][token]])
+    human = dict.fromkeys(SUBSCORES, 1.0)
+    human["drivable_area_compliance"] = 0.0
+    monkeypatch.setattr(epdms_mod, "human_metrics", lambda ctx, epdms=DEFAULT_EPDMS: human)
+    plain = first_stage_rows(poses, ctx, epdms=off)[0][0]
+    now = first_stage_rows(poses, ctx)[0][0]
+    before = first_stage_rows(poses, ctx, epdms=replace(DEFAULT_EPDMS, human_filter_reaches_score=False))[0][0]
+    assert plain["drivable_area_compliance"] == 0.0 and plain["epdms_without_ec"] == 0.0
+    assert now["drivable_area_compliance"] == before["drivable_area_compliance"] == 1.0
+    assert now["epdms_without_ec"] > 0.0  # main: the exemption lifts the score
+    assert before["epdms_without_ec"] == plain["epdms_without_ec"] == 0.0  # v2.2: it did not
+    assert final_score(before, 1.0) == 0.0

@@ -93,7 +93,7 @@ def _with_human_subscores(cache: MetricCache, config: PDMSConfig) -> MetricCache
         return cache
     human = compute_human_metrics(EPDMSContext.from_cache(cache, config), DEFAULT_EPDMS)
     inputs = dataclasses.replace(cache.epdms, human_subscores=np.array([human[k] for k in SUBSCORES]),
-                                 human_config_hash=DEFAULT_EPDMS.config_hash())
+                                 human_config_hash=DEFAULT_EPDMS.human_metrics_hash())
     return dataclasses.replace(cache, epdms=inputs)
 
 

@@ -70,6 +70,11 @@ class EPDMSConfig:
     ttc_last_step: int = 31
     #: ``human_penalty_filter: True`` in scorer/pdm_scorer.yaml
     human_penalty_filter: bool = True
+    #: NAVSIM main (after the fix of issue #151, 359c7f7, 2025-09-29) recomputes the multiplier and the
+    #: weighted metrics from the exempted subscores, so the exemption reaches the score. Before it (v2.0 ..
+    #: v2.2) only the subscore columns were set to 1 and the score stayed the unfiltered one: ``False``
+    #: reproduces numbers computed then
+    human_filter_reaches_score: bool = True
     #: comfort (``_extract_ego_acceleration`` window 8, ``_extract_ego_jerk`` window 15,
     #: ``_approximate_derivatives`` default 5 for the yaw, which ``_extract_ego_yaw_rate`` does not pass on)
     accel_window: int = 8
@@ -91,6 +96,15 @@ class EPDMSConfig:
 
     def config_hash(self) -> str:
         return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:16]
+
+    def human_metrics_hash(self) -> str:
+        """Hash of the constants the human's filter subscores depend on (what a cache stores them under):
+        not the weights, the filter switches, EC's thresholds or the adjacency gap."""
+        skip = {"progress_weight", "ttc_weight", "lane_keeping_weight", "history_comfort_weight",
+                "two_frame_extended_comfort_weight", "human_penalty_filter", "human_filter_reaches_score",
+                "ec_acceleration_mps2", "ec_jerk_mps3", "ec_yaw_rate_radps", "ec_yaw_accel_radps2", "adjacent_max_gap_s"}
+        kept = {k: v for k, v in asdict(self).items() if k not in skip}
+        return hashlib.sha256(json.dumps(kept, sort_keys=True).encode()).hexdigest()[:16]
 
 
 DEFAULT_EPDMS = EPDMSConfig()
@@ -383,7 +397,7 @@ def human_metrics(ctx: EPDMSContext, epdms: EPDMSConfig = DEFAULT_EPDMS) -> dict
     is normalised by itself), without the logged past (HC = 1). They depend on the token only: a cache stores
     them (:attr:`EPDMSInputs.human_subscores`, with the hash of the config they were computed with)."""
     stored = ctx.inputs.human_subscores
-    if stored is not None and ctx.inputs.human_config_hash == epdms.config_hash():
+    if stored is not None and ctx.inputs.human_config_hash == epdms.human_metrics_hash():
         return dict(zip(SUBSCORES, (float(v) for v in stored), strict=True))
     return compute_human_metrics(ctx, epdms)
 
@@ -430,22 +444,27 @@ def first_stage_rows(trajectories: np.ndarray, ctx: EPDMSContext, interval_s: fl
         pair = slice(0, i + 1, i)  # rows 0 and i: NAVSIM scores (PDM-Closed, prediction) together
         row = {name: float(getattr(m, name)[i]) for name in SUBSCORES if name != "ego_progress"}
         row["ego_progress"] = float(normalised_progress(m.progress_raw_m[pair], m.multiplier[pair], epdms)[1])
+        unfiltered = dict(row)
         if human is not None:
             for name in SUBSCORES:
                 if human[name] == 0:
                     row[name] = 1.0
-        row["multiplicative_metrics_prod"] = float(np.prod([row[k] for k in MULTIPLIERS]))
+        scored = row if epdms.human_filter_reaches_score else unfiltered
+        row["multiplicative_metrics_prod"] = float(np.prod([scored[k] for k in MULTIPLIERS]))
+        if not epdms.human_filter_reaches_score:  # the score's weighted metrics stay the unfiltered ones too
+            row["_weighted_unfiltered"] = {k: unfiltered[k] for k in WEIGHTED[:4]}
         row["epdms_without_ec"] = final_score(row, float("nan"), epdms)
         row["progress_raw_m"] = float(m.progress_raw_m[i])
-        rows.append(row)
+        rows.append(row)  # with human_filter_reaches_score=False it keeps "_weighted_unfiltered" for final_score
     return rows, states[1:]
 
 
 def final_score(row: dict, two_frame_extended_comfort: float, epdms: EPDMSConfig = DEFAULT_EPDMS) -> float:
     """``compute_final_scores`` (one-stage): the multiplier times the weighted mean of EP, TTC, LK, HC and
     EC, EC and its weight left out when it is NaN (no adjacent frame)."""
-    values = np.array([row["ego_progress"], row["time_to_collision_within_bound"], row["lane_keeping"],
-                       row["history_comfort"], two_frame_extended_comfort], dtype=np.float64)
+    src = row.get("_weighted_unfiltered") or row
+    values = np.array([src["ego_progress"], src["time_to_collision_within_bound"], src["lane_keeping"],
+                       src["history_comfort"], two_frame_extended_comfort], dtype=np.float64)
     weights = epdms.weights.copy()
     if np.isnan(values[-1]):
         values[-1], weights[-1] = 0.0, 0.0
