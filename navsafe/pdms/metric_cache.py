@@ -59,6 +59,9 @@ from navsafe.pdms.states import MapLayer, State
 
 FORMAT_NAME = "navsafe-metric-cache"
 FORMAT_VERSION = 3  # 3: NAVSIM v2's additions (EPDMS) in every file
+#: what the NAVSIM v2 part of a cache holds and how it is built (bumped when either changes: caches of
+#: another version are stale and rebuilt, as for the PDMS constants)
+EPDMS_INPUTS_VERSION = 1
 MANIFEST = "manifest.json"
 #: file name suffix of one token's cache
 SUFFIX = ".nsmc"
@@ -80,7 +83,8 @@ def cache_config_hash(config: PDMSConfig = DEFAULT_CONFIG, pdm: PDMClosedConfig 
     """Hash of everything a cache entry depends on (PDMS constants, PDM-Closed set-up, format). Memoised: both
     configs are frozen."""
     payload = json.dumps(
-        {"pdms": config.config_hash(), "pdm_closed": repr(pdm), "format": FORMAT_VERSION}, sort_keys=True
+        {"pdms": config.config_hash(), "pdm_closed": repr(pdm), "format": FORMAT_VERSION,
+         "epdms_inputs": EPDMS_INPUTS_VERSION}, sort_keys=True
     )
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
