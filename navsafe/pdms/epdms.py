@@ -135,8 +135,8 @@ class EPDMSContext:
     """One token's NAVSIM v2 metric cache as the scorer needs it.
 
     Attributes:
-        base: the v1.1 context with v2's PDM-Closed plan as the reference (initial state, reference
-            states, drivable map, timestamp).
+        base: initial state, v2's PDM-Closed plan as the reference, drivable map, timestamp
+            (:class:`V2Base`).
         observation: the 41-step observation after log replay (tracks overlapping the ego box at t = 0
             removed from every step, ``LogReplayTrafficAgents.simulate_environment``).
         inputs: the rest of v2's cache (red lights, the logged past, the human trajectory).
