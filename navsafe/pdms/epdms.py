@@ -153,8 +153,8 @@ class EPDMSContext:
     def from_cache(cls, cache, config: PDMSConfig = DEFAULT_CONFIG) -> EPDMSContext:
         """From a :class:`~navsafe.pdms.metric_cache.MetricCache` that carries :class:`EPDMSInputs`."""
         if cache.epdms is None:
-            raise NavsafeError(f"token {cache.token}: its metric cache has no NAVSIM v2 inputs; rebuild it "
-                               "(`navsafe pdms cache --force`)")
+            raise NavsafeError(f"token {cache.token}: its metric cache has no NAVSIM v2 inputs (made by hand?); "
+                               "build it with `navsafe pdms cache` (or let `navsafe eval` build it)")
         from navsafe.pdms.gt_tracks import sample_pose_trajectory
 
         e = cache.epdms
