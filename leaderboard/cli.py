@@ -60,6 +60,9 @@ def submit_command(
     categories: Path = typer.Option(None, "--categories", help="token,category file (default: the world's)."),
     allow_partial: bool = typer.Option(False, "--allow-partial", help="Missing tokens score 0 (the report says so)."),
     workers: int = typer.Option(1, "--workers", min=1),
+    score: str = typer.Option("pdms", "--score", metavar="pdms|epdms",
+                              help="epdms: score NAVSIM v2's EPDMS as well (the report adds an EPDMS table); a --run "
+                                   "brings it when it was scored with `navsafe eval --score epdms`."),
 ) -> None:
     """Score a submission on the board's split and add it (re-submitting the same file does nothing)."""
     from leaderboard.store import submit
@@ -68,7 +71,7 @@ def submit_command(
     root = resolve_data_root(data_root)
     with progress_bar(f"scoring {name}") as bar:
         results = submit(board, name, seed, root, scene_filter, file, agent, _agent_kwargs(agent_arg), categories,
-                         allow_partial, workers, progress=bar, run=run)
+                         allow_partial, workers, progress=bar, run=run, score=score)
     for r in results:
         if r.marked_stale:
             console.print(styled(("stale: ", "bold yellow"), f"{r.marked_stale} earlier entries were scored on another "

@@ -137,6 +137,8 @@ class Report:
         out = [_category_table(self, "PDMS", "mean"), _category_table(self, "PDMS", "ci"),
                _overall_subscores(self)]
         out += [_category_table(self, m, "mean") for m in SUBSCORE_TABLES]
+        if len(self.summary) and (self.summary["metric"] == "EPDMS").any():  # entries submitted with --score epdms
+            out.append(_category_table(self, "EPDMS", "mean"))
         return out
 
 
@@ -260,7 +262,8 @@ def _category_table(report: Report, metric: str, kind: str) -> Table:
     if kind == "mean":
         body = _mark_best(body, 2)
     foot = [row_of(n) for n in _foot_names(report)]
-    what = "PDMS" if metric == "PDMS" else f"{metric} subscore"
+    what = {"PDMS": "PDMS", "EPDMS": "EPDMS (NAVSIM v2, one stage, log replay; entries submitted with --score epdms)"}.get(
+        metric, f"{metric} subscore")
     if kind == "ci":
         title = f"{what}: {100 * report.config.level:g} % bootstrap intervals (x100)"
         note = report.config.describe() + "."

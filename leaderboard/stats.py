@@ -65,7 +65,9 @@ from navsafe.evaluate.stats import (  # noqa: F401 - the shared core (navsafe.ev
 
 #: PDMS first, then the subscores in navsafe's one display order (NC, DAC, DDC, EP, TTC, C).
 METRICS: tuple[str, ...] = ("pdms", *DISPLAY_ORDER)
-SHORT: dict[str, str] = {m: SHORT_NAMES[m] for m in METRICS}
+#: NAVSIM v2's score, summarised for the entries whose every run has it (submitted with ``--score epdms``)
+EPDMS_METRIC = "epdms"
+SHORT: dict[str, str] = {**{m: SHORT_NAMES[m] for m in METRICS}, EPDMS_METRIC: "EPDMS"}
 #: The ten navsafe categories (names as the world and the paper's Table 4 give them) -> codes, in
 #: the paper's column order (navsafe.categories).
 NAVSAFE_CODES: dict[str, str] = {c.name: c.code for c in navsafe_categories()}
@@ -177,7 +179,8 @@ def entry_summary(name: str, runs: Sequence[EntryRun], categories: Mapping[str, 
     """The long table of one entry (columns :data:`SUMMARY_COLUMNS`): one row per (category or
     overall row, metric), scores in [0, 1]. ``order``: the categories (default: those of the map)."""
     order = list(board_categories(categories) if order is None else order)
-    tokens, cube = score_cube(runs)
+    metrics = METRICS + ((EPDMS_METRIC,) if all(EPDMS_METRIC in r.results.columns for r in runs) else ())
+    tokens, cube = score_cube(runs, metrics=metrics)
     codes = strata_codes(tokens, categories, order)
     n_strata = len(order) + 1
     counts = np.bincount(codes, minlength=n_strata)
@@ -188,7 +191,7 @@ def entry_summary(name: str, runs: Sequence[EntryRun], categories: Mapping[str, 
     boot = stratified_bootstrap(cube.mean(axis=1), codes, n_strata, config.resamples, config.seed)
     records = []
     for label, n, mean, std, lo, hi in _rows_for(seed_means, boot, counts, order, config.level):
-        for j, metric in enumerate(METRICS):
+        for j, metric in enumerate(metrics):
             records.append((name, len(runs), label, SHORT[metric], mean[j], std[j], lo[j], hi[j], n))
     return pd.DataFrame.from_records(records, columns=list(SUMMARY_COLUMNS))
 

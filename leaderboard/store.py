@@ -190,7 +190,8 @@ def _dumps_ok(value: Any) -> bool:
 def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Path | None = None,
            file: Path | None = None, agent: str | None = None, agent_kwargs: dict[str, str] | None = None,
            categories: Path | None = None, allow_partial: bool = False, workers: int = 1,
-           progress: Callable[[int, int, str], None] | None = None, run: Path | None = None) -> list[SubmitResult]:
+           progress: Callable[[int, int, str], None] | None = None, run: Path | None = None,
+           score: str = "pdms") -> list[SubmitResult]:
     """Score a submission (a file, or an agent run locally) on the board's split and keep it;
     or (``run``) take a finished ``navsafe eval`` run of exactly the board's split and scorer as it is.
 
@@ -199,7 +200,10 @@ def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Pat
     when every seed of the submission has been scored is the board written (its info, stale marks)
     and each new seed folder swapped in for the old one. A refused or failing submission changes
     nothing on the board. A file is read once: the copy that is validated is the one hashed and
-    scored (``submission<suffix>`` in the entry folder)."""
+    scored (``submission<suffix>`` in the entry folder).
+
+    ``score="epdms"``: NAVSIM v2's EPDMS is scored too (``navsafe eval --score epdms``); a run submitted with
+    ``--run`` brings it when it was scored with it, and is then re-scored for it as well."""
     import tempfile
 
     from navsafe.evaluate.run import EvalConfig, evaluate
@@ -258,7 +262,8 @@ def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Pat
             folder = staging / f"seed-{s}"
             t0 = time.time()
             res = evaluate(EvalConfig(agent_name, str(data_root), "test", str(scene_filter) if scene_filter else None,
-                                      agent_kwargs=kwargs), folder, workers=workers, categories=cats, progress=progress)
+                                      agent_kwargs=kwargs, score=score), folder, workers=workers, categories=cats,
+                           progress=progress)
             pdms = float(res.results["pdms"].fillna(0.0).mean())
             if snapshot is not None:
                 shutil.copy2(snapshot, folder / snapshot.name)
@@ -329,15 +334,22 @@ def _rescore_run(folder: Path, staging: Path, data_root: Path, scene_filter: Pat
     if lacking:
         raise BoardError(f"--run {folder}: token {lacking[0]} is scored but has no trajectory ({len(lacking)} such)")
     replay = write_trajectories_parquet(staging / "rescore.parquet", {t: poses[t] for t in valid}, check=False)
+    epdms = "epdms" in results.columns  # a --score epdms run: its EPDMS is re-scored as well
     again = evaluate(EvalConfig("leaderboard.replay:ReplayAgent", str(data_root), "test",
-                                str(scene_filter) if scene_filter else None, agent_kwargs={"file": str(replay)}),
+                                str(scene_filter) if scene_filter else None, agent_kwargs={"file": str(replay)},
+                                score="epdms" if epdms else "pdms"),
                      staging / "rescore", workers=workers, categories=cats).results.set_index("token")
-    for col in ("valid", "pdms", *SUBSCORES):
+    extra = tuple(c for c in again.columns if c.startswith("epdms")) if epdms else ()
+    missing = [c for c in extra if c not in results.columns]
+    if missing:
+        raise BoardError(f"--run {folder}: has epdms but lacks column(s) {', '.join(missing)}")
+    for col in ("valid", "pdms", *SUBSCORES, *extra):
         theirs, ours = results.loc[valid, col], again.loc[valid, col]
         if col == "valid":
             bad = valid[~ours.astype(bool).to_numpy()]
         else:
-            bad = valid[~((theirs - ours).abs() <= RESCORE_TOLERANCE).to_numpy()]
+            both_nan = (theirs.isna() & ours.isna()).to_numpy()  # EC without a previous frame is NaN on both sides
+            bad = valid[~(((theirs - ours).abs() <= RESCORE_TOLERANCE).to_numpy() | both_nan)]
         if len(bad):
             t = bad[0]
             got = again.loc[t, "error"] if col == "valid" else f"{again.loc[t, col]:.6g} (the run says {results.loc[t, col]:.6g})"

@@ -214,3 +214,32 @@ def test_a_file_is_read_once_scored_as_validated_and_kept_with_its_entry(world, 
     with pytest.raises(ValueError, match=str(bad_path)) as err:
         submit(board, "file", 0, world["root"], file=bad_path)
     assert "staging" not in str(err.value) and _tree(board) == before
+
+
+def test_epdms_entries_reach_the_report_and_a_forged_epdms_is_refused(world, tmp_path):
+    """`submit --score epdms` (agent) and an `eval --score epdms` run carry NAVSIM v2's EPDMS; the report adds
+    its table for them (a PDMS-only entry has none); a run whose epdms column was edited is refused."""
+    from leaderboard.report import build_report, report_markdown
+
+    board = tmp_path / "board"
+    (cv,) = submit(board, "cv", 0, world["root"], agent="constant_velocity", score="epdms")
+    assert "epdms" in pd.read_parquet(cv.folder / "results.parquet").columns
+    run = evaluate(EvalConfig("human", str(world["root"]), "test", score="epdms"), tmp_path / "runs" / "human").run_dir
+    submit(board, "human", 0, world["root"], run=run)
+    submit(board, "plain", 0, world["root"], agent="constant_velocity")  # PDMS only
+    report = build_report(load_board(board))
+    epdms = report.summary[report.summary["metric"] == "EPDMS"]
+    assert set(epdms["entry"]) == {"cv", "human"}
+    text = report_markdown(report)
+    assert "EPDMS (NAVSIM v2" in text
+    forged = tmp_path / "forged"
+    import shutil
+
+    shutil.copytree(run, forged)
+    res = pd.read_parquet(forged / "results.parquet")
+    x = float(res["epdms"].iloc[0])
+    res.loc[res.index[0], "epdms"] = x + 0.3 if x <= 0.7 else x - 0.3
+    res.to_parquet(forged / "results.parquet")
+    with pytest.raises(Exception, match="epdms"):
+        submit(board, "forged", 0, world["root"], run=forged)
+    assert "forged" not in load_board(board).entries
