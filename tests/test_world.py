@@ -579,7 +579,7 @@ def test_second_stage_scenes_are_the_human_shifted_and_two_stage_eval_runs(small
     orig = read_log(world / "navsim_logs" / "test" / f"{log}.pkl")
     human = np.array([*orig[k + 8]["ego2global_translation"][:2], 0.0])
     for (syn_now, _), (dlon, dlat) in zip(pairs, ((0, 0), (0, 1), (2, 0)), strict=True):
-        syn_log = next((world / "navsim_logs" / "synthetic").glob(f"*{now}-{pairs.index((syn_now, _))}.pkl"))
+        syn_log = world / "navsim_logs" / "synthetic" / f"{log}.s2-{now}-lon{dlon:g}-lat{dlat:g}.pkl"
         frames = read_log(syn_log)
         assert str(frames[4]["token"]) == syn_now and frames[4]["timestamp"] == orig[k + 8]["timestamp"]
         pose = np.array([*frames[4]["ego2global_translation"][:2], 0.0])

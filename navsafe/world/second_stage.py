@@ -13,8 +13,8 @@ shifted pose. Its frames ``k + 7`` and ``k + 8`` are the second-stage scenes of 
 
 Layout (beside the world's own files; everything is marked synthetic like the rest of the world)::
 
-    navsim_logs/synthetic/<log>.s2-<token>-<i>.pkl     OpenScene logs, 17-character frame tokens
-    sensor_blobs/synthetic/<log>.s2-<token>-<i>/...    their CAM_F0 and lidar
+    navsim_logs/synthetic/<log>.s2-<token>-lon<m>-lat<m>.pkl   OpenScene logs, 17-character frame tokens
+    sensor_blobs/synthetic/<log>.s2-<token>-lon<m>-lat<m>/...  their CAM_F0 and lidar
     scene_filters/<name>_two_stage.yaml                the mapping (NAVSIM's ``reactive_all_mapping``
                                                        layout) and the filters of both stages
 
@@ -54,8 +54,15 @@ class SecondStageError(NavsafeError):
     """The world cannot give second-stage scenes (not an embedded world, or files that do not match their seed)."""
 
 
-def synthetic_token(seed: int, first_token: str, offset_idx: int, frame: int) -> str:
-    return hashlib.sha1(f"{seed}/second-stage/{first_token}/{offset_idx}/{frame}".encode()).hexdigest()[:SYNTHETIC_TOKEN_LEN]
+def offset_key(offset: tuple[float, float]) -> str:
+    """The name part of one offset, ``lon-3-lat0.5``: files and tokens follow the offset's value, not its place in
+    ``--offsets``, so a second run with other offsets never overwrites the scenes of the first."""
+    return f"lon{float(offset[0]):g}-lat{float(offset[1]):g}"
+
+
+def synthetic_token(seed: int, first_token: str, offset: tuple[float, float], frame: int) -> str:
+    key = offset_key(offset)
+    return hashlib.sha1(f"{seed}/second-stage/{first_token}/{key}/{frame}".encode()).hexdigest()[:SYNTHETIC_TOKEN_LEN]
 
 
 def _world_preset(world: Path):
@@ -95,6 +102,8 @@ def write_second_stage(world: str | Path, scene_filter: str | Path, name: str | 
         raise NavsafeError(f"{scene_filter}: lists no tokens")
     name = name or Path(scene_filter).stem
     offsets = tuple((float(a), float(b)) for a, b in offsets_m)
+    if not offsets or len({offset_key(o) for o in offsets}) != len(offsets):
+        raise NavsafeError(f"offsets {list(offsets)}: give at least one, each once")
     logs_dir = world / "navsim_logs" / "test"
     where: dict[str, tuple[str, int]] = {}
     frames_of: dict[str, list] = {}
@@ -128,8 +137,8 @@ def write_second_stage(world: str | Path, scene_filter: str | Path, name: str | 
             run = _resimulate(built, jobs[("test", index)], index, preset, seed, frames, log)
             for t, k in usable:
                 pairs = []
-                for oi, off in enumerate(offsets):
-                    now_tok, prev_tok = _write_synthetic_log(world, run, frames, preset, seed, log, t, k, oi, off)
+                for off in offsets:
+                    now_tok, prev_tok = _write_synthetic_log(world, run, frames, preset, seed, log, t, k, off)
                     pairs.append((now_tok, prev_tok))
                 mapping.append((t, str(frames[k - 1]["token"]), tuple(pairs)))
         done += len(items)
@@ -142,8 +151,7 @@ def write_second_stage(world: str | Path, scene_filter: str | Path, name: str | 
     first = SceneFilter(num_history_frames=HISTORY_FRAMES, num_future_frames=FUTURE_FRAMES, frame_interval=1,
                         has_route=sf.has_route, log_names=sorted({where[t][0] for t in two.first_stage_tokens}),
                         tokens=two.first_stage_tokens)
-    second_logs = sorted({_synthetic_log_name(where[now][0], now, oi) for now, _, pairs in mapping
-                          for oi in range(len(pairs))})
+    second_logs = sorted({_synthetic_log_name(where[now][0], now, off) for now, _, _ in mapping for off in offsets})
     second = SceneFilter(num_history_frames=HISTORY_FRAMES, num_future_frames=FUTURE_FRAMES, frame_interval=1,
                          has_route=sf.has_route, log_names=second_logs, tokens=two.second_stage_tokens)
     write_scene_filter(two.first_stage_filter_path(), first)
@@ -166,12 +174,12 @@ def _resimulate(built, scenario: str, index: int, preset, seed: int, frames: lis
     return run
 
 
-def _synthetic_log_name(log: str, first_token: str, offset_idx: int) -> str:
-    return f"{log}.s2-{first_token}-{offset_idx}"
+def _synthetic_log_name(log: str, first_token: str, offset: tuple[float, float]) -> str:
+    return f"{log}.s2-{first_token}-{offset_key(offset)}"
 
 
 def _write_synthetic_log(world: Path, run, log_frames: list, preset, seed: int, log: str, first_token: str, k: int,
-                         offset_idx: int, offset: tuple[float, float]) -> tuple[str, str]:
+                         offset: tuple[float, float]) -> tuple[str, str]:
     """The synthetic log of one offset: key frames ``k + 4 .. k + 18``; returns (token at k + 8, token at k + 7)."""
     from navsafe.world.generate import (
         ANNOTATION_RADIUS_M,
@@ -183,13 +191,13 @@ def _write_synthetic_log(world: Path, run, log_frames: list, preset, seed: int, 
     from navsafe.world.sensors_render import render_front_camera, render_lidar
     from navsafe.world.traffic import REAR_AXLE_TO_CENTER_M
 
-    name = _synthetic_log_name(log, first_token, offset_idx)
+    name = _synthetic_log_name(log, first_token, offset)
     start = k + STAGE_GAP_FRAMES - HISTORY_FRAMES  # k + 4
     stop = k + STAGE_GAP_FRAMES + FUTURE_FRAMES  # k + 18
     ground = _ground_cache(run.net)
     headings = np.unwrap(run.ego_track[:, 2])
     dlon, dlat = offset
-    tokens = [synthetic_token(seed, first_token, offset_idx, j) for j in range(start, stop + 1)]
+    tokens = [synthetic_token(seed, first_token, offset, j) for j in range(start, stop + 1)]
     log_token = hashlib.sha1(f"{seed}/second-stage-log/{name}".encode()).hexdigest()[:16]
     frames = []
     weather = run.setup.weather
@@ -213,7 +221,7 @@ def _write_synthetic_log(world: Path, run, log_frames: list, preset, seed: int, 
         cmd = run.spec.driving_command(run.setup.ego.path, snap["ego_s"], rear)
         frame = build_frame(
             token=tokens[n], timestamp_us=int(log_frames[j]["timestamp"]), log_name=name, log_token=log_token,
-            scene_token=log_token, scene_name=f"navsafe-second-stage-{first_token}-{offset_idx}",
+            scene_token=log_token, scene_name=f"navsafe-second-stage-{first_token}-{offset_key(offset)}",
             map_location=run.location, frame_idx=n, ego_pose_global=_to_global(run.net, rear),
             ego_velocity_mps=(v, 0.0), ego_acceleration_mps2=(accel, v * yaw_rate), driving_command=cmd,
             roadblock_ids=run.setup.route_roadblock_ids, traffic_lights=snap["lights"],
@@ -226,7 +234,8 @@ def _write_synthetic_log(world: Path, run, log_frames: list, preset, seed: int, 
         boxes_cls = list(zip(names, boxes, strict=True))
         img = render_front_camera(ground, np.array([cx, cy, h]), boxes_cls, snap["light_heads"], preset.camera_px, weather)
         write_image(blob / frame["cams"]["CAM_F0"]["data_path"], img)
-        rng = np.random.default_rng([seed, int(first_token[:8], 16), offset_idx, j, 98])
+        rng = np.random.default_rng([seed, int(first_token[:8], 16), int(hashlib.sha1(offset_key(offset).encode())
+                                                                         .hexdigest()[:8], 16), j, 98])
         write_pcd(blob / frame["lidar_path"], render_lidar(rear, boxes_cls, rng, weather))
     write_log(world / "navsim_logs" / SYNTHETIC_SPLIT / f"{name}.pkl", frames)
     return tokens[HISTORY_FRAMES], tokens[HISTORY_FRAMES - 1]  # key frames k + 8 and k + 7
