@@ -145,6 +145,50 @@ def speed(python: str, world: Path, tokens, caches, human, log: Path) -> dict:
             "per_token_ratio_range": [min(ratios), max(ratios)], "load_1min_range": [min(loads), max(loads)]}
 
 
+def two_stage_fidelity(python: str, world: Path, mapping_path: Path, n_mappings: int, work: Path) -> dict:
+    """NAVSIM v2's two-stage aggregate (its own run_pdm_score.py functions) beside navsafe's, for the logged
+    human and constant velocity on the first ``n_mappings`` mappings of a `navsafe world second-stage` set."""
+    from navsafe.data.loader import SceneLoader
+    from navsafe.data.scene_filter import SceneFilter
+    from navsafe.data.two_stage import SYNTHETIC_SPLIT, TwoStage, read_two_stage
+    from navsafe.evaluate.run import epdms_row
+    from navsafe.evaluate.two_stage import SCORE_COLUMNS, aggregate_two_stage
+    from navsafe.pdms.cache_build import build_metric_cache
+
+    full = read_two_stage(mapping_path)
+    two = TwoStage(full.mapping[:n_mappings], full.offsets_m)
+    caches = {}
+    for split, tokens in (("test", two.first_stage_tokens), (SYNTHETIC_SPLIT, two.second_stage_tokens)):
+        loader = SceneLoader(world, split, SceneFilter(frame_interval=1, tokens=tokens))
+        for t in tokens:
+            caches[t] = build_metric_cache(loader.load(t))
+    steps = np.arange(1, 9) * 0.5
+    agents = {"human": {t: c.epdms.human_poses.tolist() for t, c in caches.items()},
+              "constant_velocity": {t: np.stack([float(np.hypot(*c.initial_state[3:5])) * steps, 0 * steps, 0 * steps],
+                                                1).tolist() for t, c in caches.items()}}
+    cases = work / "two_stage_cases.json"
+    cases.write_text(json.dumps({"mapping": [[a, b, [list(p) for p in c]] for a, b, c in two.mapping], "agents": agents}))
+    out = work / "navsim_v2_two_stage.json"
+    subprocess.run([python, str(REPO / "tests" / "fixtures" / "epdms_two_stage" / "make_with_navsim_v2.py"), "--world",
+                    str(world), "--cases", str(cases), "--out", str(out)], check=True, stdout=subprocess.DEVNULL,
+                   stderr=open(work / "navsim_v2_two_stage.log", "w"))  # noqa: SIM115
+    ref = json.loads(out.read_text())
+    result = {"mappings": len(two.mapping), "second_stage_scenes": len(two.second_stage_tokens), "agents": {}}
+    for name, poses in agents.items():
+        rows = {t: {"token": t, "valid": True, "poses": np.asarray(poses[t]), **epdms_row(np.asarray(poses[t]), c)}
+                for t, c in caches.items()}
+        tokens, _, summary = aggregate_two_stage(two, rows, caches)
+        theirs = ref["agents"][name]
+        worst = max(abs(summary[st][c] - theirs[st][c]) for st in ("combined", "stage_one", "stage_two")
+                    for c in SCORE_COLUMNS)
+        by = tokens.set_index("token")
+        wdiff = max(abs(by.loc[t, "weight"] - r["weight"]) for t, r in theirs["rows"].items())
+        result["agents"][name] = {"max_abs_diff_stage_scores": worst, "max_abs_diff_weights": wdiff,
+                                  "combined_navsafe": summary["extended_pdm_score_combined"],
+                                  "combined_navsim": theirs["combined"]["score"]}
+    return result
+
+
 def table(summary: dict) -> str:
     from benchmarks.docs_report import machine
 
@@ -163,6 +207,16 @@ def table(summary: dict) -> str:
               f"| {s['tokens']} tokens, interleaved | {s['navsim_ms_median']:.1f} ms | {s['navsafe_ms_median']:.2f} ms | "
               f"{s['ratio_of_medians']:.1f}x | {s['per_token_ratio_range'][0]:.1f}x - {s['per_token_ratio_range'][1]:.1f}x |",
               "", f"1-min load during the timing: {s['load_1min_range'][0]:.2f} - {s['load_1min_range'][1]:.2f}.", ""]
+    t2 = summary.get("two_stage")
+    if t2:
+        lines += [f"Two stages, {t2['mappings']} first-stage frames with {t2['second_stage_scenes']} second-stage scenes the "
+                  "world rendered, aggregated by NAVSIM v2's own `run_pdm_score.py` functions:", "",
+                  "| agent | two-stage EPDMS navsafe | NAVSIM v2 | max \\|d\\| of the stage scores | max \\|d\\| of the weights |",
+                  "|---|---|---|---|---|"]
+        for name, e in t2["agents"].items():
+            lines.append(f"| {name} | {100 * e['combined_navsafe']:.2f} | {100 * e['combined_navsim']:.2f} | "
+                         f"{e['max_abs_diff_stage_scores']:.1e} | {e['max_abs_diff_weights']:.1e} |")
+        lines.append("")
     return "\n".join(lines)
 
 
@@ -174,6 +228,9 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("/tmp/navsafe-bench-epdms-v2"))
     ap.add_argument("--tokens", type=int, default=0, help="filtered navtest tokens to use (0: all)")
     ap.add_argument("--speed-tokens", type=int, default=60)
+    ap.add_argument("--two-stage", type=Path, help="a `navsafe world second-stage` mapping of the world: compare the "
+                                                    "two-stage aggregate too")
+    ap.add_argument("--two-stage-mappings", type=int, default=20)
     ap.add_argument("--write-docs", action="store_true")
     a = ap.parse_args()
     if not oracle_ok(a.oracle_v2_python):
@@ -224,6 +281,9 @@ def main() -> None:
     name = f"{marker['preset']} world of seed {marker['seed']} (synthetic)" if marker else str(world)
     summary = {"date": time.strftime("%Y-%m-%d"), "world": name, "navsim_commit": theirs["meta"]["navsim_commit"],
                "navsafe_commit": git or "unknown", "fidelity": fidelity, "speed": sp}
+    if a.two_stage is not None:
+        print("two-stage aggregate beside NAVSIM v2", flush=True)
+        summary["two_stage"] = two_stage_fidelity(a.oracle_v2_python, world, a.two_stage, a.two_stage_mappings, work)
     (work / "summary.json").write_text(json.dumps(summary, indent=1))
     text = table(summary)
     print(text)
