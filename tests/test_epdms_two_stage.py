@@ -68,3 +68,22 @@ def test_gaussian_weights():
     assert w[1] / w[0] == pytest.approx(np.exp(-1.0 / 0.2))
     np.testing.assert_allclose(gaussian_weights(np.array([100.0, 100.0]), starts), 1 / 3)  # all ~0: uniform
     np.testing.assert_allclose(gaussian_weights(None, starts), 1 / 3)
+
+
+def test_a_broken_or_huge_mapping_is_refused_naming_the_file_and_entry(tmp_path):
+    from navsafe.data import two_stage as ts
+    from navsafe.errors import NavsafeError
+
+    bad = tmp_path / "m.yaml"
+    for text, needle in (("reactive_all_mapping: []\n", "non-empty list"),
+                         ("reactive_all_mapping:\n- [a, b]\n", r"reactive_all_mapping\[0\]"),
+                         ("reactive_all_mapping:\n- [a, b, [[x, [y]]]]\n", r"reactive_all_mapping\[0\]"),
+                         ("reactive_all_mapping: [[a, b, [[x, y]]]\n", "not a readable"),
+                         ("- just\n- a list\n", "non-empty list")):
+        bad.write_text(text)
+        with pytest.raises(NavsafeError, match=needle):
+            ts.read_two_stage(bad)
+    big = tmp_path / "big.yaml"
+    big.write_bytes(b"#" * (ts.MAX_MAPPING_BYTES + 1))
+    with pytest.raises(NavsafeError, match="more than a mapping may have"):
+        ts.read_two_stage(big)

@@ -52,3 +52,17 @@ def test_a_bad_scene_is_refused_whole(tmp_path):
     (src / "broken.pkl").write_bytes(b"cos\nsystem\n(S'echo hi'\ntR.")
     with pytest.raises(LogFormatError, match="refusing to load global"):
         read_synthetic_scene(src / "broken.pkl")
+
+
+def test_a_scene_token_that_is_not_a_plain_file_name_is_refused(tmp_path):
+    src = tmp_path / "scenes"
+    src.mkdir()
+    good = next(FIXTURE.glob("*.pkl"))
+    doc = RestrictedUnpickler(io.BytesIO(good.read_bytes())).load()
+    for name in ("../escape", "<b>x</b>", ".hidden"):
+        doc["scene_metadata"]["scene_token"] = name
+        with open(src / "s.pkl", "wb") as fh:
+            pickle.dump(doc, fh)
+        with pytest.raises(LogFormatError, match="not a plain file name"):
+            import_synthetic_scenes(src, tmp_path / "root")
+        assert not (tmp_path / "root").exists()

@@ -168,8 +168,9 @@ class TokenEvaluator:
             return invalid_row(token, log_name, f"invalid agent output: {exc}")
         try:
             cache = store.load(token, inputs)
-            scores = score_trajectories(poses[None], cache.scoring_context()).iloc[0]
-            v2 = epdms_row(poses, cache) if self.config.score == "epdms" else {}
+            context = cache.scoring_context()
+            scores = score_trajectories(poses[None], context).iloc[0]
+            v2 = epdms_row(poses, cache, context.map_context) if self.config.score == "epdms" else {}
         except Exception as exc:  # noqa: BLE001 - the scorer failing on a valid trajectory is ours
             tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
             return _infrastructure(token, f"scoring failed: {tb}")
@@ -183,13 +184,13 @@ class TokenEvaluator:
         return row
 
 
-def epdms_row(poses, cache) -> dict[str, float]:
+def epdms_row(poses, cache, map_context=None) -> dict[str, float]:
     """NAVSIM v2's first-stage columns of one token (``epdms_<subscore>``, ``epdms_without_ec``); EC and the
     final ``epdms`` need the previous frame's rollout and are added after the run (:func:`add_extended_comfort`)."""
     from navsafe.pdms.epdms import SUBSCORES as V2_SUBSCORES
     from navsafe.pdms.epdms import EPDMSContext, first_stage_rows
 
-    rows, _ = first_stage_rows(poses[None], EPDMSContext.from_cache(cache))
+    rows, _ = first_stage_rows(poses[None], EPDMSContext.from_cache(cache, map_context=map_context))
     first = rows[0]
     out = {f"epdms_{name}": float(first[name]) for name in V2_SUBSCORES}
     out["epdms_multiplicative_metrics_prod"] = float(first["multiplicative_metrics_prod"])
@@ -205,16 +206,17 @@ def add_extended_comfort(rows: list[dict[str, Any]], store, digests: dict[str, s
 
     from navsafe.pdms.epdms import SUBSCORES as V2_SUBSCORES
     from navsafe.pdms.epdms import EPDMSContext, adjacent_previous, final_score, simulate_v2, two_frame_extended_comfort
+    from navsafe.pdms.metric_cache import read_metadata
 
     valid = [r for r in rows if r.get("valid") and r.get(POSES_KEY) is not None and "epdms_without_ec" in r]
-    caches = {r["token"]: store.load(r["token"], digests.get(r["token"])) for r in valid}
-    prev = adjacent_previous([r["token"] for r in valid], [caches[r["token"]].log_name for r in valid],
-                             [caches[r["token"]].timestamp_us for r in valid])
+    heads = {r["token"]: read_metadata(store.path(r["token"])) for r in valid}  # log and time: the header only
+    prev = adjacent_previous([r["token"] for r in valid], [heads[r["token"]]["log_name"] for r in valid],
+                             [int(heads[r["token"]]["timestamp_us"]) for r in valid])
     needed = set(prev) | {p for p, _ in prev.values()}
     states = {}
     for r in valid:
         if r["token"] in needed:
-            ctx = EPDMSContext.from_cache(caches[r["token"]])
+            ctx = EPDMSContext.from_cache(store.load(r["token"], digests.get(r["token"])))
             states[r["token"]] = simulate_v2(np.asarray(r[POSES_KEY])[None], ctx)[0][1]
     for r in valid:
         tok = r["token"]

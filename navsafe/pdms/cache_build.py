@@ -33,7 +33,7 @@ def build_metric_cache(
     from navsafe.pdms.route import RouteError
 
     try:
-        result = pdm_result if pdm_result is not None else run_pdm_closed(scene, pdm, config)
+        result = pdm_result if pdm_result is not None else run_pdm_closed(scene, pdm, config, v2=True)
     except RouteError as exc:
         raise MetricCacheError(f"scene {scene.token}: PDM-Closed failed: {exc}") from None
     tracks = interpolate_gt_tracks(scene)
@@ -107,5 +107,8 @@ def _epdms_inputs(scene: Scene, frame, result: PDMClosedResult):
         route = load_route(scene.map_api, frame.roadblock_ids)
     except RouteError as exc:
         raise MetricCacheError(f"scene {scene.token}: the logged route: {exc}") from None
-    plan = result.v2_poses if result.v2_poses is not None else result.poses
+    if result.v2_poses is None:  # a result of run_pdm_closed(v2=False): v2's plan may be another proposal
+        raise MetricCacheError(f"scene {scene.token}: the PDM-Closed result lacks NAVSIM v2's choice "
+                               "(run_pdm_closed(..., v2=True))")
+    plan = result.v2_poses
     return build_epdms_inputs(scene, {lane.id: lane.polygon for lane in route.lanes}, plan)

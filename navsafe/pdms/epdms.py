@@ -150,8 +150,10 @@ class EPDMSContext:
     synthetic: bool = False
 
     @classmethod
-    def from_cache(cls, cache, config: PDMSConfig = DEFAULT_CONFIG) -> EPDMSContext:
-        """From a :class:`~navsafe.pdms.metric_cache.MetricCache` that carries :class:`EPDMSInputs`."""
+    def from_cache(cls, cache, config: PDMSConfig = DEFAULT_CONFIG, map_context: MapContext | None = None) -> EPDMSContext:
+        """From a :class:`~navsafe.pdms.metric_cache.MetricCache` that carries :class:`EPDMSInputs`;
+        ``map_context``: the cache's, already built (a PDMS context of the same cache has one: its lazily
+        built membership grids are then shared)."""
         if cache.epdms is None:
             raise NavsafeError(f"token {cache.token}: its metric cache has no NAVSIM v2 inputs (made by hand?); "
                                "build it with `navsafe pdms cache` (or let `navsafe eval` build it)")
@@ -159,7 +161,7 @@ class EPDMSContext:
 
         e = cache.epdms
         reference = sample_pose_trajectory(e.reference_poses, cache.trajectory_times_us, cache.timestamp_us, config)
-        base = V2Base(np.asarray(cache.initial_state, dtype=np.float64), reference, cache.map_context(),
+        base = V2Base(np.asarray(cache.initial_state, dtype=np.float64), reference, map_context or cache.map_context(),
                       int(cache.timestamp_us), config)
         from navsafe.data.two_stage import is_synthetic_token
 

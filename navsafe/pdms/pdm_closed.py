@@ -449,9 +449,10 @@ def score_proposal_set(metrics: MetricArrays, config: PDMSConfig = DEFAULT_CONFI
 
 
 def run_pdm_closed(
-    scene: Scene, pdm: PDMClosedConfig = DEFAULT_PDM_CLOSED, config: PDMSConfig = DEFAULT_CONFIG
+    scene: Scene, pdm: PDMClosedConfig = DEFAULT_PDM_CLOSED, config: PDMSConfig = DEFAULT_CONFIG, v2: bool = False
 ) -> PDMClosedResult:
-    """Plan once at the current frame of ``scene`` (needs ``scene.map_api``).
+    """Plan once at the current frame of ``scene`` (needs ``scene.map_api``). ``v2``: also NAVSIM v2's choice
+    (``v2_scores``, ``v2_best``, ``v2_poses``; what a metric cache stores for EPDMS, not what the agent drives).
 
     Raises:
         RouteError: the route is empty or names ids that are not in the map.
@@ -506,12 +507,13 @@ def run_pdm_closed(
     metrics = score_states(states, scoring_observation, drivable_context, config)
     scores = score_proposal_set(metrics, config)
     best = int(np.argmax(scores))
-    # NAVSIM v2's PDM-Closed chooses with v2's scorer (TLC, DDC as a multiplier, LK, ...): its own plan
-    v2_scores = pdm_closed_scores_v2(states, scoring_observation, drivable_context, forecast, config)
-    v2_best = int(np.argmax(v2_scores))
     # 7. extend the best proposal to 5 s
     poses = generator.extend(best)
-    v2_poses = poses if v2_best == best else generator.extend(v2_best)
+    v2_scores = v2_best = v2_poses = None
+    if v2:  # NAVSIM v2's PDM-Closed chooses with v2's scorer (TLC, DDC as a multiplier, LK, ...): its own plan
+        v2_scores = pdm_closed_scores_v2(states, scoring_observation, drivable_context, forecast, config)
+        v2_best = int(np.argmax(v2_scores))
+        v2_poses = poses if v2_best == best else generator.extend(v2_best)
     times = frame.timestamp_us + np.arange(pdm.trajectory_num_poses + 1, dtype=np.int64) * int(
         pdm.interval_s * 1e6
     )

@@ -209,14 +209,7 @@ def _simulate_and_write(world: World, out: Path, split: str, index: int, scenari
         rear = np.array([cx - REAR_AXLE_TO_CENTER_M * math.cos(h), cy - REAR_AXLE_TO_CENTER_M * math.sin(h), h])
         # what the ego's IMU says at the frame (no look into the future)
         accel, yaw_rate = accel10[k * KEYFRAME_EVERY], yaw_rate10[k * KEYFRAME_EVERY]
-        boxes, names, vels, tracks = [], [], [], []
-        for a in snap["actors"]:
-            if np.hypot(a["box"][0] - cx, a["box"][1] - cy) > ANNOTATION_RADIUS_M:
-                continue
-            boxes.append(a["box"])
-            names.append(a["kind"])
-            vels.append(a["vel"])
-            tracks.append(a["track"])
+        boxes, names, vels, tracks = annotated_actors(snap, cx, cy)
         cmd = spec.driving_command(ego.path, snap["ego_s"], rear)
         frame = build_frame(
             token=tokens[k], timestamp_us=1_767_225_600_000_000 + index * 10_000_000_000 + k * 500_000,
@@ -366,6 +359,20 @@ def _boxes_to_global(net: RoadNetwork, boxes: np.ndarray) -> np.ndarray:
         out[:, 0] += net.builder.origin_xy_m[0]
         out[:, 1] += net.builder.origin_xy_m[1]
     return out
+
+
+def annotated_actors(snap: dict, cx: float, cy: float) -> tuple[list, list, list, list]:
+    """Boxes, kinds, velocities and track tokens of a snapshot's actors within the annotation radius of the
+    ego centre ``(cx, cy)`` (local frame), in the snapshot's order."""
+    boxes, names, vels, tracks = [], [], [], []
+    for a in snap["actors"]:
+        if np.hypot(a["box"][0] - cx, a["box"][1] - cy) > ANNOTATION_RADIUS_M:
+            continue
+        boxes.append(a["box"])
+        names.append(a["kind"])
+        vels.append(a["vel"])
+        tracks.append(a["track"])
+    return boxes, names, vels, tracks
 
 
 def _snapshot(sim: TrafficSim) -> dict:

@@ -182,11 +182,11 @@ def _write_synthetic_log(world: Path, run, log_frames: list, preset, seed: int, 
                          offset: tuple[float, float]) -> tuple[str, str]:
     """The synthetic log of one offset: key frames ``k + 4 .. k + 18``; returns (token at k + 8, token at k + 7)."""
     from navsafe.world.generate import (
-        ANNOTATION_RADIUS_M,
         KEYFRAME_EVERY,
         _boxes_to_global,
         _ground_cache,
         _to_global,
+        annotated_actors,
     )
     from navsafe.world.sensors_render import render_front_camera, render_lidar
     from navsafe.world.traffic import REAR_AXLE_TO_CENTER_M
@@ -210,14 +210,7 @@ def _write_synthetic_log(world: Path, run, log_frames: list, preset, seed: int, 
         cx, cy = cx + dlon * c - dlat * s, cy + dlon * s + dlat * c
         rear = np.array([cx - REAR_AXLE_TO_CENTER_M * c, cy - REAR_AXLE_TO_CENTER_M * s, h])
         accel, yaw_rate = run.accel10[j * KEYFRAME_EVERY], run.yaw_rate10[j * KEYFRAME_EVERY]
-        boxes, names, vels, tracks = [], [], [], []
-        for a in snap["actors"]:
-            if np.hypot(a["box"][0] - cx, a["box"][1] - cy) > ANNOTATION_RADIUS_M:
-                continue
-            boxes.append(a["box"])
-            names.append(a["kind"])
-            vels.append(a["vel"])
-            tracks.append(a["track"])
+        boxes, names, vels, tracks = annotated_actors(snap, cx, cy)
         cmd = run.spec.driving_command(run.setup.ego.path, snap["ego_s"], rear)
         frame = build_frame(
             token=tokens[n], timestamp_us=int(log_frames[j]["timestamp"]), log_name=name, log_token=log_token,
