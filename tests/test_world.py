@@ -318,6 +318,69 @@ def test_validation_logs_are_every_tenth_of_each_kind():
     assert val == {"o009", "o019", "o029", "o039", "c009", "c019"}
 
 
+def test_validation_by_kept_tokens_takes_a_tenth_of_the_category_tokens_and_keeps_each_floor():
+    from navsafe.world.generate import validation_logs
+
+    recs = [{"split": "trainval", "log_name": f"o{i:03d}", "category": "ordinary"} for i in range(40)]
+    kept = {"a0": 21, "b0": 3, "b1": 4, "b2": 5, "c0": 2, "c1": 2, "c2": 2, "c3": 2, "d0": 0, "d1": 6}
+    recs += [{"split": "trainval", "log_name": n, "category": n[0].upper()} for n in kept]
+    val = validation_logs(recs, kept, navtrain_tokens=6)
+    assert {"o009", "o019", "o029", "o039"} <= val
+    held = {n for n in val if not n.startswith("o")}
+    # a tenth of the 47 kept category tokens: 4-5, from the categories that can spare them
+    assert 3 <= sum(kept[n] for n in held) <= 7, held
+    per_cat = {c: sum(k for n, k in kept.items() if n[0] == c and n not in held) for c in "abcd"}
+    # A (one log) and D (6: at the floor) keep all theirs; no log that kept nothing is held out
+    assert per_cat["a"] == 21 and per_cat["d"] == 6 and "d0" not in held
+    assert all(per_cat[c] >= 6 for c in "bc")
+    # nothing to spare: nothing held out
+    assert validation_logs(recs, kept, navtrain_tokens=50) == {"o009", "o019", "o029", "o039"}
+    # without kept counts, every 10th category log (the rule for unfiltered worlds)
+    assert len(validation_logs(recs) - {"o009", "o019", "o029", "o039"}) == 1
+
+
+TOP_UP = Preset("test-topup", test_logs_per_category=0, test_ordinary_logs=0, train_logs_per_category=0.1,
+                train_ordinary_logs=2, camera_px=(96, 54), max_clip_s=14.0, train_category_tokens=1)
+
+
+@pytest.fixture(scope="module")
+def topped_up_world(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("topup") / "world"
+    generate_world(root, TOP_UP, seed=5, workers=2)
+    return root
+
+
+def test_train_categories_are_topped_up_by_kept_tokens(topped_up_world: Path, tmp_path: Path):
+    import pandas as pd
+
+    manifest = json.loads((topped_up_world / "navsafe_world" / "scenarios.json").read_text())
+    info = manifest["train_top_up"]
+    assert info["navtrain_tokens"] == 1 and info["target_tokens"] == 2
+    logs = [r for r in manifest["logs"] if r["split"] == "trainval"]
+    # one planned clip per category (0.1 x weight, at least one) and the ordinary ones come first
+    planned = {r["log_name"] for r in logs if int(r["log_name"][-5:]) < len(CATEGORY_SCENARIOS) + 2}
+    added = [r for r in logs if r["log_name"] not in planned]
+    assert info["rounds"] and added and all(r["category"] != "ordinary" for r in added)
+    assert len(added) == sum(sum(rd["clips_added"].values()) for rd in info["rounds"])
+    # every category short before a round got its clips in that round, no other did
+    for rd in info["rounds"]:
+        assert set(rd["clips_added"]) == {c for c, n in rd["kept_before"].items() if n < info["target_tokens"]}
+    tc = pd.read_csv(topped_up_world / "navsafe_world" / "token_categories.csv")
+    sf = read_filter_table(topped_up_world)
+    kept = sf[sf["kept"]].merge(tc[["token", "category", "scene_split"]], on="token", suffixes=("_filter", ""))
+    counts = kept[kept["category"] != "ordinary"].groupby("category").size()
+    # the top-up's own count of kept tokens is what the world's filter kept
+    assert {c: int(counts.get(c, 0)) for c in info["kept"]} == info["kept"]
+    in_navtrain = kept[(kept["category"] != "ordinary") & (kept["scene_split"] == "navtrain")].groupby("category").size()
+    for cat in CATEGORY_CODES:
+        if cat not in info["short"]:
+            assert in_navtrain.get(cat, 0) >= info["navtrain_tokens"], cat
+    # the same world, sequentially: byte for byte
+    again = tmp_path / "again"
+    generate_world(again, TOP_UP, seed=5, workers=1)
+    assert _tree_hashes(again) == _tree_hashes(topped_up_world)
+
+
 def test_category_tokens_come_before_the_reaction_and_the_splits_nest(small_world: Path):
     manifest = json.loads((small_world / "navsafe_world" / "scenarios.json").read_text())
     logs = {r["log_name"]: r for r in manifest["logs"]}

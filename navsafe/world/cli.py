@@ -117,6 +117,13 @@ def stats_command(root: Path = typer.Argument(..., help="A folder written by 'na
     for row in rows:
         table.add_row(*row)
     console.print(table)
+    top_up = manifest.get("train_top_up")
+    if top_up:
+        added = sum(sum(r["clips_added"].values()) for r in top_up["rounds"])
+        short = ", ".join(top_up["short"]) or "none"
+        console.print(f"train categories topped up to {top_up['target_tokens']} kept tokens each "
+                      f"({top_up['navtrain_tokens']} in navtrain once navval is held out): {added} clips added in "
+                      f"{len(top_up['rounds'])} rounds; still short: {short}")
 
 
 def _weather(rec: dict) -> str:

@@ -133,6 +133,26 @@ def filter_world(root: str | Path, workers: int = 1, rule: SplitFilterRule = DEF
     return rows
 
 
+def score_logs(root: str | Path, split: str, log_names: list[str], name: str, workers: int = 1,
+               progress: ProgressCallback | None = None, rule: SplitFilterRule = DEFAULT_RULE) -> dict[str, tuple[str, bool]]:
+    """``token -> (log_name, kept)`` for every candidate token of ``log_names`` (in the log folder
+    ``split``), scored as :func:`filter_world` scores them: the metric caches it builds stay in the
+    world's cache (the later :func:`filter_world` reuses them), the journal is
+    ``filter_runs/<name>.jsonl`` beside the filter of those logs, ``filter_runs/<name>.yaml``."""
+    from navsafe.data.scene_filter import SceneFilter
+
+    root = Path(root)
+    path = root / "navsafe_world" / "filter_runs" / f"{name}.yaml"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_scene_filter(path, SceneFilter(frame_interval=1, log_names=tuple(sorted(log_names))))
+    scored = _score_split(root, name, split, path, workers, progress)
+    out = {}
+    for token, rec in scored.items():
+        h, c = rec["human"], rec["constant_velocity"]
+        out[token] = (rec["log_name"], rule.verdict(_num(h["pdms"]), _num(c["pdms"]), h["error"], c["error"])[0])
+    return out
+
+
 def _write_navsafe_filter(root: Path, rows: list[dict]) -> None:
     """``navsafe.yaml``: the kept navtest tokens with a category (and their logs), from the verdict rows."""
     navtest = DataRoot(root).filter_path("navtest")

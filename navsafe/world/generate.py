@@ -64,6 +64,9 @@ class Preset:
     max_clip_s: float = 24.0
     ordinary_mix: tuple[str, ...] = ("ordinary_junction", "ordinary_curves", "ordinary_cruise")
     max_log_weight: float | None = None  # caps each category's log_weight (the quick world: fewer logs)
+    #: the fewest kept (filtered) tokens of each category in navtrain, once navval is held out: train
+    #: clips of a category are added (:func:`top_up_train_categories`) until its kept tokens reach it
+    train_category_tokens: int = 0
 
 
 #: ordinary driving as navtest has it: mostly junctions (turns, queues) and curves, some cruising
@@ -78,9 +81,13 @@ PRESETS: dict[str, Preset] = {
     # logs per category are scaled by each category's log_weight (few kept tokens, more clips)
     # train: the long tail (every category, but few logs of each: a few % of the tokens), 10 % of
     # the train logs held out as navval; test: enriched in categories (>= 20 tokens each, mini)
-    "mini": Preset("mini", 2, 12, 0.5, 320, max_clip_s=30.0, ordinary_mix=ORDINARY_MIX),
+    # train: 0.3 clips per category x weight, then topped up to 6 kept tokens of each category in navtrain
+    # (0.14 % of about 4,400)
+    "mini": Preset("mini", 2, 12, 0.3, 320, max_clip_s=30.0, ordinary_mix=ORDINARY_MIX, train_category_tokens=6),
     "navtest": Preset("navtest", 1, 850, 0, 0, max_clip_s=40.0, ordinary_mix=ORDINARY_MIX),
-    "navtrain": Preset("navtrain", 0, 0, 1.5, 2000, max_clip_s=30.0, ordinary_mix=ORDINARY_MIX),
+    # topped up to 30 kept tokens of each category in navtrain (0.11 % of about 26,000)
+    "navtrain": Preset("navtrain", 0, 0, 1.5, 2000, max_clip_s=30.0, ordinary_mix=ORDINARY_MIX,
+                       train_category_tokens=30),
 }
 
 #: Map locations of the world and their road parameters (lane widths, speeds, signal timing).
@@ -481,8 +488,12 @@ def generate_world(out: str | Path, preset: str | Preset = "mini", seed: int = 0
         records.append(rec)
         if progress is not None:
             progress(i + 1, len(jobs), f"logs {rec['log_name']}")
+    kept_by_log, top_up = None, None
+    if split_filter and preset.train_category_tokens > 0:
+        extra, kept_by_log, top_up = top_up_train_categories(out, records, jobs, preset, seed, workers, progress)
+        records += extra
     records.sort(key=lambda r: (r["split"], r["log_name"]))
-    manifest, categories = _write_sidecars(out, records, preset, seed)
+    manifest, categories = _write_sidecars(out, records, preset, seed, kept_by_log, top_up)
     from navsafe.world.filtering import SPLITS, all_filter_path, filter_world
 
     if split_filter:
@@ -494,25 +505,112 @@ def generate_world(out: str | Path, preset: str | Preset = "mini", seed: int = 0
     return manifest
 
 
-def _write_sidecars(out: Path, records: list[dict], preset: Preset, seed: int) -> tuple[dict, dict[str, str]]:
+def token_labels(rec: dict) -> list[tuple[str, str, bool]]:
+    """``(token, category, in_event_window)`` for every token of a log record: a token carries its
+    log's category when it lies in the event window and before the human's reaction shows (the cause
+    is there, the answer not yet), else :data:`ORDINARY`."""
+    t0, t1 = rec["event_window_s"]
+    t_react = rec.get("reaction_s", float("inf"))
+    out = []
+    for tok, t in zip(rec["tokens"], rec["token_times_s"]):
+        in_event = rec["category"] != ORDINARY and t0 <= t <= t1
+        out.append((tok, rec["category"] if in_event and t < t_react else ORDINARY, in_event))
+    return out
+
+
+#: top-up rounds at most, and clips of one category at most per round
+TOP_UP_ROUNDS = 5
+TOP_UP_MAX_CLIPS = 4
+
+
+def top_up_train_categories(out: Path, records: list[dict], jobs: list, preset: Preset, seed: int, workers: int,
+                            progress: Callable[[int, int, str], None] | None = None
+                            ) -> tuple[list[dict], dict[str, int], dict]:
+    """Add train clips of every category short of kept tokens, until each has enough for
+    ``preset.train_category_tokens`` in navtrain once navval is held out (navtrain's long tail:
+    every category present, each rare).
+
+    A category's clips keep few or many tokens through NAVSIM's filtering (0-21 per clip), so the
+    count is set by the tokens kept, not by the clips: the category train logs are scored as the
+    filter scores them (:func:`navsafe.world.filtering.score_logs`), and each category below its
+    target (``ceil(train_category_tokens / 0.9)``, room for navval) gets ``ceil(deficit / kept per
+    clip)`` more clips, kept per clip taken as ``(kept + 1) / (clips + 1)`` (at most
+    :data:`TOP_UP_MAX_CLIPS` a round, :data:`TOP_UP_ROUNDS` rounds), drawn as every log is, from
+    ``(seed, split, index)`` with indices after the planned ones. Deterministic in the seed, whatever
+    ``workers``. Returns the new records, the kept category tokens per train category log, and what
+    was done (for the manifest)."""
+    from navsafe.parallel import map_tokens
+    from navsafe.world.filtering import score_logs
+    from navsafe.world.scenarios import CATEGORY_CODES
+
+    target = math.ceil(preset.train_category_tokens / (1.0 - VALIDATION_SHARE))
+    train = [r for r in records if r["split"] == "trainval" and r["category"] != ORDINARY]
+    next_index = 1 + max((i for split, i, *_ in jobs if split == "trainval"), default=-1)
+    kept_by_log: dict[str, int] = {}
+    new_records: list[dict] = []
+    rounds: list[dict] = []
+    backend = "sequential" if workers <= 1 else "process"
+    batch = train
+    for round_no in range(TOP_UP_ROUNDS + 1):
+        labels = {tok: cat for rec in batch for tok, cat, _ in token_labels(rec)}
+        scored = score_logs(out, "trainval", [r["log_name"] for r in batch], f"train_categories_{round_no}",
+                            workers=workers, progress=progress) if batch else {}
+        for rec in batch:
+            kept_by_log.setdefault(rec["log_name"], 0)
+        for token, (log_name, kept) in scored.items():
+            if kept and labels.get(token, ORDINARY) != ORDINARY:
+                kept_by_log[log_name] += 1
+        all_train = train + new_records
+        kept = {c: 0 for c in CATEGORY_CODES}
+        clips = {c: 0 for c in CATEGORY_CODES}
+        for rec in all_train:
+            clips[rec["category"]] += 1
+            kept[rec["category"]] += kept_by_log[rec["log_name"]]
+        short = {c: target - n for c, n in kept.items() if n < target}
+        if not short or round_no == TOP_UP_ROUNDS:
+            break
+        added = {}
+        new_jobs = []
+        for name, code in CATEGORY_CODES.items():  # table order
+            if name not in short:
+                continue
+            per_clip = (kept[name] + 1) / (clips[name] + 1)  # kept per clip so far, drawn towards 1
+            n = min(TOP_UP_MAX_CLIPS, math.ceil(short[name] / per_clip))
+            added[name] = n
+            new_jobs += [("trainval", next_index + i, code, preset, seed) for i in range(n)]
+            next_index += n
+        rounds.append({"kept_before": dict(kept), "clips_added": added})
+        batch = []
+        for i, rec in enumerate(map_tokens(_run_job, new_jobs, backend=backend, workers=workers,
+                                           initializer=_init_worker, initargs=(seed, str(out)))):
+            batch.append(rec)
+            if progress is not None:
+                progress(i + 1, len(new_jobs), f"train top-up {round_no + 1}: logs {rec['log_name']}")
+        batch.sort(key=lambda r: r["log_name"])
+        new_records += batch
+    info = {"target_tokens": target, "navtrain_tokens": preset.train_category_tokens, "rounds": rounds,
+            "kept": kept, "clips": clips, "short": sorted(c for c in short)}
+    return new_records, kept_by_log, info
+
+
+def _write_sidecars(out: Path, records: list[dict], preset: Preset, seed: int,
+                    kept_by_log: dict[str, int] | None = None, top_up: dict | None = None) -> tuple[dict, dict[str, str]]:
     root = DataRoot(out)
     side = root.world_dir
     side.mkdir(exist_ok=True)
     token_rows = []
-    val_logs = validation_logs(records)
+    val_logs = validation_logs(records, kept_by_log, preset.train_category_tokens)
     for rec in records:
         rec["scene_split"] = ("navtest" if rec["split"] == "test"
                               else "navval" if rec["log_name"] in val_logs else "navtrain")
-        t0, t1 = rec["event_window_s"]
-        t_react = rec.get("reaction_s", float("inf"))
-        for tok, t in zip(rec["tokens"], rec["token_times_s"]):
-            in_event = rec["category"] != ORDINARY and t0 <= t <= t1
-            # a category token: the cause is there and the human's reaction has not shown yet
-            labelled = in_event and t < t_react
-            token_rows.append((tok, rec["split"], rec["log_name"], rec["category"] if labelled else ORDINARY,
-                               rec["category"], in_event, f"{t - t0:.1f}" if labelled else "",
-                               rec["scene_split"]))
+        t0 = rec["event_window_s"][0]
+        for (tok, category, in_event), t in zip(token_labels(rec), rec["token_times_s"]):
+            labelled = category != ORDINARY
+            token_rows.append((tok, rec["split"], rec["log_name"], category, rec["category"], in_event,
+                               f"{t - t0:.1f}" if labelled else "", rec["scene_split"]))
     manifest = {"generator": GENERATOR, "seed": seed, "preset": asdict(preset), "logs": records}
+    if top_up is not None:
+        manifest["train_top_up"] = top_up
     root.scenarios_path.write_text(json.dumps(manifest, indent=1, sort_keys=True, default=_json) + "\n")
     with root.token_categories_path.open("w", newline="") as fh:
         w = csv.writer(fh)
@@ -535,18 +633,49 @@ def _write_sidecars(out: Path, records: list[dict], preset: Preset, seed: int) -
 VALIDATION_SHARE = 0.1
 
 
-def validation_logs(records: list[dict]) -> set[str]:
-    """The train logs held out as ``navval``: every 10th of each kind (category logs, ordered by
-    category then log name, so that the held-out ones are of different categories; then ordinary
-    logs, in log order), so that navval has navtrain's category share."""
+def validation_logs(records: list[dict], kept_by_log: dict[str, int] | None = None,
+                    navtrain_tokens: int = 0) -> set[str]:
+    """The train logs held out as ``navval`` (about :data:`VALIDATION_SHARE` of them, with navtrain's
+    category share).
+
+    Ordinary logs: every 10th, in log order. Category logs, without ``kept_by_log``: every 10th,
+    ordered by category then log name. With ``kept_by_log`` (a log's kept category tokens after the
+    filtering; :func:`top_up_train_categories`): category logs are held out until navval holds a
+    tenth of the train split's kept category tokens, each time the smallest log with kept tokens of
+    the category that has the most left, never leaving a category below ``navtrain_tokens`` in
+    navtrain; logs that kept none stay in navtrain."""
     train = sorted((r for r in records if r["split"] == "trainval"), key=lambda r: (r["category"], r["log_name"]))
     by_kind: dict[str, list[str]] = {}
     for r in train:
         by_kind.setdefault(ORDINARY if r["category"] == ORDINARY else "category", []).append(r["log_name"])
     out: set[str] = set()
-    for names in by_kind.values():
+    for kind, names in by_kind.items():
+        if kind != ORDINARY and kept_by_log is not None:
+            continue
         # the k-th held out where the running count of 10 % passes a whole number
         out.update(n for i, n in enumerate(names) if int((i + 1) * VALIDATION_SHARE) > int(i * VALIDATION_SHARE))
+    if kept_by_log is None:
+        return out
+    logs: dict[str, list[tuple[int, str]]] = {}
+    for r in train:
+        if r["category"] != ORDINARY and kept_by_log.get(r["log_name"], 0) > 0:
+            logs.setdefault(r["category"], []).append((kept_by_log[r["log_name"]], r["log_name"]))
+    left = {c: sum(k for k, _ in v) for c, v in logs.items()}
+    for v in logs.values():
+        v.sort()
+    target = VALIDATION_SHARE * sum(left.values())
+    held = 0
+    while held < target:
+        options = [(c, v[0]) for c, v in logs.items() if v and left[c] - v[0][0] >= navtrain_tokens]
+        if not options:
+            break
+        cat, (k, name) = min(options, key=lambda o: (-left[o[0]], o[0]))
+        if held and held + k - target > target - held:
+            break  # taking it would overshoot by more than stopping short
+        out.add(name)
+        held += k
+        left[cat] -= k
+        logs[cat].pop(0)
     return out
 
 
