@@ -82,7 +82,8 @@ def _printer(label: str, stages: dict | None = None):
     def progress(done: int, total: int, what: str) -> None:
         now = time.monotonic()
         if stages is not None:
-            stage = what.rsplit(" ", 1)[0] if what.startswith(("logs", "nav")) else what
+            # "logs NAME", "navtest: metric caches TOKEN", "train_categories_0: ...", "train top-up 1: logs NAME"
+            stage = what.rsplit(" ", 1)[0] if what.startswith(("logs", "nav", "train")) else what
             first, _ = stages.get(stage, (now - start, 0.0))
             stages[stage] = (first, now - start)
         if now - last[0] > 10.0 or done == total:
@@ -115,7 +116,7 @@ def check_lines(info: dict, cats: dict[str, str]) -> list[str]:
     lines = []
     human, cv = info["results"]["human"], info["results"]["constant_velocity"]
     htab, ctab, ptab = (info["tables"][a] for a in AGENTS)
-    categories = [c for c in htab.index if c not in ("overall", "ordinary")]
+    categories = [c for c in htab.index if c != "ordinary" and not str(c).startswith("overall")]
     is_cat = cv["token"].map(cats).fillna("ordinary") != "ordinary"
     cv_all = 100 * cv["pdms"].fillna(0).mean()
     cv_cat = 100 * cv.loc[is_cat, "pdms"].fillna(0).mean()
