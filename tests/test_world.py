@@ -339,6 +339,22 @@ def test_validation_by_kept_tokens_takes_a_tenth_of_the_category_tokens_and_keep
     assert len(validation_logs(recs) - {"o009", "o019", "o029", "o039"}) == 1
 
 
+def test_a_cause_that_arises_labels_from_one_reaction_time_before_the_reaction():
+    from navsafe.world.generate import token_labels
+
+    rec = {"category": "Yielding", "event_window_s": (1.0, 10.0), "reaction_s": 6.0,
+           "tokens": [f"t{k}" for k in range(24)], "token_times_s": [0.5 * k for k in range(24)]}
+    labelled = [tok for tok, cat, _ in token_labels(rec) if cat != "ordinary"]
+    assert labelled == [f"t{k}" for k in range(2, 12)]  # the window's frames before the reaction
+    rec["cause_s"] = 6.0 - 1.2  # the driver's reaction time before its reaction
+    labelled = [tok for tok, cat, _ in token_labels(rec) if cat != "ordinary"]
+    assert labelled == ["t10", "t11"]
+    in_window = [tok for tok, _, inside in token_labels(rec) if inside]
+    assert in_window == [f"t{k}" for k in range(2, 21)]  # the window itself is unchanged
+    rec["cause_s"] = 0.0  # never before the window
+    assert sum(cat != "ordinary" for _, cat, _ in token_labels(rec)) == 10
+
+
 TOP_UP = Preset("test-topup", test_logs_per_category=0, test_ordinary_logs=0, train_logs_per_category=0.1,
                 train_ordinary_logs=2, camera_px=(96, 54), max_clip_s=14.0, train_category_tokens=1)
 
@@ -392,11 +408,20 @@ def test_category_tokens_come_before_the_reaction_and_the_splits_nest(small_worl
         by_log.setdefault(r["log_name"], []).append(r)
     for log_name, toks in by_log.items():
         rec = logs[log_name]
-        t0, _ = rec["event_window_s"]
+        t0 = max(rec["event_window_s"][0], rec["cause_s"])  # the window's start, or when the cause arose
         times = dict(zip(rec["tokens"], rec["token_times_s"]))
         for r in toks:
             t = times[r["token"]]
-            assert t < rec["reaction_s"] and float(r["since_cause_s"]) == pytest.approx(t - t0, abs=0.05)
+            assert t0 <= t < rec["reaction_s"] and float(r["since_cause_s"]) == pytest.approx(t - t0, abs=0.05)
+    # a cause that arises: labelled from one reaction time of the driver before the reaction
+    arising = [r for r in logs.values() if CATEGORY_CODES.get(r["category"]) in ("YLD", "YLLT", "UNPL", "BWTH")
+               and math.isfinite(r["reaction_s"])]
+    assert arising
+    for rec in arising:
+        lead = rec["reaction_s"] - rec["cause_s"]
+        assert 0.7 - 1e-9 <= lead <= 1.5 + 1e-9 or rec["cause_s"] == rec["event_window_s"][0], rec["log_name"]
+    others = [r for r in logs.values() if CATEGORY_CODES.get(r["category"]) in ("EXR", "ENR", "RDBT", "OTLC", "NLA", "UNTS")]
+    assert others and all(r["cause_s"] == r["event_window_s"][0] for r in others)
     # navsafe.yaml: the navtest tokens with a category; navval and navtrain never share a log
     navtest = read_scene_filter(small_world / "scene_filters" / "navtest.yaml")
     navsafe = read_scene_filter(small_world / "scene_filters" / "navsafe.yaml")

@@ -141,6 +141,9 @@ class LogRecord:
     notes: dict = field(default_factory=dict)
     #: when the human's reaction to the cause first shows in the ego status (s; inf: never)
     reaction_s: float = float("inf")
+    #: the first moment a token may carry the category (s): the window's start, or for a cause
+    #: that arises (``Setup.cause_arises``) one reaction time of the driver before the reaction
+    cause_s: float = float("-inf")
 
 
 @dataclass
@@ -250,8 +253,11 @@ def _simulate_and_write(world: World, out: Path, split: str, index: int, scenari
         passed = [0.5 * k for k, snap in enumerate(samples) if snap["ego_s"] >= setup.reaction_path_s_m]
         if passed:
             t_react = min(t_react, passed[0])
+    t_cause = t0
+    if setup.cause_arises and math.isfinite(t_react):
+        t_cause = max(t0, t_react - ego.params.reaction_time_s)
     return LogRecord(log_name, split, location, spec.category, setup.site, (t0, t1), weather, tokens,
-                     [0.5 * k for k in range(len(tokens))], setup.notes, reaction_s=t_react)
+                     [0.5 * k for k in range(len(tokens))], setup.notes, reaction_s=t_react, cause_s=t_cause)
 
 
 #: the ego's braking that counts as its reaction to the category's cause (m/s^2): gentler speed
@@ -511,10 +517,11 @@ def token_labels(rec: dict) -> list[tuple[str, str, bool]]:
     is there, the answer not yet), else :data:`ORDINARY`."""
     t0, t1 = rec["event_window_s"]
     t_react = rec.get("reaction_s", float("inf"))
+    t_cause = max(t0, rec.get("cause_s", float("-inf")))
     out = []
     for tok, t in zip(rec["tokens"], rec["token_times_s"]):
         in_event = rec["category"] != ORDINARY and t0 <= t <= t1
-        out.append((tok, rec["category"] if in_event and t < t_react else ORDINARY, in_event))
+        out.append((tok, rec["category"] if in_event and t_cause <= t < t_react else ORDINARY, in_event))
     return out
 
 
@@ -603,7 +610,7 @@ def _write_sidecars(out: Path, records: list[dict], preset: Preset, seed: int,
     for rec in records:
         rec["scene_split"] = ("navtest" if rec["split"] == "test"
                               else "navval" if rec["log_name"] in val_logs else "navtrain")
-        t0 = rec["event_window_s"][0]
+        t0 = max(rec["event_window_s"][0], rec.get("cause_s", float("-inf")))  # since the cause (arose)
         for (tok, category, in_event), t in zip(token_labels(rec), rec["token_times_s"]):
             labelled = category != ORDINARY
             token_rows.append((tok, rec["split"], rec["log_name"], category, rec["category"], in_event,

@@ -96,6 +96,7 @@ def bad_weather(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     base.weather = weather
     base.event_visible = (hazard.track_token, sight)
     base.reacts = True
+    base.cause_arises = True  # the hazard comes out of the fog; the human brakes a reaction time later
     base.notes = {**base.notes, "weather": kind, "hazard": hazard_kind, "visibility_m": round(sight, 1)}
     return base
 
@@ -109,4 +110,4 @@ def _slow_car(sim, net: RoadNetwork, lane: str, path: Path, s_m: float, speed_mp
     return car
 
 
-SPECS = [ScenarioSpec("BWTH", "Bad weather", bad_weather, rank=8, log_weight=5.0)]
+SPECS = [ScenarioSpec("BWTH", "Bad weather", bad_weather, rank=8, log_weight=6.0)]

@@ -57,6 +57,11 @@ class Setup:
     reacts: bool = True
     #: where (ego path arc length, m) a steering reaction begins (the pull-out of an overtake)
     reaction_path_s_m: float | None = None
+    #: the cause arises at a moment inside the window (a pedestrian stepping out, the car ahead
+    #: braking for the yellow, the gap closing, a hazard out of the fog) and the human answers it
+    #: by braking a reaction time later: the category tokens are the window's frames from one
+    #: reaction time before the reaction to the reaction (before it, the cause has not arisen yet)
+    cause_arises: bool = False
     #: the event defined by sight instead: ``(track token, gap m)``, from the first key frame at
     #: which that actor is within this gap of the ego's front (bad weather: the hazard comes out of
     #: the fog) to the clip's end or the ego's first standstill; replaces ``event_window_s``

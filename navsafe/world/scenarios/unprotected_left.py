@@ -89,7 +89,8 @@ def unprotected_left(net: RoadNetwork, rng: np.random.Generator) -> Setup:
                  # from 18 m before the box until the ego's front reaches the point where it waits
                  # for its gap, 5 m into the box, or it first stands still (behind a left-turner):
                  # extrapolating a standstill into the gap is not what this tests
-                 event_path_s_m=(lane_len - 45.0, lane_len + 4.5 - 0.5 * ego.size_m[0]), event_ends_at_standstill=True)
+                 event_path_s_m=(lane_len - 45.0, lane_len + 4.5 - 0.5 * ego.size_m[0]), event_ends_at_standstill=True,
+                 cause_arises=True)
 
 
 

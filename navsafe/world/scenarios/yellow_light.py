@@ -79,8 +79,8 @@ def yellow_light(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     clear_around(sim, ego)
     spawn_pedestrians(sim, net, rng, 3, site.center, 60.0)
     return Setup(sim, ego, roadblocks_of(net, edges), "signal_junction", max_duration_s=22.0,
-                 event_window_s=(t_yellow, t_red + 4.0),
+                 event_window_s=(t_yellow, t_red + 4.0), cause_arises=True,
                  notes={"t_yellow_s": t_yellow, "turn": turn, "cars_ahead": len(leads)})
 
 
-SPECS = [ScenarioSpec("YLLT", "Yellow light", yellow_light, rank=1, log_weight=14.0)]
+SPECS = [ScenarioSpec("YLLT", "Yellow light", yellow_light, rank=1, log_weight=16.0)]

@@ -101,8 +101,8 @@ def yielding(net: RoadNetwork, rng: np.random.Generator) -> Setup:
                  # the yielding: from 35 m out until the ego's front is 3 m from the crosswalk (where
                  # it stops if someone is crossing; moving off again is no longer yielding)
                  event_path_s_m=(cw_s - 55.0, cw_s - 4.5 - 0.5 * ego.size_m[0]), event_ends_at_standstill=True,
-                 notes={"turn": turn})
+                 cause_arises=True, notes={"turn": turn})
 
 
 
-SPECS = [ScenarioSpec("YLD", "Yielding", yielding, rank=9, log_weight=10.0)]
+SPECS = [ScenarioSpec("YLD", "Yielding", yielding, rank=9, log_weight=18.0)]
