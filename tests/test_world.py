@@ -373,8 +373,12 @@ def test_train_categories_are_topped_up_by_kept_tokens(topped_up_world: Path, tm
     info = manifest["train_top_up"]
     assert info["navtrain_tokens"] == 1 and info["target_tokens"] == 2
     logs = [r for r in manifest["logs"] if r["split"] == "trainval"]
-    # one planned clip per category (0.1 x weight, at least one) and the ordinary ones come first
-    planned = {r["log_name"] for r in logs if int(r["log_name"][-5:]) < len(CATEGORY_SCENARIOS) + 2}
+    # the planned clips (0.1 x weight per category, at least one; the ordinary ones) come first
+    from navsafe.world.generate import plan_jobs
+
+    n_planned = sum(1 for split, *_ in plan_jobs(TOP_UP, 5) if split == "trainval")
+    planned = {r["log_name"] for r in logs if int(r["log_name"][-5:]) < n_planned}
+    assert len(planned) == n_planned
     added = [r for r in logs if r["log_name"] not in planned]
     assert info["rounds"] and added and all(r["category"] != "ordinary" for r in added)
     assert len(added) == sum(sum(rd["clips_added"].values()) for rd in info["rounds"])
