@@ -110,4 +110,4 @@ def _slow_car(sim, net: RoadNetwork, lane: str, path: Path, s_m: float, speed_mp
     return car
 
 
-SPECS = [ScenarioSpec("BWTH", "Bad weather", bad_weather, rank=8, log_weight=6.0)]
+SPECS = [ScenarioSpec("BWTH", "Bad weather", bad_weather, rank=8, log_weight=7.0)]

@@ -54,4 +54,4 @@ def enter_ramp(net: RoadNetwork, rng: np.random.Generator) -> Setup:
 
 
 
-SPECS = [ScenarioSpec("ENR", "Enter ramp", enter_ramp, rank=4, log_weight=1.5)]
+SPECS = [ScenarioSpec("ENR", "Enter ramp", enter_ramp, rank=4, log_weight=2.0)]
