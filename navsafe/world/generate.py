@@ -541,8 +541,8 @@ def top_up_train_categories(out: Path, records: list[dict], jobs: list, preset: 
     count is set by the tokens kept, not by the clips: the category train logs are scored as the
     filter scores them (:func:`navsafe.world.filtering.score_logs`), and each category below its
     target (``ceil(train_category_tokens / 0.9)``, room for navval) gets ``ceil(deficit / kept per
-    clip)`` more clips, kept per clip taken as ``(kept + 1) / (clips + 1)`` (at most
-    :data:`TOP_UP_MAX_CLIPS` a round, :data:`TOP_UP_ROUNDS` rounds), drawn as every log is, from
+    clip)`` more clips, kept per clip taken as ``(kept + 1) / (clips + 1)`` (a round at most doubles
+    a category's clips, or adds :data:`TOP_UP_MAX_CLIPS` to one with fewer; :data:`TOP_UP_ROUNDS` rounds), drawn as every log is, from
     ``(seed, split, index)`` with indices after the planned ones. Deterministic in the seed, whatever
     ``workers``. Returns the new records, the kept category tokens per train category log, and what
     was done (for the manifest)."""
@@ -582,7 +582,8 @@ def top_up_train_categories(out: Path, records: list[dict], jobs: list, preset: 
             if name not in short:
                 continue
             per_clip = (kept[name] + 1) / (clips[name] + 1)  # kept per clip so far, drawn towards 1
-            n = min(TOP_UP_MAX_CLIPS, math.ceil(short[name] / per_clip))
+            # at most doubling the category's clips a round (at least TOP_UP_MAX_CLIPS): the estimate is noisy
+            n = min(max(TOP_UP_MAX_CLIPS, clips[name]), math.ceil(short[name] / per_clip))
             added[name] = n
             new_jobs += [("trainval", next_index + i, code, preset, seed) for i in range(n)]
             next_index += n
