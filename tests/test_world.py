@@ -19,7 +19,7 @@ from navsafe.world.scenarios import CATEGORY_CODES, CATEGORY_SCENARIOS, SCENARIO
 
 runner = CliRunner()
 SMALL = Preset("test-small", test_logs_per_category=1, test_ordinary_logs=1, train_logs_per_category=0,
-               train_ordinary_logs=1, camera_px=(96, 54), max_clip_s=14.0)
+               train_ordinary_logs=1, camera_px=(96, 54), max_clip_s=14.0, max_log_weight=4.0)
 
 
 def _tree_hashes(root: Path) -> dict[str, str]:
