@@ -356,7 +356,8 @@ def test_a_cause_that_arises_labels_from_one_reaction_time_before_the_reaction()
 
 
 TOP_UP = Preset("test-topup", test_logs_per_category=0, test_ordinary_logs=0, train_logs_per_category=0.1,
-                train_ordinary_logs=2, camera_px=(96, 54), max_clip_s=14.0, train_category_tokens=1)
+                train_ordinary_logs=2, camera_px=(96, 54), max_clip_s=14.0, train_category_tokens=1,
+                test_category_tokens=1)
 
 
 @pytest.fixture(scope="module")
@@ -388,13 +389,26 @@ def test_train_categories_are_topped_up_by_kept_tokens(topped_up_world: Path, tm
     tc = pd.read_csv(topped_up_world / "navsafe_world" / "token_categories.csv")
     sf = read_filter_table(topped_up_world)
     kept = sf[sf["kept"]].merge(tc[["token", "category", "scene_split"]], on="token", suffixes=("_filter", ""))
-    counts = kept[kept["category"] != "ordinary"].groupby("category").size()
+    counts = kept[(kept["category"] != "ordinary") & (kept["scene_split"] != "navtest")].groupby("category").size()
     # the top-up's own count of kept tokens is what the world's filter kept
     assert {c: int(counts.get(c, 0)) for c in info["kept"]} == info["kept"]
     in_navtrain = kept[(kept["category"] != "ordinary") & (kept["scene_split"] == "navtrain")].groupby("category").size()
     for cat in CATEGORY_CODES:
         if cat not in info["short"]:
             assert in_navtrain.get(cat, 0) >= info["navtrain_tokens"], cat
+    # navtest likewise: every category with no test clip planned gets them until one token is kept
+    info = manifest["test_top_up"]
+    assert info["target_tokens"] == 1 and info["rounds"]
+    test_logs = [r for r in manifest["logs"] if r["split"] == "test"]
+    assert len(test_logs) == sum(sum(rd["clips_added"].values()) for rd in info["rounds"])
+    assert set(info["rounds"][0]["clips_added"]) == set(CATEGORY_CODES)  # nothing was planned
+    for rd in info["rounds"]:
+        assert set(rd["clips_added"]) == {c for c, n in rd["kept_before"].items() if n < info["target_tokens"]}
+    in_navtest = kept[(kept["category"] != "ordinary") & (kept["scene_split"] == "navtest")].groupby("category").size()
+    assert {c: int(in_navtest.get(c, 0)) for c in info["kept"]} == info["kept"]
+    for cat in CATEGORY_CODES:
+        if cat not in info["short"]:
+            assert in_navtest.get(cat, 0) >= 1, cat
     # the same world, sequentially: byte for byte
     again = tmp_path / "again"
     generate_world(again, TOP_UP, seed=5, workers=1)
@@ -693,3 +707,29 @@ def test_second_stage_scenes_are_the_human_shifted_and_two_stage_eval_runs(small
     assert (out / "stage_two" / "results.parquet").is_file()
     bad = runner.invoke(build_app(), ["world", "second-stage", "--world", str(world), "--offsets", "0:x"])
     assert bad.exit_code != 0 and "--offsets" in bad.output
+
+
+def test_a_cause_in_view_labels_from_when_it_is_within_the_scoring_horizon():
+    import numpy as np
+
+    from navsafe.world.generate import CAUSE_HORIZON_S, cause_in_horizon_s
+
+    # the ego drives at 10 m/s along x towards a parked car whose centre is at x = 100 m (gap from
+    # the ego's front: 100 - x - (4.6 + 4.6) / 2); it is within reach once that gap is <= 40 m
+    def snap(x, v_other=0.0):
+        return {"ego": np.array([x, 0.0, 0.0, 10.0]),
+                "actors": [{"track": "car", "box": np.array([100.0, 0.0, 0.8, 4.6, 1.9, 1.6, 0.0]),
+                            "vel": np.array([v_other, 0.0])},
+                           {"track": "other", "box": np.array([x + 6.0, 0.0, 0.8, 4.6, 1.9, 1.6, 0.0]),
+                            "vel": np.zeros(2)}]}
+
+    samples = [snap(5.0 * k) for k in range(20)]  # key frames 0.5 s apart
+    # gap <= 40 m from x >= 55.4 m: key frame 12 (x = 60 m), t = 6.0 s; "other" is not the cause
+    assert cause_in_horizon_s(samples, ("car",), 0.0, 4.6) == 6.0
+    assert CAUSE_HORIZON_S == 4.0
+    assert cause_in_horizon_s(samples, ("car",), 7.0, 4.6) == 7.0  # never before the window
+    assert cause_in_horizon_s(samples, ("car",), 0.0, 4.6, horizon_s=2.0) == 8.0  # gap <= 20 m: x >= 75.4 (frame 16)
+    # a car ahead going as fast as the ego is never within reach
+    moving = [snap(5.0 * k, v_other=10.0) for k in range(20)]
+    assert cause_in_horizon_s(moving, ("car",), 0.0, 4.6) == float("inf")
+    assert cause_in_horizon_s(samples, ("nobody",), 0.0, 4.6) == float("inf")

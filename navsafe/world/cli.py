@@ -124,6 +124,12 @@ def stats_command(root: Path = typer.Argument(..., help="A folder written by 'na
         console.print(f"train categories topped up to {top_up['target_tokens']} kept tokens each "
                       f"({top_up['navtrain_tokens']} in navtrain once navval is held out): {added} clips added in "
                       f"{len(top_up['rounds'])} rounds; still short: {short}")
+    test_top_up = manifest.get("test_top_up")
+    if test_top_up:
+        added = sum(sum(r["clips_added"].values()) for r in test_top_up["rounds"])
+        short = ", ".join(test_top_up["short"]) or "none"
+        console.print(f"test categories topped up to {test_top_up['target_tokens']} kept navtest tokens each: "
+                      f"{added} clips added in {len(test_top_up['rounds'])} rounds; still short: {short}")
 
 
 def _weather(rec: dict) -> str:

@@ -67,6 +67,9 @@ class Preset:
     #: the fewest kept (filtered) tokens of each category in navtrain, once navval is held out: train
     #: clips of a category are added (:func:`top_up_train_categories`) until its kept tokens reach it
     train_category_tokens: int = 0
+    #: the fewest kept (filtered) tokens of each category in navtest: test clips of a category are
+    #: added (:func:`top_up_test_categories`) until its kept tokens reach it
+    test_category_tokens: int = 0
 
 
 #: ordinary driving as navtest has it: mostly junctions (turns, queues) and curves, some cruising
@@ -82,8 +85,9 @@ PRESETS: dict[str, Preset] = {
     # train: the long tail (every category, but few logs of each: a few % of the tokens), 10 % of
     # the train logs held out as navval; test: enriched in categories (>= 20 tokens each, mini)
     # train: 0.3 clips per category x weight, then topped up to 6 kept tokens of each category in navtrain
-    # (0.14 % of about 4,400)
-    "mini": Preset("mini", 2, 12, 0.3, 320, max_clip_s=30.0, ordinary_mix=ORDINARY_MIX, train_category_tokens=6),
+    # (0.14 % of about 4,400); test: 2 clips per category x weight, topped up to 20 kept tokens each
+    "mini": Preset("mini", 2, 12, 0.3, 320, max_clip_s=30.0, ordinary_mix=ORDINARY_MIX, train_category_tokens=6,
+                   test_category_tokens=20),
     "navtest": Preset("navtest", 1, 850, 0, 0, max_clip_s=40.0, ordinary_mix=ORDINARY_MIX),
     # topped up to 30 kept tokens of each category in navtrain (0.11 % of about 26,000)
     "navtrain": Preset("navtrain", 0, 0, 1.5, 2000, max_clip_s=30.0, ordinary_mix=ORDINARY_MIX,
@@ -256,6 +260,8 @@ def _simulate_and_write(world: World, out: Path, split: str, index: int, scenari
     t_cause = t0
     if setup.cause_arises and math.isfinite(t_react):
         t_cause = max(t0, t_react - ego.params.reaction_time_s)
+    if setup.cause_tracks:
+        t_cause = max(t_cause, cause_in_horizon_s(samples, setup.cause_tracks, t0, ego.size_m[0]))
     return LogRecord(log_name, split, location, spec.category, setup.site, (t0, t1), weather, tokens,
                      [0.5 * k for k in range(len(tokens))], setup.notes, reaction_s=t_react, cause_s=t_cause)
 
@@ -347,6 +353,34 @@ def _window_by_sight(samples: list[dict], track: str, gap_m: float, ego_length_m
     if still:
         last = still[0]
     return 0.5 * first, 0.5 * last
+
+
+#: NAVSIM's scoring horizon (s): a cause further ahead than the ego closes in this time does not
+#: touch the score of a plan that ignores it
+CAUSE_HORIZON_S = 4.0
+
+
+def cause_in_horizon_s(samples: list[dict], tracks: tuple[str, ...], from_s: float, ego_length_m: float,
+                       horizon_s: float = CAUSE_HORIZON_S) -> float:
+    """The first key-frame time (s) at or after ``from_s`` at which one of the actors ``tracks`` is
+    within the ego's reach in ``horizon_s``: its gap (centre distance less both half lengths, m) at
+    most the closing speed (the ego's speed less the actor's velocity along the ego's heading, m/s,
+    never below 0) times ``horizon_s``; ``inf`` when none ever is."""
+    wanted = set(tracks)
+    for k, snap in enumerate(samples):
+        if 0.5 * k < from_s - 1e-9:
+            continue
+        x, y, h, v = snap["ego"]
+        fwd = np.array([math.cos(h), math.sin(h)])
+        for a in snap["actors"]:
+            if a["track"] not in wanted:
+                continue
+            box = a["box"]
+            gap = float(np.hypot(box[0] - x, box[1] - y)) - 0.5 * (ego_length_m + box[3])
+            closing = max(0.0, float(v) - float(np.dot(a["vel"], fwd)))
+            if gap <= closing * horizon_s:
+                return 0.5 * k
+    return float("inf")
 
 
 _GROUND: dict[int, Any] = {}
@@ -494,12 +528,15 @@ def generate_world(out: str | Path, preset: str | Preset = "mini", seed: int = 0
         records.append(rec)
         if progress is not None:
             progress(i + 1, len(jobs), f"logs {rec['log_name']}")
-    kept_by_log, top_up = None, None
+    kept_by_log, top_up, test_top_up = None, None, None
     if split_filter and preset.train_category_tokens > 0:
         extra, kept_by_log, top_up = top_up_train_categories(out, records, jobs, preset, seed, workers, progress)
         records += extra
+    if split_filter and preset.test_category_tokens > 0:
+        extra, _, test_top_up = top_up_test_categories(out, records, jobs, preset, seed, workers, progress)
+        records += extra
     records.sort(key=lambda r: (r["split"], r["log_name"]))
-    manifest, categories = _write_sidecars(out, records, preset, seed, kept_by_log, top_up)
+    manifest, categories = _write_sidecars(out, records, preset, seed, kept_by_log, top_up, test_top_up)
     from navsafe.world.filtering import SPLITS, all_filter_path, filter_world
 
     if split_filter:
@@ -535,42 +572,61 @@ def top_up_train_categories(out: Path, records: list[dict], jobs: list, preset: 
                             ) -> tuple[list[dict], dict[str, int], dict]:
     """Add train clips of every category short of kept tokens, until each has enough for
     ``preset.train_category_tokens`` in navtrain once navval is held out (navtrain's long tail:
-    every category present, each rare).
+    every category present, each rare): :func:`top_up_categories` of the ``trainval`` logs with the
+    target ``ceil(train_category_tokens / 0.9)`` (room for navval)."""
+    target = math.ceil(preset.train_category_tokens / (1.0 - VALIDATION_SHARE))
+    new, kept_by_log, info = top_up_categories(out, records, jobs, preset, seed, workers, "trainval", target, progress)
+    return new, kept_by_log, {"target_tokens": target, "navtrain_tokens": preset.train_category_tokens, **info}
+
+
+def top_up_test_categories(out: Path, records: list[dict], jobs: list, preset: Preset, seed: int, workers: int,
+                           progress: Callable[[int, int, str], None] | None = None
+                           ) -> tuple[list[dict], dict[str, int], dict]:
+    """Add test clips of every category short of ``preset.test_category_tokens`` kept navtest
+    tokens (enough test tokens in every category, by construction rather than by luck):
+    :func:`top_up_categories` of the ``test`` logs."""
+    return top_up_categories(out, records, jobs, preset, seed, workers, "test", preset.test_category_tokens, progress)
+
+
+def top_up_categories(out: Path, records: list[dict], jobs: list, preset: Preset, seed: int, workers: int,
+                      split: str, target: int, progress: Callable[[int, int, str], None] | None = None
+                      ) -> tuple[list[dict], dict[str, int], dict]:
+    """Add clips of ``split`` (``trainval`` or ``test``) to every category with fewer than ``target``
+    kept (filtered) category tokens there.
 
     A category's clips keep few or many tokens through NAVSIM's filtering (0-21 per clip), so the
-    count is set by the tokens kept, not by the clips: the category train logs are scored as the
-    filter scores them (:func:`navsafe.world.filtering.score_logs`), and each category below its
-    target (``ceil(train_category_tokens / 0.9)``, room for navval) gets ``ceil(deficit / kept per
-    clip)`` more clips, kept per clip taken as ``(kept + 1) / (clips + 1)`` (a round at most doubles
-    a category's clips, or adds :data:`TOP_UP_MAX_CLIPS` to one with fewer; :data:`TOP_UP_ROUNDS` rounds), drawn as every log is, from
-    ``(seed, split, index)`` with indices after the planned ones. Deterministic in the seed, whatever
-    ``workers``. Returns the new records, the kept category tokens per train category log, and what
-    was done (for the manifest)."""
+    count is set by the tokens kept, not by the clips: the split's category logs are scored as the
+    filter scores them (:func:`navsafe.world.filtering.score_logs`), and each category below
+    ``target`` gets ``ceil(deficit / kept per clip)`` more clips, kept per clip taken as
+    ``(kept + 1) / (clips + 1)`` (a round at most doubles a category's clips, or adds
+    :data:`TOP_UP_MAX_CLIPS` to one with fewer; :data:`TOP_UP_ROUNDS` rounds), drawn as every log
+    is, from ``(seed, split, index)`` with indices after the planned ones. Deterministic in the
+    seed, whatever ``workers``. Returns the new records, the kept category tokens per category log
+    of the split, and what was done (for the manifest)."""
     from navsafe.parallel import map_tokens
     from navsafe.world.filtering import score_logs
     from navsafe.world.scenarios import CATEGORY_CODES
 
-    target = math.ceil(preset.train_category_tokens / (1.0 - VALIDATION_SHARE))
-    train = [r for r in records if r["split"] == "trainval" and r["category"] != ORDINARY]
-    next_index = 1 + max((i for split, i, *_ in jobs if split == "trainval"), default=-1)
+    stage = "train" if split == "trainval" else split
+    cat_records = [r for r in records if r["split"] == split and r["category"] != ORDINARY]
+    next_index = 1 + max((i for s, i, *_ in jobs if s == split), default=-1)
     kept_by_log: dict[str, int] = {}
     new_records: list[dict] = []
     rounds: list[dict] = []
     backend = "sequential" if workers <= 1 else "process"
-    batch = train
+    batch = cat_records
     for round_no in range(TOP_UP_ROUNDS + 1):
         labels = {tok: cat for rec in batch for tok, cat, _ in token_labels(rec)}
-        scored = score_logs(out, "trainval", [r["log_name"] for r in batch], f"train_categories_{round_no}",
+        scored = score_logs(out, split, [r["log_name"] for r in batch], f"{stage}_categories_{round_no}",
                             workers=workers, progress=progress) if batch else {}
         for rec in batch:
             kept_by_log.setdefault(rec["log_name"], 0)
         for token, (log_name, kept) in scored.items():
             if kept and labels.get(token, ORDINARY) != ORDINARY:
                 kept_by_log[log_name] += 1
-        all_train = train + new_records
         kept = {c: 0 for c in CATEGORY_CODES}
         clips = {c: 0 for c in CATEGORY_CODES}
-        for rec in all_train:
+        for rec in cat_records + new_records:
             clips[rec["category"]] += 1
             kept[rec["category"]] += kept_by_log[rec["log_name"]]
         short = {c: target - n for c, n in kept.items() if n < target}
@@ -585,7 +641,7 @@ def top_up_train_categories(out: Path, records: list[dict], jobs: list, preset: 
             # at most doubling the category's clips a round (at least TOP_UP_MAX_CLIPS): the estimate is noisy
             n = min(max(TOP_UP_MAX_CLIPS, clips[name]), math.ceil(short[name] / per_clip))
             added[name] = n
-            new_jobs += [("trainval", next_index + i, code, preset, seed) for i in range(n)]
+            new_jobs += [(split, next_index + i, code, preset, seed) for i in range(n)]
             next_index += n
         rounds.append({"kept_before": dict(kept), "clips_added": added})
         batch = []
@@ -593,16 +649,16 @@ def top_up_train_categories(out: Path, records: list[dict], jobs: list, preset: 
                                            initializer=_init_worker, initargs=(seed, str(out)))):
             batch.append(rec)
             if progress is not None:
-                progress(i + 1, len(new_jobs), f"train top-up {round_no + 1}: logs {rec['log_name']}")
+                progress(i + 1, len(new_jobs), f"{stage} top-up {round_no + 1}: logs {rec['log_name']}")
         batch.sort(key=lambda r: r["log_name"])
         new_records += batch
-    info = {"target_tokens": target, "navtrain_tokens": preset.train_category_tokens, "rounds": rounds,
-            "kept": kept, "clips": clips, "short": sorted(c for c in short)}
+    info = {"target_tokens": target, "rounds": rounds, "kept": kept, "clips": clips, "short": sorted(short)}
     return new_records, kept_by_log, info
 
 
 def _write_sidecars(out: Path, records: list[dict], preset: Preset, seed: int,
-                    kept_by_log: dict[str, int] | None = None, top_up: dict | None = None) -> tuple[dict, dict[str, str]]:
+                    kept_by_log: dict[str, int] | None = None, top_up: dict | None = None,
+                    test_top_up: dict | None = None) -> tuple[dict, dict[str, str]]:
     root = DataRoot(out)
     side = root.world_dir
     side.mkdir(exist_ok=True)
@@ -619,6 +675,8 @@ def _write_sidecars(out: Path, records: list[dict], preset: Preset, seed: int,
     manifest = {"generator": GENERATOR, "seed": seed, "preset": asdict(preset), "logs": records}
     if top_up is not None:
         manifest["train_top_up"] = top_up
+    if test_top_up is not None:
+        manifest["test_top_up"] = test_top_up
     root.scenarios_path.write_text(json.dumps(manifest, indent=1, sort_keys=True, default=_json) + "\n")
     with root.token_categories_path.open("w", newline="") as fh:
         w = csv.writer(fh)

@@ -66,6 +66,12 @@ class Setup:
     #: which that actor is within this gap of the ego's front (bad weather: the hazard comes out of
     #: the fog) to the clip's end or the ego's first standstill; replaces ``event_window_s``
     event_visible: tuple[str, float] | None = None
+    #: the cause stands in view from the window's start (the car to pass, the works, the aisle's
+    #: obstacles): its actors' track tokens. The category tokens begin at the first key frame at
+    #: which one of them is within NAVSIM's scoring horizon of the ego at its closing speed
+    #: (:func:`navsafe.world.generate.cause_in_horizon_s`): before that, driving on as if it were not
+    #: there scores as well as the human, and the frame is ordinary
+    cause_tracks: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -54,28 +54,30 @@ def no_lane_area(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     # after some seconds of driving straight at it
     x = float(rng.uniform(30.0, 40.0))
     swerve_at = None
+    first_obstacle = ""
     while x < L - 20.0:
         side = 1.0 if rng.uniform() < 0.5 else -1.0
         edge_m = float(rng.uniform(0.4, 0.9))  # the obstacle's aisle-side edge, from the aisle centre
         kind = str(rng.choice(["backing_car", "van", "trolley"], p=[0.45, 0.35, 0.2]))
         if kind == "backing_car":
             c = start + u * x + n * side * (edge_m + 2.3)
-            static_object(sim, "vehicle", [c[0], c[1], heading_n + (0 if side > 0 else math.pi)], rng,
-                          size=(4.6, 1.9, 1.5))
+            obj = static_object(sim, "vehicle", [c[0], c[1], heading_n + (0 if side > 0 else math.pi)], rng,
+                                size=(4.6, 1.9, 1.5))
             half_len = 1.0
         elif kind == "van":
             c = start + u * x + n * side * (edge_m + 1.05)
-            static_object(sim, "vehicle", [c[0], c[1], math.atan2(u[1], u[0])], rng, size=(5.4, 2.1, 2.2))
+            obj = static_object(sim, "vehicle", [c[0], c[1], math.atan2(u[1], u[0])], rng, size=(5.4, 2.1, 2.2))
             half_len = 2.7
         else:
             c = start + u * x + n * side * (edge_m + 0.4)
-            static_object(sim, "generic_object", [c[0], c[1], 0.0], rng, size=(0.9, 0.6, 1.0))
+            obj = static_object(sim, "generic_object", [c[0], c[1], 0.0], rng, size=(0.9, 0.6, 1.0))
             half_len = 0.5
         # swerve gently (the whole offset 2 m before it), as people do at walking pace
         ramp = float(rng.uniform(8.0, 12.0))
         lateral -= side * (EGO_CLEARANCE_M - edge_m) * _bump(x_aisle, x - half_len - 2.0, x + half_len + 1.5, ramp)
         if swerve_at is None:
             swerve_at = x - half_len - 2.0 - ramp
+            first_obstacle = obj.track_token
         obstacles.append((x - half_len - 2.0, x + half_len + 2.0))
         x += float(rng.uniform(30.0, 42.0))
     xy = start + np.outer(x_aisle + 4.0, u) + np.outer(lateral, n)
@@ -102,9 +104,11 @@ def no_lane_area(net: RoadNetwork, rng: np.random.Generator) -> Setup:
         ped.wait_until_s = float(rng.uniform(0.0, 20.0))
         sim.add(ped)
     # the cause (what stands in the aisle) is in view all clip long; the reaction is the first
-    # swerve (the aisle runs straight until then, so the path's arc length is the aisle's x)
+    # swerve (the aisle runs straight until then, so the path's arc length is the aisle's x); the
+    # labels begin once the first obstacle is within the scoring horizon
     return Setup(sim, ego, roadblocks_of(net, [site.info["road"]]), "parking_lot", max_duration_s=28.0,
-                 event_window_s=(0.0, 28.0), reaction_path_s_m=swerve_at)
+                 event_window_s=(0.0, 28.0), reaction_path_s_m=swerve_at,
+                 cause_tracks=(first_obstacle,) if swerve_at is not None else ())
 
 
 SPECS = [ScenarioSpec("NLA", "No lane area", no_lane_area, rank=7, log_weight=4.0)]

@@ -73,7 +73,7 @@ def overtaking(net: RoadNetwork, rng: np.random.Generator) -> Setup:
                  # from 20 m (about 2 s) before the pull-out until back in the lane (or past the
                  # blocker); a wait for the gap ends it (the decision to stop has been made)
                  event_path_s_m=(s_lc - 40.0, s_done), event_ends_at_standstill=True, reaction_path_s_m=s_lc,
-                 notes={"stopped": bool(stopped)})
+                 cause_tracks=(blocker.track_token,), notes={"stopped": bool(stopped)})
 
 
 SPECS = [ScenarioSpec("OTLC", "Overtaking with lane change", overtaking, rank=6, log_weight=6.0)]

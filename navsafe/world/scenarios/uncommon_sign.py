@@ -49,14 +49,19 @@ def uncommon_sign(net: RoadNetwork, rng: np.random.Generator) -> Setup:
     s_zone = float(rng.uniform(160.0, 220.0))
     s0 = float(s_zone - rng.uniform(80.0, 110.0))
 
+    works: list[str] = []  # the track tokens of the works (the cause), the sign ahead of them not counted
+
     def place(kind: str, s_m: float, lateral_m: float, size=None, along: bool = False) -> None:
         p = lane_path.pose(s_m, lateral_m)
-        static_object(sim, kind, [p[0], p[1], p[2] if along else p[2] + math.pi / 2], rng, size=size)
+        a = static_object(sim, kind, [p[0], p[1], p[2] if along else p[2] + math.pi / 2], rng, size=size)
+        if kind != "czone_sign":
+            works.append(a.track_token)
 
     sign_s = s_zone - float(rng.uniform(35.0, 60.0))
     place("czone_sign", sign_s, -(w / 2 + 0.9))
     fast: list[Actor] = []
     worker: Actor | None = None
+    steer_s: float | None = None  # where the human's path begins to leave the lane's centre
     if variant == "lane_closure":
         taper_m = float(rng.uniform(14.0, 22.0))
         for d in np.arange(0.0, taper_m + 0.1, taper_m / 6):
@@ -68,6 +73,7 @@ def uncommon_sign(net: RoadNetwork, rng: np.random.Generator) -> Setup:
             place("barrier", s_zone + d, 0.0)
         lc_len = float(rng.uniform(18.0, 26.0))
         s_lc = s_zone - lc_len * float(rng.uniform(0.7, 1.1))
+        steer_s = s_lc
         path = lane_change_path(net, right, left, s_lc, lc_len, back_to_a_at=s_zone + taper_m + 50.0,
                                 back_length_m=float(rng.uniform(25.0, 35.0)))
         fast = traffic_from_behind(sim, net, left, s0, rng, int(rng.integers(1, 4)))
@@ -76,7 +82,9 @@ def uncommon_sign(net: RoadNetwork, rng: np.random.Generator) -> Setup:
         place("vehicle", s_zone + 4.0, -w / 2 + shift_m - 0.35 - WORK_TRUCK_SIZE_M[1] / 2, WORK_TRUCK_SIZE_M, along=True)
         for d in np.arange(10.0, 60.0, 5.0):
             place("traffic_cone", s_zone + d, -w / 2 + shift_m - 0.35)
-        offset = _shift_profile(lane_path.s, s_zone - 2.0, s_zone + 62.0, shift_m - 0.1, float(rng.uniform(18.0, 26.0)))
+        ramp_m = float(rng.uniform(18.0, 26.0))
+        steer_s = s_zone - 2.0 - ramp_m
+        offset = _shift_profile(lane_path.s, s_zone - 2.0, s_zone + 62.0, shift_m - 0.1, ramp_m)
         path = Path(lane_path.pose(lane_path.s, offset)[:, :2], [right], np.array([0.0]))
     else:
         path = lane_path
@@ -89,6 +97,7 @@ def uncommon_sign(net: RoadNetwork, rng: np.random.Generator) -> Setup:
                        DriverParams(float(rng.uniform(0.8, 1.2))))
         worker.walk, worker.walk_s = walk, ws
         sim.add(worker)
+        works.append(worker.track_token)
     ego = ego_actor(sim, net, path, s0, rng)
     ego.speed_mps = ego.params.desired_speed_mps * float(rng.uniform(0.9, 1.0))
     ego.params.comfort_decel_mps2 = float(rng.uniform(2.2, 3.0))
@@ -105,7 +114,9 @@ def uncommon_sign(net: RoadNetwork, rng: np.random.Generator) -> Setup:
                  # from the ego's front 38 m (about 3 s) before the works to 50 m into them; a stop
                  # (behind the flagger, for a gap to merge into) ends it
                  event_path_s_m=(s_zone - 55.0 - 0.5 * ego.size_m[0], s_zone + 50.0), event_ends_at_standstill=True,
-                 notes={"variant": variant})
+                 # steering round the works is a reaction, as braking for them is; the labels begin
+                 # once the works are within the scoring horizon
+                 reaction_path_s_m=steer_s, cause_tracks=tuple(works), notes={"variant": variant})
 
 
 def _shift_profile(s: np.ndarray, s_from: float, s_to: float, shift_m: float, ramp_m: float) -> np.ndarray:
