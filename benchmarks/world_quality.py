@@ -82,8 +82,9 @@ def _printer(label: str, stages: dict | None = None):
     def progress(done: int, total: int, what: str) -> None:
         now = time.monotonic()
         if stages is not None:
-            # "logs NAME", "navtest: metric caches TOKEN", "train_categories_0: ...", "train top-up 1: logs NAME"
-            stage = what.rsplit(" ", 1)[0] if what.startswith(("logs", "nav", "train")) else what
+            # "logs NAME", "navtest: metric caches TOKEN", "train_categories_0: ...", "train top-up 1: logs NAME",
+            # "test_categories_0: ...", "test top-up 1: logs NAME"
+            stage = what.rsplit(" ", 1)[0] if what.startswith(("logs", "nav", "train", "test")) else what
             first, _ = stages.get(stage, (now - start, 0.0))
             stages[stage] = (first, now - start)
         if now - last[0] > 10.0 or done == total:
