@@ -438,8 +438,12 @@ def test_category_tokens_come_before_the_reaction_and_the_splits_nest(small_worl
     for rec in arising:
         lead = rec["reaction_s"] - rec["cause_s"]
         assert 0.7 - 1e-9 <= lead <= 1.5 + 1e-9 or rec["cause_s"] == rec["event_window_s"][0], rec["log_name"]
-    others = [r for r in logs.values() if CATEGORY_CODES.get(r["category"]) in ("EXR", "ENR", "RDBT", "OTLC", "NLA", "UNTS")]
+    others = [r for r in logs.values() if CATEGORY_CODES.get(r["category"]) in ("EXR", "ENR", "RDBT")]
     assert others and all(r["cause_s"] == r["event_window_s"][0] for r in others)
+    # a cause in view from the start: labelled from when it is within the scoring horizon (or never)
+    in_view = [r for r in logs.values() if CATEGORY_CODES.get(r["category"]) in ("OTLC", "NLA", "UNTS")]
+    assert in_view and all(r["cause_s"] >= r["event_window_s"][0] for r in in_view)
+    assert any(r["cause_s"] > r["event_window_s"][0] for r in in_view)
     # navsafe.yaml: the navtest tokens with a category; navval and navtrain never share a log
     navtest = read_scene_filter(small_world / "scene_filters" / "navtest.yaml")
     navsafe = read_scene_filter(small_world / "scene_filters" / "navsafe.yaml")
