@@ -333,6 +333,12 @@ def _window_by_place(ego_s_m: list[float], span_m: tuple[float, float],
     return 0.5 * first, 0.5 * last
 
 
+def _front_gap_m(box: np.ndarray, ego: np.ndarray, ego_length_m: float) -> float:
+    """Gap (m) from the ego's front to an actor: centre distance less both half lengths (``box``:
+    x, y, z, length, ...; ``ego``: x, y, heading, speed)."""
+    return float(np.hypot(box[0] - ego[0], box[1] - ego[1])) - 0.5 * (ego_length_m + box[3])
+
+
 def _window_by_sight(samples: list[dict], track: str, gap_m: float, ego_length_m: float) -> tuple[float, float]:
     """Key-frame times (s) from the first at which actor ``track`` is within ``gap_m`` of the ego's
     front (centre distance less both half lengths) to the first standstill after it (below
@@ -342,8 +348,7 @@ def _window_by_sight(samples: list[dict], track: str, gap_m: float, ego_length_m
         box = next((a["box"] for a in snap["actors"] if a["track"] == track), None)
         if box is None:
             continue
-        gap = float(np.hypot(box[0] - snap["ego"][0], box[1] - snap["ego"][1])) - 0.5 * (ego_length_m + box[3])
-        if gap <= gap_m:
+        if _front_gap_m(box, snap["ego"], ego_length_m) <= gap_m:
             first = k
             break
     if first is None:
@@ -370,13 +375,12 @@ def cause_in_horizon_s(samples: list[dict], tracks: tuple[str, ...], from_s: flo
     for k, snap in enumerate(samples):
         if 0.5 * k < from_s - 1e-9:
             continue
-        x, y, h, v = snap["ego"]
+        h, v = snap["ego"][2], snap["ego"][3]
         fwd = np.array([math.cos(h), math.sin(h)])
         for a in snap["actors"]:
             if a["track"] not in wanted:
                 continue
-            box = a["box"]
-            gap = float(np.hypot(box[0] - x, box[1] - y)) - 0.5 * (ego_length_m + box[3])
+            gap = _front_gap_m(a["box"], snap["ego"], ego_length_m)
             closing = max(0.0, float(v) - float(np.dot(a["vel"], fwd)))
             if gap <= closing * horizon_s:
                 return 0.5 * k
