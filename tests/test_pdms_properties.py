@@ -60,3 +60,49 @@ def test_more_progress_never_lowers_ep(reference: float, low: float, extra: floa
     ep = pairwise_ego_progress(reference, np.array([low, low + extra]), np.ones(2))
     assert ep[1] >= ep[0]
     assert 0.0 <= ep[0] <= 1.0 and 0.0 <= ep[1] <= 1.0
+
+
+@FAST
+@given(seed=st.integers(0, 10_000), reach=st.floats(0.1, 3.0))
+def test_lane_keeping_distance_is_shapely_s_within_reach(seed: int, reach: float):
+    """``centerline_distance_m`` sends GEOS only the centerline's segments near the points: every
+    point within ``reach`` gets shapely's distance to the whole centerline bit for bit, every other
+    point a distance above ``reach`` (lane keeping's test at 0.5 m is unchanged)."""
+    import shapely
+
+    from navsafe.pdms.epdms import centerline_distance_m
+
+    rng = np.random.default_rng(seed)
+    steps = rng.normal(0, 0.35, 300).cumsum()  # a winding line of 300 1-m steps, sometimes doubling back
+    xy = np.column_stack([np.cos(steps), np.sin(steps)]).cumsum(axis=0) * rng.uniform(0.5, 3.0)
+    ctx, _ = random_scene(seed, n_proposals=2)
+    mc = type(ctx.map_context)(ctx.map_context.polygon_ids, ctx.map_context.polygon_types, ctx.map_context.polygons,
+                               ctx.map_context.route_lane_ids, np.column_stack([xy, np.zeros(len(xy))]))
+    centre = xy[rng.integers(len(xy))]
+    points = centre + rng.normal(0, rng.uniform(0.5, 20.0), (200, 2))
+    points[:40] = xy[rng.integers(len(xy), size=40)] + rng.normal(0, 0.4, (40, 2))  # some right beside it
+    full = shapely.distance(shapely.points(points), shapely.linestrings(xy))
+    fast = centerline_distance_m(points, mc, reach_m=reach)
+    within = full <= reach
+    assert within.any()
+    np.testing.assert_array_equal(fast[within], full[within])
+    assert (fast[~within] > reach).all()
+
+
+@FAST
+@given(seed=st.integers(0, 10_000))
+def test_v2_metrics_reusing_v1_s_arrays_change_nothing(seed: int):
+    """PDM-Closed's v2 choice reuses ``score_states``' areas, NC, DAC and progress of the same rollouts."""
+    from navsafe.pdms.epdms import v2_metrics
+    from navsafe.pdms.interpolation import interpolate_poses
+    from navsafe.pdms.scorer import score_states
+    from navsafe.pdms.simulation import simulate
+
+    ctx, proposals = random_scene(seed, n_proposals=6)
+    refs = interpolate_poses(proposals, ctx.initial_state, 0.5, ctx.timestamp_us, ctx.config)
+    states = simulate(refs, ctx.initial_state, ctx.config)
+    base = score_states(states, ctx.observation, ctx.map_context, ctx.config)
+    a = v2_metrics(states, ctx.observation, ctx.map_context, [], None, ctx.config)
+    b = v2_metrics(states, ctx.observation, ctx.map_context, [], None, ctx.config, base=base)
+    for name in a.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)

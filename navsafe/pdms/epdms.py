@@ -45,6 +45,7 @@ from navsafe.pdms.interpolation import _interp1d_linear, interpolate_poses
 from navsafe.pdms.map_context import MapContext
 from navsafe.pdms.observation import Observation
 from navsafe.pdms.progress import raw_progress
+from navsafe.pdms.scorer import MetricArrays
 from navsafe.pdms.simulation import simulate_with_trig
 from navsafe.pdms.states import BoxPoint, EgoArea, MapLayer, State
 from navsafe.pdms.ttc import time_to_collision
@@ -284,23 +285,32 @@ def first_stage_metrics(states: np.ndarray, ctx: EPDMSContext, heading_trig=None
 
 
 def v2_metrics(states: np.ndarray, observation: Observation, mc: MapContext, red_lights, history: np.ndarray | None,
-               config: PDMSConfig = DEFAULT_CONFIG, heading_trig=None, epdms: EPDMSConfig = DEFAULT_EPDMS) -> FirstStage:
+               config: PDMSConfig = DEFAULT_CONFIG, heading_trig=None, epdms: EPDMSConfig = DEFAULT_EPDMS,
+               base: MetricArrays | None = None) -> FirstStage:
     """``PDMScorer.score_proposals``'s metrics (v2) of ``(N, T, len(State))`` rollouts.
 
     Args:
         observation: the tracks (at least T steps; TTC reads up to step 31 + 9).
         red_lights: ``[(polygon, red (T,) bool)]``, the red lane connectors and the steps they are red.
         history: ``(H, len(State))`` logged past states padded in front for HC, or ``None`` (HC = 1).
+        base: v1.1's :class:`~navsafe.pdms.scorer.MetricArrays` of the same rollouts, observation and map
+            (``score_states`` without ``heading_trig``; PDM-Closed scores its proposals both ways): its areas,
+            NC, DAC and raw progress are the same functions of the same inputs, so they are taken, not
+            computed again.
     """
     n, t_len = states.shape[:2]
     fp = ego_footprint(states, config, heading_trig)
     coords = fp.coords
-    areas = ego_areas(coords, mc)
     quads = coords[:, :, : BoxPoint.CENTER]
-    table = rectangle_table(fp.boxes)
-    envelopes = ego_frame(states).table_envelopes(table, quads)
-    nc, _ = no_at_fault_collisions(states, coords, areas, observation, config, envelopes, table)
-    dac = drivable_area_compliance(areas)
+    if base is not None and heading_trig is None:
+        areas, nc, dac = base.areas, base.no_at_fault_collisions, base.drivable_area_compliance
+    else:
+        base = None
+        areas = ego_areas(coords, mc)
+        table = rectangle_table(fp.boxes)
+        envelopes = ego_frame(states).table_envelopes(table, quads)
+        nc, _ = no_at_fault_collisions(states, coords, areas, observation, config, envelopes, table)
+        dac = drivable_area_compliance(areas)
     center = coords[:, :, BoxPoint.CENTER]
     in_intersection = mc.in_layer(center[..., 0].reshape(-1), center[..., 1].reshape(-1),
                                   [MapLayer.INTERSECTION]).reshape(n, t_len)
@@ -315,7 +325,7 @@ def v2_metrics(states: np.ndarray, observation: Observation, mc: MapContext, red
         hc = comfort_checks_v2(padded, config, epdms).all(axis=-1).astype(np.float64)
     else:
         hc = np.ones(n)
-    return FirstStage(nc, dac, ddc, tlc, ttc, lk, hc, raw_progress(coords, mc))
+    return FirstStage(nc, dac, ddc, tlc, ttc, lk, hc, raw_progress(coords, mc) if base is None else base.progress_raw_m)
 
 
 def proposal_scores_v2(metrics: FirstStage, epdms: EPDMSConfig = DEFAULT_EPDMS) -> np.ndarray:
@@ -356,13 +366,40 @@ def _traffic_light_compliance(quads: np.ndarray, red_lights) -> np.ndarray:
     return tlc
 
 
+def centerline_distance_m(points_xy: np.ndarray, mc: MapContext, reach_m: float) -> np.ndarray:
+    """``(K,)`` distances [m] of ``(K, 2)`` global points to PDM-Closed's centerline polyline
+    (``shapely.distance`` to :attr:`MapContext.centerline_linestring`), exact for every point within
+    ``reach_m`` of it; a point farther away gets some distance above ``reach_m``.
+
+    Only the centerline's segments whose bounding boxes meet the points' box grown by ``reach_m`` go to
+    GEOS (a centerline runs 100-1,100 m, the points of a rollout span a few tens): the segment nearest a
+    point within reach is among them, and GEOS takes the same minimum over the same segments."""
+    line = mc.centerline[:, :2]
+    points = shapely.points(points_xy)
+    if len(points_xy) == 0 or not np.isfinite(points_xy).all():
+        return shapely.distance(points, mc.centerline_linestring)
+    lo = points_xy.min(axis=0) - reach_m
+    hi = points_xy.max(axis=0) + reach_m
+    a, b = line[:-1], line[1:]
+    near = ((np.maximum(a, b) >= lo) & (np.minimum(a, b) <= hi)).all(axis=1)
+    if near.all():
+        return shapely.distance(points, mc.centerline_linestring)
+    if not near.any():
+        return np.full(len(points_xy), np.inf)
+    edges = np.diff(np.concatenate([[0], near.view(np.int8), [0]]))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)  # segments starts..stops-1
+    parts = shapely.multilinestrings([shapely.linestrings(line[s:e + 1]) for s, e in zip(starts, stops, strict=True)])
+    return shapely.distance(points, parts)
+
+
 def _lane_keeping(center: np.ndarray, in_intersection: np.ndarray, mc: MapContext, config: PDMSConfig,
                   epdms: EPDMSConfig) -> np.ndarray:
     """LK: 0 once the box centre is more than 0.5 m from the centerline for 20 consecutive counted steps
     (``ceil(2.0 / 0.1)``); steps in an intersection neither count nor break the run."""
     n, t_len = center.shape[:2]
-    dist = shapely.distance(shapely.points(center.reshape(-1, 2)), mc.centerline_linestring).reshape(n, t_len)
-    exceed = dist > epdms.lane_keeping_deviation_limit_m
+    limit = epdms.lane_keeping_deviation_limit_m
+    dist = centerline_distance_m(center.reshape(-1, 2), mc, reach_m=limit + 1.0).reshape(n, t_len)
+    exceed = dist > limit
     required = int(np.ceil(epdms.lane_keeping_horizon_s / config.interval_s))
     out = np.ones(n, dtype=np.float64)
     for i in range(n):  # the counted steps of each row in order; a run of `required` exceedances fails it

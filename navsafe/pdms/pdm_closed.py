@@ -511,7 +511,7 @@ def run_pdm_closed(
     poses = generator.extend(best)
     v2_scores = v2_best = v2_poses = None
     if v2:  # NAVSIM v2's PDM-Closed chooses with v2's scorer (TLC, DDC as a multiplier, LK, ...): its own plan
-        v2_scores = pdm_closed_scores_v2(states, scoring_observation, drivable_context, forecast, config)
+        v2_scores = pdm_closed_scores_v2(states, scoring_observation, drivable_context, forecast, config, metrics)
         v2_best = int(np.argmax(v2_scores))
         v2_poses = poses if v2_best == best else generator.extend(v2_best)
     times = frame.timestamp_us + np.arange(pdm.trajectory_num_poses + 1, dtype=np.int64) * int(
@@ -539,14 +539,16 @@ def run_pdm_closed(
 
 
 def pdm_closed_scores_v2(states: np.ndarray, observation: Observation, drivable_context: MapContext,
-                         forecast: ForecastObservation, config: PDMSConfig = DEFAULT_CONFIG) -> np.ndarray:
+                         forecast: ForecastObservation, config: PDMSConfig = DEFAULT_CONFIG,
+                         base: MetricArrays | None = None) -> np.ndarray:
     """NAVSIM v2's scores of PDM-Closed's proposals (``AbstractPDMClosedPlanner._get_closed_loop_trajectory``
     takes the ``pdm_score`` column of v2's ``score_proposals``, called without a past, so HC = 1): the
-    forecast's red lights count for TLC at every step."""
+    forecast's red lights count for TLC at every step. ``base``: v1.1's metrics of the same states (reused,
+    see :func:`~navsafe.pdms.epdms.v2_metrics`)."""
     from navsafe.pdms.epdms import proposal_scores_v2, v2_metrics
 
     reds = [(poly, np.ones(states.shape[1], dtype=bool)) for poly in forecast.red_light_polygons]
-    return proposal_scores_v2(v2_metrics(states, observation, drivable_context, reds, None, config))
+    return proposal_scores_v2(v2_metrics(states, observation, drivable_context, reds, None, config, base=base))
 
 
 # ------------------------------------------------------------------------------------------ agent

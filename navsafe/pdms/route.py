@@ -17,6 +17,7 @@ the centerline and with it every progress number.
 
 from __future__ import annotations
 
+import weakref
 from collections import deque
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -115,12 +116,36 @@ class RouteDicts:
         return self.lanes[self.lane_ids.index(lane_id)]
 
 
+#: per map, the last routes loaded (ids -> RouteDicts): a metric cache loads the logged route twice
+#: (PDM-Closed, NAVSIM v2's red lights) and the frames of a log mostly share their routes
+_ROUTE_MEMO: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+ROUTE_MEMO_SIZE = 256
+
+
 def load_route(map_api: NuPlanMap, roadblock_ids: Iterable[str]) -> RouteDicts:
     """``_load_route_dicts``: dedupe (first kept), resolve each id, collect interior lanes.
+
+    A pure function of the map and the ids (the map's objects never change), so the last
+    :data:`ROUTE_MEMO_SIZE` routes of each map are remembered.
 
     Raises:
         RouteError: an id is neither a ROADBLOCK nor a ROADBLOCK_CONNECTOR (NAVSIM crashes there).
     """
+    key = tuple(str(r) for r in roadblock_ids)
+    try:
+        memo = _ROUTE_MEMO.setdefault(map_api, {})
+    except TypeError:  # a map stand-in without weak references: nothing remembered
+        return _load_route(map_api, key)
+    route = memo.get(key)
+    if route is None:
+        route = _load_route(map_api, key)
+        if len(memo) >= ROUTE_MEMO_SIZE:
+            memo.pop(next(iter(memo)))
+        memo[key] = route
+    return route
+
+
+def _load_route(map_api: NuPlanMap, roadblock_ids: tuple[str, ...]) -> RouteDicts:
     ids: list[str] = []
     blocks: list[Roadblock] = []
     lanes: dict[str, LaneEdge] = {}
