@@ -292,3 +292,27 @@ def test_store_builds_in_worker_processes(loader, tmp_path):
     assert sorted(report.built) == sorted(TOKENS[:2]) and not report.failed
     ref = build_metric_cache(loader.load(TOKENS[0]))
     assert store.load(TOKENS[0]).trajectory_poses.tobytes() == ref.trajectory_poses.tobytes()
+
+
+def _token_and_poses(cache, loader):
+    """A module-level ``after`` for the store's workers: what it sees of the cache just built."""
+    return {"token": cache.token, "log_name": loader.log_of(cache.token), "poses": cache.trajectory_poses.tolist()}
+
+
+@pytest.mark.parametrize("backend", ["sequential", "process"])
+def test_after_runs_on_each_built_cache_and_reports_back(loader, tmp_path, backend):
+    """``after`` runs in the worker on the cache it has just written (what the world's filter scores),
+    ``on_after`` gets its result per built token; failed and skipped tokens get none."""
+    store = MetricCacheStore(tmp_path / "cache")
+    store.build(loader, TOKENS[:1], backend="sequential")
+    got = {}
+    report = store.build(loader, TOKENS[:4], workers=2, backend=backend, after=_token_and_poses,
+                         on_after=lambda token, result: got.setdefault(token, result))
+    assert report.skipped == [TOKENS[0]] and sorted(report.built) == sorted(TOKENS[1:4]) == sorted(got)
+    for token, result in got.items():
+        assert result["token"] == token and result["log_name"] == loader.log_of(token)
+        assert result["poses"] == store.load(token).trajectory_poses.tolist()
+    failed = {}
+    report = MetricCacheStore(tmp_path / "other").build(_BrokenRouteLoader(loader, TOKENS[1]), backend="sequential",
+                                                        after=_token_and_poses, on_after=failed.setdefault)
+    assert list(report.failed) == [TOKENS[1]] and list(failed) == [TOKENS[0]]

@@ -8,7 +8,7 @@ import hashlib
 import json
 import os
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,6 +49,10 @@ class BuildReport:
 # worker state (set once per worker by _init_worker)
 _WORKER: dict[str, Any] = {}
 
+#: work done in the worker on each cache it has just built, ``after(cache, loader) -> result`` (a
+#: module-level function; must not raise): the result comes back to ``on_after(token, result)``
+AfterBuild = Callable[[MetricCache, Any], Any]
+
 
 class CacheBuilder:
     """The per-token body of a metric-cache build (``navsafe pdms cache``, and ``eval``'s up-front
@@ -69,6 +73,11 @@ class CacheBuilder:
     def build(self, token: str) -> tuple[str, str | None, str | None, str | None, str | None]:
         """``(token, log_name, path relative to the cache folder, error, input digest)``; a token
         that fails is reported by its error (``None`` path), never raised."""
+        return self.build_cache(token)[0]
+
+    def build_cache(self, token: str) -> tuple[tuple[str, str | None, str | None, str | None, str | None],
+                                               MetricCache | None]:
+        """:meth:`build`'s row and the cache it wrote (``None`` when it failed)."""
         from navsafe.data.scene import SensorConfig
 
         log_name = inputs = None
@@ -80,12 +89,13 @@ class CacheBuilder:
             cache.info["inputs"] = inputs
             rel = Path(cache.log_name) / f"{token}{SUFFIX}"
             cache.save(self.cache_dir / rel)
-            return token, cache.log_name, rel.as_posix(), None, inputs
+            return (token, cache.log_name, rel.as_posix(), None, inputs), cache
         except Exception as exc:  # noqa: BLE001 - a failed token is reported, never a crash
-            return token, log_name, None, f"{type(exc).__name__}: {exc}", inputs
+            return (token, log_name, None, f"{type(exc).__name__}: {exc}", inputs), None
 
 
-def _init_worker(loader_or_spec: Any, cache_dir: str, config: PDMSConfig, pdm: PDMClosedConfig) -> None:
+def _init_worker(loader_or_spec: Any, cache_dir: str, config: PDMSConfig, pdm: PDMClosedConfig,
+                 after: AfterBuild | None = None) -> None:
     from navsafe.pdms.api import limit_blas_for_process
 
     limit_blas_for_process()
@@ -94,11 +104,19 @@ def _init_worker(loader_or_spec: Any, cache_dir: str, config: PDMSConfig, pdm: P
 
         loader_or_spec = SceneLoader(**loader_or_spec)
     _WORKER["builder"] = CacheBuilder(loader_or_spec, cache_dir, config, pdm)
+    _WORKER["after"] = after
 
 
 def _build_one(token: str) -> tuple[str, str | None, str | None, str | None, str | None]:
     """One token in a worker (:meth:`CacheBuilder.build` of the worker's builder)."""
     return _WORKER["builder"].build(token)
+
+
+def _build_then(token: str) -> tuple[tuple[str, str | None, str | None, str | None, str | None], Any]:
+    """One token in a worker, then the worker's ``after`` on the cache just built (``None`` if it failed)."""
+    builder = _WORKER["builder"]
+    row, cache = builder.build_cache(token)
+    return row, (None if cache is None else _WORKER["after"](cache, builder.loader))
 
 
 def input_digest(loader: Any, token: str, config_hash: str) -> str:
@@ -260,6 +278,8 @@ class MetricCacheStore:
         backend: str = "process",
         progress: ProgressCallback | None = None,
         force: bool = False,
+        after: AfterBuild | None = None,
+        on_after: Callable[[str, Any], None] | None = None,
     ) -> BuildReport:
         """Build the missing caches of ``tokens`` (default: all of the loader's).
 
@@ -270,6 +290,10 @@ class MetricCacheStore:
         Args:
             loader: a :class:`navsafe.data.loader.SceneLoader` with a maps root.
             progress: ``progress(done, total, token)`` after each token.
+            after: run in the worker on each cache it has just built, with the worker's loader (e.g. the
+                world's filter scores the human and constant velocity there, without reading the file
+                back); its result goes to ``on_after(token, result)`` in this process as the token
+                finishes, before ``progress``. Not called for tokens that fail or are skipped.
         Returns:
             A :class:`BuildReport`; failed tokens carry their reason (and are recorded in the manifest).
         """
@@ -301,14 +325,16 @@ class MetricCacheStore:
             }
         done = 0
         last_write = time.monotonic()
-        for token, log_name, rel, error, inputs in map_tokens(
-            _build_one,
+        results = map_tokens(
+            _build_one if after is None else _build_then,
             todo,
             backend=backend,
             workers=workers,
             initializer=_init_worker,
-            initargs=(spec, str(self.cache_dir), self.config, self.pdm),
-        ):
+            initargs=(spec, str(self.cache_dir), self.config, self.pdm, after),
+        )
+        for result in results:
+            (token, log_name, rel, error, inputs), extra = (result, None) if after is None else result
             done += 1
             if error is None:
                 self._entries[token] = {
@@ -320,6 +346,8 @@ class MetricCacheStore:
                 }
                 self._failed.pop(token, None)
                 report.built.append(token)
+                if on_after is not None and extra is not None:
+                    on_after(token, extra)
             else:
                 self._failed[token] = error
                 report.failed[token] = error

@@ -180,20 +180,28 @@ def _score_split(root: Path, name: str, split: str, all_yaml: Path, workers: int
     loader = SceneLoader(root, split, sf)
     tokens = loader.tokens()
     store = MetricCacheStore(root / CACHE_DIR)
-    missing = [t for t in tokens if not store.has(t, store.inputs_of(loader, t))]
-    if missing:
-        backend = "sequential" if workers <= 1 else "process"
-        report = store.build(loader, missing, workers=workers, backend=backend,
-                             progress=_staged(progress, f"{name}: metric caches"), force=True)
-        if report.failed:
-            token, reason = next(iter(report.failed.items()))
-            raise EvalInfrastructureError(f"{report.n_failed} of {len(missing)} metric caches of the world's {name} "
-                                          f"could not be built (first: token {token}: {reason})")
     journal_path = root / "navsafe_world" / "filter_runs" / f"{name}.jsonl"
     journal_path.parent.mkdir(parents=True, exist_ok=True)
     journal = Journal(journal_path, stable_hash({"scene_filter": sf.to_dict(), "agents": AGENTS,
                                                  "pdms": DEFAULT_CONFIG.config_hash(), "navsafe": __version__}))
     done = journal.load()
+    missing = [t for t in tokens if not store.has(t, store.inputs_of(loader, t))]
+    if missing:
+        backend = "sequential" if workers <= 1 else "process"
+
+        def journal_scores(token: str, record: dict) -> None:
+            # scored in the worker from the cache it has just built (what _score_token does from the file)
+            if token not in done and INFRASTRUCTURE_ERROR not in record:
+                journal.append(record)
+                done[token] = record
+
+        report = store.build(loader, missing, workers=workers, backend=backend,
+                             progress=_staged(progress, f"{name}: metric caches"), force=True,
+                             after=_score_built, on_after=journal_scores)
+        if report.failed:
+            token, reason = next(iter(report.failed.items()))
+            raise EvalInfrastructureError(f"{report.n_failed} of {len(missing)} metric caches of the world's {name} "
+                                          f"could not be built (first: token {token}: {reason})")
     todo = [t for t in tokens if t not in done]
     stage = _staged(progress, f"{name}: human and constant velocity")
     records = map_tokens(_score_token, todo, backend="sequential" if workers <= 1 else "process",
@@ -224,6 +232,35 @@ def _init_scorer(root: str, split: str, scene_filter) -> None:
 
 def _score_token(token: str) -> dict:
     """Both agents' trajectories for ``token``, validated as eval does, scored in one call."""
+    from navsafe.evaluate.run import INFRASTRUCTURE_ERROR
+
+    loader, store, agents = _SCORER["loader"], _SCORER["store"], _SCORER["agents"]
+    log_name = loader.log_of(token)
+    try:
+        inputs = _SCORER["inputs"].get(log_name) or _SCORER["inputs"].setdefault(log_name, store.inputs_of(loader, token))
+        cache = store.load(token, inputs)
+    except Exception as exc:  # noqa: BLE001 - data, not the agents
+        return {"token": token, INFRASTRUCTURE_ERROR: f"{type(exc).__name__}: {exc}"}
+    return _score_cache(cache, loader, agents)
+
+
+def _score_built(cache, loader) -> dict:
+    """:func:`_score_token` in a cache-building worker, on the cache it has just built and written
+    (``MetricCacheStore.build``'s ``after``): the same scores, without reading the file back."""
+    from navsafe.evaluate.run import INFRASTRUCTURE_ERROR
+
+    try:
+        if "agents" not in _SCORER:
+            from navsafe.agents import load_agent
+
+            _SCORER["agents"] = {a: load_agent(a) for a in AGENTS}
+        return _score_cache(cache, loader, _SCORER["agents"])
+    except Exception as exc:  # noqa: BLE001 - never raise in the builder: the token is scored again later
+        return {"token": cache.token, INFRASTRUCTURE_ERROR: f"{type(exc).__name__}: {exc}"}
+
+
+def _score_cache(cache, loader, agents: dict) -> dict:
+    """Both agents' rows for the token of ``cache`` (a :class:`~navsafe.pdms.metric_cache.MetricCache`)."""
     import numpy as np
 
     from navsafe.evaluate.results import SUBSCORES
@@ -231,11 +268,10 @@ def _score_token(token: str) -> dict:
     from navsafe.evaluate.validate import trajectory_poses
     from navsafe.pdms.api import score_trajectories
 
-    loader, store, agents = _SCORER["loader"], _SCORER["store"], _SCORER["agents"]
+    token = cache.token
     log_name = loader.log_of(token)
     try:
-        inputs = _SCORER["inputs"].get(log_name) or _SCORER["inputs"].setdefault(log_name, store.inputs_of(loader, token))
-        context = store.load(token, inputs).scoring_context()
+        context = cache.scoring_context()
         agent_input = loader.agent_input(token)
     except Exception as exc:  # noqa: BLE001 - data, not the agents
         return {"token": token, INFRASTRUCTURE_ERROR: f"{type(exc).__name__}: {exc}"}
