@@ -8,6 +8,7 @@ our logs; ``cam_intrinsic`` in pixels). Polygons are clipped against the near pl
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -82,10 +83,13 @@ def _clip_near(poly_cam: np.ndarray) -> np.ndarray:
     return np.stack([poly_cam, crossing], axis=1).reshape(-1, 3)[emitted]
 
 
-def _project(poly_cam: np.ndarray, intrinsics: np.ndarray) -> list[tuple[float, float]]:
+def _project(poly_cam: np.ndarray, intrinsics: np.ndarray) -> list[float]:
+    """Pixel coordinates of camera-frame vertices as PIL takes them, flat: ``[u0, v0, u1, v1, ...]``
+    (the same points as a list of pairs, without a tuple per vertex: a clipped ground polygon can
+    have thousands)."""
     uvw = poly_cam @ intrinsics.T
     uv = uvw[:, :2] / uvw[:, 2:3]
-    return [tuple(p) for p in np.clip(uv, -1e5, 1e5).tolist()]
+    return np.clip(uv, -1e5, 1e5).ravel().tolist()
 
 
 def box_faces(box: Box3D) -> list[np.ndarray]:
@@ -212,7 +216,23 @@ def _fill_ground(draw, batch: GroundBatch, rot, trans, K, width_px: int, height_
 
 def _ground_distance_m(width_px: int, height_px: int, K: np.ndarray, rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
     """``(H, W)`` distance (m) from the camera to where each pixel's ray meets the ground plane
-    (z = 0 of the ego frame); ``inf`` at and above the horizon."""
+    (z = 0 of the ego frame); ``inf`` at and above the horizon. Read-only: a camera's calibration is
+    the same in every frame, so the last few are remembered."""
+    return _ground_distance_of(width_px, height_px, *(np.ascontiguousarray(a, dtype=np.float64).tobytes()
+                                                      for a in (K, rot, trans)))
+
+
+@functools.lru_cache(maxsize=8)
+def _ground_distance_of(width_px: int, height_px: int, k_bytes: bytes, rot_bytes: bytes, trans_bytes: bytes) -> np.ndarray:
+    K, rot = np.frombuffer(k_bytes).reshape(3, 3), np.frombuffer(rot_bytes).reshape(3, 3)
+    trans = np.frombuffer(trans_bytes)
+    out = _ground_distance_computed(width_px, height_px, K, rot, trans)
+    out.flags.writeable = False
+    return out
+
+
+def _ground_distance_computed(width_px: int, height_px: int, K: np.ndarray, rot: np.ndarray,
+                              trans: np.ndarray) -> np.ndarray:
     u, v = np.meshgrid(np.arange(width_px) + 0.5, np.arange(height_px) + 0.5)
     rays_cam = np.linalg.solve(K, np.stack([u.ravel(), v.ravel(), np.ones(u.size)]))
     rays = rot @ rays_cam  # ego frame
