@@ -107,16 +107,12 @@ def _init_worker(loader_or_spec: Any, cache_dir: str, config: PDMSConfig, pdm: P
     _WORKER["after"] = after
 
 
-def _build_one(token: str) -> tuple[str, str | None, str | None, str | None, str | None]:
-    """One token in a worker (:meth:`CacheBuilder.build` of the worker's builder)."""
-    return _WORKER["builder"].build(token)
-
-
-def _build_then(token: str) -> tuple[tuple[str, str | None, str | None, str | None, str | None], Any]:
-    """One token in a worker, then the worker's ``after`` on the cache just built (``None`` if it failed)."""
-    builder = _WORKER["builder"]
+def _build_one(token: str) -> tuple[tuple[str, str | None, str | None, str | None, str | None], Any]:
+    """One token in a worker: :meth:`CacheBuilder.build`'s row, and the worker's ``after`` on the cache
+    just built (``None`` without an ``after`` or when the token failed)."""
+    builder, after = _WORKER["builder"], _WORKER["after"]
     row, cache = builder.build_cache(token)
-    return row, (None if cache is None else _WORKER["after"](cache, builder.loader))
+    return row, (None if cache is None or after is None else after(cache, builder.loader))
 
 
 def input_digest(loader: Any, token: str, config_hash: str) -> str:
@@ -326,15 +322,14 @@ class MetricCacheStore:
         done = 0
         last_write = time.monotonic()
         results = map_tokens(
-            _build_one if after is None else _build_then,
+            _build_one,
             todo,
             backend=backend,
             workers=workers,
             initializer=_init_worker,
             initargs=(spec, str(self.cache_dir), self.config, self.pdm, after),
         )
-        for result in results:
-            (token, log_name, rel, error, inputs), extra = (result, None) if after is None else result
+        for (token, log_name, rel, error, inputs), extra in results:
             done += 1
             if error is None:
                 self._entries[token] = {
