@@ -4,7 +4,9 @@
    (so variables carry over, as in a reader's terminal), in one working folder shared by all pages. docs/getting_started.md goes first: its
    ``navsafe demo`` makes ``demo/``, which the other pages use. To keep CI short, a few
    substitutions are made before a line runs (``SUBSTITUTIONS``: the demo and world generation
-   use the small ``quick`` world, training and reproduce the ``tiny`` preset, one seed). The real-data
+   use the small ``quick`` world, training and reproduce the ``tiny`` preset, one seed; reproduce
+   without supp. Table 7 and the TransFuser rows, which ``tests/test_centaur_hydra.py::
+   test_reproduce_writes_every_table_on_a_tiny_world`` runs with every other table). The real-data
    page runs on a writable copy of ``shared/realformat-sample`` (NAVSIM's formats), with
    ``OPENSCENE_DATA_ROOT``, ``NUPLAN_MAPS_ROOT`` and ``NAVSIM_DEVKIT_ROOT`` set as a NAVSIM user
    has them. The Ray page starts and stops a local Ray cluster; it skips where Ray is not installed.
@@ -35,6 +37,7 @@ SUBSTITUTIONS = (
     (r"^(navsafe centaur (?:train|reproduce) .*)--preset mini", r"\1--preset tiny"),
     (r"^(navsafe centaur reproduce (?!.*--preset).*)$", r"\1 --preset tiny"),
     (r"--seeds 3", "--seeds 1"),
+    (r"^(navsafe centaur reproduce (?!.*--no-supplementary).*)$", r"\1 --no-supplementary --no-regression"),
 )
 
 
@@ -217,3 +220,5 @@ def test_the_checker_finds_a_renamed_option_and_command():
     assert substitute("navsafe demo --out demo --workers 2").startswith("navsafe demo --quick --out demo")
     assert "--preset tiny" in substitute("navsafe centaur reproduce --data-root W --out R --seeds 3")
     assert "--seeds 1" in substitute("navsafe centaur reproduce --data-root W --out R --seeds 3")
+    assert substitute("navsafe centaur reproduce --data-root W --out R").count("--no-supplementary") == 1
+    assert substitute("navsafe centaur reproduce --out R --no-supplementary").count("--no-supplementary") == 1
