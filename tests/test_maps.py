@@ -706,3 +706,39 @@ def test_map_gpkg_file_is_the_loaded_maps_file_without_reading_it(sample_root: P
     path.write_bytes(b"not a geopackage")
     with pytest.raises(MapFormatError):
         load_map(root, SAMPLE_LOCATION)
+
+
+def test_a_layer_stored_multipolygon_serves_one_part_polygons_as_polygons(tmp_path: Path) -> None:
+    """One lane drawn in two parts makes the writer store the whole lanes layer MULTIPOLYGON (as
+    any GeoPackage writer does); every other lane reads back as the Polygon it was, and the
+    scorer's map context names the one it cannot use."""
+    from shapely.geometry import MultiPolygon
+
+    from navsafe.errors import NavsafeError
+    from navsafe.pdms.map_context import MapContext
+
+    builder, ids = _small_map()
+    split = MultiPolygon([box(-3.5, -50, 0, -31), box(-3.5, -29, 0, -10)])
+    s = builder.add_roadblock()
+    two = builder.add_lane(s, [(-1.75, -10), (-1.75, -50)], polygon=split, speed_limit_mps=8.0)
+    root = tmp_path / "maps"
+    builder.write(root)
+    import sqlite3
+
+    with sqlite3.connect(builder.gpkg_path(root)) as con:
+        stored = dict(con.execute("select table_name, geometry_type_name from gpkg_geometry_columns"))
+    assert stored[gp.LAYER_LANES] == "MULTIPOLYGON"
+    m = load_map(root, SAMPLE_LOCATION)
+    built = builder.build()[gp.LAYER_LANES]
+    fids = [str(f) for f in built.fids]
+    for key in ("w0", "w1", "e0", "e1", "s0"):
+        polygon = m.lane(ids[key]).polygon
+        assert polygon.geom_type == "Polygon", key
+        assert polygon.equals_exact(built.geometry[fids.index(ids[key])], 1e-6), key
+    assert m.lane(two).polygon.geom_type == "MultiPolygon"
+    lane_polygons = [m.lane(ids["w0"]).polygon, m.lane(two).polygon]
+    with pytest.raises(NavsafeError, match=f"lane {two} is a MultiPolygon of 2 parts"):
+        MapContext((ids["w0"], two), (MapLayer.LANE, MapLayer.LANE), lane_polygons, frozenset(),
+                   np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]))
+    assert len(MapContext((ids["w0"],), (MapLayer.LANE,), lane_polygons[:1], frozenset(),
+                          np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])).polygons) == 1

@@ -507,6 +507,29 @@ def test_winding_road_curves_stay_within_the_radius_range():
     assert np.allclose(np.diff(h), kappa[:-1])
 
 
+def test_a_winding_road_that_would_cross_itself_is_drawn_again():
+    """Seed 35's first draw curls back over itself (a lane ring that crosses itself became a
+    3-part MultiPolygon on the world of seed 2422, and its tokens' caches failed): drawn again;
+    a clear first draw (seed 3) is kept as it is, so worlds without such roads do not change."""
+    from navsafe.world.network import clear_winding_profile, road_overlaps_itself, winding_profile
+
+    start, width = (2200.0, -1800.0), 3.2
+    rng = np.random.default_rng(35)
+    heading = float(rng.uniform(-0.5, 0.5))
+    first = winding_profile(rng, 900.0)
+    assert road_overlaps_itself(start, heading, first, width)
+    rng = np.random.default_rng(35)
+    assert float(rng.uniform(-0.5, 0.5)) == heading
+    kept = clear_winding_profile(rng, start, heading, 900.0, width)
+    assert not road_overlaps_itself(start, heading, kept, width) and len(kept) == len(first)
+    assert not np.array_equal(kept, first)
+    # a hairpin (half a turn over 10 m: legs 6.4 m apart) overlaps with lanes 3.5 m wide, not 1 m
+    u_turn = np.concatenate([np.zeros(50), np.full(10, np.pi / 10), np.zeros(50)])
+    assert road_overlaps_itself((0.0, 0.0), 0.0, u_turn, 3.5) and not road_overlaps_itself((0.0, 0.0), 0.0, u_turn, 1.0)
+    clear = winding_profile(np.random.default_rng(3), 900.0)
+    assert np.array_equal(clear_winding_profile(np.random.default_rng(3), start, 0.0, 900.0, width), clear)
+
+
 def _path_clearance_m(setup, kinds: tuple[str, ...]) -> float:
     """Smallest gap between the ego's box swept along its path and the boxes of static objects."""
     import shapely

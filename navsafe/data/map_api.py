@@ -26,6 +26,7 @@ Results list ids in file (fid) order, as nuplan's dataframe filters do.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import os
 from collections.abc import Iterable, Sequence
@@ -297,6 +298,24 @@ class Roadblock:
 MapObject = Lane | LaneConnector | Roadblock | StopLine | PolygonObject
 
 
+def single_parts(geometry: np.ndarray) -> np.ndarray:
+    """``geometry (N,)`` with every MultiPolygon of one part as that Polygon (a layer that holds
+    one multi-part polygon is stored ``MULTIPOLYGON`` whole, which wraps every other polygon in
+    it); the same shapes, so every predicate and distance is unchanged."""
+    geometry = np.asarray(geometry, dtype=object)
+    if geometry.size == 0:
+        return geometry
+    known = np.array([g is not None for g in geometry])
+    single = np.zeros(len(geometry), dtype=bool)
+    single[known] = (shapely.get_type_id(geometry[known]) == shapely.GeometryType.MULTIPOLYGON) & (
+        shapely.get_num_geometries(geometry[known]) == 1)
+    if not single.any():
+        return geometry
+    out = geometry.copy()
+    out[single] = shapely.get_geometry(geometry[single], 0)
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class _GeometrySet:
     """``ids (N,)`` str and ``geometry (N,)`` shapely of one query layer, with a lazy STRtree."""
@@ -412,16 +431,18 @@ class NuPlanMap:
 
     def _layer(self, name: str) -> gp.GpkgLayer:
         if name not in self._layers:
-            self._layers[name] = gp.read_layer(
+            raw = gp.read_layer(
                 self._path,
                 name,
                 target_crs=self._projected_crs,
                 required_columns=REQUIRED_COLUMNS.get(name, ()),
             )
+            self._layers[name] = dataclasses.replace(raw, geometry=single_parts(raw.geometry))
         return self._layers[name]
 
     def raw_layer(self, name: str) -> gp.GpkgLayer:
-        """A GeoPackage layer by name, geometry in ``projected_crs``, all columns as stored."""
+        """A GeoPackage layer by name, geometry in ``projected_crs`` (one-part MultiPolygons as
+        their Polygon, :func:`single_parts`), all columns as stored."""
         return self._layer(name)
 
     def _vector(self, layer: MapLayer) -> _GeometrySet:

@@ -97,8 +97,14 @@ class MapContext:
                 f"polygon_ids / polygon_types / polygons have unequal lengths "
                 f"({len(self.polygon_ids)}/{len(self.polygon_types)}/{len(polys)})"
             )
-        if polys.ndim != 1 or not all(isinstance(p, shapely.Polygon) for p in polys):
-            raise NavsafeError("polygons: expected a 1-D sequence of shapely Polygons")
+        if polys.ndim != 1:
+            raise NavsafeError(f"polygons: expected a 1-D sequence of shapely Polygons, got shape {polys.shape}")
+        for pid, ptype, p in zip(self.polygon_ids, self.polygon_types, polys):
+            if not isinstance(p, shapely.Polygon):
+                what = getattr(p, "geom_type", type(p).__name__)
+                parts = f" of {len(p.geoms)} parts" if hasattr(p, "geoms") else ""
+                raise NavsafeError(f"polygons: {ptype.name.lower()} {pid} is a {what}{parts}, not a Polygon "
+                                   "(the scorer needs one polygon per map object)")
         line = np.asarray(self.centerline, dtype=np.float64)
         if line.ndim != 2 or line.shape[1] not in (2, 3) or len(line) < 2:
             raise NavsafeError(f"centerline: expected an (M >= 2, 3) array, got shape {line.shape}")

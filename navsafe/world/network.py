@@ -14,6 +14,7 @@ import numpy as np
 import shapely
 
 from navsafe.data.map_builder import MapBuilder
+from navsafe.errors import NavsafeError
 
 
 def resample_polyline(xy: np.ndarray, spacing_m: float = 1.0) -> np.ndarray:
@@ -451,11 +452,36 @@ def add_arterial(net: RoadNetwork, start, heading_rad: float, name: str, length_
     return site
 
 
+def road_overlaps_itself(start, heading_rad: float, curvature_1pm: np.ndarray, lane_width_m: float) -> bool:
+    """Whether a two-way road of one lane each way with this curvature profile
+    (:func:`integrate_curvature`) curls back over itself: either lane's polygon (between the centre
+    line and the edge ``lane_width_m`` to its side) is not a valid polygon, or the two overlap."""
+    cx, cy, hd = integrate_curvature(start, heading_rad, np.asarray(curvature_1pm, float))
+    centre = np.column_stack([cx, cy])
+    normal = np.column_stack([-np.sin(hd), np.cos(hd)])
+    right = shapely.Polygon(np.vstack([centre, (centre - lane_width_m * normal)[::-1]]))
+    left = shapely.Polygon(np.vstack([centre + lane_width_m * normal, centre[::-1]]))
+    return not (right.is_valid and left.is_valid) or right.intersection(left).area > 1e-3
+
+
+def clear_winding_profile(rng: np.random.Generator, start, heading_rad: float, length_m: float,
+                          lane_width_m: float, tries: int = 50) -> np.ndarray:
+    """:func:`winding_profile`, drawn again (from the same ``rng``) while the road would overlap
+    itself (:func:`road_overlaps_itself`; about 1 draw in 130 of 900 m). A first draw that is clear
+    is returned as it is, so worlds whose roads never overlapped are unchanged."""
+    for _ in range(tries):
+        kappa = winding_profile(rng, length_m)
+        if not road_overlaps_itself(start, heading_rad, kappa, lane_width_m):
+            return kappa
+    raise NavsafeError(f"no winding road of {length_m:g} m that does not overlap itself in {tries} draws")
+
+
 def add_winding_road(net: RoadNetwork, start, heading_rad: float, name: str, rng: np.random.Generator,
                      length_m: float = 900.0) -> Site:
-    """A two-way rural road, one lane each way, winding through curves of 45-160 m radius."""
-    out = net.add_road(start, heading_rad, length_m, (1, 1), name, two_way=True,
-                       curvature_1pm=winding_profile(rng, length_m))
+    """A two-way rural road, one lane each way, winding through curves of 45-160 m radius, never
+    over itself."""
+    kappa = clear_winding_profile(rng, start, heading_rad, length_m, net.params["lane_width_m"])
+    out = net.add_road(start, heading_rad, length_m, (1, 1), name, two_way=True, curvature_1pm=kappa)
     mid = net.edges[out["fwd"][0]].xy
     site = Site("winding_road", name, tuple(mid[len(mid) // 2]), list(out["fwd"]) + list(out["bwd"]),
                 {"fwd": out["fwd"], "bwd": out["bwd"], "lanes": 1})
