@@ -45,9 +45,11 @@ def test_same_seed_gives_byte_identical_files_whatever_the_workers(small_world: 
     a, b = _tree_hashes(small_world), _tree_hashes(again)
     assert a.keys() == b.keys()
     assert a == b
-    other = tmp_path / "other"
-    generate_world(other, SMALL, seed=6, workers=1)
-    assert _tree_hashes(other) != a
+    other = tmp_path / "other"  # another seed: other logs (the filtering's outputs follow from them)
+    generate_world(other, SMALL, seed=6, workers=1, split_filter=False)
+    o = _tree_hashes(other)
+    logs = [k for k in a if k.startswith("navsim_logs/") and k in o]
+    assert logs and all(o[k] != a[k] for k in logs)
 
 
 def test_world_is_navsim_format_and_labelled(small_world: Path):
@@ -691,19 +693,24 @@ def test_path_pose_of_one_arc_length_has_the_bits_of_the_array_path():
 def test_second_stage_scenes_are_the_human_shifted_and_two_stage_eval_runs(small_world: Path, tmp_path: Path):
     """`navsafe world second-stage`: synthetic logs whose ego is the logged human shifted by each offset 4 s
     later, with the world's traffic; `navsafe eval --two-stage` scores both stages and aggregates."""
+    import dataclasses
     import shutil
 
     from navsafe.data.logs import read_log
+    from navsafe.data.scene_filter import write_scene_filter
     from navsafe.data.two_stage import is_synthetic_token, read_two_stage
     from navsafe.geometry import global_to_ego
 
     world = tmp_path / "w"
     shutil.copytree(small_world, world)
+    navtest = read_scene_filter(world / "scene_filters" / "navtest.yaml")
+    few = dataclasses.replace(navtest, tokens=tuple(navtest.tokens[::10][:6]))  # six first stages, from several logs
+    write_scene_filter(world / "scene_filters" / "navtest_few.yaml", few)
     result = runner.invoke(build_app(), ["world", "second-stage", "--world", str(world), "--filter",
-                                         str(world / "scene_filters" / "navtest.yaml"), "--offsets", "0:0,0:1,2:0"])
+                                         str(world / "scene_filters" / "navtest_few.yaml"), "--offsets", "0:0,0:1,2:0"])
     assert result.exit_code == 0, result.output
-    two = read_two_stage(world / "scene_filters" / "navtest_two_stage.yaml")
-    assert two.mapping and all(is_synthetic_token(t) for t in two.second_stage_tokens)
+    two = read_two_stage(world / "scene_filters" / "navtest_few_two_stage.yaml")
+    assert 0 < len(two.mapping) <= 6 and all(is_synthetic_token(t) for t in two.second_stage_tokens)
     now, prev, pairs = two.mapping[0]
     assert len(pairs) == 3
     tokens = {str(f["token"]): (p.stem, i) for p in (world / "navsim_logs" / "test").glob("*.pkl")
