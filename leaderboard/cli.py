@@ -83,6 +83,46 @@ def submit_command(
         console.print(f"{board}: {r.name} seed {r.seed}: {what}{extra} -> {r.folder}")
 
 
+def _named_runs(pairs: list[str], seed: int) -> list[tuple[str, int, Path]]:
+    runs = []
+    for pair in pairs:
+        name, sep, path = pair.partition("=")
+        if not sep or not name or not path:
+            raise NavsafeError(f"submit-runs: {pair!r} is not NAME=RUN_FOLDER")
+        runs.append((name, seed, Path(path)))
+    return runs
+
+
+@app.command("submit-runs")
+@domain_errors
+def submit_runs_command(
+    runs: list[str] = typer.Argument(..., metavar="NAME=RUN...", help="Entry name and a finished `navsafe eval` run "
+                                     "of exactly the board's split, per run (a name cannot hold '=')."),
+    board: Path = BoardOption,
+    seed: int = typer.Option(0, "--seed", min=0, help="Which seed of each planner these runs are."),
+    data_root: Path = DataRootOption,
+    scene_filter: Path = FilterOption,
+    categories: Path = typer.Option(None, "--categories", help="token,category file (default: the world's)."),
+    workers: int = typer.Option(1, "--workers", min=1),
+) -> None:
+    """Put several eval runs on the board in one process, all or none (each checked and re-scored
+    as `submit --run` does)."""
+    from leaderboard.store import submit_runs
+    from navsafe.data.loader import resolve_data_root
+
+    root = resolve_data_root(data_root)
+    with progress_bar("re-scoring runs") as bar:
+        results = submit_runs(board, _named_runs(runs, seed), root, scene_filter, categories, workers, progress=bar)
+    for r in results:
+        if r.marked_stale:
+            console.print(styled(("stale: ", "bold yellow"), f"{r.marked_stale} earlier entries were scored on another "
+                                 "split or scorer version; they stay on the board marked stale"))
+            break
+    for r in results:
+        what = "unchanged (the same run is on the board)" if r.skipped else f"PDMS {100 * r.pdms:.1f}"
+        console.print(f"{board}: {r.name} seed {r.seed}: {what} -> {r.folder}")
+
+
 @app.command("report")
 @domain_errors
 def report_command(

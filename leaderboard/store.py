@@ -281,6 +281,48 @@ def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Pat
         shutil.rmtree(staging, ignore_errors=True)
 
 
+def submit_runs(board: Path, runs: list[tuple[str, int, Path]], data_root: Path, scene_filter: Path | None = None,
+                categories: Path | None = None, workers: int = 1,
+                progress: Callable[[int, int, str], None] | None = None) -> list[SubmitResult]:
+    """Several finished ``navsafe eval`` runs ``(name, seed, run folder)`` onto the board in one
+    process, each checked and re-scored as :func:`submit` with ``run=`` does it, and all or
+    none: the board is written, and the seed folders swapped in, only when every run has passed.
+    One process scores them all (the worker pools share one fork server), which is what it saves
+    over one ``submit`` per run."""
+    import tempfile
+
+    keys = [(name, seed) for name, seed, _ in runs]
+    dup = next((k for k in keys if keys.count(k) > 1), None)
+    if dup is not None:
+        raise BoardError(f"submit-runs: {dup[0]} seed {dup[1]} is given twice")
+    if not runs:
+        raise BoardError("submit-runs: no run given")
+    for name, _, _ in runs:
+        check_name(name)
+    scene_filter = scene_filter or default_filter(data_root)
+    info, cats = board_info(data_root, scene_filter, categories, board.name)
+    board = Path(board)
+    board.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{board.name}.staging-", dir=board.parent))
+    try:
+        staged: list[tuple[Path, SubmitResult]] = []
+        for i, (name, seed, run) in enumerate(runs):
+            if progress is not None:
+                progress(i, len(runs), name)
+            own = staging / f"run-{i}"
+            own.mkdir()
+            staged.append((own, _stage_run(board, own, name, seed, Path(run), info, data_root, scene_filter, cats,
+                                           workers)))
+        if progress is not None:
+            progress(len(runs), len(runs), "")
+        if all(r.skipped for _, r in staged):
+            return [r for _, r in staged]
+        marked = commit_board(board, info, cats)
+        return [r if r.skipped else _swap_in(board, own, r, marked) for own, r in staged]
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
 def _validate_copy(snapshot: Path, original: Path, data_root: Path, scene_filter: Path | None, allow_partial: bool):
     """:func:`~leaderboard.submission.load_and_validate` of the staged copy, its messages naming
     the file the submitter gave."""

@@ -163,11 +163,11 @@ def plan(cfg: DemoConfig) -> list[Step]:
              ["curate", "export", "--db", db, "--out", str(p["split"])]),
     ]
     board = str(p["board"])
-    for name in ("human", "constant_velocity", "pdm_closed", "ego_status_mlp", "hydra", "centaur", "hydra_se",
-                 "hydra_fallback"):
-        steps.append(Step(f"submit_{name}", f"put {name} on the leaderboard",
-                          ["leaderboard", "submit", "--run", str(p["runs"] / name), "--board", board, "--name", name,
-                           "--data-root", w, "--filter", tf, "--workers", str(cfg.workers)]))
+    names = ("human", "constant_velocity", "pdm_closed", "ego_status_mlp", "hydra", "centaur", "hydra_se",
+             "hydra_fallback")
+    steps.append(Step("submit", f"put the {len(names)} runs on the leaderboard (each re-scored; all or none)",
+                      ["leaderboard", "submit-runs", *(f"{name}={p['runs'] / name}" for name in names),
+                       "--board", board, "--data-root", w, "--filter", tf, "--workers", str(cfg.workers)]))
     steps.append(Step("report", "leaderboard report (Markdown, CSV, HTML with plots)",
                       ["leaderboard", "report", "--board", board, "--out", str(p["report"]), "--format", "md,csv,html",
                        "--gallery", "1", "--workers", str(cfg.workers)]))

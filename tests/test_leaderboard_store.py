@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from leaderboard.board import load_board
-from leaderboard.store import submit
+from leaderboard.store import submit, submit_runs
 from navsafe.cli import build_app
 from navsafe.data.loader import SceneLoader
 from navsafe.data.scene_filter import SceneFilter, write_scene_filter
@@ -243,3 +243,34 @@ def test_epdms_entries_reach_the_report_and_a_forged_epdms_is_refused(world, tmp
     with pytest.raises(Exception, match="epdms"):
         submit(board, "forged", 0, world["root"], run=forged)
     assert "forged" not in load_board(board).entries
+
+
+def test_submit_runs_puts_several_runs_on_the_board_as_submit_does_and_all_or_none(world, tmp_path):
+    runs = {name: evaluate(EvalConfig(name, str(world["root"]), "test"), tmp_path / "runs" / name).run_dir
+            for name in ("human", "constant_velocity")}
+    one_by_one, together = tmp_path / "one", tmp_path / "together"
+    for name, run in runs.items():
+        submit(one_by_one, name, 0, world["root"], run=run)
+    res = runner.invoke(build_app(strict=True), ["leaderboard", "submit-runs", *(f"{n}={r}" for n, r in runs.items()),
+                                                 "--board", str(together), "--data-root", str(world["root"])])
+    assert res.exit_code == 0, res.output
+    a, b = load_board(one_by_one), load_board(together)
+    assert set(b.entries) == set(runs) and {**a.info, "name": "-"} == {**b.info, "name": "-"}
+    for name in runs:
+        pd.testing.assert_frame_equal(a.entries[name][0].results, b.entries[name][0].results)
+        entry = json.loads((together / "entries" / name / "seed-0" / "entry.json").read_text())
+        assert entry["kind"] == "eval_run" and entry["source"] == str(runs[name].resolve())
+    # a second time: nothing changes
+    (again_h, again_cv) = submit_runs(together, [(n, 0, r) for n, r in runs.items()], world["root"])
+    assert again_h.skipped and again_cv.skipped
+    # one bad run (another split) refuses the whole batch: the good one is not put on the board either
+    half = evaluate(EvalConfig("human", str(world["root"]), "test", str(world["half"])), tmp_path / "half").run_dir
+    fresh = tmp_path / "fresh"
+    with pytest.raises(ValueError, match="not the board's"):
+        submit_runs(fresh, [("good", 0, runs["human"]), ("bad", 0, half)], world["root"])
+    assert not fresh.exists() and not list(tmp_path.glob(".fresh.staging-*"))
+    with pytest.raises(ValueError, match="given twice"):
+        submit_runs(fresh, [("h", 0, runs["human"]), ("h", 0, runs["human"])], world["root"])
+    bad = runner.invoke(build_app(strict=True), ["leaderboard", "submit-runs", "no-equals-sign", "--board", str(fresh),
+                                                 "--data-root", str(world["root"])])
+    assert bad.exit_code == 1 and "NAME=RUN_FOLDER" in bad.output and not fresh.exists()
