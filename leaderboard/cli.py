@@ -72,13 +72,18 @@ def submit_command(
     with progress_bar(f"scoring {name}") as bar:
         results = submit(board, name, seed, root, scene_filter, file, agent, _agent_kwargs(agent_arg), categories,
                          allow_partial, workers, progress=bar, run=run, score=score)
+    _print_results(board, results, "submission")
+
+
+def _print_results(board: Path, results, what_it_is: str) -> None:
+    """One line per staged seed, after a line about entries the submission made stale."""
     for r in results:
         if r.marked_stale:
             console.print(styled(("stale: ", "bold yellow"), f"{r.marked_stale} earlier entries were scored on another "
                                  "split or scorer version; they stay on the board marked stale"))
             break
     for r in results:
-        what = "unchanged (the same submission is on the board)" if r.skipped else f"PDMS {100 * r.pdms:.1f}"
+        what = f"unchanged (the same {what_it_is} is on the board)" if r.skipped else f"PDMS {100 * r.pdms:.1f}"
         extra = f"; {r.missing_tokens} missing tokens scored 0" if r.missing_tokens else ""
         console.print(f"{board}: {r.name} seed {r.seed}: {what}{extra} -> {r.folder}")
 
@@ -113,14 +118,7 @@ def submit_runs_command(
     root = resolve_data_root(data_root)
     with progress_bar("re-scoring runs") as bar:
         results = submit_runs(board, _named_runs(runs, seed), root, scene_filter, categories, workers, progress=bar)
-    for r in results:
-        if r.marked_stale:
-            console.print(styled(("stale: ", "bold yellow"), f"{r.marked_stale} earlier entries were scored on another "
-                                 "split or scorer version; they stay on the board marked stale"))
-            break
-    for r in results:
-        what = "unchanged (the same run is on the board)" if r.skipped else f"PDMS {100 * r.pdms:.1f}"
-        console.print(f"{board}: {r.name} seed {r.seed}: {what} -> {r.folder}")
+    _print_results(board, results, "run")
 
 
 @app.command("report")

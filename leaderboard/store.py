@@ -187,6 +187,20 @@ def _dumps_ok(value: Any) -> bool:
         return False
 
 
+def _prepare(board: Path, data_root: Path, scene_filter: Path | None, categories: Path | None):
+    """``(board, scene_filter, info, cats, staging)`` of a submission: the board's split (the data
+    root's default filter when none is given), its info and categories, and a fresh staging folder
+    beside the board (the caller removes it)."""
+    import tempfile
+
+    scene_filter = scene_filter or default_filter(data_root)
+    info, cats = board_info(data_root, scene_filter, categories, Path(board).name)
+    board = Path(board)
+    board.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{board.name}.staging-", dir=board.parent))
+    return board, scene_filter, info, cats, staging
+
+
 def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Path | None = None,
            file: Path | None = None, agent: str | None = None, agent_kwargs: dict[str, str] | None = None,
            categories: Path | None = None, allow_partial: bool = False, workers: int = 1,
@@ -204,18 +218,13 @@ def submit(board: Path, name: str, seed: int, data_root: Path, scene_filter: Pat
 
     ``score="epdms"``: NAVSIM v2's EPDMS is scored too (``navsafe eval --score epdms``); a run submitted with
     ``--run`` brings it when it was scored with it, and is then re-scored for it as well."""
-    import tempfile
 
     from navsafe.evaluate.run import EvalConfig, evaluate
 
     if sum(x is not None for x in (file, agent, run)) != 1:
         raise BoardError("submit: give exactly one of FILE, --agent, --run")
     check_name(name)
-    scene_filter = scene_filter or default_filter(data_root)
-    info, cats = board_info(data_root, scene_filter, categories, board.name)
-    board = Path(board)
-    board.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{board.name}.staging-", dir=board.parent))
+    board, scene_filter, info, cats, staging = _prepare(board, data_root, scene_filter, categories)
     try:
         if run is not None:
             staged = _stage_run(board, staging, name, seed, Path(run), info, data_root, scene_filter, cats, workers)
@@ -289,7 +298,6 @@ def submit_runs(board: Path, runs: list[tuple[str, int, Path]], data_root: Path,
     none: the board is written, and the seed folders swapped in, only when every run has passed.
     One process scores them all (the worker pools share one fork server), which is what it saves
     over one ``submit`` per run."""
-    import tempfile
 
     keys = [(name, seed) for name, seed, _ in runs]
     dup = next((k for k in keys if keys.count(k) > 1), None)
@@ -299,11 +307,7 @@ def submit_runs(board: Path, runs: list[tuple[str, int, Path]], data_root: Path,
         raise BoardError("submit-runs: no run given")
     for name, _, _ in runs:
         check_name(name)
-    scene_filter = scene_filter or default_filter(data_root)
-    info, cats = board_info(data_root, scene_filter, categories, board.name)
-    board = Path(board)
-    board.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{board.name}.staging-", dir=board.parent))
+    board, scene_filter, info, cats, staging = _prepare(board, data_root, scene_filter, categories)
     try:
         staged: list[tuple[Path, SubmitResult]] = []
         for i, (name, seed, run) in enumerate(runs):
