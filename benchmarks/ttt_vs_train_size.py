@@ -8,7 +8,7 @@ Usage::
 
 For each fraction f of navtrain's *logs* (the first f of them in a fixed shuffled order, seed 0,
 so a smaller set is a subset of a larger one), hydra is trained with the mini preset and early
-stopping on navval (``--epochs 30 --patience 4``, as ``reproduce`` trains it; ``--full-model``
+stopping on navval (``--epochs 30 --patience 4``, as ``reproduce --epochs 30`` trains it; ``--full-model``
 reuses a checkpoint for f = 1), then Hydra and Centaur are run once on navtest with the settings
 chosen on navval (``--choices``: ``navsafe centaur validate``'s file; nothing is chosen here).
 Writes ``OUT/ttt_vs_train_size.md`` (gain per size with its by-log 95 % interval, overall and on
