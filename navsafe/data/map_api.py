@@ -305,10 +305,8 @@ def single_parts(geometry: np.ndarray) -> np.ndarray:
     geometry = np.asarray(geometry, dtype=object)
     if geometry.size == 0:
         return geometry
-    known = np.array([g is not None for g in geometry])
-    single = np.zeros(len(geometry), dtype=bool)
-    single[known] = (shapely.get_type_id(geometry[known]) == shapely.GeometryType.MULTIPOLYGON) & (
-        shapely.get_num_geometries(geometry[known]) == 1)
+    single = (shapely.get_type_id(geometry) == shapely.GeometryType.MULTIPOLYGON) & (
+        shapely.get_num_geometries(geometry) == 1)  # NULL geometries: type -1, no parts
     if not single.any():
         return geometry
     out = geometry.copy()
