@@ -17,7 +17,6 @@ from __future__ import annotations
 import hashlib
 import os
 import re
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -108,7 +107,7 @@ def _scene_filter(board: Board, log_names: list[str]):
 
 def _key(board: Board, poses: np.ndarray | None, title: str, failed: str) -> str:
     """A short hash of what a thumbnail shows, so a re-scored entry is drawn again, not reused."""
-    h = hashlib.sha256(f"{board.data_root}|{board.synthetic_label}|{title}|{failed}|{THUMB_WIDTH_PX}|no-legend".encode())
+    h = hashlib.sha256(f"{board.data_root}|{board.synthetic_label}|{title}|{failed}|{THUMB_WIDTH_PX}|no-legend|fixed-layout".encode())
     if poses is not None:
         h.update(np.ascontiguousarray(poses, dtype=np.float64).tobytes())
     return h.hexdigest()[:10]
@@ -125,7 +124,7 @@ def _thumbnail(loader, token: str, entry: str, poses: np.ndarray | None, out: Pa
     from PIL import Image
 
     from navsafe.data.scene import SensorConfig
-    from navsafe.render.bev import render_scene
+    from navsafe.render.bev import scene_pixels
 
     current = loader.scene_filter.num_history_frames - 1  # only the current frame's camera is drawn
     scene = loader.load(token, sensor_config=SensorConfig(cam_f0=(current,)))
@@ -137,21 +136,18 @@ def _thumbnail(loader, token: str, entry: str, poses: np.ndarray | None, out: Pa
     if poses is not None and entry != "human":
         trajectories[entry] = (poses, ENTRY_COLOUR)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=".png", dir=out.parent)
-    os.close(fd)
+    pixels = scene_pixels(scene, synthetic_note=synthetic_note, trajectories=trajectories, title=title, dpi=60,
+                          legend=False)  # the gallery's caption says what red and green are
+    img = Image.fromarray(pixels)
+    if img.width > THUMB_WIDTH_PX:
+        img = img.resize((THUMB_WIDTH_PX, round(img.height * THUMB_WIDTH_PX / img.width)), Image.LANCZOS)
+    part = out.with_name(out.name + ".part")
     try:
-        render_scene(scene, tmp, synthetic_note=synthetic_note, trajectories=trajectories, title=title, dpi=60,
-                     legend=False)  # the gallery's caption says what red and green are
-        with Image.open(tmp) as img:
-            img = img.convert("RGB")
-            if img.width > THUMB_WIDTH_PX:
-                img = img.resize((THUMB_WIDTH_PX, round(img.height * THUMB_WIDTH_PX / img.width)), Image.LANCZOS)
-            part = out.with_name(out.name + ".part")
-            img.save(part, format="JPEG", quality=80)
+        img.save(part, format="JPEG", quality=80)
         os.replace(part, out)
     finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        if part.exists():
+            part.unlink()
     return out
 
 

@@ -135,7 +135,10 @@ def plan(cfg: DemoConfig) -> list[Step]:
     def ck(agent: str) -> list[str]:
         # one torch thread per worker; a planner run in one process (quick) gets the cores as threads
         threads = n if ev_workers(agent)[1] == "1" else "1"
-        return ["--agent-arg", f"checkpoint={hydra}", "--agent-arg", f"threads={threads}"]
+        # the TTT planners skip the extra pass under theta that records whether TTT changed the
+        # choice (about 40 % of their time): the index page compares with the Hydra run's choices
+        base = ["--agent-arg", "record_base=false"] if agent in ("centaur", "hydra_se") else []
+        return ["--agent-arg", f"checkpoint={hydra}", "--agent-arg", f"threads={threads}", *base]
     for agent, title in (("hydra", "Hydra (base)"), ("centaur", "Centaur (TTT, Cluster Entropy)"),
                          ("hydra_se", "Hydra-SE (TTT, Semantic Entropy)"),
                          ("hydra_fallback", "the fallback layer (Cluster Entropy)")):
@@ -322,18 +325,22 @@ PICTURES = (("report/plots/pdms_by_category.png", "PDMS per category (the leader
 
 
 def _ttt_changes(out: Path) -> list[str]:
-    """How many of Centaur's choices TTT changed (its run records ``ttt_changed_choice``), and
-    where: per category, with the PDMS before (Hydra's run) and after."""
+    """How many of Centaur's choices TTT changed (its choice against the Hydra run's, of the same
+    checkpoint; or the ``ttt_changed_choice`` a run with ``record_base`` records), and where: per
+    category, with the PDMS before (Hydra's run) and after."""
     import pandas as pd
 
     path, base_path = out / "runs" / "centaur" / "results.parquet", out / "runs" / "hydra" / "results.parquet"
     if not path.is_file():
         return []
     r = pd.read_parquet(path).set_index("token")
-    if "agent_ttt_changed_choice" not in r:
-        return []
-    changed = r["agent_ttt_changed_choice"] == 1.0
     base = pd.read_parquet(base_path).set_index("token") if base_path.is_file() else None
+    if base is not None and "agent_choice" in r and "agent_choice" in base:
+        changed = (r["agent_choice"] != base["agent_choice"].reindex(r.index)) & r["agent_choice"].notna()
+    elif "agent_ttt_changed_choice" in r:
+        changed = r["agent_ttt_changed_choice"] == 1.0
+    else:
+        return []
     from navsafe.categories import normalise
     from navsafe.data.root import DataRoot
 

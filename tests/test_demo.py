@@ -109,3 +109,22 @@ def test_the_page_says_how_many_choices_ttt_changed_and_where(tmp_path: Path):
     assert "changed the chosen trajectory on <strong>2 of 4</strong> tokens" in html_text
     # no world here: every token is ordinary; Hydra had 0.2 and 0.4 where Centaur has 0.8 and 0.1
     assert "<td>ordinary</td><td>4</td><td>2</td><td>30.0</td><td>45.0</td>" in html_text
+
+
+def test_changed_choices_come_from_the_hydra_runs_choices_when_ttt_recorded_none(tmp_path: Path):
+    """The demo runs the TTT planners with ``record_base=false``: what TTT changed is Centaur's
+    choice against the Hydra run's (a token Centaur did not plan is not counted)."""
+    import pandas as pd
+
+    from navsafe.demo import _ttt_changes
+
+    out = tmp_path / "d"
+    for name, choice in (("hydra", [5.0, 7.0, 9.0, 11.0]), ("centaur", [5.0, 8.0, 9.0, float("nan")])):
+        (out / "runs" / name).mkdir(parents=True)
+        pd.DataFrame({"token": ["a", "b", "c", "d"], "pdms": [0.2, 0.5, 0.9, 0.4], "valid": True,
+                      "agent_choice": choice}).to_parquet(out / "runs" / name / "results.parquet")
+    assert "changed the chosen trajectory on <strong>1 of 4</strong> tokens" in "\n".join(_ttt_changes(out))
+    steps = {s.key: s.argv for s in plan(DemoConfig(out="demo", quick=True))}
+    for key in ("eval_centaur", "eval_hydra_se"):
+        assert "record_base=false" in steps[key], key
+    assert "record_base=false" not in steps["eval_hydra"]

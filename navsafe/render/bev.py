@@ -18,7 +18,7 @@ import numpy as np
 from navsafe.data.scene import Scene
 from navsafe.errors import NavsafeError
 from navsafe.geometry import global_to_ego
-from navsafe.render.figures import save_figure
+from navsafe.render.figures import figure_pixels, save_figure
 
 CLASS_COLOURS: dict[str, str] = {
     "vehicle": "#1f77b4", "pedestrian": "#d62728", "bicycle": "#9467bd", "traffic_cone": "#ff7f0e",
@@ -64,6 +64,25 @@ def render_scene(scene: Scene, out: str | Path, radius_m: float = 45.0, syntheti
     ego's position and named in the legend. ``title``: the BEV panel's title instead of
     ``token · log · map``. ``legend=False`` leaves the legend out (thumbnails whose caption says
     what the colours are; it is a third of the drawing time)."""
+    plt, fig = _scene_figure(scene, radius_m, synthetic_note, dpi, trajectories, title, legend)
+    return save_figure(plt, fig, out, tight=False)
+
+
+def scene_pixels(scene: Scene, radius_m: float = 45.0, synthetic_note: str | None = None, dpi: int = 110,
+                 trajectories: Mapping[str, tuple[np.ndarray, str]] | None = None, title: str | None = None,
+                 legend: bool = True) -> np.ndarray:
+    """The picture :func:`render_scene` writes, as pixels ``(H, W, 3)`` uint8 RGB (for thumbnails:
+    no PNG encoded and decoded on the way)."""
+    plt, fig = _scene_figure(scene, radius_m, synthetic_note, dpi, trajectories, title, legend)
+    return figure_pixels(plt, fig)
+
+
+def _scene_figure(scene: Scene, radius_m: float, synthetic_note: str | None, dpi: int,
+                  trajectories: Mapping[str, tuple[np.ndarray, str]] | None, title: str | None, legend: bool):
+    """``(pyplot, figure)`` of :func:`render_scene`, laid out. The layout is fixed (the panels
+    carry no tick labels, so margins for a title and the synthetic note are all they need):
+    matplotlib's tight layout drew every figure once more only to measure it, a third of a
+    thumbnail's time."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -100,8 +119,9 @@ def render_scene(scene: Scene, out: str | Path, radius_m: float = 45.0, syntheti
         axes[0, 1].set_title("CAM_F0", fontsize=9)
         axes[0, 1].axis("off")
     if synthetic_note:
-        fig.suptitle(synthetic_note, color="#b35900", fontsize=10, fontweight="bold")
-    return save_figure(plt, fig, out, rect=(0, 0, 1, 0.95) if synthetic_note else None)
+        fig.suptitle(synthetic_note, color="#b35900", fontsize=10, fontweight="bold", y=0.985)
+    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.01, top=0.915 if synthetic_note else 0.955, wspace=0.03)
+    return plt, fig
 
 
 def _draw_map(ax, scene: Scene, origin: np.ndarray, radius_m: float, MplPolygon) -> None:
