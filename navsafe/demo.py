@@ -35,7 +35,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from navsafe.process_group import child_group, stop_leftover
+from navsafe.process_group import can_fork, child_group, forked_group, stop_leftover
 
 JOURNAL = "demo.json"
 FORMAT = 1
@@ -229,17 +229,54 @@ def _command_line(argv: list[str]) -> str:
 RUNNING = ".running.json"
 
 
+#: imported once by the demo before its first step, so that every forked step starts with them
+#: (each is 0.5-3 s of a fresh interpreter's start: torch alone about 2.5 s on the 2-core VM)
+PRELOAD = ("numpy", "pandas", "pyarrow.parquet", "shapely", "scipy.spatial", "PIL.Image", "torch", "typer",
+           "matplotlib.pyplot", "navsafe.cli", "navsafe.evaluate.run", "navsafe.pdms.api", "navsafe.world.generate",
+           "navsafe.agents", "centaur.agents", "centaur.hydra", "centaur.targets", "leaderboard.report")
+
+
+def _preload() -> None:
+    """Import :data:`PRELOAD` (what cannot be imported is left to the step, which says why)."""
+    import importlib
+
+    if "matplotlib" not in sys.modules:
+        os.environ.setdefault("MPLBACKEND", "Agg")
+    for name in PRELOAD:
+        try:
+            importlib.import_module(name)
+        except Exception:  # noqa: BLE001 - an optional part missing: the step that needs it reports it
+            pass
+
+
+def _cli_main(argv: list[str]) -> int:
+    """``navsafe ARGV`` in this (forked) process, as ``python -m navsafe.cli ARGV`` runs it."""
+    from navsafe.cli import build_app
+
+    sys.argv = ["navsafe", *argv]
+    build_app()(prog_name="navsafe", args=list(argv))
+    return 0
+
+
 def _run_command(argv: list[str], log_path: Path, echo: Callable[[str], None],
                  program: Sequence[str] | None = None) -> tuple[int, list[str]]:
-    """Run ``python -m navsafe.cli ARGV`` (or ``program + ARGV``) in its own process group, which
-    ends with the demo (:mod:`navsafe.process_group`); every output line to the log and to ``echo``."""
+    """Run ``navsafe ARGV`` (or ``program + ARGV``) in its own process group, which ends with the
+    demo (:mod:`navsafe.process_group`); every output line to the log and to ``echo``. Where it is
+    safe (:func:`~navsafe.process_group.can_fork`) ``navsafe ARGV`` runs in a fork of the demo,
+    which has imported :data:`PRELOAD` already; else in a new ``python -m navsafe.cli``."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "COLUMNS": os.environ.get("COLUMNS", "120")}
     tail: list[str] = []
     cmd = [*(program or (sys.executable, "-m", "navsafe.cli")), *argv]
+    record, label = log_path.parent.parent / RUNNING, _command_line(argv)
+    if program is None and can_fork():
+        _preload()
+        group = forked_group(lambda: _cli_main(argv), record, label, env=env)
+    else:
+        group = child_group(cmd, record, label, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=env, bufsize=1)
     with log_path.open("a") as log:
         log.write(f"$ {_command_line(argv)}\n")
-        with child_group(cmd, log_path.parent.parent / RUNNING, _command_line(argv), stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, text=True, env=env, bufsize=1) as proc:
+        with group as proc:
             assert proc.stdout is not None
             for line in proc.stdout:
                 log.write(line)

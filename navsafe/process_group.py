@@ -11,18 +11,25 @@ resumed job writes too. So each child here:
 * is recorded, while it runs, in a small JSON file (``pid``, ``pgid``, the command), so that the
   next run of the job ends whatever of that group is still alive (:func:`stop_leftover`) before it
   writes anything (the grandchildren, which the kernel's signal does not reach).
+
+A child is a new program (:func:`child_group`) or a fork of the parent running a Python callable
+(:func:`forked_group`): the fork starts with every module the parent has imported, so a
+``navsafe`` command costs no interpreter start and no imports (torch alone is about 2.5 s).
 """
 
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
-from collections.abc import Iterator, Sequence
+import traceback
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 _PR_SET_PDEATHSIG = 1
@@ -128,4 +135,114 @@ def child_group(argv: Sequence[str], record: Path, label: str, **popen: object) 
                 proc.wait(timeout=5)
         elif group_members(proc.pid):  # the child is done but left workers behind
             end_group(proc.pid)
+        record.unlink(missing_ok=True)
+
+
+def can_fork() -> bool:
+    """Whether :func:`forked_group` may be used here: a POSIX ``fork`` and no other thread (a
+    thread holding a lock at the fork would leave that lock held forever in the child)."""
+    return hasattr(os, "fork") and threading.active_count() == 1
+
+
+class ForkedChild:
+    """The parent's handle on a :func:`forked_group` child: ``pid``, ``stdout`` (text, line by line,
+    the child's stdout and stderr together), ``poll()`` and ``wait()`` as a ``Popen``'s."""
+
+    def __init__(self, pid: int, read_fd: int) -> None:
+        self.pid = pid
+        self.stdout = io.TextIOWrapper(io.FileIO(read_fd, "r"), encoding="utf-8", errors="replace")
+        self.returncode: int | None = None
+
+    def _set(self, status: int) -> int:
+        self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            pid, status = os.waitpid(self.pid, os.WNOHANG)
+            if pid:
+                self._set(status)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() > deadline:
+                raise subprocess.TimeoutExpired(str(self.pid), timeout or 0.0)
+            time.sleep(0.02)
+        return self.returncode  # type: ignore[return-value]
+
+
+def _run_forked(run: Callable[[], int | None], write_fd: int, read_fd: int, env: dict[str, str]) -> None:
+    """The child's side of :func:`forked_group`; never returns."""
+    code = 1
+    try:
+        os.setpgid(0, 0)  # its own process group (the parent sets it too: whichever comes first)
+        _die_with_parent()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, signal.SIG_DFL if sig == signal.SIGTERM else signal.default_int_handler)
+        os.close(read_fd)
+        os.dup2(write_fd, 1)
+        os.dup2(write_fd, 2)
+        os.close(write_fd)
+        os.environ.clear()
+        os.environ.update(env)
+        sys.stdout = io.TextIOWrapper(io.FileIO(1, "w", closefd=False), encoding="utf-8", line_buffering=True)
+        sys.stderr = io.TextIOWrapper(io.FileIO(2, "w", closefd=False), encoding="utf-8", line_buffering=True)
+        try:
+            result = run()
+            code = 0 if result is None else int(result)
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+            if exc.code is not None and not isinstance(exc.code, int):
+                print(exc.code, file=sys.stderr)
+        except BaseException:  # noqa: BLE001 - the child reports whatever ended it, then exits
+            traceback.print_exc()
+            code = 1
+    finally:
+        with contextlib.suppress(Exception):
+            sys.stdout.flush()
+            sys.stderr.flush()
+        os._exit(code)
+
+
+@contextlib.contextmanager
+def forked_group(run: Callable[[], int | None], record: Path, label: str,
+                 env: dict[str, str] | None = None) -> Iterator[ForkedChild]:
+    """:func:`child_group` for a Python callable: ``run()`` in a forked child (which inherits the
+    modules this process has imported: no interpreter start-up, no imports), in its own process
+    group, dying with this process, recorded in ``record`` while it runs; its stdout and stderr
+    come back through ``ForkedChild.stdout``, its exit status is ``run()``'s return (or its
+    ``SystemExit``; 1 after an exception, whose traceback it prints). Use only where
+    :func:`can_fork`."""
+    if not can_fork():
+        raise RuntimeError("forked_group: fork is unsafe here (another thread runs, or no fork)")
+    env = dict(os.environ if env is None else env)
+    for stream in (sys.stdout, sys.stderr):  # nothing buffered here is written twice
+        with contextlib.suppress(Exception):
+            stream.flush()
+    read_fd, write_fd = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        _run_forked(run, write_fd, read_fd, env)
+    os.close(write_fd)
+    with contextlib.suppress(OSError):  # so that the group exists before the record names it
+        os.setpgid(pid, pid)
+    child = ForkedChild(pid, read_fd)
+    tmp = record.with_name(record.name + ".tmp")
+    # the group's leader has this process's command line (a fork does not exec)
+    tmp.write_text(json.dumps({"pid": pid, "pgid": pid, "command": label, "cmdline": cmdline(os.getpid()),
+                               "parent": os.getpid(), "forked": True}))
+    tmp.replace(record)
+    try:
+        yield child
+    finally:
+        if child.poll() is None:
+            end_group(pid)
+            with contextlib.suppress(Exception):
+                child.wait(timeout=5)
+        elif group_members(pid):
+            end_group(pid)
+        with contextlib.suppress(Exception):
+            child.stdout.close()
         record.unlink(missing_ok=True)

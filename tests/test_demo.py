@@ -128,3 +128,41 @@ def test_changed_choices_come_from_the_hydra_runs_choices_when_ttt_recorded_none
     for key in ("eval_centaur", "eval_hydra_se"):
         assert "record_base=false" in steps[key], key
     assert "record_base=false" not in steps["eval_hydra"]
+
+
+def test_steps_forked_from_the_demo_log_their_output_and_exit_status(tmp_path: Path):
+    """In a single-threaded process (the ``navsafe demo`` command; pytest's workers have threads,
+    so this runs in a fresh interpreter) a step is a fork of the demo: its output reaches the log,
+    a failing command's exit status comes back, and its traceback-free error line with it."""
+    import os
+    import subprocess
+    import sys
+    import textwrap
+
+    logs = tmp_path / "d" / "logs"
+    logs.mkdir(parents=True)
+    script = textwrap.dedent(f"""
+        import json
+        from pathlib import Path
+        from navsafe.demo import _run_command
+        from navsafe.process_group import can_fork
+        out = {{"can_fork": can_fork()}}
+        out["ok"] = _run_command(["--version"], Path({str(logs / '01_ok.log')!r}), lambda line: None)
+        out["bad"] = _run_command(["eval", "--agent", "human", "--data-root", {str(tmp_path / 'nowhere')!r},
+                                   "--out", {str(tmp_path / 'r')!r}], Path({str(logs / '02_bad.log')!r}),
+                                  lambda line: None)
+        print(json.dumps(out))
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert got["can_fork"] is True
+    from navsafe import __version__
+
+    assert got["ok"] == [0, [f"navsafe {__version__}"]]
+    rc, tail = got["bad"]
+    assert rc == 1 and any("no such log folder" in line for line in tail), tail
+    assert (logs / "01_ok.log").read_text() == f"$ navsafe --version\nnavsafe {__version__}\n"
+    assert "no such log folder" in (logs / "02_bad.log").read_text()
+    assert not (tmp_path / "d" / ".running.json").exists()

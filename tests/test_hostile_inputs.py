@@ -224,28 +224,45 @@ def test_names_with_terminal_escapes_are_refused_and_old_ones_shown_escaped(tmp_
 
 
 # ----------------------------------------------------------------------------------- demo (13)
-def test_a_demo_step_dies_with_the_demo_even_after_kill_9(tmp_path):
+@pytest.mark.parametrize("how", ["subprocess", "fork"])
+def test_a_demo_step_dies_with_the_demo_even_after_kill_9(tmp_path, how: str):
     """The parent runs a step that starts a worker of its own; after kill -9 of the parent the
-    kernel ends the step, and the next run ends the worker before writing anything."""
+    kernel ends the step, and the next run ends the worker before writing anything. The step is
+    a new program (``subprocess``) or, as the demo runs ``navsafe`` commands, a fork of the
+    parent (``fork``, :func:`navsafe.process_group.forked_group`)."""
     from navsafe.process_group import group_members, stop_leftover
 
     out = tmp_path / "demo"
     (out / "logs").mkdir(parents=True)
     beat = tmp_path / "beat"
     step = tmp_path / "step.py"
-    step.write_text(textwrap.dedent(f"""
+    body = textwrap.dedent(f"""
         import subprocess, sys, time
         worker = subprocess.Popen([sys.executable, "-c",
             "import time\\nwhile True:\\n    open({str(beat)!r}, 'a').write('w')\\n    time.sleep(0.05)"])
         print("started", flush=True)
         time.sleep(120)
-    """))
-    parent = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
-        import sys
-        from pathlib import Path
-        from navsafe.demo import _run_command
-        _run_command([], Path({str(out / 'logs' / '01_step.log')!r}), print, program=[sys.executable, {str(step)!r}])
-    """)], stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    """)
+    step.write_text(body)
+    if how == "subprocess":
+        script = textwrap.dedent(f"""
+            import sys
+            from pathlib import Path
+            from navsafe.demo import _run_command
+            _run_command([], Path({str(out / 'logs' / '01_step.log')!r}), print, program=[sys.executable, {str(step)!r}])
+        """)
+    else:
+        script = textwrap.dedent(f"""
+            import runpy
+            from pathlib import Path
+            from navsafe.process_group import can_fork, forked_group
+            assert can_fork()
+            with forked_group(lambda: runpy.run_path({str(step)!r}), Path({str(out / '.running.json')!r}), "step") as c:
+                for line in c.stdout:
+                    print(line, end="", flush=True)
+        """)
+    parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True,
+                              env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
     try:
         assert "started" in parent.stdout.readline()
         record = out / ".running.json"

@@ -39,17 +39,33 @@ def small_world(tmp_path_factory) -> Path:
     return root
 
 
-def test_same_seed_gives_byte_identical_files_whatever_the_workers(small_world: Path, tmp_path: Path):
+TOP_UP = Preset("test-topup", test_logs_per_category=0, test_ordinary_logs=0, train_logs_per_category=0.1,
+                train_ordinary_logs=2, camera_px=(96, 54), max_clip_s=14.0, train_category_tokens=1,
+                test_category_tokens=1)
+
+
+@pytest.fixture(scope="module")
+def topped_up_world(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("topup") / "world"
+    generate_world(root, TOP_UP, seed=5, workers=2)
+    return root
+
+
+def test_same_seed_gives_byte_identical_files_whatever_the_workers(topped_up_world: Path, small_world: Path,
+                                                                   tmp_path: Path):
+    """The topped-up world (planned clips, then rounds of top-up clips for navtrain and navtest,
+    each round filtered: every stage of a generation) made on 2 workers, again on 1: byte for
+    byte. Another seed gives other logs."""
     again = tmp_path / "again"
-    generate_world(again, SMALL, seed=5, workers=2)
-    a, b = _tree_hashes(small_world), _tree_hashes(again)
-    assert a.keys() == b.keys()
+    generate_world(again, TOP_UP, seed=5, workers=1)
+    a, b = _tree_hashes(topped_up_world), _tree_hashes(again)
+    assert a.keys() == b.keys() and any(k.startswith("navsim_logs/") for k in a)
     assert a == b
     other = tmp_path / "other"  # another seed: other logs (the filtering's outputs follow from them)
     generate_world(other, SMALL, seed=6, workers=1, split_filter=False)
-    o = _tree_hashes(other)
-    logs = [k for k in a if k.startswith("navsim_logs/") and k in o]
-    assert logs and all(o[k] != a[k] for k in logs)
+    o, small = _tree_hashes(other), _tree_hashes(small_world)
+    logs = [k for k in small if k.startswith("navsim_logs/") and k in o]
+    assert logs and all(o[k] != small[k] for k in logs)
 
 
 def test_world_is_navsim_format_and_labelled(small_world: Path):
@@ -357,18 +373,6 @@ def test_a_cause_that_arises_labels_from_one_reaction_time_before_the_reaction()
     assert sum(cat != "ordinary" for _, cat, _ in token_labels(rec)) == 10
 
 
-TOP_UP = Preset("test-topup", test_logs_per_category=0, test_ordinary_logs=0, train_logs_per_category=0.1,
-                train_ordinary_logs=2, camera_px=(96, 54), max_clip_s=14.0, train_category_tokens=1,
-                test_category_tokens=1)
-
-
-@pytest.fixture(scope="module")
-def topped_up_world(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("topup") / "world"
-    generate_world(root, TOP_UP, seed=5, workers=2)
-    return root
-
-
 def test_train_categories_are_topped_up_by_kept_tokens(topped_up_world: Path, tmp_path: Path):
     import pandas as pd
 
@@ -411,10 +415,7 @@ def test_train_categories_are_topped_up_by_kept_tokens(topped_up_world: Path, tm
     for cat in CATEGORY_CODES:
         if cat not in info["short"]:
             assert in_navtest.get(cat, 0) >= 1, cat
-    # the same world, sequentially: byte for byte
-    again = tmp_path / "again"
-    generate_world(again, TOP_UP, seed=5, workers=1)
-    assert _tree_hashes(again) == _tree_hashes(topped_up_world)
+    # (the same world made sequentially is byte for byte this one: the workers test above)
 
 
 def test_category_tokens_come_before_the_reaction_and_the_splits_nest(small_world: Path):
