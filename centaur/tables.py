@@ -203,9 +203,9 @@ def supp_table7(results, cfg) -> list[str]:
                  "so are computed between frames when deployed. Fallback rows without a latency replay the base run's "
                  "choices and uncertainties (the same trajectories as running them; Cluster Entropy's fallback is run "
                  "and timed)." + (
-                     " The hydra rows vary Centaur (Cluster Entropy), where the paper varies Hydra-SE: with tau = 0.06 "
-                     "Semantic Entropy equals Cluster Entropy on nearly every token of this model (see the fallback "
-                     "rows)." if "Hydra (base)" in results else ""))
+                     " The Centaur rows (F, selective, SVD, strict, asynchronous) vary Centaur (Cluster Entropy) where "
+                     "the paper varies Hydra-SE; its Hydra-SE^F numbers are quoted beside them." if "Hydra (base)" in
+                     results else ""))
     if TF in results:
         lines.append("\nThe TransFuser block is timed against TransFuser (features + forward); its TTT rows plan with "
                      "all four frames' perception and one gradient step (no asynchronous variant), its fallback rows "

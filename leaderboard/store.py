@@ -296,8 +296,9 @@ def submit_runs(board: Path, runs: list[tuple[str, int, Path]], data_root: Path,
     """Several finished ``navsafe eval`` runs ``(name, seed, run folder)`` onto the board in one
     process, each checked and re-scored as :func:`submit` with ``run=`` does it, and all or
     none: the board is written, and the seed folders swapped in, only when every run has passed.
-    One process scores them all (the worker pools share one fork server), which is what it saves
-    over one ``submit`` per run."""
+    With at least as many runs as ``workers``, the runs are staged side by side, one per worker
+    process (each run's tokens scored in that process: no pool per run for a few hundred tokens),
+    else one after the other, each run's tokens over the workers."""
 
     keys = [(name, seed) for name, seed, _ in runs]
     dup = next((k for k in keys if keys.count(k) > 1), None)
@@ -309,16 +310,28 @@ def submit_runs(board: Path, runs: list[tuple[str, int, Path]], data_root: Path,
         check_name(name)
     board, scene_filter, info, cats, staging = _prepare(board, data_root, scene_filter, categories)
     try:
-        staged: list[tuple[Path, SubmitResult]] = []
+        jobs = []
         for i, (name, seed, run) in enumerate(runs):
-            if progress is not None:
-                progress(i, len(runs), name)
             own = staging / f"run-{i}"
             own.mkdir()
-            staged.append((own, _stage_run(board, own, name, seed, Path(run), info, data_root, scene_filter, cats,
-                                           workers)))
+            jobs.append((i, (board, own, name, seed, Path(run), info, data_root, scene_filter, cats)))
+        side_by_side = workers > 1 and len(runs) >= workers
+        done: dict[int, SubmitResult] = {}
         if progress is not None:
-            progress(len(runs), len(runs), "")
+            progress(0, len(runs), runs[0][0])
+        if side_by_side:
+            from navsafe.parallel import map_tokens
+
+            for i, result in map_tokens(_stage_run_job, jobs, workers=workers):
+                done[i] = result
+                if progress is not None:
+                    progress(len(done), len(runs), result.name)
+        else:
+            for i, args in jobs:
+                done[i] = _stage_run(*args, workers=workers)
+                if progress is not None:
+                    progress(len(done), len(runs), args[2])
+        staged = [(args[1], done[i]) for i, args in jobs]
         if all(r.skipped for _, r in staged):
             return [r for _, r in staged]
         marked = commit_board(board, info, cats)
@@ -435,6 +448,12 @@ def _check_run(run: Path, info: dict) -> None:
                          "or filter); submit the agent instead")
     if manifest.get("config", {}).get("pdms_config") != info["pdms_config"]:
         raise BoardError(f"--run {run}: scored with another PDMS config than the board's; submit the agent instead")
+
+
+def _stage_run_job(job: tuple[int, tuple]) -> tuple[int, SubmitResult]:
+    """:func:`_stage_run` of one ``(index, arguments)`` in a worker process, its tokens scored there."""
+    i, args = job
+    return i, _stage_run(*args, workers=1)
 
 
 def _stage_run(board: Path, staging: Path, name: str, seed: int, run: Path, info: dict, data_root: Path,

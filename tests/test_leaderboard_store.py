@@ -260,15 +260,24 @@ def test_submit_runs_puts_several_runs_on_the_board_as_submit_does_and_all_or_no
         pd.testing.assert_frame_equal(a.entries[name][0].results, b.entries[name][0].results)
         entry = json.loads((together / "entries" / name / "seed-0" / "entry.json").read_text())
         assert entry["kind"] == "eval_run" and entry["source"] == str(runs[name].resolve())
+    # staged side by side, one run per worker process: the same entries
+    side = tmp_path / "side"
+    staged = submit_runs(side, [(n, 0, r) for n, r in runs.items()], world["root"], workers=2)
+    assert [r.name for r in staged] == list(runs)
+    c = load_board(side)
+    for name in runs:
+        pd.testing.assert_frame_equal(a.entries[name][0].results, c.entries[name][0].results)
     # a second time: nothing changes
     (again_h, again_cv) = submit_runs(together, [(n, 0, r) for n, r in runs.items()], world["root"])
     assert again_h.skipped and again_cv.skipped
-    # one bad run (another split) refuses the whole batch: the good one is not put on the board either
+    # one bad run (another split) refuses the whole batch: the good one is not put on the board
+    # either, whether the runs are staged one after the other or side by side
     half = evaluate(EvalConfig("human", str(world["root"]), "test", str(world["half"])), tmp_path / "half").run_dir
     fresh = tmp_path / "fresh"
-    with pytest.raises(ValueError, match="not the board's"):
-        submit_runs(fresh, [("good", 0, runs["human"]), ("bad", 0, half)], world["root"])
-    assert not fresh.exists() and not list(tmp_path.glob(".fresh.staging-*"))
+    for workers in (1, 2):
+        with pytest.raises(ValueError, match="not the board's"):
+            submit_runs(fresh, [("good", 0, runs["human"]), ("bad", 0, half)], world["root"], workers=workers)
+        assert not fresh.exists() and not list(tmp_path.glob(".fresh.staging-*"))
     with pytest.raises(ValueError, match="given twice"):
         submit_runs(fresh, [("h", 0, runs["human"]), ("h", 0, runs["human"])], world["root"])
     bad = runner.invoke(build_app(strict=True), ["leaderboard", "submit-runs", "no-equals-sign", "--board", str(fresh),
