@@ -111,17 +111,23 @@ def _scene_figure(scene: Scene, radius_m: float, synthetic_note: str | None, dpi
     _scale_bar(ax, lim)
     if title is None:
         title = f"{scene.token}  ·  {scene.metadata.log_name}  ·  {scene.metadata.map_name}"
-    ax.set_title(title, fontsize=9)
+    _panel_title(ax, title)
     if legend:
         ax.legend(loc="upper left", fontsize=7, framealpha=0.85)
     if image is not None:
         axes[0, 1].imshow(image)
-        axes[0, 1].set_title("CAM_F0", fontsize=9)
+        _panel_title(axes[0, 1], "CAM_F0")
         axes[0, 1].axis("off")
     if synthetic_note:
         fig.suptitle(synthetic_note, color="#b35900", fontsize=10, fontweight="bold", y=0.985)
     fig.subplots_adjust(left=0.01, right=0.99, bottom=0.01, top=0.915 if synthetic_note else 0.955, wspace=0.03)
     return plt, fig
+
+
+def _panel_title(ax, text: str) -> None:
+    """A title above the panel as plain text: ``set_title`` places itself clear of the tick labels
+    on every draw, which these panels do not have (a sixth of a thumbnail's time)."""
+    ax.text(0.5, 1.008, text, transform=ax.transAxes, ha="center", va="bottom", fontsize=9)
 
 
 def _draw_map(ax, scene: Scene, origin: np.ndarray, radius_m: float, MplPolygon) -> None:
