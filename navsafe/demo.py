@@ -138,6 +138,10 @@ def plan(cfg: DemoConfig) -> list[Step]:
         # the TTT planners skip the extra pass under theta that records whether TTT changed the
         # choice (about 40 % of their time): the index page compares with the Hydra run's choices
         base = ["--agent-arg", "record_base=false"] if agent in ("centaur", "hydra_se") else []
+        # the fallback layer reads Hydra's choices and Cluster Entropy from the Hydra run instead of
+        # running the model again: the same trajectories (reproduce's fallback rows do the same)
+        if agent == "hydra_fallback":
+            base = ["--agent-arg", f"replay={p['runs'] / 'hydra'}"]
         return ["--agent-arg", f"checkpoint={hydra}", "--agent-arg", f"threads={threads}", *base]
     for agent, title in (("hydra", "Hydra (base)"), ("centaur", "Centaur (TTT, Cluster Entropy)"),
                          ("hydra_se", "Hydra-SE (TTT, Semantic Entropy)"),

@@ -128,6 +128,10 @@ def test_changed_choices_come_from_the_hydra_runs_choices_when_ttt_recorded_none
     for key in ("eval_centaur", "eval_hydra_se"):
         assert "record_base=false" in steps[key], key
     assert "record_base=false" not in steps["eval_hydra"]
+    # the fallback layer replays the Hydra run, which comes before it
+    keys = list(steps)
+    assert "replay=demo/runs/hydra" in steps["eval_hydra_fallback"]
+    assert keys.index("eval_hydra") < keys.index("eval_hydra_fallback")
 
 
 def test_steps_forked_from_the_demo_log_their_output_and_exit_status(tmp_path: Path):
