@@ -179,8 +179,8 @@ def _run_forked(run: Callable[[], int | None], write_fd: int, read_fd: int, env:
     try:
         os.setpgid(0, 0)  # its own process group (the parent sets it too: whichever comes first)
         _die_with_parent()
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, signal.SIG_DFL if sig == signal.SIGTERM else signal.default_int_handler)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the parent's handlers
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         os.close(read_fd)
         os.dup2(write_fd, 1)
         os.dup2(write_fd, 2)
