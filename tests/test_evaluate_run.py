@@ -89,6 +89,20 @@ def test_resumed_run_loses_nothing_and_ends_equal(sample: Path, tmp_path: Path):
     resumed = evaluate(cfg, part, backend="sequential")
     assert resumed.manifest["n_resumed"] == 2
     pd.testing.assert_frame_equal(resumed.results, full)
+    # a finished run read back starts no agent (reproduce reads back dozens of finished runs)
+    import navsafe.evaluate.run as run_module
+
+    def no_agent(config):
+        raise AssertionError("a finished run started its agent")
+
+    original = run_module.start_agent
+    run_module.start_agent = no_agent
+    try:
+        again = evaluate(cfg, part, backend="sequential")
+    finally:
+        run_module.start_agent = original
+    assert again.manifest["n_resumed"] == len(full)
+    pd.testing.assert_frame_equal(again.results, full)
     # every valid token's trajectory is kept, the same after the resume: the human's own poses here
     from navsafe.data.loader import SceneLoader
     from navsafe.evaluate.results import read_trajectories

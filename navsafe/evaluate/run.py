@@ -317,7 +317,8 @@ def evaluate(config: EvalConfig, out_dir: str | Path, workers: int = 1, backend:
     if workers < 1:
         raise EvalInputError(f"--workers must be >= 1, got {workers}")
     todo = [t for t in tokens if t not in done]
-    _PREPARED.update(config=config, agent=start_agent(config))  # fail fast, here, before any work is spread
+    if todo:  # fail fast, here, before any work is spread; a finished run (all resumed) starts no agent
+        _PREPARED.update(config=config, agent=start_agent(config))
     store = MetricCacheStore(config.cache_dir)
     digests = {t: store.inputs_of(loader, t) for t in todo}
     _PREPARED["digests"] = digests
