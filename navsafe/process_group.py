@@ -122,19 +122,26 @@ def child_group(argv: Sequence[str], record: Path, label: str, **popen: object) 
     """``subprocess.Popen(argv, **popen)`` in its own process group, recorded in ``record`` while
     it runs; the whole group is ended when the block is left before the child has exited."""
     proc = subprocess.Popen(list(argv), start_new_session=True, preexec_fn=_die_with_parent, **popen)  # noqa: PLW1509
+    with _recorded(proc, record, {"command": label, "cmdline": " ".join(map(str, argv))}):
+        yield proc
+
+
+@contextlib.contextmanager
+def _recorded(child, record: Path, info: dict) -> Iterator[None]:
+    """``record`` names ``child`` (a ``Popen`` or :class:`ForkedChild`, leader of its group) while
+    the block runs; on leaving, the group is ended if the child still runs or left workers behind."""
     tmp = record.with_name(record.name + ".tmp")
-    tmp.write_text(json.dumps({"pid": proc.pid, "pgid": proc.pid, "command": label,
-                               "cmdline": " ".join(map(str, argv)), "parent": os.getpid()}))
+    tmp.write_text(json.dumps({"pid": child.pid, "pgid": child.pid, **info, "parent": os.getpid()}))
     tmp.replace(record)
     try:
-        yield proc
+        yield
     finally:
-        if proc.poll() is None:
-            end_group(proc.pid)
+        if child.poll() is None:
+            end_group(child.pid)
             with contextlib.suppress(Exception):
-                proc.wait(timeout=5)
-        elif group_members(proc.pid):  # the child is done but left workers behind
-            end_group(proc.pid)
+                child.wait(timeout=5)
+        elif group_members(child.pid):  # the child is done but left workers behind
+            end_group(child.pid)
         record.unlink(missing_ok=True)
 
 
@@ -229,20 +236,10 @@ def forked_group(run: Callable[[], int | None], record: Path, label: str,
     with contextlib.suppress(OSError):  # so that the group exists before the record names it
         os.setpgid(pid, pid)
     child = ForkedChild(pid, read_fd)
-    tmp = record.with_name(record.name + ".tmp")
     # the group's leader has this process's command line (a fork does not exec)
-    tmp.write_text(json.dumps({"pid": pid, "pgid": pid, "command": label, "cmdline": cmdline(os.getpid()),
-                               "parent": os.getpid(), "forked": True}))
-    tmp.replace(record)
     try:
-        yield child
+        with _recorded(child, record, {"command": label, "cmdline": cmdline(os.getpid()), "forked": True}):
+            yield child
     finally:
-        if child.poll() is None:
-            end_group(pid)
-            with contextlib.suppress(Exception):
-                child.wait(timeout=5)
-        elif group_members(pid):
-            end_group(pid)
         with contextlib.suppress(Exception):
             child.stdout.close()
-        record.unlink(missing_ok=True)
