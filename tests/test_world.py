@@ -59,13 +59,36 @@ def test_same_seed_gives_byte_identical_files_whatever_the_workers(topped_up_wor
     again = tmp_path / "again"
     generate_world(again, TOP_UP, seed=5, workers=1)
     a, b = _tree_hashes(topped_up_world), _tree_hashes(again)
-    assert a.keys() == b.keys() and any(k.startswith("navsim_logs/") for k in a)
-    assert a == b
+    assert any(k.startswith("navsim_logs/") for k in a)
+    only = sorted(a.keys() ^ b.keys())
+    assert not only, f"{len(only)} files in one world only, first: {only[:10]}"
+    changed = sorted(k for k in a if a[k] != b[k])
+    assert not changed, f"{len(changed)} files differ, first: {changed[:10]}"
     other = tmp_path / "other"  # another seed: other logs (the filtering's outputs follow from them)
     generate_world(other, SMALL, seed=6, workers=1, split_filter=False)
     o, small = _tree_hashes(other), _tree_hashes(small_world)
     logs = [k for k in small if k.startswith("navsim_logs/") and k in o]
     assert logs and all(o[k] != small[k] for k in logs)
+
+
+def test_a_networks_ground_scene_is_its_own_and_goes_with_it():
+    """The sequential generation builds a world per stage in one process: a ground scene kept by
+    ``id(net)`` drew a freed network's map on the next network given its id (another location)."""
+    import gc
+
+    from navsafe.world import generate as gen
+
+    first = build_world(3)
+    scenes = {loc: gen._ground_cache(net) for loc, net in first.networks.items()}
+    assert all(gen._ground_cache(net) is scenes[loc] for loc, net in first.networks.items())  # built once
+    held = len(gen._GROUND)
+    del first
+    gc.collect()
+    assert len(gen._GROUND) == held - len(scenes)  # gone with its network
+    second = build_world(3)
+    for loc, net in second.networks.items():
+        scene = gen._ground_cache(net)
+        assert scene is not scenes[loc] and np.array_equal(scene._xy, scenes[loc]._xy)
 
 
 def test_world_is_navsim_format_and_labelled(small_world: Path):

@@ -27,6 +27,7 @@ import csv
 import hashlib
 import json
 import math
+import weakref
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -387,16 +388,19 @@ def cause_in_horizon_s(samples: list[dict], tracks: tuple[str, ...], from_s: flo
     return float("inf")
 
 
-_GROUND: dict[int, Any] = {}
+#: a network's ground scene, built once per network object and gone with it (keyed by the object,
+#: not by ``id(net)``: a freed network's id is reused by the next, which then drew the old map's
+#: ground in a process that made a second world; the sequential generation is such a process)
+_GROUND: weakref.WeakKeyDictionary[RoadNetwork, Any] = weakref.WeakKeyDictionary()
 
 
 def _ground_cache(net: RoadNetwork):
     from navsafe.world.sensors_render import GroundScene
 
-    key = id(net)
-    if key not in _GROUND:
-        _GROUND[key] = GroundScene(net)
-    return _GROUND[key]
+    scene = _GROUND.get(net)
+    if scene is None:
+        scene = _GROUND[net] = GroundScene(net)
+    return scene
 
 
 def _to_global(net: RoadNetwork, pose: np.ndarray) -> np.ndarray:
