@@ -193,6 +193,30 @@ def test_filtered_splits_list_exactly_the_kept_tokens_with_reasons_for_the_rest(
     assert table["kept"].any() and (~table["kept"]).any()
 
 
+def test_the_filtering_takes_known_scores_as_they_are_and_scores_the_rest(small_world: Path, tmp_path: Path):
+    """The generation hands the filtering the top-up rounds' scores (``known``): a known token is
+    not scored again (its made-up score is what the table says), every other is scored as before."""
+    import shutil
+
+    from navsafe.world.filtering import filter_world
+
+    world = tmp_path / "world"  # the scoring reads no sensor data
+    shutil.copytree(small_world, world, ignore=shutil.ignore_patterns("sensor_blobs"))
+    journal = world / "navsafe_world" / "filter_runs" / "navtest.jsonl"
+    first = json.loads(journal.read_text().splitlines()[0])["row"]
+    shutil.rmtree(journal.parent)
+    before = read_filter_table(small_world)
+    assert first["human"]["pdms"] != 0.5
+    made_up = {**first, "human": {**first["human"], "pdms": 0.5}}
+    filter_world(world, categories=dict(zip(before["token"], before["category"])), known={first["token"]: made_up})
+    after = read_filter_table(world)
+    row = after[after["token"] == first["token"]].iloc[0]
+    assert row["human_pdms"] == 0.5 and row["reason"].startswith("human PDMS 0.500 < 0.8") and not row["kept"]
+    others = before["token"] != first["token"]
+    assert after[others].reset_index(drop=True).equals(before[others].reset_index(drop=True))
+    assert sum(1 for _ in journal.open()) == int((before["split"] == "navtest").sum())
+
+
 def test_filter_scores_are_what_eval_gives_and_eval_reuses_the_worlds_caches(small_world: Path, tmp_path: Path):
     from navsafe.evaluate.run import EvalConfig, default_cache_dir, evaluate
 

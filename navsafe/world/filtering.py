@@ -85,12 +85,16 @@ SCORES_TABLE = "filter_scores.parquet"
 
 
 def filter_world(root: str | Path, workers: int = 1, rule: SplitFilterRule = DEFAULT_RULE,
-                 categories: dict[str, str] | None = None, progress: ProgressCallback | None = None) -> list[dict]:
+                 categories: dict[str, str] | None = None, progress: ProgressCallback | None = None,
+                 known: dict[str, dict] | None = None) -> list[dict]:
     """Score every candidate token of both splits with the human and constant velocity, write the
     filtered scene filters, ``split_filter.csv`` and ``filter_scores.parquet``; returns the rows of
     the CSV.
 
     ``progress(done, total, what)`` is called per token of each stage (caches, then scoring).
+    ``known``: ``token -> record`` of tokens this world's generation has scored already
+    (:func:`score_log_records` on the same caches: the category logs of the top-up rounds); they
+    go into the split's journal as they are instead of being scored again.
     Raises :class:`~navsafe.evaluate.run.EvalInfrastructureError` when caches or scenes fail."""
     root = Path(root)
     side = root / "navsafe_world"
@@ -100,7 +104,7 @@ def filter_world(root: str | Path, workers: int = 1, rule: SplitFilterRule = DEF
         all_yaml = all_filter_path(root, name)
         if not all_yaml.exists() or read_scene_filter(all_yaml).log_names is None:
             continue  # no logs in this split
-        scored = _score_split(root, name, split, all_yaml, workers, progress)
+        scored = _score_split(root, name, split, all_yaml, workers, progress, known)
         kept_tokens, kept_logs = [], set()
         for token, rec in scored.items():
             h, c = rec["human"], rec["constant_velocity"]
@@ -136,8 +140,17 @@ def filter_world(root: str | Path, workers: int = 1, rule: SplitFilterRule = DEF
 def score_logs(root: str | Path, split: str, log_names: list[str], name: str, workers: int = 1,
                progress: ProgressCallback | None = None, rule: SplitFilterRule = DEFAULT_RULE) -> dict[str, tuple[str, bool]]:
     """``token -> (log_name, kept)`` for every candidate token of ``log_names`` (in the log folder
-    ``split``), scored as :func:`filter_world` scores them: the metric caches it builds stay in the
-    world's cache (the later :func:`filter_world` reuses them), the journal is
+    ``split``), scored as :func:`filter_world` scores them: :func:`score_log_records`' records
+    judged by ``rule``."""
+    return verdicts(score_log_records(root, split, log_names, name, workers, progress), rule)
+
+
+def score_log_records(root: str | Path, split: str, log_names: list[str], name: str, workers: int = 1,
+                      progress: ProgressCallback | None = None) -> dict[str, dict]:
+    """``token -> {"token", "log_name", "human": scores, "constant_velocity": scores}`` for every
+    candidate token of ``log_names`` (in the log folder ``split``), scored as :func:`filter_world`
+    scores them: the metric caches it builds stay in the world's cache (the later
+    :func:`filter_world` reuses them, and the records: its ``known``), the journal is
     ``filter_runs/<name>.jsonl`` beside the filter of those logs, ``filter_runs/<name>.yaml``."""
     from navsafe.data.scene_filter import SceneFilter
 
@@ -145,7 +158,11 @@ def score_logs(root: str | Path, split: str, log_names: list[str], name: str, wo
     path = root / "navsafe_world" / "filter_runs" / f"{name}.yaml"
     path.parent.mkdir(parents=True, exist_ok=True)
     write_scene_filter(path, SceneFilter(frame_interval=1, log_names=tuple(sorted(log_names))))
-    scored = _score_split(root, name, split, path, workers, progress)
+    return _score_split(root, name, split, path, workers, progress)
+
+
+def verdicts(scored: dict[str, dict], rule: SplitFilterRule = DEFAULT_RULE) -> dict[str, tuple[str, bool]]:
+    """``token -> (log_name, kept)`` of :func:`score_log_records`' records under ``rule``."""
     out = {}
     for token, rec in scored.items():
         h, c = rec["human"], rec["constant_velocity"]
@@ -165,9 +182,10 @@ def _write_navsafe_filter(root: Path, rows: list[dict]) -> None:
 
 
 def _score_split(root: Path, name: str, split: str, all_yaml: Path, workers: int,
-                 progress: ProgressCallback | None) -> dict[str, dict]:
+                 progress: ProgressCallback | None, known: dict[str, dict] | None = None) -> dict[str, dict]:
     """``token -> {"log_name", "human": scores, "constant_velocity": scores}`` for every candidate
-    token of a split, resumable through a journal."""
+    token of a split, resumable through a journal; ``known`` records (of the same caches) are
+    journaled as they are, not scored again."""
     from navsafe import __version__
     from navsafe.data.loader import SceneLoader
     from navsafe.evaluate.results import Journal, stable_hash
@@ -185,6 +203,11 @@ def _score_split(root: Path, name: str, split: str, all_yaml: Path, workers: int
     journal = Journal(journal_path, stable_hash({"scene_filter": sf.to_dict(), "agents": AGENTS,
                                                  "pdms": DEFAULT_CONFIG.config_hash(), "navsafe": __version__}))
     done = journal.load()
+    for token in tokens:
+        rec = (known or {}).get(token)
+        if rec is not None and token not in done and INFRASTRUCTURE_ERROR not in rec:
+            journal.append(rec)
+            done[token] = rec
     missing = [t for t in tokens if not store.has(t, store.inputs_of(loader, t))]
     if missing:
         backend = "sequential" if workers <= 1 else "process"

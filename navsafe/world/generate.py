@@ -537,18 +537,20 @@ def generate_world(out: str | Path, preset: str | Preset = "mini", seed: int = 0
         if progress is not None:
             progress(i + 1, len(jobs), f"logs {rec['log_name']}")
     kept_by_log, top_up, test_top_up = None, None, None
+    scores: dict[str, dict] = {}  # the top-up rounds' scores, which the filtering below reuses
     if split_filter and preset.train_category_tokens > 0:
-        extra, kept_by_log, top_up = top_up_train_categories(out, records, jobs, preset, seed, workers, progress)
+        extra, kept_by_log, top_up = top_up_train_categories(out, records, jobs, preset, seed, workers, progress,
+                                                             scores)
         records += extra
     if split_filter and preset.test_category_tokens > 0:
-        extra, _, test_top_up = top_up_test_categories(out, records, jobs, preset, seed, workers, progress)
+        extra, _, test_top_up = top_up_test_categories(out, records, jobs, preset, seed, workers, progress, scores)
         records += extra
     records.sort(key=lambda r: (r["split"], r["log_name"]))
     manifest, categories = _write_sidecars(out, records, preset, seed, kept_by_log, top_up, test_top_up)
     from navsafe.world.filtering import SPLITS, all_filter_path, filter_world
 
     if split_filter:
-        filter_world(out, workers=workers, categories=categories, progress=progress)
+        filter_world(out, workers=workers, categories=categories, progress=progress, known=scores)
     else:  # unfiltered splits: NAME.yaml is NAME_all.yaml
         for name in SPLITS:
             if all_filter_path(out, name).exists():
@@ -576,29 +578,31 @@ TOP_UP_MAX_CLIPS = 4
 
 
 def top_up_train_categories(out: Path, records: list[dict], jobs: list, preset: Preset, seed: int, workers: int,
-                            progress: Callable[[int, int, str], None] | None = None
-                            ) -> tuple[list[dict], dict[str, int], dict]:
+                            progress: Callable[[int, int, str], None] | None = None,
+                            scores: dict[str, dict] | None = None) -> tuple[list[dict], dict[str, int], dict]:
     """Add train clips of every category short of kept tokens, until each has enough for
     ``preset.train_category_tokens`` in navtrain once navval is held out (navtrain's long tail:
     every category present, each rare): :func:`top_up_categories` of the ``trainval`` logs with the
     target ``ceil(train_category_tokens / 0.9)`` (room for navval)."""
     target = math.ceil(preset.train_category_tokens / (1.0 - VALIDATION_SHARE))
-    new, kept_by_log, info = top_up_categories(out, records, jobs, preset, seed, workers, "trainval", target, progress)
+    new, kept_by_log, info = top_up_categories(out, records, jobs, preset, seed, workers, "trainval", target, progress,
+                                               scores)
     return new, kept_by_log, {"target_tokens": target, "navtrain_tokens": preset.train_category_tokens, **info}
 
 
 def top_up_test_categories(out: Path, records: list[dict], jobs: list, preset: Preset, seed: int, workers: int,
-                           progress: Callable[[int, int, str], None] | None = None
-                           ) -> tuple[list[dict], dict[str, int], dict]:
+                           progress: Callable[[int, int, str], None] | None = None,
+                           scores: dict[str, dict] | None = None) -> tuple[list[dict], dict[str, int], dict]:
     """Add test clips of every category short of ``preset.test_category_tokens`` kept navtest
     tokens (enough test tokens in every category, by construction rather than by luck):
     :func:`top_up_categories` of the ``test`` logs."""
-    return top_up_categories(out, records, jobs, preset, seed, workers, "test", preset.test_category_tokens, progress)
+    return top_up_categories(out, records, jobs, preset, seed, workers, "test", preset.test_category_tokens, progress,
+                             scores)
 
 
 def top_up_categories(out: Path, records: list[dict], jobs: list, preset: Preset, seed: int, workers: int,
-                      split: str, target: int, progress: Callable[[int, int, str], None] | None = None
-                      ) -> tuple[list[dict], dict[str, int], dict]:
+                      split: str, target: int, progress: Callable[[int, int, str], None] | None = None,
+                      scores: dict[str, dict] | None = None) -> tuple[list[dict], dict[str, int], dict]:
     """Add clips of ``split`` (``trainval`` or ``test``) to every category with fewer than ``target``
     kept (filtered) category tokens there.
 
@@ -610,9 +614,10 @@ def top_up_categories(out: Path, records: list[dict], jobs: list, preset: Preset
     :data:`TOP_UP_MAX_CLIPS` to one with fewer; :data:`TOP_UP_ROUNDS` rounds), drawn as every log
     is, from ``(seed, split, index)`` with indices after the planned ones. Deterministic in the
     seed, whatever ``workers``. Returns the new records, the kept category tokens per category log
-    of the split, and what was done (for the manifest)."""
+    of the split, and what was done (for the manifest); each scored token's record goes into
+    ``scores`` (for :func:`navsafe.world.filtering.filter_world`'s ``known``)."""
     from navsafe.parallel import map_tokens
-    from navsafe.world.filtering import score_logs
+    from navsafe.world.filtering import score_log_records, verdicts
     from navsafe.world.scenarios import CATEGORY_CODES
 
     stage = "train" if split == "trainval" else split
@@ -625,8 +630,11 @@ def top_up_categories(out: Path, records: list[dict], jobs: list, preset: Preset
     batch = cat_records
     for round_no in range(TOP_UP_ROUNDS + 1):
         labels = {tok: cat for rec in batch for tok, cat, _ in token_labels(rec)}
-        scored = score_logs(out, split, [r["log_name"] for r in batch], f"{stage}_categories_{round_no}",
-                            workers=workers, progress=progress) if batch else {}
+        records_of = score_log_records(out, split, [r["log_name"] for r in batch], f"{stage}_categories_{round_no}",
+                                       workers=workers, progress=progress) if batch else {}
+        if scores is not None:
+            scores.update(records_of)
+        scored = verdicts(records_of)
         for rec in batch:
             kept_by_log.setdefault(rec["log_name"], 0)
         for token, (log_name, kept) in scored.items():
