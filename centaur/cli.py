@@ -170,7 +170,8 @@ def train_command(
     vocab: str = typer.Option("hydra_mdp_8192", "--vocab", help="The vocabulary the targets were computed for."),
     out: Path = typer.Option(..., "--out", help="Checkpoint folder (config.json, model.pt, last.pt, losses)."),
     seed: int = typer.Option(0, "--seed", min=0, help="Seed (same seed, same weights on CPU)."),
-    epochs: int = typer.Option(None, "--epochs", min=1, help="Epochs; default: the preset's."),
+    epochs: int = typer.Option(None, "--epochs", min=1, help="Epochs; default: the preset's (mini: 12; with "
+                               "--val-filter at most 30, stopping early)."),
     device: str = typer.Option("cpu", "--device", help="cpu | cuda | auto."),
     preset: str = typer.Option("mini", "--preset", help="tiny (tests, seconds) | mini (the mini world, <= 20 min)."),
     features: Path = typer.Option(None, "--features", help="Feature-cache folder; default DATA_ROOT/feature_cache."),
@@ -287,7 +288,8 @@ def reproduce_command(
     validation: bool = typer.Option(True, "--validation/--no-validation",
                                     help="Where the world has scene_filters/navval.yaml: hydra trained with early "
                                          "stopping on it, and Centaur's settings chosen on it (`centaur validate`)."),
-    epochs: int = typer.Option(None, "--epochs", min=1, help="Hydra's epochs (with validation: at most); default the preset's."),
+    epochs: int = typer.Option(None, "--epochs", min=1, help="Hydra's epochs (with validation: at most); default the "
+                               "preset's (mini: 12; with validation at most 30, stopping early)."),
     patience: int = typer.Option(4, "--patience", min=1, help="With validation: stop after this many epochs without a better validation PDMS."),
     val_targets: Path = typer.Option(None, "--val-targets", help="An existing targets folder of the validation tokens."),
     extra_seed_rows: str = typer.Option("all", "--extra-seed-rows", help="Rows of the seeds after the first: all, or table2 (Hydra, Ego Status MLP, Hydra-SE, Centaur; the other rows then rest on the first seed, as Table 1 says)."),

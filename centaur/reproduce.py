@@ -58,7 +58,7 @@ class ReproduceConfig:
     bootstrap: int = 2000
     #: where the world has navval: hydra early-stopped on it, Centaur's settings chosen on it
     validation: bool = True
-    epochs: int | None = None  # hydra's (with validation: at most); None: the preset's
+    epochs: int | None = None  # hydra's (with validation: at most); None: the preset's (train.default_epochs)
     patience: int | None = 4
     val_targets: str | None = None  # targets of the validation tokens (else OUT/targets_val)
     #: the rows of the seeds after the first: ``all``, or ``table2`` (Hydra, Ego Status MLP, Hydra-SE,

@@ -52,12 +52,23 @@ class TrainPreset:
     d_model: int = 64
     num_layers: int = 2
     max_tokens: int | None = None
+    #: with a validation split (early stopping) and no ``--epochs``: at most this many epochs
+    #: (``None``: ``epochs``). Hydra on the mini world of seed 2422, early-stopped on navval with
+    #: patience 4 and 30 allowed, kept epoch 14 / 21 / 18 on 25 / 50 / 100 % of navtrain's logs and
+    #: scored 79.6 on navtest against 78.8 when stopped at 12 (docs/centaur.md): 12 under-trains.
+    max_epochs: int | None = None
 
 
 PRESETS = {
     "tiny": TrainPreset("tiny", epochs=3, batch_size=4, queries=64, lr=1e-3, d_model=32, num_layers=1, max_tokens=16),
-    "mini": TrainPreset("mini", epochs=12, batch_size=16, queries=512, lr=1e-4),
+    "mini": TrainPreset("mini", epochs=12, batch_size=16, queries=512, lr=1e-4, max_epochs=30),
 }
+
+
+def default_epochs(preset: TrainPreset, early_stopping: bool) -> int:
+    """The epochs a run of ``preset`` gets without ``--epochs``: ``preset.max_epochs`` (at most) when it
+    stops early on a validation split, else ``preset.epochs``."""
+    return preset.max_epochs if early_stopping and preset.max_epochs is not None else preset.epochs
 #: in a hydra checkpoint folder: each vocabulary trajectory's mean train target (K, 7), copied from the targets
 VOCAB_AVERAGE = "vocab_average.npy"
 #: per step, the queried trajectories always include these many nearest the human and best by target
@@ -271,7 +282,7 @@ def _train(config: TrainConfig, progress, log, rank: Rank, init_file: str | None
     if config.preset not in PRESETS:
         raise TrainError(f"--preset {config.preset!r}: choose {', '.join(PRESETS)}")
     preset = PRESETS[config.preset]
-    epochs = config.epochs if config.epochs is not None else preset.epochs
+    epochs = config.epochs if config.epochs is not None else default_epochs(preset, config.val_filter is not None)
     if epochs < 1:
         raise TrainError(f"--epochs must be >= 1, got {epochs}")
     device = resolve_device(config.device)

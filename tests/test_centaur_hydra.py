@@ -537,6 +537,28 @@ def test_validation_keeps_the_best_epoch_and_stops_early(setup, tmp_path: Path):
         train(TrainConfig(out=str(tmp_path / "x"), **{**common, "val_targets": None}), log=lambda m: None)
 
 
+def test_without_epochs_early_stopping_gets_the_presets_max_epochs(setup, tmp_path: Path, monkeypatch):
+    """No --epochs: a run that stops early on validation tokens may run ``max_epochs`` (mini: 30,
+    the 12 of a fixed run under-trains), one without validation ``epochs``."""
+    import dataclasses
+
+    from centaur import train as train_module
+    from navsafe.data.scene_filter import SceneFilter, write_scene_filter
+
+    assert (train_module.PRESETS["mini"].epochs, train_module.PRESETS["mini"].max_epochs) == (12, 30)
+    monkeypatch.setitem(train_module.PRESETS, "tiny", dataclasses.replace(train_module.PRESETS["tiny"], max_epochs=5))
+    tokens = SceneLoader(setup["root"], "trainval").tokens()
+    val = write_scene_filter(tmp_path / "val.yaml", SceneFilter(frame_interval=1, tokens=tuple(tokens[::3])))
+    common = dict(model="hydra", data_root=str(setup["root"]), seed=0, preset="tiny", targets=str(setup["targets"]),
+                  vocab=str(setup["vocab"]), features=str(setup["base"] / "features"))
+    early = train(TrainConfig(out=str(tmp_path / "v"), val_filter=str(val), val_targets=str(setup["targets"]),
+                              **common), log=lambda m: None)
+    assert json.loads((early / "config.json").read_text())["epochs"] == 5
+    assert len(json.loads((early / "losses.json").read_text())) == 5  # no patience: every epoch
+    fixed = train(TrainConfig(out=str(tmp_path / "f"), **common), log=lambda m: None)
+    assert json.loads((fixed / "config.json").read_text())["epochs"] == 3
+
+
 def test_choices_on_validation_follow_their_rule_and_reach_reproduce_rows(setup, tmp_path: Path):
     """``centaur validate``: the cluster-vote check, tau by supp. C's rule, one stage at a time; a
     setting other than the stage's current one is chosen only with a by-log interval above 0; and
