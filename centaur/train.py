@@ -69,6 +69,8 @@ def default_epochs(preset: TrainPreset, early_stopping: bool) -> int:
     """The epochs a run of ``preset`` gets without ``--epochs``: ``preset.max_epochs`` (at most) when it
     stops early on a validation split, else ``preset.epochs``."""
     return preset.max_epochs if early_stopping and preset.max_epochs is not None else preset.epochs
+
+
 #: in a hydra checkpoint folder: each vocabulary trajectory's mean train target (K, 7), copied from the targets
 VOCAB_AVERAGE = "vocab_average.npy"
 #: per step, the queried trajectories always include these many nearest the human and best by target

@@ -19,28 +19,6 @@ REALFORMAT_EXPECTED: dict = (
 """What NAVSIM's and nuplan-devkit's readers returned on the real-format sample (empty if absent)."""
 REALFORMAT_LOCAL_ORIGIN = np.array([589700.0, 4473400.0])  # README: local coordinates are metres from this UTM point
 
-#: the test files that take longest (seconds on the 2-core VM, 2026-12-25: docs 523, world 350,
-#: centaur_hydra 150; every other file under 40), run first. scripts/test.sh runs the files on 2
-#: processes (xdist ``--dist loadfile``), which hands out files in collection order once
-#: :func:`pytest_configure` has turned off its reordering by number of tests (with it, the docs
-#: file's 7 tests came after files of many short ones and ran alone at the end: 14.3 min).
-SLOWEST_FIRST = ("test_docs_commands.py", "test_world.py", "test_centaur_hydra.py")
-
-
-def pytest_configure(config) -> None:
-    """Keep that order under xdist: its ``loadfile`` reorders the files by their number of tests
-    unless told not to (``--loadscope-reorder`` is its default), which ran the docs file (7 tests,
-    the longest) late, after files of many short tests."""
-    if hasattr(config.option, "loadscopereorder"):
-        config.option.loadscopereorder = False
-
-
-def pytest_collection_modifyitems(config, items) -> None:
-    """The :data:`SLOWEST_FIRST` files first (longest work first balances the two processes);
-    the rest, and the tests within a file, in their order."""
-    rank = {name: i for i, name in enumerate(SLOWEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the order within a file kept
-
 
 @pytest.fixture
 def realformat_root(tmp_path: Path) -> Path:
