@@ -3,7 +3,7 @@
 # `navsafe demo`: the mini world in NAVSIM's formats -> baselines -> targets -> hydra and the Ego
 # Status MLP -> Centaur, Hydra-SE, fallback -> ranking -> label queue -> simulated curators ->
 # CLIP clusters -> the curated split -> leaderboard -> demo/index.html. Resumable: run it again
-# after a stop and it goes on. About 15 minutes on 2 cores. Output in demo/ (or the folder given
+# after a stop and it goes on. 15-30 minutes on 2 cores (docs/benchmarks.md). Output in demo/ (or the folder given
 # as $1); QUICK=1 runs `navsafe demo --quick` (a few minutes).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
