@@ -137,14 +137,6 @@ def filter_world(root: str | Path, workers: int = 1, rule: SplitFilterRule = DEF
     return rows
 
 
-def score_logs(root: str | Path, split: str, log_names: list[str], name: str, workers: int = 1,
-               progress: ProgressCallback | None = None, rule: SplitFilterRule = DEFAULT_RULE) -> dict[str, tuple[str, bool]]:
-    """``token -> (log_name, kept)`` for every candidate token of ``log_names`` (in the log folder
-    ``split``), scored as :func:`filter_world` scores them: :func:`score_log_records`' records
-    judged by ``rule``."""
-    return verdicts(score_log_records(root, split, log_names, name, workers, progress), rule)
-
-
 def score_log_records(root: str | Path, split: str, log_names: list[str], name: str, workers: int = 1,
                       progress: ProgressCallback | None = None) -> dict[str, dict]:
     """``token -> {"token", "log_name", "human": scores, "constant_velocity": scores}`` for every
@@ -162,7 +154,8 @@ def score_log_records(root: str | Path, split: str, log_names: list[str], name: 
 
 
 def verdicts(scored: dict[str, dict], rule: SplitFilterRule = DEFAULT_RULE) -> dict[str, tuple[str, bool]]:
-    """``token -> (log_name, kept)`` of :func:`score_log_records`' records under ``rule``."""
+    """``token -> (log_name, kept)`` of :func:`score_log_records`' records under ``rule`` (the
+    verdicts :func:`filter_world` gives them)."""
     out = {}
     for token, rec in scored.items():
         h, c = rec["human"], rec["constant_velocity"]
@@ -203,8 +196,8 @@ def _score_split(root: Path, name: str, split: str, all_yaml: Path, workers: int
     journal = Journal(journal_path, stable_hash({"scene_filter": sf.to_dict(), "agents": AGENTS,
                                                  "pdms": DEFAULT_CONFIG.config_hash(), "navsafe": __version__}))
     done = journal.load()
-    for token in tokens:
-        rec = (known or {}).get(token)
+    for token in tokens if known else ():
+        rec = known.get(token)
         if rec is not None and token not in done and INFRASTRUCTURE_ERROR not in rec:
             journal.append(rec)
             done[token] = rec

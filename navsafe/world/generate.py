@@ -608,7 +608,7 @@ def top_up_categories(out: Path, records: list[dict], jobs: list, preset: Preset
 
     A category's clips keep few or many tokens through NAVSIM's filtering (0-21 per clip), so the
     count is set by the tokens kept, not by the clips: the split's category logs are scored as the
-    filter scores them (:func:`navsafe.world.filtering.score_logs`), and each category below
+    filter scores them (:func:`navsafe.world.filtering.score_log_records`), and each category below
     ``target`` gets ``ceil(deficit / kept per clip)`` more clips, kept per clip taken as
     ``(kept + 1) / (clips + 1)`` (a round at most doubles a category's clips, or adds
     :data:`TOP_UP_MAX_CLIPS` to one with fewer; :data:`TOP_UP_ROUNDS` rounds), drawn as every log
