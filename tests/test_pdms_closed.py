@@ -362,3 +362,25 @@ def test_generator_on_three_paths_matches_each_path_alone():
         assert np.array_equal(together.poses[sel, :21], alone.poses[:, :21])
         assert np.array_equal(together.leading[sel, :21], alone.leading[:, :21])
     assert (together.leading[:, 1:21, 0] < 190).any()  # someone was led (not only path ends)
+
+
+def test_lead_speeds_at_once_are_the_speeds_one_token_at_a_time():
+    # agents moving every way, static objects, a token held twice (the first one counts, as tuple.index)
+    # and red lights (no speed written): the batched lookup the IDM uses against the one-token method
+    rows = [(f"car{i}", "vehicle", 15.0 + 3.0 * i, 1.0 * (i % 3) - 1.0, 0.7 * i - 2.0, 4.5, 1.9, 1.5 * i - 3.0)
+            for i in range(6)]
+    rows += [("ped", "pedestrian", 20.0, 2.0, 1.2, 0.6, 0.6, 1.4), ("cone", "traffic_cone", 25.0, 0.0, 0.3, 0.5, 0.5, 0.0),
+             ("car2", "vehicle", 50.0, 0.0, 2.5, 4.5, 1.9, 7.0)]
+    connector = shapely.box(30.0, -2.0, 40.0, 2.0)
+    obs = ForecastObservation(_tracks(rows), EGO, [(64001, True)], {"64001": connector})
+    tokens = obs.tokens_at(2)
+    assert any("red_light" in t for t in tokens) and tokens.count("car2") == 2
+    rng = np.random.default_rng(3)
+    positions = rng.integers(0, len(tokens), 200)
+    headings = rng.uniform(-4.0, 4.0, 200)
+    speeds, writes = obs.lead_speeds_mps(positions, headings)
+    for p, h, s, w in zip(positions, headings, speeds, writes):
+        token = tokens[p]
+        assert w == ("red_light" not in token)
+        assert s == (obs.lead_speed_mps(token, float(h)) if w else 0.0)
+    assert writes.any() and (~writes).any() and (speeds != 0).any()

@@ -163,6 +163,8 @@ class ForecastOccupancy(Protocol):
 
     def lead_speed_mps(self, token: str, ego_heading_rad: float) -> float: ...
 
+    def lead_speeds_mps(self, positions: np.ndarray, ego_headings_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
 
 def ego_footprint(pose: np.ndarray, config: PDMSConfig = DEFAULT_CONFIG) -> shapely.Polygon:
     """nuplan ``CarFootprint.build_from_rear_axle(pose).geometry`` for a ``(3,)`` rear-axle pose."""
@@ -219,6 +221,9 @@ class ProposalGenerator:
         self._lengths: dict[int, float] = {}
         self._located: dict[int, dict[tuple[float, float], float]] = {}
         self._usable_of: tuple[Sequence[str], np.ndarray] | None = None  # (tokens, not collided)
+        # proposal i's target speed (i % n_speeds), for every proposal at once
+        self._targets = np.tile(self.target_speeds_mps, len(self.paths))
+        self._corridor_arrays: dict[tuple[int, ...], np.ndarray] = {}
         self.num_generated = 0
 
     # ------------------------------------------------------------------ public
@@ -241,7 +246,7 @@ class ProposalGenerator:
         every = np.arange(self.n_proposals)
         groups = self._groups(every)
         for time_idx in range(1, num_poses + 1):
-            self._step(every, time_idx, groups)
+            self._step(every, time_idx, groups, full=True)
         self._fill_poses(groups, 1, num_poses + 1)
         self.num_generated = num_poses
         return self.poses
@@ -276,23 +281,27 @@ class ProposalGenerator:
         laterals = idcs // self.n_speeds
         return [(int(lat), idcs[laterals == lat]) for lat in np.unique(laterals)]
 
-    def _step(self, idcs: np.ndarray, time_idx: int, groups: list[tuple[int, np.ndarray]] | None = None) -> None:
+    def _step(self, idcs: np.ndarray, time_idx: int, groups: list[tuple[int, np.ndarray]] | None = None,
+              full: bool = False) -> None:
+        """IDM step ``time_idx`` of proposals ``idcs``; ``full``: ``idcs`` is every proposal in order
+        (then rows are read and written through slices, without fancy indexing)."""
         groups = self._groups(idcs) if groups is None else groups
-        self._update_leading(groups, time_idx)
-        prev = self.idm_states[idcs, time_idx - 1]
-        lead = self.leading[idcs, time_idx]
+        self._update_leading(groups, time_idx, full)
+        rows = slice(None) if full else idcs
+        prev = self.idm_states[rows, time_idx - 1]
+        lead = self.leading[rows, time_idx]
         progress, speed = idm_step(
             prev[:, 0],
             prev[:, 1],
             lead[:, 0],
             lead[:, 1],
             lead[:, 2],
-            self.target_speeds_mps[idcs % self.n_speeds],
+            self._targets[rows],
             self.interval_s,
             self.idm,
         )
-        self.idm_states[idcs, time_idx, 0] = progress
-        self.idm_states[idcs, time_idx, 1] = speed
+        self.idm_states[rows, time_idx, 0] = progress
+        self.idm_states[rows, time_idx, 1] = speed
 
     def corridor(self, lateral: int) -> shapely.Geometry:
         """``_get_driving_corridor`` of path ``lateral`` (needs its initial progress set)."""
@@ -337,34 +346,47 @@ class ProposalGenerator:
             self._usable_of = cached
         return cached[1]
 
-    def _update_leading(self, groups: list[tuple[int, np.ndarray]], time_idx: int) -> None:
+    def _corridors_of(self, groups: list[tuple[int, np.ndarray]]) -> np.ndarray:
+        """``(G,)`` object array of the groups' corridors (one array per set of paths, kept)."""
+        key = tuple(lateral for lateral, _ in groups)
+        if key not in self._corridor_arrays:
+            corridors = np.empty(len(groups), dtype=object)
+            corridors[:] = [self.corridor(lateral) for lateral in key]
+            self._corridor_arrays[key] = corridors
+        return self._corridor_arrays[key]
+
+    def _update_leading(self, groups: list[tuple[int, np.ndarray]], time_idx: int, full: bool = False) -> None:
         """The leading-agent rows of ``groups``' proposals at ``time_idx`` (NAVSIM's per-path loop,
-        with the STRtree query, the ego footprints and the distances of all paths in one call each)."""
+        with the STRtree query, the ego footprints and the distances of all paths in one call each).
+        ``full``: the groups hold every proposal."""
         if time_idx % self.idm.leading_agent_update_rate != 0:
+            if full:
+                self.leading[:, time_idx] = self.leading[:, time_idx - 1]
+                return
             for _, sel in groups:
                 self.leading[sel, time_idx] = self.leading[sel, time_idx - 1]
             return
         obs = self.observation
         tokens = obs.tokens_at(time_idx)
-        polygons = obs.polygons_at(time_idx)
         usable = self._usable(tokens)
-        corridors = np.empty(len(groups), dtype=object)
-        corridors[:] = [self.corridor(lateral) for lateral, _ in groups]
-        hits_of = obs.intersecting_each(time_idx, corridors)
+        hits_of = obs.intersecting_each(time_idx, self._corridors_of(groups))
+        half_length = self.config.vehicle_length_m / 2
         # per path: its candidates, which proposals they lead, and the led proposals' poses
         plan = []
         led_poses = []
         for g, (lateral, sel) in enumerate(groups):
             hits = hits_of[g]
             keep = hits[usable[hits]] if len(hits) else hits
+            if not len(keep):
+                # no candidate: every proposal writes the path end and half the ego length, and none
+                # writes a speed (what leading_rows gives when no proposal is led, fresh or not)
+                self.leading[sel, time_idx] = (self._path_length(lateral), 0.0, half_length)
+                plan.append(None)
+                continue
             ego_progress = self.idm_states[sel, time_idx - 1, 0]
-            if len(keep):
-                object_progress = self._locate(lateral, obs.centroids_at(time_idx)[keep])
-                ahead = object_progress[None, :] > ego_progress[:, None]  # (proposals, candidates)
-                led = ahead.any(axis=1)
-            else:
-                ahead = None
-                led = np.zeros(len(sel), dtype=bool)
+            object_progress = self._locate(lateral, obs.centroids_at(time_idx)[keep])
+            ahead = object_progress[None, :] > ego_progress[:, None]  # (proposals, candidates)
+            led = ahead.any(axis=1)
             n_led = int(np.count_nonzero(led))
             if n_led:
                 # = poses[.., time_idx - 1]
@@ -373,16 +395,20 @@ class ProposalGenerator:
         if led_poses:
             poses = np.concatenate(led_poses)
             footprints = ego_footprints(poses, self.config)
+            polygons = obs.polygons_at(time_idx)
             rows, cols = [], []
             first = 0
-            for keep, _, _, n_led, _ in plan:
+            for keep, _, _, n_led, _ in (p for p in plan if p is not None):
                 if n_led:
                     rows.append(np.repeat(np.arange(first, first + n_led), len(keep)))
                     cols.append(np.tile(keep, n_led))
                     first += n_led
             flat = shapely.distance(footprints[np.concatenate(rows)], polygons[np.concatenate(cols)])
         first = flat_at = 0
-        for (lateral, sel), (keep, ahead, led, n_led, ego_progress) in zip(groups, plan):
+        for (lateral, sel), planned in zip(groups, plan):
+            if planned is None:
+                continue
+            keep, ahead, led, n_led, ego_progress = planned
             progress = np.full(len(sel), self._path_length(lateral))
             # the speed a proposal writes: its leader's projected speed; red lights write none
             speed = np.zeros(len(sel), dtype=np.float64)
@@ -393,13 +419,13 @@ class ProposalGenerator:
                 distances = np.where(ahead[led], distances, np.inf)
                 arg = np.argmin(distances, axis=1)  # the first nearest, in candidate order as NAVSIM
                 progress[led] = ego_progress[led] + distances[np.arange(n_led), arg]
-                for r, k, heading in zip(np.flatnonzero(led), arg, poses[first:first + n_led, 2]):
-                    nearest = tokens[keep[k]]
-                    if RED_LIGHT_TOKEN not in nearest:
-                        speed[r] = obs.lead_speed_mps(nearest, float(heading))
-                        writes_speed[r] = True
+                nearest = keep[arg]  # (n_led,) positions in tokens
+                led_rows = np.flatnonzero(led)
+                speeds, writes = obs.lead_speeds_mps(nearest, poses[first:first + n_led, 2])
+                speed[led_rows[writes]] = speeds[writes]
+                writes_speed[led_rows] = writes
                 first += n_led
             self.leading[sel, time_idx] = leading_rows(
-                progress, speed, writes_speed, led, self.config.vehicle_length_m / 2,
+                progress, speed, writes_speed, led, half_length,
                 fresh=self.config.fresh_leading_agent_row_per_proposal,
             )

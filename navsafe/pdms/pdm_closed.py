@@ -353,10 +353,36 @@ class ForecastObservation:
         return [hits[bounds[g]:bounds[g + 1]] for g in range(len(geometries))]
 
     def lead_speed_mps(self, token: str, ego_heading_rad: float) -> float:
+        """The speed a leader ``token`` writes, seen from an ego heading: ``|v| cos(heading - ego)`` of
+        the first object of that token at t = 0 for agents, 0 for static objects."""
         i = self.object_tokens.index(token)
         if self.object_types[i] not in AGENT_TYPES:
             return 0.0
         return float(self.speeds_mps[i] * np.cos(normalize_angle(self.headings_rad[i] - ego_heading_rad)))
+
+    def lead_speeds_mps(self, positions: np.ndarray, ego_headings_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`lead_speed_mps` of ``tokens_at()[positions]`` from ``(n,)`` ego headings at once:
+        ``(speeds (n,), writes (n,) bool)``; ``writes`` is False for a token that names a red light (it
+        writes no speed; its speed entry is 0)."""
+        table = self.__dict__.get("_lead_table")
+        if table is None:  # per token position: the first object of that token (tuple.index), agent or not
+            first: dict[str, int] = {}
+            for j, t in enumerate(self.object_tokens):
+                first.setdefault(t, j)
+            writes_of = np.array([RED_LIGHT_TOKEN not in t for t in self._tokens], dtype=bool)
+            obj_of = np.array([first.get(t, -1) if w else -1 for t, w in zip(self._tokens, writes_of)], dtype=np.intp)
+            agent_of = np.array([self.object_types[i] in AGENT_TYPES if i >= 0 else False for i in obj_of], dtype=bool)
+            table = self._lead_table = (writes_of, obj_of, agent_of)
+        writes_of, obj_of, agent_of = table
+        positions = np.asarray(positions, dtype=np.intp)
+        writes = writes_of[positions]
+        obj = obj_of[positions]
+        agent = agent_of[positions]
+        speeds = np.zeros(len(positions), dtype=np.float64)
+        if agent.any():
+            i = obj[agent]
+            speeds[agent] = self.speeds_mps[i] * np.cos(normalize_angle(self.headings_rad[i] - ego_headings_rad[agent]))
+        return speeds, writes
 
     # --- the shared scorer's view
     def scoring_observation(self, num_steps: int = 51, config: PDMSConfig = DEFAULT_CONFIG) -> Observation:
