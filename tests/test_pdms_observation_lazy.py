@@ -22,3 +22,31 @@ def test_polygons_and_centroids_of_some_boxes_equal_the_full_arrays():
         assert (a is None) == (b is None) and (a is None or shapely.equals_exact(a, b, tolerance=0.0))
     np.testing.assert_array_equal(lazy_centroids, full_centroids)
     assert np.isnan(lazy_centroids[~present[t, j]]).all() and not np.isnan(lazy_centroids[present[t, j]]).any()
+
+
+def test_boxes_asked_for_again_come_from_what_was_built_and_stay_equal():
+    # the vocabulary's many proposals hit the same boxes: each box is built once, later calls reuse it
+    rng = np.random.default_rng(5)
+    s, m = 9, 6
+    present = rng.random((s, m)) < 0.6
+    make = lambda: Observation.from_boxes(  # noqa: E731 - two equal observations
+        [f"t{i}" for i in range(m)], ["vehicle"] * m, np.random.default_rng(8).uniform(-40, 40, (s, m, 2)),
+        np.random.default_rng(9).uniform(-3, 3, (s, m)), np.full(m, 4.5), np.full(m, 2.0), present=present)
+    lazy, full = make(), make()
+    batches = [(rng.integers(0, s, 50), rng.integers(0, m, 50)) for _ in range(3)]
+    batches.append((np.zeros(0, dtype=int), np.zeros(0, dtype=int)))
+    absent = np.argwhere(~present)
+    batches.append((absent[:, 0], absent[:, 1]))
+    for t, j in batches:
+        np.testing.assert_array_equal(lazy.centroids_of(t, j), full.centroids[t, j])
+        for a, b in zip(lazy.polygons_of(t, j), full.polygons[t, j]):
+            assert (a is None) == (b is None) and (a is None or shapely.equals_exact(a, b, tolerance=0.0))
+    built = lazy.__dict__["_box_polygons"][1]
+    asked = np.zeros((s, m), dtype=bool)
+    for t, j in batches:
+        asked[t, j] = True
+    assert (built == (asked & present)).all()  # exactly the present boxes asked for, each once
+    t, j = batches[0]
+    first = lazy.polygons_of(t, j)
+    again = lazy.polygons_of(t, j)
+    assert all(a is b for a, b in zip(first, again))  # the same objects, not rebuilt

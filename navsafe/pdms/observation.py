@@ -136,26 +136,52 @@ class Observation:
     def polygons_of(self, t: np.ndarray, j: np.ndarray) -> np.ndarray:
         """``(H,)`` box polygons of the boxes ``(t[h], j[h])`` (None where absent): those of
         :attr:`polygons`, built for these boxes only (scoring needs a few hit boxes, not every box of
-        every step)."""
+        every step), each box once (kept for the next call: a box is hit by many proposals)."""
         if "polygons" in self.__dict__:
             return self.__dict__["polygons"][t, j]
+        t, j = np.asarray(t, dtype=np.intp), np.asarray(j, dtype=np.intp)
+        built = self._box_table("_box_polygons", lambda: np.empty(self.present.shape, dtype=object))
+        polygons, known = built
         present = self.present[t, j]
+        todo = present & ~known[t, j]
+        if todo.any():
+            tt, jj = self._unique_boxes(t[todo], j[todo])
+            corners = self.corners[tt, jj]
+            polygons[tt, jj] = shapely.polygons(np.concatenate([corners, corners[:, :1]], axis=1))
+            known[tt, jj] = True
         out = np.empty(present.shape, dtype=object)  # None where absent, as in :attr:`polygons`
-        if present.any():
-            corners = self.corners[t, j][present]
-            out[present] = shapely.polygons(np.concatenate([corners, corners[:, :1]], axis=1))
+        out[present] = polygons[t[present], j[present]]
         return out
 
     def centroids_of(self, t: np.ndarray, j: np.ndarray) -> np.ndarray:
         """``(H, 2)`` shapely centroids of the boxes ``(t[h], j[h])`` (NaN where absent): those of
-        :attr:`centroids`, computed for these boxes only."""
+        :attr:`centroids`, computed for these boxes only, each box once (kept for the next call)."""
         if "centroids" in self.__dict__:
             return self.__dict__["centroids"][t, j]
+        t, j = np.asarray(t, dtype=np.intp), np.asarray(j, dtype=np.intp)
+        centroids, known = self._box_table("_box_centroids", lambda: np.full(self.present.shape + (2,), np.nan))
         present = self.present[t, j]
+        todo = present & ~known[t, j]
+        if todo.any():
+            tt, jj = self._unique_boxes(t[todo], j[todo])
+            centroids[tt, jj] = shapely.get_coordinates(shapely.centroid(self.polygons_of(tt, jj)))
+            known[tt, jj] = True
         out = np.full(present.shape + (2,), np.nan)  # NaN where absent, as in :attr:`centroids`
-        if present.any():
-            out[present] = shapely.get_coordinates(shapely.centroid(self.polygons_of(t, j)[present]))
+        out[present] = centroids[t[present], j[present]]
         return out
+
+    def _box_table(self, name: str, make) -> tuple[np.ndarray, np.ndarray]:
+        """``(values (S, M, ...), known (S, M) bool)``: what :meth:`polygons_of` / :meth:`centroids_of`
+        have computed so far for this observation."""
+        table = self.__dict__.get(name)
+        if table is None:
+            table = self.__dict__[name] = (make(), np.zeros(self.present.shape, dtype=bool))
+        return table
+
+    def _unique_boxes(self, t: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The distinct ``(t, j)`` pairs, in (step, track) order."""
+        flat = np.unique(t * self.present.shape[1] + j)
+        return np.divmod(flat, self.present.shape[1])
 
     @cached_property
     def aabbs(self) -> np.ndarray:

@@ -337,8 +337,9 @@ class TrafficSim:
         inter = (s_star / max(gap, 0.1)) ** 2 if gap < 200 else 0.0
         acc = p.accel_mps2 * (free - inter)
         # what the road alone asks for (desired speed, curves, the path's end): no leader, light or hold
-        a.road_accel_mps2 = float(np.clip(min(p.accel_mps2 * free, 0.0) if a.is_ego and path.length_m - a.s_m < 15.0
-                                          else p.accel_mps2 * free, -6.0, p.accel_mps2))
+        # (min(max(.)) is np.clip on one float, NaN included, without its dispatch)
+        a.road_accel_mps2 = float(min(max(min(p.accel_mps2 * free, 0.0) if a.is_ego and path.length_m - a.s_m < 15.0
+                                          else p.accel_mps2 * free, -6.0), p.accel_mps2))
         if hold_gap is not None:
             # yielding (holds): brake late, as people do, at the constant deceleration that stops
             # half a metre before the point, once that deceleration reaches 2 m/s^2; up to 4 m/s^2,
@@ -350,7 +351,7 @@ class TrafficSim:
                 acc = min(acc, -min(need, cap) if v > 0.05 else -v / DT_S)
         if a.is_ego and path.length_m - a.s_m < 15.0:
             acc = min(acc, 0.0)
-        return float(np.clip(acc, -6.0, p.accel_mps2))
+        return float(min(max(acc, -6.0), p.accel_mps2))
 
     def _perceived_leader(self, a: Actor, gap_m: float, v_lead_mps: float) -> tuple[float, float]:
         """The gap and leader speed the human driver acts on: a car ahead that starts to slow is
