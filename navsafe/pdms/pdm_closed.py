@@ -323,6 +323,8 @@ class ForecastObservation:
             collided.append(token)
         self.collided_tokens = frozenset(collided) | frozenset(previously_collided)
         self.collided_order = tuple(collided)
+        #: per token position, for :meth:`lead_speeds_mps` (built on its first call)
+        self._lead_table: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     # --- ForecastOccupancy protocol
     def map_index(self, time_idx: int) -> int:
@@ -364,7 +366,7 @@ class ForecastObservation:
         """:meth:`lead_speed_mps` of ``tokens_at()[positions]`` from ``(n,)`` ego headings at once:
         ``(speeds (n,), writes (n,) bool)``; ``writes`` is False for a token that names a red light (it
         writes no speed; its speed entry is 0)."""
-        table = self.__dict__.get("_lead_table")
+        table = self._lead_table
         if table is None:  # per token position: the first object of that token (tuple.index), agent or not
             first: dict[str, int] = {}
             for j, t in enumerate(self.object_tokens):
