@@ -5,12 +5,17 @@ Usage::
 
     .venv/bin/python benchmarks/ttt_vs_train_size.py --world W --targets T_TRAIN --val-targets T_VAL
         --choices V/choices.json [--fractions 0.25 0.5 1.0] [--full-model M] [--workers 2] [--out DIR]
+        [--navtrain-world W2 --navtrain-targets T2 --navtrain-val-targets V2 [--navtrain-epochs N]]
 
 For each fraction f of navtrain's *logs* (the first f of them in a fixed shuffled order, seed 0,
 so a smaller set is a subset of a larger one), hydra is trained with the mini preset and early
 stopping on navval (``--epochs 30 --patience 4``, as ``reproduce --epochs 30`` trains it; ``--full-model``
 reuses a checkpoint for f = 1), then Hydra and Centaur are run once on navtest with the settings
 chosen on navval (``--choices``: ``navsafe centaur validate``'s file; nothing is chosen here).
+``--navtrain-world`` adds one more size: a world of the ``navtrain`` preset (about six times the
+mini navtrain; it has no navtest of its own), hydra trained on all of its navtrain and
+early-stopped on its own navval, then run on ``--world``'s navtest like the others (the same
+generator, another seed: the same distribution, no token shared).
 Writes ``OUT/ttt_vs_train_size.md`` (gain per size with its by-log 95 % interval, overall and on
 the category tokens; the gain per category beside the base PDMS there) and
 ``OUT/ttt_vs_train_size.png``. Resumable: finished checkpoints and runs are kept.
@@ -44,9 +49,17 @@ def _subset_filter(world: Path, fraction: float, out: Path) -> tuple[Path, int, 
     order = [logs[i] for i in np.random.default_rng(0).permutation(len(logs))]
     keep = set(order[: max(1, round(fraction * len(logs)))])
     picked = tuple(t for t in tokens if log_of[t] in keep)
+    out.mkdir(parents=True, exist_ok=True)
     path = out / f"navtrain_{fraction:g}.yaml"
     write_scene_filter(path, dataclasses.replace(base, tokens=picked, log_names=tuple(sorted(keep))))
     return path, len(keep), len(picked)
+
+
+def _world_seed(world: Path) -> str:
+    """The seed a synthetic world was generated with (its marker), or "?"."""
+    from navsafe.data.root import DataRoot
+
+    return str((DataRoot(world).marker() or {}).get("seed", "?"))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -57,6 +70,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--choices", type=Path, required=True, help="choices.json of `navsafe centaur validate`")
     ap.add_argument("--fractions", type=float, nargs="+", default=[0.25, 0.5, 1.0])
     ap.add_argument("--full-model", type=Path, help="a hydra checkpoint trained on all of navtrain (f = 1)")
+    ap.add_argument("--navtrain-world", type=Path, help="a world of the navtrain preset: one more, larger size")
+    ap.add_argument("--navtrain-targets", type=Path, help="targets of that world's filtered navtrain")
+    ap.add_argument("--navtrain-val-targets", type=Path, help="targets of that world's navval")
+    ap.add_argument("--navtrain-epochs", type=int, default=30,
+                    help="most epochs for the navtrain-preset training (early stopping, patience 4, as the others)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("ttt_vs_train_size"))
     a = ap.parse_args(argv)
@@ -76,18 +94,29 @@ def main(argv: list[str] | None = None) -> int:
     chosen = {**ttt_kwargs(choices), "tau": f"{choices['tau']:g}"}
     base_kw = {"clusters": chosen["clusters"], "temperature": chosen["temperature"], "tau": chosen["tau"]}
     categories = DataRoot(world).token_categories()
-    rows = []
+    if a.navtrain_world and not (a.navtrain_targets and a.navtrain_val_targets):
+        ap.error("--navtrain-world needs --navtrain-targets and --navtrain-val-targets")
+    sizes = []  # (label, key, train root, train filter, targets, val filter, val targets, epochs, model, logs, tokens)
     for f in a.fractions:
         flt, n_logs, n_tokens = _subset_filter(world, f, out)
         model = a.full_model if (f == 1.0 and a.full_model) else out / "models" / f"hydra-f{f:g}"
+        sizes.append((f"{f:.0%}", f"f{f:g}", world, flt, a.targets, val, a.val_targets, 30, model, n_logs, n_tokens))
+    if a.navtrain_world:
+        nt = a.navtrain_world
+        flt, n_logs, n_tokens = _subset_filter(nt, 1.0, out / "navtrain_preset")
+        sizes.append((f"navtrain preset (seed {_world_seed(nt)})", "navtrain-preset", nt, flt, a.navtrain_targets,
+                      nt / "scene_filters" / "navval.yaml", a.navtrain_val_targets, a.navtrain_epochs,
+                      out / "models" / "hydra-navtrain-preset", n_logs, n_tokens))
+    rows = []
+    for label, key, root, flt, targets, val_flt, val_targets, epochs, model, n_logs, n_tokens in sizes:
         if not (model / "config.json").is_file() or not json.loads((model / "config.json").read_text()).get("finished"):
-            _run(["centaur", "train", "--model", "hydra", "--data-root", str(world), "--filter", str(flt),
-                  "--targets", str(a.targets), "--val-filter", str(val), "--val-targets", str(a.val_targets),
-                  "--epochs", "30", "--patience", "4", "--seed", "0", "--preset", "mini", "--out", str(model),
+            _run(["centaur", "train", "--model", "hydra", "--data-root", str(root), "--filter", str(flt),
+                  "--targets", str(targets), "--val-filter", str(val_flt), "--val-targets", str(val_targets),
+                  "--epochs", str(epochs), "--patience", "4", "--seed", "0", "--preset", "mini", "--out", str(model),
                   "--workers", str(a.workers)], log)
         runs = {}
         for agent, kw in (("hydra", base_kw), ("centaur", {**chosen, "record_base": "false"})):
-            run = out / "runs" / f"{agent}-f{f:g}"
+            run = out / "runs" / f"{agent}-{key}"
             if not (run / "results.parquet").is_file():
                 args = [x for k, v in {"checkpoint": str(model), "threads": "1", **kw}.items()
                         for x in ("--agent-arg", f"{k}={v}")]
@@ -99,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
         cat = pd.Series({t: categories.get(t, "ordinary") for t in h.index})
         in_cat = (cat != "ordinary").to_numpy()
         selected = json.loads((model / "config.json").read_text()).get("selected", {})
-        row = {"fraction": f, "logs": n_logs, "train_tokens": n_tokens, "best_epoch": selected.get("epoch"),
+        row = {"size": label, "logs": n_logs, "train_tokens": n_tokens, "best_epoch": selected.get("epoch"),
                "hydra": 100 * h["pdms"].mean(), "centaur": 100 * c["pdms"].mean(),
                "hydra_cat": 100 * h["pdms"][in_cat].mean(), "centaur_cat": 100 * c["pdms"][in_cat].mean(),
                "changed": float((h["agent_choice"] != c["agent_choice"]).mean())}
@@ -118,16 +147,20 @@ def main(argv: list[str] | None = None) -> int:
             f"Hydra (mini preset, seed 0, early-stopped on navval) trained on a fraction of navtrain's logs; Centaur "
             f"with the settings chosen on navval (`{json.dumps(choices['settings'])}`, tau {choices['tau']}); "
             f"navtest ({len(h)} tokens, {int(in_cat.sum())} in a category), run once. Gain = Centaur - Hydra, paired "
-            "by token, by-log 95 % interval.\n",
-            "| navtrain share | logs | tokens | best epoch | Hydra | Centaur | gain [95 % CI] | Hydra, category tokens | "
+            "by token, by-log 95 % interval."
+            + (f" The row \"navtrain preset\": Hydra trained on all of the filtered navtrain of a world of the navtrain "
+               f"preset (`{a.navtrain_world.name}`, seed {_world_seed(a.navtrain_world)}), early-stopped on that world's "
+               f"navval (at most {a.navtrain_epochs} epochs), run on the same navtest." if a.navtrain_world else "")
+            + "\n",
+            "| training set | logs | tokens | best epoch | Hydra | Centaur | gain [95 % CI] | Hydra, category tokens | "
             "gain on category tokens [95 % CI] | choice changed |", "|---" * 10 + "|"]
     for r in rows:
-        text.append(f"| {r['fraction']:.0%} | {r['logs']} | {r['train_tokens']} | {r['best_epoch']} | {r['hydra']:.1f} | "
+        text.append(f"| {r['size']} | {r['logs']} | {r['train_tokens']} | {r['best_epoch']} | {r['hydra']:.1f} | "
                     f"{r['centaur']:.1f} | {r['gain']:+.2f} [{r['low']:+.2f}, {r['high']:+.2f}] | {r['hydra_cat']:.1f} | "
                     f"{r['gain_cat']:+.2f} [{r['low_cat']:+.2f}, {r['high_cat']:+.2f}] | {r['changed']:.1%} |")
     names = sorted({n for r in rows for n in r["per_category"]})
     text += ["\n## Gain per category beside the base PDMS there (Hydra PDMS / gain, tokens)\n",
-             "| category | " + " | ".join(f"{r['fraction']:.0%}" for r in rows) + " |", "|---" * (len(rows) + 1) + "|"]
+             "| category | " + " | ".join(r["size"] for r in rows) + " |", "|---" * (len(rows) + 1) + "|"]
     for n in names:
         cells = [f"{r['per_category'][n][0]:.1f} / {r['per_category'][n][1]:+.1f} ({r['per_category'][n][2]})"
                  if n in r["per_category"] else "-" for r in rows]
@@ -158,7 +191,7 @@ def _plot(rows: list[dict], path: Path) -> None:
     for r in rows:
         base = [v[0] for v in r["per_category"].values()]
         gain = [v[1] for v in r["per_category"].values()]
-        right.scatter(base, gain, label=f"{r['fraction']:.0%} of navtrain")
+        right.scatter(base, gain, label=r["size"] if r["size"].startswith("navtrain") else f"{r['size']} of navtrain")
     right.axhline(0, color="grey", lw=0.8)
     right.set_xlabel("Hydra PDMS in the category")
     right.set_ylabel("gain in the category")
