@@ -127,8 +127,13 @@ def main(argv: list[str] | None = None) -> int:
         logs = h["log_name"].astype(str).tolist()
         cat = pd.Series({t: categories.get(t, "ordinary") for t in h.index})
         in_cat = (cat != "ordinary").to_numpy()
-        selected = json.loads((model / "config.json").read_text()).get("selected", {})
+        config = json.loads((model / "config.json").read_text())
+        selected = config.get("selected", {})
+        losses = json.loads((model / "losses.json").read_text()) if (model / "losses.json").is_file() else []
+        kept = [e for e in losses if e.get("epoch") == selected.get("epoch")]
         row = {"size": label, "logs": n_logs, "train_tokens": n_tokens, "best_epoch": selected.get("epoch"),
+               "epochs_run": len(losses), "max_epochs": config.get("epochs"),
+               "val_pdms": 100 * kept[0]["val_pdms"] if kept and "val_pdms" in kept[0] else float("nan"),
                "hydra": 100 * h["pdms"].mean(), "centaur": 100 * c["pdms"].mean(),
                "hydra_cat": 100 * h["pdms"][in_cat].mean(), "centaur_cat": 100 * c["pdms"][in_cat].mean(),
                "changed": float((h["agent_choice"] != c["agent_choice"]).mean())}
@@ -152,10 +157,12 @@ def main(argv: list[str] | None = None) -> int:
                f"preset (`{a.navtrain_world.name}`, seed {_world_seed(a.navtrain_world)}), early-stopped on that world's "
                f"navval (at most {a.navtrain_epochs} epochs), run on the same navtest." if a.navtrain_world else "")
             + "\n",
-            "| training set | logs | tokens | best epoch | Hydra | Centaur | gain [95 % CI] | Hydra, category tokens | "
-            "gain on category tokens [95 % CI] | choice changed |", "|---" * 10 + "|"]
+            "| training set | logs | tokens | kept epoch (of run, of allowed) | its navval PDMS | Hydra | Centaur | "
+            "gain [95 % CI] | Hydra, category tokens | gain on category tokens [95 % CI] | choice changed |",
+            "|---" * 11 + "|"]
     for r in rows:
-        text.append(f"| {r['size']} | {r['logs']} | {r['train_tokens']} | {r['best_epoch']} | {r['hydra']:.1f} | "
+        text.append(f"| {r['size']} | {r['logs']} | {r['train_tokens']} | {r['best_epoch']} ({r['epochs_run']}, "
+                    f"{r['max_epochs']}) | {r['val_pdms']:.1f} | {r['hydra']:.1f} | "
                     f"{r['centaur']:.1f} | {r['gain']:+.2f} [{r['low']:+.2f}, {r['high']:+.2f}] | {r['hydra_cat']:.1f} | "
                     f"{r['gain_cat']:+.2f} [{r['low_cat']:+.2f}, {r['high_cat']:+.2f}] | {r['changed']:.1%} |")
     names = sorted({n for r in rows for n in r["per_category"]})
